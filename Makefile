@@ -1,0 +1,26 @@
+# The two commands of the README. Both set the machine up first (idempotent).
+.PHONY: demo test test-all bench setup
+
+export MUJOCO_GL ?= egl
+VENV := .venv/bin
+
+setup:
+	@bash scripts/setup.sh
+
+## Run the main job end to end on the bundled defaults.
+demo: setup
+	$(VENV)/twin capture --scene fixtures/scenes/example/scene.json --out runs/demo
+
+## Lint and run the fast test suite (what CI runs).
+test: setup
+	$(VENV)/ruff check .
+	$(VENV)/pytest
+
+## Everything, slow tests included.
+test-all: setup
+	$(VENV)/ruff check .
+	$(VENV)/pytest -m ""
+
+## Benchmarks: print tables and write JSON under bench/results/.
+bench: setup
+	$(VENV)/python bench/render.py

@@ -1,0 +1,18 @@
+"""Perception: from RGBD frames to the scene description the twin spawns.
+
+This package imports none of the others (DESIGN.md §2).
+"""
+
+from .errors import PerceptionError, SceneError
+from .scene import CameraInfo, Scene, SceneObject, Table, load_scene, scene_from_dict
+
+__all__ = [
+    "CameraInfo",
+    "PerceptionError",
+    "Scene",
+    "SceneError",
+    "SceneObject",
+    "Table",
+    "load_scene",
+    "scene_from_dict",
+]

@@ -1,0 +1,48 @@
+"""The import rule of DESIGN.md §2, enforced by parsing every module's imports."""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("perception", "twin", "control", "drivers")
+ALLOWED = {
+    "perception": set(),
+    "drivers": set(),
+    "twin": {"perception"},
+    "control": {"twin", "perception", "drivers"},
+}
+
+
+def imported_packages(path: Path) -> set[str]:
+    """Top-level project packages a module imports (absolute imports only)."""
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found |= {a.name.split(".")[0] for a in node.names}
+        elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+            found.add(node.module.split(".")[0])
+    return found & set(PACKAGES)
+
+
+@pytest.mark.parametrize("package", PACKAGES)
+def test_package_imports_only_what_design_allows(package: str) -> None:
+    """No module of a package imports a package DESIGN.md §2 forbids it."""
+    bad = {}
+    files = sorted((ROOT / package).rglob("*.py"))
+    assert files, f"{package} has no modules"
+    for f in files:
+        forbidden = imported_packages(f) - ALLOWED[package] - {package}
+        if forbidden:
+            bad[str(f.relative_to(ROOT))] = sorted(forbidden)
+    assert not bad, f"forbidden imports: {bad}"
+
+
+def test_checker_catches_a_forbidden_import(tmp_path: Path) -> None:
+    """The parser sees both import forms, so the rule cannot pass vacuously."""
+    f = tmp_path / "m.py"
+    f.write_text("import twin.world\nfrom control.cli import app\nfrom . import sibling\n")
+    assert imported_packages(f) == {"twin", "control"}

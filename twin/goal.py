@@ -1,0 +1,92 @@
+"""The pre-grasp goal: where the wrist camera must be just before the hand closes.
+
+The paper's reference point lies 80 mm above the target's centre; there the camera looks
+straight down and its x axis (the direction the fingers close along) lies across the
+target's short side. Of the two such yaws (a half-turn apart) the one nearer the current
+camera yaw is taken, so the wrist never winds round needlessly.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import numpy as np
+
+from perception import SceneObject
+
+from .errors import UnreachableError
+from .ik import solve_ik
+from .kinematics import ArmKinematics
+from .world import World
+
+#: Height of the camera above the target's centre at the goal [m] (paper §6.2).
+GOAL_STANDOFF = 0.08
+
+
+def look_down_pose(position: np.ndarray, yaw: float) -> np.ndarray:
+    """4x4 camera pose (MuJoCo convention) at ``position`` looking straight down.
+
+    Args:
+        position: optical centre in WAIST [m].
+        yaw: angle of the camera's x axis from world x, about world z [rad].
+    """
+    c, s = math.cos(yaw), math.sin(yaw)
+    T = np.eye(4)
+    T[:3, 0] = (c, s, 0.0)
+    T[:3, 1] = (-s, c, 0.0)
+    T[:3, 2] = (0.0, 0.0, 1.0)  # the camera looks along -z, i.e. down
+    T[:3, 3] = position
+    return T
+
+
+def _wrap(a: float) -> float:
+    return (a + math.pi) % (2 * math.pi) - math.pi
+
+
+def grasp_yaw(target: SceneObject, current_yaw: float) -> float:
+    """Camera yaw that puts its x axis across the target's short side [rad]."""
+    if target.kind == "cylinder":
+        return current_yaw  # any closing direction fits a cylinder
+    ex, ey, _ = target.extents
+    short_axis = target.yaw + (0.0 if ex <= ey else math.pi / 2)
+    candidates = (short_axis, short_axis + math.pi)
+    return min(candidates, key=lambda y: abs(_wrap(y - current_yaw)))
+
+
+class Goal(NamedTuple):
+    """The pre-grasp goal."""
+
+    camera_pose: np.ndarray  # 4x4, MuJoCo convention
+    q: np.ndarray  # left-arm joint angles [rad]
+
+
+def goal_pose(world: World, kin: ArmKinematics, standoff: float = GOAL_STANDOFF) -> Goal:
+    """Solve the pre-grasp pose of the scene's target, collision-free and within limits.
+
+    Raises:
+        UnreachableError: the message names the target and its position.
+    """
+    target = world.scene.target
+    current = world.camera_pose()
+    current_yaw = math.atan2(current[1, 0], current[0, 0])
+    pose = look_down_pose(
+        np.asarray(target.position) + (0.0, 0.0, standoff), grasp_yaw(target, current_yaw)
+    )
+    home_q = world.arm_q
+
+    def collision_free(q: np.ndarray) -> bool:
+        world.set_arm(q)
+        free = not world.robot_contacts()
+        world.set_arm(home_q)
+        return free
+
+    index = world.scene.objects.index(target)
+    try:
+        res = solve_ik(kin, pose, seeds=[home_q], accept=collision_free)
+    except UnreachableError as err:
+        raise UnreachableError(
+            f"objects[{index}] ({target.id}) at position {list(target.position)}: "
+            f"the pre-grasp pose {standoff * 1000:.0f} mm above it is not reachable: {err}"
+        ) from None
+    return Goal(pose, res.q)

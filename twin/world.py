@@ -1,0 +1,200 @@
+"""The MuJoCo world built from a scene: HIRO, the table, the target and the obstacles.
+
+Objects and table are static bodies (the twin mirrors the real scene; nothing is pushed).
+The target is white with a red cross on its top face and obstacles are grey (paper Fig. 5):
+the networks learn from exactly these colours.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import mujoco
+import numpy as np
+
+from perception import Scene, SceneObject
+
+from .errors import JointStateError, SceneRejected
+from .robot import ARM_JOINTS, CAMERA_NAME, SCENE_XML, joint_table
+
+TARGET_RGBA = (0.95, 0.95, 0.95, 1.0)
+CROSS_RGBA = (0.85, 0.05, 0.05, 1.0)
+OBSTACLE_RGBA = (0.5, 0.5, 0.5, 1.0)
+TABLE_RGBA = (0.55, 0.45, 0.35, 1.0)
+TABLE_THICKNESS = 0.03  # [m]
+CROSS_THICKNESS = 0.0005  # [m]: raised above the top face so it never z-fights
+#: Allowed overlap before two solids count as interpenetrating [m].
+PENETRATION_TOLERANCE = 0.001
+#: An object's bottom may sit this far below or above the table top [m].
+RESTING_TOLERANCE = 0.002
+
+
+def _yaw_quat(yaw: float) -> list[float]:
+    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+
+
+def _add_cross(body: mujoco.MjsBody, obj: SceneObject, top: float) -> None:
+    """Two thin red bars on the object's top face, 80 % of its extents long."""
+    ex, ey, _ = obj.extents
+    width = 0.2 * min(ex, ey)
+    for name, (lx, ly) in (("x", (0.8 * ex, width)), ("y", (width, 0.8 * ey))):
+        body.add_geom(
+            name=f"{obj.id}/cross_{name}",
+            type=mujoco.mjtGeom.mjGEOM_BOX,
+            size=[lx / 2, ly / 2, CROSS_THICKNESS / 2],
+            pos=[0.0, 0.0, top + CROSS_THICKNESS / 2],
+            rgba=list(CROSS_RGBA),
+            contype=0,
+            conaffinity=0,
+        )
+
+
+def _add_object(spec: mujoco.MjSpec, obj: SceneObject) -> None:
+    body = spec.worldbody.add_body(
+        name=obj.id, pos=list(obj.position), quat=list(obj.quaternion)
+    )
+    rgba = TARGET_RGBA if obj.role == "target" else OBSTACLE_RGBA
+    if obj.kind == "box":
+        assert obj.size is not None
+        gtype, size = mujoco.mjtGeom.mjGEOM_BOX, [s / 2 for s in obj.size]
+    else:
+        assert obj.radius is not None and obj.height is not None
+        gtype, size = mujoco.mjtGeom.mjGEOM_CYLINDER, [obj.radius, obj.height / 2, 0.0]
+    body.add_geom(name=obj.id, type=gtype, size=size, rgba=list(rgba))
+    if obj.role == "target":
+        _add_cross(body, obj, obj.extents[2] / 2)
+
+
+def build_spec(scene: Scene) -> mujoco.MjSpec:
+    """The MjSpec of the robot scene plus the table and every object."""
+    spec = mujoco.MjSpec.from_file(str(SCENE_XML))
+    t = scene.table
+    table = spec.worldbody.add_body(
+        name="table",
+        pos=[t.center[0], t.center[1], t.height - TABLE_THICKNESS / 2],
+        quat=_yaw_quat(t.yaw),
+    )
+    table.add_geom(
+        name="table",
+        type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[t.size[0] / 2, t.size[1] / 2, TABLE_THICKNESS / 2],
+        rgba=list(TABLE_RGBA),
+    )
+    for obj in scene.objects:
+        _add_object(spec, obj)
+    return spec
+
+
+def _check_resting(scene: Scene) -> None:
+    """Every object stands on the table top, inside its rectangle."""
+    t = scene.table
+    c, s = math.cos(t.yaw), math.sin(t.yaw)
+    for i, obj in enumerate(scene.objects):
+        field = f"objects[{i}] ({obj.id})"
+        bottom = obj.position[2] - obj.extents[2] / 2
+        gap = bottom - t.height
+        if gap < -RESTING_TOLERANCE:
+            raise SceneRejected(
+                f"{field}.position[2] = {obj.position[2]:.4f}: the object reaches "
+                f"{-gap * 1000:.1f} mm below the table top at z = {t.height:.4f}"
+            )
+        if gap > RESTING_TOLERANCE:
+            raise SceneRejected(
+                f"{field}.position[2] = {obj.position[2]:.4f}: the object floats "
+                f"{gap * 1000:.1f} mm above the table top at z = {t.height:.4f}"
+            )
+        dx, dy = obj.position[0] - t.center[0], obj.position[1] - t.center[1]
+        u, v = c * dx + s * dy, -s * dx + c * dy
+        if abs(u) > t.size[0] / 2 or abs(v) > t.size[1] / 2:
+            raise SceneRejected(
+                f"{field}.position = {list(obj.position)}: not over the table "
+                f"(centre {list(t.center)}, size {list(t.size)})"
+            )
+
+
+class World:
+    """A compiled twin: model, data and the indices the servo loop and capture need.
+
+    Args:
+        scene: a validated scene; rejected with :class:`SceneRejected` when impossible.
+    """
+
+    def __init__(self, scene: Scene) -> None:
+        _check_resting(scene)
+        self.scene = scene
+        self.spec = build_spec(scene)
+        self.model = self.spec.compile()
+        self.data = mujoco.MjData(self.model)
+        table = joint_table()
+        self.joint_names = table.names
+        self.arm_qpos = table.index(ARM_JOINTS)
+        self.camera_id = self.model.camera(CAMERA_NAME).id
+        self.object_geoms = {o.id: self.model.geom(o.id).id for o in scene.objects}
+        self.table_geom = self.model.geom("table").id
+        robot_root = self.model.body("WAIST").id
+        self.robot_geoms = frozenset(
+            g for g in range(self.model.ngeom) if self.model.body_rootid[self.model.geom_bodyid[g]]
+            == robot_root
+        )
+        self.reset()
+        self._check_interpenetration()
+
+    def reset(self) -> None:
+        """Put the robot at the ``home`` keyframe."""
+        mujoco.mj_resetDataKeyframe(self.model, self.data, self.model.key("home").id)
+        mujoco.mj_forward(self.model, self.data)
+
+    def _check_interpenetration(self) -> None:
+        objs = self.scene.objects
+        for (i, a), (j, b) in itertools.combinations(enumerate(objs), 2):
+            dist = mujoco.mj_geomDistance(
+                self.model, self.data, self.object_geoms[a.id], self.object_geoms[b.id], 0.01, None
+            )
+            if dist < -PENETRATION_TOLERANCE:
+                raise SceneRejected(
+                    f"objects[{i}] ({a.id}) and objects[{j}] ({b.id}) interpenetrate by "
+                    f"{-dist * 1000:.1f} mm"
+                )
+
+    @property
+    def arm_q(self) -> np.ndarray:
+        """Left-arm joint angles [rad]."""
+        return self.data.qpos[self.arm_qpos].copy()
+
+    def set_arm(self, q: np.ndarray) -> None:
+        """Place the left arm kinematically (the twin follows measured joint states)."""
+        self.data.qpos[self.arm_qpos] = q
+        mujoco.mj_forward(self.model, self.data)
+
+    def set_joint_state(self, state: dict[str, float]) -> None:
+        """Set named joints [rad]; unknown names and values outside the limits are refused."""
+        table = joint_table()
+        for name, value in state.items():
+            if name not in table.names:
+                raise JointStateError(f"unknown joint {name!r}; known: {', '.join(table.names)}")
+            i = table.names.index(name)
+            if not (table.lower[i] <= value <= table.upper[i]) or not math.isfinite(value):
+                raise JointStateError(
+                    f"{name} = {value}: outside its limits [{table.lower[i]}, {table.upper[i]}]"
+                )
+            self.data.qpos[i] = value
+        mujoco.mj_forward(self.model, self.data)
+
+    def camera_pose(self) -> np.ndarray:
+        """World pose of the wrist camera, MuJoCo convention (looks along -z, y up), 4x4."""
+        T = np.eye(4)
+        T[:3, :3] = self.data.cam_xmat[self.camera_id].reshape(3, 3)
+        T[:3, 3] = self.data.cam_xpos[self.camera_id]
+        return T
+
+    def robot_contacts(self) -> list[tuple[str, str, float]]:
+        """Contacts between the robot and the table or an object: (robot geom, other, depth [m])."""
+        out = []
+        for c in self.data.contact[: self.data.ncon]:
+            g1, g2 = int(c.geom1), int(c.geom2)
+            if (g1 in self.robot_geoms) == (g2 in self.robot_geoms):
+                continue
+            robot, other = (g1, g2) if g1 in self.robot_geoms else (g2, g1)
+            out.append((self.model.geom(robot).name, self.model.geom(other).name, -float(c.dist)))
+        return out
