@@ -137,8 +137,19 @@ def test_model_folder_follows_menagerie_layout() -> None:
         for i, line in enumerate(xml.read_text().splitlines(), 1):
             indent = len(line) - len(line.lstrip(" "))
             assert "\t" not in line and indent % 2 == 0, f"{xml.name}:{i}"
-    order = ["compiler", "option", "statistic", "visual", "default", "asset", "worldbody",
-             "contact", "actuator", "custom", "keyframe"]
+    order = [
+        "compiler",
+        "option",
+        "statistic",
+        "visual",
+        "default",
+        "asset",
+        "worldbody",
+        "contact",
+        "actuator",
+        "custom",
+        "keyframe",
+    ]
     tags = [el.tag for el in ET.parse(ROBOT_XML).getroot()]
     assert tags == [t for t in order if t in tags], tags
 
@@ -146,8 +157,13 @@ def test_model_folder_follows_menagerie_layout() -> None:
 def test_every_element_is_named_and_geoms_are_classed() -> None:
     """Joints, actuators, sites, cameras and geoms have names; visual and collision are split."""
     m = mujoco.MjModel.from_xml_path(str(ROBOT_XML))
-    for kind, count in (("joint", m.njnt), ("actuator", m.nu), ("site", m.nsite),
-                        ("camera", m.ncam), ("geom", m.ngeom)):
+    for kind, count in (
+        ("joint", m.njnt),
+        ("actuator", m.nu),
+        ("site", m.nsite),
+        ("camera", m.ncam),
+        ("geom", m.ngeom),
+    ):
         names = [getattr(m, kind)(i).name for i in range(count)]
         assert all(names), f"unnamed {kind}"
     assert m.key("home") is not None

@@ -110,9 +110,10 @@ def capture(
     goal = goal_pose(world, kin)
     current_q = world.arm_q
     out_dir.parent.mkdir(parents=True, exist_ok=True)
-    with CameraRenderer(world.model, CAMERA_NAME, width, height) as cam, tempfile.TemporaryDirectory(
-        dir=out_dir.parent, prefix=f".{out_dir.name}.staging-"
-    ) as tmp:
+    with (
+        CameraRenderer(world.model, CAMERA_NAME, width, height) as cam,
+        tempfile.TemporaryDirectory(dir=out_dir.parent, prefix=f".{out_dir.name}.staging-") as tmp,
+    ):
         stage = Path(tmp)
         _write_png(stage / "current.png", cam.rgb(world.data))
         meta = _meta(world, cam, goal.q, goal.camera_pose)

@@ -30,7 +30,9 @@ def _size(preset: str, size: str | None) -> tuple[int, int]:
         try:
             w, h = (int(v) for v in size.lower().split("x"))
         except ValueError:
-            raise typer.BadParameter(f"--size {size!r}: expected WIDTHxHEIGHT, e.g. 320x240")
+            raise typer.BadParameter(
+                f"--size {size!r}: expected WIDTHxHEIGHT, e.g. 320x240"
+            ) from None
         if not (0 < w <= 640 and 0 < h <= 480):
             raise typer.BadParameter(f"--size {size}: must lie within 1x1 .. 640x480")
         return w, h
@@ -45,8 +47,12 @@ def capture(
     out: Annotated[Path, typer.Option(help="output folder (created; files replaced)")] = Path(
         "runs/capture"
     ),
-    preset: Annotated[str, typer.Option(help="image size preset: paper (640x480) or cpu")] = "paper",
-    size: Annotated[str | None, typer.Option(help="image size WIDTHxHEIGHT, overrides --preset")] = None,
+    preset: Annotated[
+        str, typer.Option(help="image size preset: paper (640x480) or cpu")
+    ] = "paper",
+    size: Annotated[
+        str | None, typer.Option(help="image size WIDTHxHEIGHT, overrides --preset")
+    ] = None,
     joint_state: Annotated[
         Path | None, typer.Option(help="JSON of joint name -> angle [rad] for current.png")
     ] = None,

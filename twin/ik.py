@@ -11,8 +11,8 @@ from collections.abc import Callable, Iterable
 from typing import NamedTuple
 
 import numpy as np
-import piqp
 import pinocchio as pin
+import piqp
 
 from .errors import UnreachableError
 from .kinematics import ArmKinematics
@@ -37,12 +37,12 @@ def solve_from(
     kin: ArmKinematics,
     target: np.ndarray,
     q0: np.ndarray,
-    max_iterations: int = 200,
+    max_iterations: int = 300,
     position_tol: float = 1e-6,
     rotation_tol: float = 1e-6,
     max_step: float = 0.3,
 ) -> IKResult:
-    """Iterate from ``q0`` towards the 4x4 ``target`` pose; returns the best reached."""
+    """Iterate from ``q0`` towards the 4x4 ``target`` pose; returns where the iteration ended."""
     goal = pin.SE3(np.asarray(target, dtype=float))
     q = np.clip(np.asarray(q0, dtype=float), kin.lower, kin.upper)
     solver = piqp.DenseSolver()
@@ -50,7 +50,8 @@ def solve_from(
     n = q.size
     err = _pose_error(kin, q, goal)
     it = 0
-    for it in range(1, max_iterations + 1):
+    while it < max_iterations:
+        it += 1
         if np.linalg.norm(err[:3]) < position_tol and np.linalg.norm(err[3:]) < rotation_tol:
             break
         jac = kin.jacobian(q, local=True)
@@ -72,7 +73,7 @@ def solve_ik(
     target: np.ndarray,
     seeds: Iterable[np.ndarray],
     accept: Callable[[np.ndarray], bool] = lambda q: True,
-    random_restarts: int = 16,
+    random_restarts: int = 48,
     position_tol: float = 1e-6,
     rotation_tol: float = 1e-6,
     rng: np.random.Generator | None = None,

@@ -42,7 +42,7 @@ class JointTable:
     home: np.ndarray
 
     def index(self, names: tuple[str, ...]) -> np.ndarray:
-        """qpos indices of ``names``."""
+        """Qpos indices of ``names``."""
         return np.array([self.names.index(n) for n in names])
 
 

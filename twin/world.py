@@ -51,9 +51,7 @@ def _add_cross(body: mujoco.MjsBody, obj: SceneObject, top: float) -> None:
 
 
 def _add_object(spec: mujoco.MjSpec, obj: SceneObject) -> None:
-    body = spec.worldbody.add_body(
-        name=obj.id, pos=list(obj.position), quat=list(obj.quaternion)
-    )
+    body = spec.worldbody.add_body(name=obj.id, pos=list(obj.position), quat=list(obj.quaternion))
     rgba = TARGET_RGBA if obj.role == "target" else OBSTACLE_RGBA
     if obj.kind == "box":
         assert obj.size is not None
@@ -134,8 +132,9 @@ class World:
         self.table_geom = self.model.geom("table").id
         robot_root = self.model.body("WAIST").id
         self.robot_geoms = frozenset(
-            g for g in range(self.model.ngeom) if self.model.body_rootid[self.model.geom_bodyid[g]]
-            == robot_root
+            g
+            for g in range(self.model.ngeom)
+            if self.model.body_rootid[self.model.geom_bodyid[g]] == robot_root
         )
         self.reset()
         self._check_interpenetration()

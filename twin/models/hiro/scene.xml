@@ -13,6 +13,7 @@
 
   <worldbody>
     <light name="ceiling" pos="0.4 0 2" dir="0 0 -1" directional="true" castshadow="false" diffuse="0.6 0.6 0.6"/>
-    <geom name="floor" type="plane" pos="0 0 -0.97" size="0 0 0.05" material="floor"/>
+    <!-- A finite plane with a coarse grid: an infinite one costs ~3 ms a frame on llvmpipe. -->
+    <geom name="floor" type="plane" pos="0.3 0 -0.97" size="2 2 1" material="floor"/>
   </worldbody>
 </mujoco>
