@@ -33,7 +33,10 @@ stamp=.venv/.twinservo-setup
 want="$(cat pyproject.toml scripts/setup.sh | sha256sum | cut -d' ' -f1)"
 if [ "$(cat "$stamp" 2>/dev/null)" != "$want" ]; then
   echo "setup: installing $TORCH (CPU) and twinservo[dev] into .venv"
-  .venv/bin/python -m pip install -q --disable-pip-version-check "$TORCH"
-  .venv/bin/python -m pip install -q --disable-pip-version-check -e ".[dev]"
+  # pip.conf here lists extra local indexes; their "is ignored" notices are noise.
+  pip() { .venv/bin/python -m pip install -q --disable-pip-version-check "$@" \
+    2> >(grep -v "is ignored: it is neither a file nor a directory" >&2); }
+  pip "$TORCH"
+  pip -e ".[dev]"
   echo "$want" >"$stamp"
 fi
