@@ -9,7 +9,8 @@ setup:
 
 ## Run the main job end to end on the bundled defaults.
 demo: setup
-	$(VENV)/twin capture --scene fixtures/scenes/example/scene.json --out runs/demo
+	$(VENV)/twin capture --scene fixtures/scenes/target_only/scene.json --out runs/demo/capture
+	$(VENV)/control servo --driver mock --scene fixtures/scenes/target_only/scene.json --out runs/demo/servo
 
 ## Lint and run the fast test suite (what CI runs).
 test: setup

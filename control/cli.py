@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+from typing import Annotated, NoReturn
+
 import typer
 
 app = typer.Typer(
@@ -26,9 +30,6 @@ def goal(
     Examples:
         control goal --scene fixtures/scenes/example/scene.json
     """
-    import sys
-    from pathlib import Path
-
     import numpy as np
 
     from perception import PerceptionError, load_scene
@@ -42,13 +43,105 @@ def goal(
         world = World(load_scene(Path(scene)))
         result = goal_pose(world, ArmKinematics())
     except (PerceptionError, TwinError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        raise typer.Exit(2) from None
+        _fail(str(err))
     np.set_printoptions(precision=4, suppress=True)
     print("camera pose (WAIST frame, MuJoCo camera axes):")
     print(result.camera_pose)
     for name, q in zip(ARM_JOINTS, result.q, strict=True):
         print(f"{name}: {q:+.5f} rad ({np.degrees(q):+.2f} deg)")
+
+
+@app.command()
+def servo(
+    driver: Annotated[
+        str, typer.Option(help="robot to drive: mock (in-process arm model)")
+    ] = "mock",
+    scene: Annotated[Path, typer.Option(help="scene.json to servo in")] = Path(
+        "fixtures/scenes/target_only/scene.json"
+    ),
+    policy: Annotated[str, typer.Option(help="where v_g and G come from: oracle")] = "oracle",
+    seed: Annotated[
+        int | None, typer.Option(help="start from a random Range 1 pose (else: the home pose)")
+    ] = None,
+    out: Annotated[Path, typer.Option(help="run folder")] = Path("runs/servo"),
+    max_iterations: Annotated[int, typer.Option(help="step limit")] = 100,
+) -> None:
+    """Servo the left hand to the pre-grasp pose and write a run folder.
+
+    Exits 0 on convergence, 1 when the run stopped (contact, infeasible QP, step limit),
+    2 on bad input.
+
+    Examples:
+        control servo --driver mock
+        control servo --driver mock --scene fixtures/scenes/target_only/scene.json --seed 3
+    """
+    import numpy as np
+
+    from drivers.mock import MockDriver
+    from perception import PerceptionError, load_scene
+    from twin.errors import TwinError
+    from twin.goal import goal_pose
+    from twin.kinematics import ArmKinematics
+    from twin.world import World
+
+    from .config import ServoConfig
+    from .policy import OraclePolicy
+    from .run_folder import write_run
+    from .servo import ServoLoop
+    from .session import random_start
+
+    if driver != "mock":
+        _fail(
+            f"--driver {driver!r}: only 'mock' is available (the zenoh drivers are not built yet)"
+        )
+    if policy != "oracle":
+        _fail(f"--policy {policy!r}: only 'oracle' is available (no trained networks shipped yet)")
+    config = ServoConfig(max_iterations=max_iterations)
+    try:
+        world = World(load_scene(scene))
+        kin = ArmKinematics(locked=world.data.qpos.copy())
+        goal = goal_pose(world, kin)
+        loop = ServoLoop(
+            world, kin, OraclePolicy(goal.camera_pose), goal.q, goal.camera_pose, config
+        )
+        q0 = (
+            world.arm_q
+            if seed is None
+            else random_start(world, kin, goal.camera_pose, np.random.default_rng(seed), loop)
+        )
+    except (PerceptionError, TwinError) as err:
+        _fail(str(err))
+
+    def progress(t) -> None:
+        ms = t.render_ms + t.policy_ms + t.qp_ms + t.io_ms
+        print(
+            f"iter {t.iteration:3d}  error {np.linalg.norm(t.error_mm):8.3f} mm "
+            f"{np.linalg.norm(t.error_deg):6.3f} deg  step {t.step_mm:7.3f} mm  {ms:5.1f} ms",
+            flush=True,
+        )
+
+    try:
+        with MockDriver(q0) as arm:
+            result = loop.run(arm, on_tick=progress)
+    finally:
+        loop.close()
+    extra = {"scene": str(scene), "policy": policy, "driver": driver, "seed": seed}
+    write_run(out, config, extra, result, loop.goal_image)
+    last = result.ticks[-1] if result.ticks else None
+    if last is not None:
+        print(
+            f"{result.status}: {result.reason}; final error "
+            f"{np.linalg.norm(last.error_mm):.3f} mm / {np.linalg.norm(last.error_deg):.3f} deg"
+        )
+    print(f"run folder: {out}")
+    if result.status != "converged":
+        print(f"error: {result.reason}", file=sys.stderr)
+        raise typer.Exit(1)
+
+
+def _fail(message: str) -> NoReturn:
+    print(f"error: {message}", file=sys.stderr)
+    raise typer.Exit(2)
 
 
 if __name__ == "__main__":

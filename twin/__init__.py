@@ -2,3 +2,9 @@
 
 Imports ``perception`` only (DESIGN.md §2).
 """
+
+import os
+
+# Headless rendering through EGL (Mesa on a CPU machine) unless the user chose otherwise;
+# MuJoCo reads this when first imported, so it is set before any twin module imports it.
+os.environ.setdefault("MUJOCO_GL", "egl")

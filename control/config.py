@@ -1,0 +1,27 @@
+"""The servo loop's configuration: every gain and threshold, with its unit."""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class ServoConfig(BaseModel):
+    """Gains, limits and stopping rules of the servo loop (written into every run folder)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    gain: float = Field(0.5, gt=0, le=1, description="fraction of v_g commanded per step")
+    max_translation: float = Field(0.01, gt=0, description="largest commanded step [m]")
+    max_rotation: float = Field(0.0873, gt=0, description="largest commanded step [rad] (5 deg)")
+    threshold: float = Field(0.3, ge=0, le=1, description="t_g^0 of eq. (3)")
+    epsilon: float = Field(0.02, ge=0, description="increase of t_g in eq. (3)")
+    period: float = Field(0.1, gt=0, description="time given to each step [s]")
+    velocity_scale: float = Field(0.5, gt=0, le=1, description="fraction of the velocity limits")
+    joint_margin: float = Field(0.02, ge=0, description="distance kept from joint limits [rad]")
+    fov_margin: float = Field(0.05, ge=0, lt=0.5, description="image border kept free [fraction]")
+    max_iterations: int = Field(100, gt=0)
+    stop_translation: float = Field(2e-5, gt=0, description="step below which to stop [m]")
+    stop_rotation: float = Field(1e-4, gt=0, description="step below which to stop [rad]")
+    stop_image: float = Field(2.0, gt=0, description="mean |current - goal| to stop [0-255]")
+    width: int = Field(128, gt=0, le=640, description="policy image width [px]")
+    height: int = Field(96, gt=0, le=480, description="policy image height [px]")

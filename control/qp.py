@@ -1,0 +1,248 @@
+"""The QP filter of paper §5: turn a desired camera motion into a safe joint step.
+
+    minimise    |v - J dq|^2                      (eq. 5-6)
+    subject to  q_lo + m <= q + dq <= q_hi - m     (eq. 7, with a margin m)
+                |dq_i| <= v_max,i * dt             (per-step bound from the velocity limits)
+                e_lo <= e + L J_cv dq <= e_hi      (eq. 8: the target's image point stays inside)
+
+Building the problem (:func:`build_filter_qp`) is separate from solving it
+(:class:`QPFilter`), so tests can inspect every matrix. Each constraint is a small class returning
+a named bound. piqp is set up once and updated every step.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import numpy as np
+import piqp
+
+#: Added to J^T J so the problem stays strictly convex at singular configurations.
+REGULARISATION = 1e-9
+#: Bound of an inactive constraint row (finite: piqp warns about infinite two-sided rows).
+INACTIVE = 1e9
+#: Slack accepted when the solution is checked against the constraints.
+FEASIBILITY_TOL = 1e-9
+
+
+class Bounds(NamedTuple):
+    """Two-sided bounds ``lower <= x <= upper`` (a box when the matrix is absent)."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+
+
+class Constraint(NamedTuple):
+    """General two-sided linear constraint ``lower <= G x <= upper``."""
+
+    G: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+
+
+class JointLimits:
+    """Eq. (7): the next configuration stays ``margin`` inside the position limits.
+
+    Args:
+        lower: lower limits [rad].
+        upper: upper limits [rad].
+        margin: distance kept from each limit [rad].
+    """
+
+    def __init__(self, lower: np.ndarray, upper: np.ndarray, margin: float) -> None:
+        self.lower = np.asarray(lower, dtype=float) + margin
+        self.upper = np.asarray(upper, dtype=float) - margin
+        if np.any(self.lower >= self.upper):
+            raise ValueError(f"margin {margin} rad leaves no range for some joint")
+
+    def bounds(self, q: np.ndarray) -> Bounds:
+        """Bounds on dq at configuration q."""
+        return Bounds(self.lower - q, self.upper - q)
+
+
+class StepLimit:
+    """Per-step displacement bound from the velocity limits.
+
+    Args:
+        velocity: joint velocity limits [rad/s].
+        dt: time one step may take [s]; the step is at most ``velocity * dt``.
+        scale: fraction of the velocity limit to use (0, 1].
+    """
+
+    def __init__(self, velocity: np.ndarray, dt: float, scale: float = 1.0) -> None:
+        if dt <= 0 or not 0 < scale <= 1:
+            raise ValueError(f"dt must be > 0 and scale in (0, 1], got dt={dt}, scale={scale}")
+        self.max_step = np.asarray(velocity, dtype=float) * dt * scale
+
+    def bounds(self) -> Bounds:
+        """Bounds on dq [rad]."""
+        return Bounds(-self.max_step, self.max_step)
+
+
+def point_interaction_matrix(u: float, v: float, depth: float, k) -> np.ndarray:
+    """2x6 image Jacobian L of a point feature, in pixels per (m, rad) of camera twist.
+
+    The twist is expressed in the OpenCV camera frame (x right, y down, z forward), linear
+    part first; Chaumette & Hutchinson (2006), eq. (11), scaled by the focal lengths.
+    """
+    x, y = (u - k.cx) / k.fx, (v - k.cy) / k.fy
+    z = depth
+    L = np.array(
+        [
+            [-1 / z, 0.0, x / z, x * y, -(1 + x * x), y],
+            [0.0, -1 / z, y / z, 1 + y * y, -x * y, -x],
+        ]
+    )
+    return np.diag([k.fx, k.fy]) @ L
+
+
+class FieldOfView:
+    """Eq. (8): keep the target's reference point inside a margin rectangle of the image.
+
+    Args:
+        intrinsics: the camera's intrinsics (width, height, fx, fy, cx, cy).
+        margin: distance kept from the image border, as a fraction of width and height.
+    """
+
+    def __init__(self, intrinsics, margin: float) -> None:
+        if not 0 <= margin < 0.5:
+            raise ValueError(f"margin must be in [0, 0.5), got {margin}")
+        self.k = intrinsics
+        w, h = intrinsics.width, intrinsics.height
+        self.box = Bounds(
+            np.array([margin * w, margin * h]), np.array([(1 - margin) * w, (1 - margin) * h])
+        )
+
+    def constraint(self, e: np.ndarray, depth: float, jacobian_cv: np.ndarray) -> Constraint:
+        """Linear constraint on dq from e_{t+1} = e_t + L J dq.
+
+        Args:
+            e: current pixel position of the reference point (u, v) [px].
+            depth: its depth along the optical axis [m].
+            jacobian_cv: 6xn camera Jacobian, twist in the OpenCV camera frame.
+        """
+        L = point_interaction_matrix(e[0], e[1], depth, self.k)
+        return Constraint(L @ jacobian_cv, self.box.lower - e, self.box.upper - e)
+
+
+class FilterProblem(NamedTuple):
+    """One step's QP in piqp's form: min 1/2 x'Px + c'x, h_l <= Gx <= h_u, x_l <= x <= x_u."""
+
+    P: np.ndarray
+    c: np.ndarray
+    G: np.ndarray
+    h_l: np.ndarray
+    h_u: np.ndarray
+    x_l: np.ndarray
+    x_u: np.ndarray
+
+
+def build_filter_qp(
+    v: np.ndarray,
+    jacobian: np.ndarray,
+    joint_box: Bounds,
+    step_box: Bounds,
+    fov: Constraint | None,
+) -> FilterProblem:
+    """Assemble eq. (5)-(8) for one step.
+
+    Args:
+        v: (6,) desired camera motion, in the frame ``jacobian`` maps to.
+        jacobian: 6xn camera Jacobian.
+        joint_box: eq. (7) bounds on dq.
+        step_box: per-step bounds on dq.
+        fov: eq. (8) constraint, or None when the target is not tracked.
+    """
+    n = jacobian.shape[1]
+    P = 2.0 * (jacobian.T @ jacobian) + REGULARISATION * np.eye(n)
+    c = -2.0 * jacobian.T @ v
+    if fov is None:  # an inactive row keeps the problem's shape (and piqp's set-up) fixed
+        G, h_l, h_u = np.zeros((2, n)), np.full(2, -INACTIVE), np.full(2, INACTIVE)
+    else:
+        G, h_l, h_u = fov
+    return FilterProblem(
+        P,
+        c,
+        np.asfortranarray(G),
+        h_l,
+        h_u,
+        np.maximum(joint_box.lower, step_box.lower),
+        np.minimum(joint_box.upper, step_box.upper),
+    )
+
+
+class FilterResult(NamedTuple):
+    """The step to command and why it is what it is."""
+
+    dq: np.ndarray  # [rad]
+    ok: bool
+    reason: str  # "solved", or why the step is zero
+    solve_time_ms: float
+
+
+def check(problem: FilterProblem, dq: np.ndarray, tol: float = FEASIBILITY_TOL) -> str | None:
+    """Name the first constraint ``dq`` breaks, or None."""
+    if np.any(dq < problem.x_l - tol) or np.any(dq > problem.x_u + tol):
+        return "joint-limit or step bound"
+    g = problem.G @ dq
+    if np.any(g < problem.h_l - tol * 1e3) or np.any(g > problem.h_u + tol * 1e3):
+        return "field-of-view bound"
+    return None
+
+
+class QPFilter:
+    """Solves successive filter problems with one piqp solver, set up once, then updated."""
+
+    def __init__(self) -> None:
+        self._solver = piqp.DenseSolver()
+        self._solver.settings.verbose = False
+        # Steps are ~1e-3 rad and J^T J can be badly conditioned near singularities: the
+        # default tolerances (1e-8) would leave errors of ~1e-5 rad in the step.
+        self._solver.settings.eps_abs = 1e-11
+        self._solver.settings.eps_rel = 1e-11
+        self._ready = False
+
+    def solve(self, problem: FilterProblem) -> FilterResult:
+        """The optimal step, or a zero step with the reason when none is safe."""
+        n = problem.P.shape[0]
+        zero = np.zeros(n)
+        if np.any(problem.x_l > problem.x_u):
+            j = int(np.argmax(problem.x_l - problem.x_u))
+            return FilterResult(
+                zero, False, f"infeasible: joint {j} cannot satisfy its bounds", 0.0
+            )
+        P = np.asfortranarray(problem.P)
+        start = time.perf_counter()
+        if self._ready:
+            self._solver.update(
+                P=P,
+                c=problem.c,
+                G=problem.G,
+                h_l=problem.h_l,
+                h_u=problem.h_u,
+                x_l=problem.x_l,
+                x_u=problem.x_u,
+            )
+        else:
+            self._solver.setup(
+                P,
+                problem.c,
+                None,
+                None,
+                problem.G,
+                problem.h_l,
+                problem.h_u,
+                problem.x_l,
+                problem.x_u,
+            )
+            self._ready = True
+        status = self._solver.solve()
+        ms = (time.perf_counter() - start) * 1000.0
+        if status != piqp.PIQP_SOLVED:
+            return FilterResult(zero, False, f"infeasible: piqp status {status.name}", ms)
+        dq = np.array(self._solver.result.x)
+        broken = check(problem, dq, tol=1e-7)
+        if broken is not None:
+            return FilterResult(zero, False, f"solution breaks the {broken}", ms)
+        return FilterResult(np.clip(dq, problem.x_l, problem.x_u), True, "solved", ms)

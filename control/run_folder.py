@@ -1,0 +1,111 @@
+"""A servo run's folder: effective config, per-iteration CSV, images and the Fig. 8-style plot."""
+
+from __future__ import annotations
+
+import csv
+import json
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from twin.robot import ARM_JOINTS
+
+from .config import ServoConfig
+from .servo import ServoResult, Tick
+
+COLUMNS = (
+    [
+        "iteration",
+        "dx_mm",
+        "dy_mm",
+        "dz_mm",
+        "dphi_deg",
+        "dtheta_deg",
+        "dpsi_deg",
+        "step_mm",
+        "step_deg",
+        "image_diff",
+        "threshold",
+        "qp",
+    ]
+    + [f"q_{n}" for n in ARM_JOINTS]
+    + [f"cmd_{n}" for n in ARM_JOINTS]
+    + ["render_ms", "policy_ms", "qp_ms", "io_ms"]
+)
+
+
+def _row(t: Tick) -> list:
+    return [
+        t.iteration,
+        *t.error_mm,
+        *t.error_deg,
+        t.step_mm,
+        t.step_deg,
+        t.image_diff,
+        t.threshold,
+        t.qp,
+        *t.q,
+        *t.command,
+        t.render_ms,
+        t.policy_ms,
+        t.qp_ms,
+        t.io_ms,
+    ]
+
+
+def _plot(ticks: list[Tick], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    it = [t.iteration for t in ticks]
+    fig, (a, b) = plt.subplots(2, 1, figsize=(6, 5), sharex=True)
+    for k, name in enumerate(("x", "y", "z")):
+        a.plot(it, [t.error_mm[k] for t in ticks], label=f"Δ{name}")
+    for k, name in enumerate(("φ", "θ", "ψ")):
+        b.plot(it, [t.error_deg[k] for t in ticks], label=f"Δ{name}")
+    a.set_ylabel("position error [mm]")
+    b.set_ylabel("orientation error [deg]")
+    b.set_xlabel("iteration")
+    for ax in (a, b):
+        ax.grid(alpha=0.3)
+        ax.legend(loc="upper right")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+
+
+def write_run(
+    out: Path, config: ServoConfig, extra: dict, result: ServoResult, goal_image: np.ndarray
+) -> None:
+    """Write the run folder; staged, then renamed into place file by file."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.staging-") as tmp:
+        stage = Path(tmp)
+        summary = {
+            "status": result.status,
+            "reason": result.reason,
+            "iterations": len(result.ticks),
+        }
+        (stage / "config.json").write_text(
+            json.dumps({"servo": config.model_dump(), **extra, "result": summary}, indent=2) + "\n"
+        )
+        with (stage / "ticks.csv").open("w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(COLUMNS)
+            w.writerows(_row(t) for t in result.ticks)
+        for name, img in (
+            ("first.png", result.first_image),
+            ("goal.png", goal_image),
+            ("final.png", result.final_image),
+        ):
+            if img is not None:
+                Image.fromarray(img).save(stage / name)
+        if result.ticks:
+            _plot(result.ticks, stage / "pose_error.png")
+        out.mkdir(exist_ok=True)
+        for f in stage.iterdir():
+            f.replace(out / f.name)

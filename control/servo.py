@@ -1,0 +1,205 @@
+"""The servo loop: joint state -> twin -> wrist render -> policy -> mediation -> QP -> command.
+
+The real robot has no wrist camera: the twin renders the view from the measured joint state
+(paper §3.1). The loop stops on convergence (image close to the goal and the step small), on a
+contact between the robot and the table or an obstacle, on an infeasible QP, or at the step
+limit, and always says which.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import numpy as np
+import pinocchio as pin
+
+from drivers.mock import MockDriver
+from twin.camera import MJ_TO_CV, CameraRenderer, project
+from twin.kinematics import ArmKinematics
+from twin.robot import ARM_JOINTS, CAMERA_NAME
+from twin.sphere import sphere_points
+from twin.world import World
+
+from .config import ServoConfig
+from .mediation import mediate
+from .policy import Policy
+from .qp import FieldOfView, JointLimits, QPFilter, StepLimit, build_filter_qp
+
+CV_TWIST = np.kron(np.eye(2), MJ_TO_CV)  # MuJoCo-camera twist -> OpenCV-camera twist
+
+
+class Tick(NamedTuple):
+    """One iteration of the loop, as written to the run's CSV."""
+
+    iteration: int
+    error_mm: tuple[float, float, float]  # camera position - goal, WAIST axes
+    error_deg: tuple[float, float, float]  # rotation vector of R_goal^T R, WAIST axes
+    step_mm: float
+    step_deg: float
+    image_diff: float
+    threshold: float
+    qp: str
+    q: tuple[float, ...]
+    command: tuple[float, ...]
+    render_ms: float
+    policy_ms: float
+    qp_ms: float
+    io_ms: float
+
+
+class ServoResult(NamedTuple):
+    """How a run ended."""
+
+    status: str  # converged | step-limit | contact | qp-infeasible
+    reason: str
+    ticks: list[Tick]
+    first_image: np.ndarray
+    final_image: np.ndarray
+
+
+def pose_error(current: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Position error [m] and rotation-vector error [rad], both in WAIST axes."""
+    rot = pin.log3(current[:3, :3] @ goal[:3, :3].T)
+    return current[:3, 3] - goal[:3, 3], rot
+
+
+def target_reference(world: World) -> np.ndarray:
+    """The point eq. (8) keeps in view: the centre of the target's top face (the red cross)."""
+    t = world.scene.target
+    return np.asarray(t.position) + (0.0, 0.0, t.extents[2] / 2)
+
+
+class ServoLoop:
+    """Everything one run needs, built once: renderer, QP, constraints.
+
+    Args:
+        world: the twin.
+        kin: the camera's kinematics.
+        policy: where v_g and G come from.
+        goal_q: the goal joint angles [rad].
+        goal_pose: 4x4 goal camera pose.
+        config: gains and thresholds.
+    """
+
+    def __init__(
+        self,
+        world: World,
+        kin: ArmKinematics,
+        policy: Policy,
+        goal_q: np.ndarray,
+        goal_pose: np.ndarray,
+        config: ServoConfig,
+    ) -> None:
+        self.world, self.kin, self.policy, self.config = world, kin, policy, config
+        self.goal_pose = goal_pose
+        self.camera = CameraRenderer(world.model, CAMERA_NAME, config.width, config.height)
+        q_now = world.arm_q
+        world.set_arm(goal_q)
+        self.goal_image = self.camera.rgb(world.data)
+        world.set_arm(q_now)
+        self.limits = JointLimits(kin.lower, kin.upper, config.joint_margin)
+        self.step = StepLimit(kin.velocity, config.period, config.velocity_scale)
+        self.fov = FieldOfView(self.camera.intrinsics, config.fov_margin)
+        self.qp = QPFilter()
+        self.reference = target_reference(world)
+
+    def scaled(self, v_g: np.ndarray) -> np.ndarray:
+        """The gain applied to v_g, then shrunk uniformly to the per-step caps."""
+        v = self.config.gain * np.asarray(v_g, dtype=float)
+        ratio = max(
+            np.linalg.norm(v[:3]) / self.config.max_translation,
+            np.linalg.norm(v[3:]) / self.config.max_rotation,
+            1.0,
+        )
+        return v / ratio
+
+    def close(self) -> None:
+        """Free the renderer."""
+        self.camera.close()
+
+    def run(self, driver: MockDriver, on_tick=None) -> ServoResult:
+        """Servo until converged, stopped or out of iterations."""
+        cfg, world = self.config, self.world
+        threshold = cfg.threshold
+        ticks: list[Tick] = []
+        first = final = None
+        for it in range(cfg.max_iterations):
+            t0 = time.perf_counter()
+            q = driver.read_state()
+            world.set_arm(q)
+            contacts = world.robot_contacts()
+            if contacts:
+                robot, other, depth = contacts[0]
+                return ServoResult(
+                    "contact",
+                    f"{robot} touches {other} ({depth * 1000:.1f} mm deep)",
+                    ticks,
+                    first,
+                    final if final is not None else first,
+                )
+            t1 = time.perf_counter()
+            image = self.camera.rgb(world.data)
+            first = image if first is None else first
+            final = image
+            t2 = time.perf_counter()
+            out = self.policy.act(image, self.goal_image, world)
+            t3 = time.perf_counter()
+            med = mediate(self.scaled(out.v_g), out.safety, sphere_points(), threshold, cfg.epsilon)
+            threshold = med.threshold
+            cam = world.camera_pose()
+            u, v, depth = project(self.reference, cam, self.camera.intrinsics)[0]
+            J = self.kin.jacobian(q, local=True)
+            problem = build_filter_qp(
+                med.v,
+                J,
+                self.limits.bounds(q),
+                self.step.bounds(),
+                self.fov.constraint(np.array([u, v]), depth, CV_TWIST @ J),
+            )
+            res = self.qp.solve(problem)
+            t4 = time.perf_counter()
+            command = q + res.dq
+            if res.ok:
+                driver.send_command(ARM_JOINTS, command, cfg.period)
+            t5 = time.perf_counter()
+            err_p, err_r = pose_error(cam, self.goal_pose)
+            twist = J @ res.dq
+            diff = float(np.abs(image.astype(np.int16) - self.goal_image).mean())
+            tick = Tick(
+                it,
+                tuple(err_p * 1000),
+                tuple(np.degrees(err_r)),
+                float(np.linalg.norm(twist[:3]) * 1000),
+                float(np.degrees(np.linalg.norm(twist[3:]))),
+                diff,
+                threshold,
+                res.reason,
+                tuple(q),
+                tuple(command),
+                (t2 - t1) * 1000,
+                (t3 - t2) * 1000,
+                (t4 - t3) * 1000,
+                (t1 - t0 + t5 - t4) * 1000,
+            )
+            ticks.append(tick)
+            if on_tick is not None:
+                on_tick(tick)
+            if not res.ok:
+                return ServoResult("qp-infeasible", res.reason, ticks, first, final)
+            if (
+                np.linalg.norm(twist[:3]) < cfg.stop_translation
+                and np.linalg.norm(twist[3:]) < cfg.stop_rotation
+                and diff < cfg.stop_image
+            ):
+                return ServoResult(
+                    "converged", f"converged in {it + 1} iterations", ticks, first, final
+                )
+            driver.advance(cfg.period)
+        return ServoResult(
+            "step-limit",
+            f"not converged after {cfg.max_iterations} iterations",
+            ticks,
+            first,
+            final,
+        )

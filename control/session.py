@@ -1,0 +1,66 @@
+"""Servo sessions: a start pose drawn from Range 1, the loop run against the mock arm."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from drivers.mock import MockDriver
+from twin.camera import project
+from twin.errors import UnreachableError
+from twin.goal import goal_pose
+from twin.ik import solve_ik
+from twin.kinematics import ArmKinematics
+from twin.ranges import RANGE_1, sample_pose
+from twin.world import World
+
+from .config import ServoConfig
+from .policy import OraclePolicy
+from .servo import ServoLoop, ServoResult, target_reference
+
+
+def random_start(
+    world: World,
+    kin: ArmKinematics,
+    goal: np.ndarray,
+    rng: np.random.Generator,
+    loop: ServoLoop,
+    tries: int = 50,
+) -> np.ndarray:
+    """Joint angles of a Range 1 pose that is reachable, collision-free and sees the target.
+
+    Raises:
+        UnreachableError: no such pose in ``tries`` draws.
+    """
+    ref = target_reference(world)
+    box = loop.fov.box
+    home = world.arm_q
+
+    def usable(q: np.ndarray) -> bool:
+        world.set_arm(q)
+        u, v, z = project(ref, world.camera_pose(), loop.camera.intrinsics)[0]
+        ok = not world.robot_contacts() and z > 0 and box.lower[0] <= u <= box.upper[0]
+        ok = ok and box.lower[1] <= v <= box.upper[1]
+        world.set_arm(home)
+        return bool(ok)
+
+    target = np.asarray(world.scene.target.position)
+    for _ in range(tries):
+        pose = sample_pose(rng, RANGE_1, target, goal[:3, :3])
+        try:
+            return solve_ik(kin, pose, seeds=[home], accept=usable, random_restarts=8, rng=rng).q
+        except UnreachableError:
+            continue
+    raise UnreachableError(f"no usable Range 1 start in {tries} draws")
+
+
+def oracle_session(world: World, config: ServoConfig, seed: int) -> ServoResult:
+    """One session of the oracle policy from a random Range 1 start (the mock arm in process)."""
+    kin = ArmKinematics(locked=world.data.qpos.copy())
+    goal = goal_pose(world, kin)
+    loop = ServoLoop(world, kin, OraclePolicy(goal.camera_pose), goal.q, goal.camera_pose, config)
+    try:
+        q0 = random_start(world, kin, goal.camera_pose, np.random.default_rng(seed), loop)
+        with MockDriver(q0) as driver:
+            return loop.run(driver)
+    finally:
+        loop.close()

@@ -1,0 +1,101 @@
+"""The mock driver: HIRO's left arm simulated at the joint level.
+
+Position tracking through a first-order lag with time constant ``tau``, capped by the velocity
+limits and held inside the position limits, with optional measurement noise: what a real arm
+does with a position command, so the servo loop meets tracking lag and saturation. Time is
+explicit (:meth:`advance`), so a run is reproducible and can go faster than real time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from .errors import NotConnectedError
+from .limits import LARM_LIMITS, JointLimit
+from .safety import Clamped, clamp_command
+
+
+class MockDriver:
+    """Simulated arm behind the driver interface.
+
+    Args:
+        initial: starting joint positions [rad].
+        limits: the driver's joint limits (its own copy by default).
+        tau: first-order tracking time constant [s].
+        rate_hz: internal simulation rate [Hz]; HIRO's controller runs at 200 Hz.
+        noise: standard deviation of the measurement noise [rad].
+        seed: seed of the noise.
+    """
+
+    def __init__(
+        self,
+        initial: Sequence[float],
+        limits: Sequence[JointLimit] = LARM_LIMITS,
+        tau: float = 0.02,
+        rate_hz: float = 200.0,
+        noise: float = 0.0,
+        seed: int = 0,
+    ) -> None:
+        self.limits = tuple(limits)
+        self.joint_names = tuple(j.name for j in self.limits)
+        self._lower = np.array([j.lower for j in self.limits])
+        self._upper = np.array([j.upper for j in self.limits])
+        self._vmax = np.array([j.velocity for j in self.limits])
+        self._q = np.clip(np.asarray(initial, dtype=float), self._lower, self._upper)
+        self._target = self._q.copy()
+        self.tau, self.dt, self.noise = tau, 1.0 / rate_hz, noise
+        self._rng = np.random.default_rng(seed)
+        self._connected = False
+        self.time = 0.0
+
+    def connect(self) -> None:
+        """Start accepting commands."""
+        self._connected = True
+
+    def disconnect(self) -> None:
+        """Stop; the arm holds its position."""
+        self._connected = False
+
+    @property
+    def is_connected(self) -> bool:
+        """Whether commands are accepted."""
+        return self._connected
+
+    def __enter__(self) -> MockDriver:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.disconnect()
+
+    def _require(self) -> None:
+        if not self._connected:
+            raise NotConnectedError("mock driver is not connected")
+
+    def read_state(self) -> np.ndarray:
+        """Measured joint positions [rad]."""
+        self._require()
+        return (
+            self._q + self._rng.normal(0.0, self.noise, self._q.size)
+            if self.noise
+            else self._q.copy()
+        )
+
+    def send_command(self, names: Sequence[str], position: Sequence[float], dt: float) -> Clamped:
+        """Clamp and accept a position target to reach within ``dt`` [s]; returns what applies."""
+        self._require()
+        applied = clamp_command(names, position, self._q, self.limits, dt)
+        self._target = np.array(applied.position)
+        return applied
+
+    def advance(self, duration: float) -> None:
+        """Simulate ``duration`` seconds of tracking at the internal rate."""
+        alpha = 1.0 - np.exp(-self.dt / self.tau)
+        for _ in range(max(1, round(duration / self.dt))):
+            step = np.clip(
+                alpha * (self._target - self._q), -self._vmax * self.dt, self._vmax * self.dt
+            )
+            self._q = np.clip(self._q + step, self._lower, self._upper)
+            self.time += self.dt

@@ -1,0 +1,110 @@
+"""The QP filter never commands outside the limits or the view, and matches cvxopt."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from control.qp import (
+    FieldOfView,
+    JointLimits,
+    QPFilter,
+    StepLimit,
+    build_filter_qp,
+    point_interaction_matrix,
+)
+from twin.camera import MJ_TO_CV, Intrinsics, project
+
+K = Intrinsics(128, 96, 115.9, 115.9, 63.5, 47.5)
+CV_TWIST = np.kron(np.eye(2), MJ_TO_CV)
+
+
+def _cvxopt(problem):
+    cvxopt = pytest.importorskip("cvxopt")
+    n = problem.P.shape[0]
+    eye = np.eye(n)
+    G = np.vstack([eye, -eye, problem.G, -problem.G])
+    h = np.concatenate([problem.x_u, -problem.x_l, problem.h_u, -problem.h_l])
+    cvxopt.solvers.options.update(show_progress=False, abstol=1e-12, reltol=1e-12, feastol=1e-12)
+    sol = cvxopt.solvers.qp(
+        cvxopt.matrix(problem.P), cvxopt.matrix(problem.c), cvxopt.matrix(G), cvxopt.matrix(h)
+    )
+    return np.array(sol["x"]).ravel() if sol["status"] == "optimal" else None
+
+
+def test_1000_random_states_stay_inside_limits_and_view(arm_kinematics) -> None:
+    """Random states and commands, many pushing into a limit: every step is feasible."""
+    kin = arm_kinematics
+    limits = JointLimits(kin.lower, kin.upper, 0.02)
+    step = StepLimit(kin.velocity, 0.1, 0.5)
+    fov = FieldOfView(K, 0.05)
+    qp = QPFilter()
+    rng = np.random.default_rng(0)
+    solved = compared = 0
+    for i in range(1000):
+        q = rng.uniform(limits.lower, limits.upper)
+        if i % 4 == 0:  # park one joint on its margin and push into it
+            j = rng.integers(6)
+            q[j] = limits.upper[j] if rng.random() < 0.5 else limits.lower[j]
+        J = kin.jacobian(q, local=True)
+        v = rng.normal(0, 0.05, 6) * (5.0 if i % 4 == 0 else 1.0)
+        e = rng.uniform(fov.box.lower, fov.box.upper)
+        problem = build_filter_qp(
+            v,
+            J,
+            limits.bounds(q),
+            step.bounds(),
+            fov.constraint(e, rng.uniform(0.05, 0.3), CV_TWIST @ J),
+        )
+        res = qp.solve(problem)
+        q_next = q + res.dq
+        assert np.all(q_next >= limits.lower - 1e-9) and np.all(q_next <= limits.upper + 1e-9)
+        assert np.all(np.abs(res.dq) <= step.max_step + 1e-9)
+        e_next = e + problem.G @ res.dq
+        assert np.all(e_next >= fov.box.lower - 1e-6) and np.all(e_next <= fov.box.upper + 1e-6)
+        if res.ok:
+            solved += 1
+            if i % 10 == 0:
+                ref = _cvxopt(problem)
+                if ref is not None:
+                    np.testing.assert_allclose(res.dq, ref, atol=1e-6)
+                    compared += 1
+        else:
+            np.testing.assert_array_equal(res.dq, 0.0)
+    assert solved > 900 and compared > 80
+
+
+def test_infeasible_problem_gives_a_zero_step_and_its_reason(arm_kinematics) -> None:
+    """A field-of-view box the step bound cannot reach: zero step, reason given."""
+    kin = arm_kinematics
+    q = (kin.lower + kin.upper) / 2
+    J = kin.jacobian(q, local=True)
+    step = StepLimit(kin.velocity, 1e-4)
+    fov = FieldOfView(K, 0.05)
+    far_outside = np.array([-500.0, 40.0])  # the target is far left of the image
+    problem = build_filter_qp(
+        np.zeros(6),
+        J,
+        JointLimits(kin.lower, kin.upper, 0.02).bounds(q),
+        step.bounds(),
+        fov.constraint(far_outside, 0.2, CV_TWIST @ J),
+    )
+    res = QPFilter().solve(problem)
+    assert not res.ok and "infeasible" in res.reason
+    np.testing.assert_array_equal(res.dq, 0.0)
+
+
+def test_interaction_matrix_predicts_the_image_motion(arm_kinematics) -> None:
+    """E + L J dq matches the true projection after a small joint step to first order."""
+    kin = arm_kinematics
+    rng = np.random.default_rng(1)
+    for _ in range(20):
+        q = rng.uniform(kin.lower + 0.1, kin.upper - 0.1)
+        T = kin.pose(q)
+        point = T[:3, 3] - T[:3, 2] * 0.2 + T[:3, :2] @ rng.uniform(-0.03, 0.03, 2)
+        u, v, z = project(point, T, K)[0]
+        J = kin.jacobian(q, local=True)
+        dq = rng.normal(0, 1e-4, 6)
+        predicted = np.array([u, v]) + point_interaction_matrix(u, v, z, K) @ CV_TWIST @ J @ dq
+        actual = project(point, kin.pose(q + dq), K)[0][:2]
+        assert np.linalg.norm(predicted - actual) < 1e-3

@@ -1,0 +1,74 @@
+"""The servo loop with the oracle policy and the mock arm, and the mock arm itself."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from control.config import ServoConfig
+from control.session import oracle_session
+from drivers.errors import CommandRejected, NotConnectedError
+from drivers.limits import LARM_LIMITS
+from drivers.mock import MockDriver
+from perception import scene_from_dict
+from twin.world import World
+
+NAMES = tuple(j.name for j in LARM_LIMITS)
+
+
+@pytest.fixture(scope="module")
+def target_only(example_scene_dict):
+    d = dict(example_scene_dict)
+    d["objects"] = [example_scene_dict["objects"][0]]
+    return scene_from_dict(d)
+
+
+def test_oracle_converges_from_20_range1_starts(target_only) -> None:
+    """20 seeded Range 1 starts end within 0.1 mm and 0.05 deg, in view and without contact."""
+    for seed in range(20):
+        r = oracle_session(World(target_only), ServoConfig(), seed)
+        assert r.status == "converged", (seed, r.reason)
+        last = r.ticks[-1]
+        assert np.linalg.norm(last.error_mm) < 0.1, seed
+        assert np.linalg.norm(last.error_deg) < 0.05, seed
+        assert all(t.qp == "solved" for t in r.ticks)
+        assert len(r.ticks) <= 40  # the paper needed about 40
+
+
+def test_mock_tracks_through_a_lag_and_caps_velocity() -> None:
+    """A step command is approached exponentially and never faster than the limits."""
+    q0 = np.zeros(6) - 0.5
+    with MockDriver(q0, tau=0.02) as arm:
+        target = q0 + 0.01
+        applied = arm.send_command(NAMES, target, dt=0.1)
+        assert applied.clipped == ()
+        arm.advance(0.02)
+        moved = arm.read_state() - q0
+        np.testing.assert_allclose(moved, 0.01 * (1 - math.exp(-1)), rtol=0.05)
+        arm.advance(0.2)
+        np.testing.assert_allclose(arm.read_state(), target, atol=1e-6)
+        now = arm.read_state()
+        applied = arm.send_command(NAMES, now + 1.0, dt=0.1)
+        caps = np.array([j.velocity for j in LARM_LIMITS]) * 0.1
+        upper = np.array([j.upper for j in LARM_LIMITS])
+        np.testing.assert_allclose(
+            np.array(applied.position) - now, np.minimum(caps, upper - now), atol=1e-12
+        )
+        assert applied.clipped == NAMES
+
+
+def test_mock_rejects_bad_commands_and_use_before_connect() -> None:
+    """NaN, wrong names and a missing connect are refused; the arm does not move."""
+    arm = MockDriver(np.zeros(6) - 0.5)
+    with pytest.raises(NotConnectedError):
+        arm.read_state()
+    with arm:
+        before = arm.read_state()
+        with pytest.raises(CommandRejected, match="non-finite position for LARM_JOINT2"):
+            arm.send_command(NAMES, [0, 0, math.nan, 0, 0, 0], 0.1)
+        with pytest.raises(CommandRejected, match="do not match"):
+            arm.send_command(("RARM_JOINT0",) + NAMES[1:], before, 0.1)
+        arm.advance(0.1)
+        np.testing.assert_array_equal(arm.read_state(), before)

@@ -1,0 +1,57 @@
+"""Collision-safety values of eq. (1): how much moving towards a point nears an obstacle.
+
+Obstacles are approximated by 10 mm cubes (the paper's "obstacle elements", §6.3). For each
+reference point p on the hand and each measuring point g_n, the value is the largest cosine
+between g_n and the direction from p to an element, or 0; G_n is the maximum over the
+reference points (§4.2: the hand centre plus points on the hand's edges).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from perception import SceneObject
+
+from .world import World
+
+ELEMENT_SIZE = 0.010  # [m]
+
+
+def obstacle_elements(obj: SceneObject, size: float = ELEMENT_SIZE) -> np.ndarray:
+    """(M, 3) centres of the cubes of side ``size`` whose centres lie inside ``obj`` [m]."""
+    ex, ey, ez = obj.extents
+    axes = [np.arange(-e / 2 + size / 2, e / 2, size) for e in (ex, ey, ez)]
+    axes = [a if a.size else np.zeros(1) for a in axes]
+    local = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1).reshape(-1, 3)
+    if obj.kind == "cylinder":
+        assert obj.radius is not None
+        local = local[np.hypot(local[:, 0], local[:, 1]) <= obj.radius]
+    w, _, _, z = obj.quaternion
+    yaw = 2 * np.arctan2(z, w)
+    c, s = np.cos(yaw), np.sin(yaw)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
+    return local @ R.T + obj.position
+
+
+def safety_values(
+    reference_points: np.ndarray, elements: np.ndarray, measuring_points: np.ndarray
+) -> np.ndarray:
+    """Eq. (1) over several reference points: (N,) values in [0, 1].
+
+    Args:
+        reference_points: (P, 3) points on the hand [m], world frame.
+        elements: (M, 3) obstacle element centres [m], world frame.
+        measuring_points: (N, 3) unit directions g_n, world frame.
+    """
+    if len(elements) == 0:
+        return np.zeros(len(measuring_points))
+    d = elements[None, :, :] - np.atleast_2d(reference_points)[:, None, :]
+    d /= np.linalg.norm(d, axis=-1, keepdims=True)
+    cos = np.einsum("nk,pmk->npm", measuring_points, d)
+    return np.maximum(cos.max(axis=(1, 2)), 0.0)
+
+
+def world_elements(world: World) -> np.ndarray:
+    """Obstacle elements of every obstacle of the world's scene."""
+    parts = [obstacle_elements(o) for o in world.scene.objects if o.role == "obstacle"]
+    return np.concatenate(parts) if parts else np.zeros((0, 3))
