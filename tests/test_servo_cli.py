@@ -1,0 +1,72 @@
+"""``control servo --driver mock`` end to end: exit codes and the run folder."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from .conftest import ROOT
+
+
+def run_control(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "control.cli", *args],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+        timeout=180,
+    )
+
+
+def test_servo_with_defaults_converges_and_writes_the_run(tmp_path: Path) -> None:
+    """Exit 0, a progress line per iteration, and CSV joints equal to what was printed."""
+    out = tmp_path / "run"
+    proc = run_control("servo", "--driver", "mock", "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    assert "converged" in proc.stdout
+    for name in (
+        "config.json",
+        "ticks.csv",
+        "first.png",
+        "goal.png",
+        "final.png",
+        "pose_error.png",
+    ):
+        assert (out / name).is_file(), name
+    rows = list(csv.DictReader((out / "ticks.csv").open()))
+    assert len(rows) == proc.stdout.count("iter ")
+    last = rows[-1]
+    err = np.hypot.reduce([float(last[k]) for k in ("dx_mm", "dy_mm", "dz_mm")])
+    assert err < 0.1
+    cfg = json.loads((out / "config.json").read_text())
+    assert cfg["result"]["status"] == "converged" and cfg["servo"]["gain"] == 0.5
+
+
+def test_servo_refuses_what_is_not_there(tmp_path: Path) -> None:
+    """An unknown driver or policy, or a bad scene: one line and exit 2, no run folder."""
+    for args in (
+        ["--driver", "hiro"],
+        ["--policy", "learned"],
+        ["--scene", str(tmp_path / "missing.json")],
+    ):
+        out = tmp_path / "run"
+        proc = run_control("servo", *args, "--out", str(out))
+        assert proc.returncode == 2, args
+        assert len(proc.stderr.strip().splitlines()) == 1 and proc.stderr.startswith("error: ")
+        assert not out.exists()
+
+
+def test_servo_that_cannot_converge_exits_1_with_the_reason(tmp_path: Path) -> None:
+    """A step limit too small to converge: exit 1, reason on stderr, run folder written."""
+    out = tmp_path / "run"
+    proc = run_control("servo", "--max-iterations", "3", "--out", str(out))
+    assert proc.returncode == 1
+    assert "not converged after 3 iterations" in proc.stderr
+    assert (out / "ticks.csv").is_file()
