@@ -9,9 +9,11 @@ import mujoco
 import numpy as np
 import pytest
 
-from perception import scene_from_dict
+from perception import load_scene, scene_from_dict
 from twin.robot import MODEL_DIR, ROBOT_XML, SCENE_XML, joint_table
 from twin.world import World
+
+from .conftest import ROOT
 
 # hiro.md §2 (HIRO-DAE for LARM_JOINT3 and velocities): name, lower, upper [rad], velocity [rad/s]
 EXPECTED = [
@@ -96,19 +98,22 @@ def test_wrist_camera_intrinsics_are_vga(robot) -> None:
     assert (k.cx, k.cy) == (319.5, 239.5)
 
 
-def _scenes(example_scene_dict: dict) -> list[tuple[str, mujoco.MjModel]]:
-    world = World(scene_from_dict(example_scene_dict))
-    return [
+def _scenes() -> list[tuple[str, mujoco.MjModel]]:
+    models = [
         ("robot.xml", mujoco.MjModel.from_xml_path(str(ROBOT_XML))),
         ("scene.xml", mujoco.MjModel.from_xml_path(str(SCENE_XML))),
-        ("example scene", world.model),
     ]
+    for path in sorted((ROOT / "fixtures" / "scenes").glob("*/scene.json")):
+        models.append((str(path.relative_to(ROOT)), World(load_scene(path)).model))
+    return models
 
 
-def test_every_scene_compiles_and_steps_without_warnings(example_scene_dict) -> None:
+def test_every_scene_compiles_and_steps_without_warnings() -> None:
     """Menagerie's model test: 0.1 s of stepping under noisy control raises no warning."""
     rng = np.random.default_rng(0)
-    for name, m in _scenes(example_scene_dict):
+    scenes = _scenes()
+    assert len(scenes) >= 4
+    for name, m in scenes:
         d = mujoco.MjData(m)
         mujoco.mj_resetDataKeyframe(m, d, m.key("home").id)
         lo, hi = m.actuator_ctrlrange.T

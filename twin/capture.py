@@ -101,8 +101,9 @@ def capture(
     world = World(scene)
     if joint_state:
         world.set_joint_state(joint_state)
-    if world.robot_contacts():
-        robot, other, depth = world.robot_contacts()[0]
+    contacts = world.robot_contacts()
+    if contacts:
+        robot, other, depth = contacts[0]
         raise JointStateError(
             f"the robot's current pose touches {other} with {robot} ({depth * 1000:.1f} mm deep)"
         )
