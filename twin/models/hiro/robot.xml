@@ -13,7 +13,8 @@
 
   <visual>
     <global offwidth="640" offheight="480"/>
-    <quality shadowsize="0" offsamples="0"/>
+    <!-- No shadows or MSAA, coarse capsule caps: ~1.2 ms a 128x96 frame on llvmpipe. -->
+    <quality shadowsize="0" offsamples="0" numstacks="4"/>
     <map znear="0.005" zfar="5"/>
   </visual>
 
