@@ -53,31 +53,40 @@ def goal(
 
 @app.command()
 def servo(
-    driver: Annotated[
-        str, typer.Option(help="robot to drive: mock (in-process arm model)")
-    ] = "mock",
+    driver: Annotated[str, typer.Option(help="mock: a simulated arm behind zenoh")] = "mock",
     scene: Annotated[Path, typer.Option(help="scene.json to servo in")] = Path(
         "fixtures/scenes/target_only/scene.json"
     ),
     policy: Annotated[str, typer.Option(help="where v_g and G come from: oracle")] = "oracle",
+    connect: Annotated[
+        str | None,
+        typer.Option(help="endpoint of a running `drivers serve` (default: start one embedded)"),
+    ] = None,
     seed: Annotated[
-        int | None, typer.Option(help="start from a random Range 1 pose (else: the home pose)")
+        int | None, typer.Option(help="embedded mock only: start from a random Range 1 pose")
     ] = None,
     out: Annotated[Path, typer.Option(help="run folder")] = Path("runs/servo"),
     max_iterations: Annotated[int, typer.Option(help="step limit")] = 100,
 ) -> None:
-    """Servo the left hand to the pre-grasp pose and write a run folder.
+    """Servo the left hand to the pre-grasp pose over zenoh and write a run folder.
 
-    Exits 0 on convergence, 1 when the run stopped (contact, infeasible QP, step limit),
-    2 on bad input.
+    Without --connect a mock driver runs embedded on a free loopback port; with it, the loop
+    drives whatever `drivers serve` listens there, starting from its current joint state.
+    Exits 0 on convergence, 1 when the run stopped (contact, infeasible QP, step limit, driver
+    lost), 2 on bad input.
 
     Examples:
         control servo --driver mock
-        control servo --driver mock --scene fixtures/scenes/target_only/scene.json --seed 3
+        control servo --driver mock --seed 3
+        drivers serve --driver mock & control servo --driver mock --connect tcp/127.0.0.1:7447
     """
+    import contextlib
+
     import numpy as np
 
-    from drivers.mock import MockDriver
+    from drivers.bus import BusConfig
+    from drivers.client import BusDriver
+    from drivers.errors import DriverError
     from perception import PerceptionError, load_scene
     from twin.errors import TwinError
     from twin.goal import goal_pose
@@ -85,17 +94,18 @@ def servo(
     from twin.world import World
 
     from .config import ServoConfig
+    from .embedded import embedded_mock, free_loopback_endpoint
     from .policy import OraclePolicy
     from .run_folder import write_run
     from .servo import ServoLoop
     from .session import random_start
 
     if driver != "mock":
-        _fail(
-            f"--driver {driver!r}: only 'mock' is available (the zenoh drivers are not built yet)"
-        )
+        _fail(f"--driver {driver!r}: only 'mock' is available (the HIRO driver is not built yet)")
     if policy != "oracle":
         _fail(f"--policy {policy!r}: only 'oracle' is available (no trained networks shipped yet)")
+    if connect is not None and seed is not None:
+        _fail("--seed picks the embedded mock's start; a connected driver starts where it is")
     config = ServoConfig(max_iterations=max_iterations)
     try:
         world = World(load_scene(scene))
@@ -111,6 +121,7 @@ def servo(
         )
     except (PerceptionError, TwinError) as err:
         _fail(str(err))
+    bus = BusConfig(endpoint=connect or free_loopback_endpoint())
 
     def progress(t) -> None:
         ms = t.render_ms + t.policy_ms + t.qp_ms + t.io_ms
@@ -120,12 +131,21 @@ def servo(
             flush=True,
         )
 
+    server = embedded_mock(q0, bus) if connect is None else contextlib.nullcontext()
     try:
-        with MockDriver(q0) as arm:
+        with server, BusDriver(bus) as arm:
             result = loop.run(arm, on_tick=progress)
+    except DriverError as err:
+        _fail(str(err))
     finally:
         loop.close()
-    extra = {"scene": str(scene), "policy": policy, "driver": driver, "seed": seed}
+    extra = {
+        "scene": str(scene),
+        "policy": policy,
+        "driver": driver,
+        "seed": seed,
+        "bus": bus.model_dump(mode="json"),
+    }
     write_run(out, config, extra, result, loop.goal_image)
     last = result.ticks[-1] if result.ticks else None
     if last is not None:

@@ -14,7 +14,7 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
-from drivers.mock import MockDriver
+from drivers.errors import DriverLost
 from twin.camera import MJ_TO_CV, CameraRenderer, project
 from twin.kinematics import ArmKinematics
 from twin.robot import ARM_JOINTS, CAMERA_NAME
@@ -51,7 +51,7 @@ class Tick(NamedTuple):
 class ServoResult(NamedTuple):
     """How a run ended."""
 
-    status: str  # converged | step-limit | contact | qp-infeasible
+    status: str  # converged | step-limit | contact | qp-infeasible | driver-lost
     reason: str
     ticks: list[Tick]
     first_image: np.ndarray
@@ -118,11 +118,24 @@ class ServoLoop:
         """Free the renderer."""
         self.camera.close()
 
-    def run(self, driver: MockDriver, on_tick=None) -> ServoResult:
-        """Servo until converged, stopped or out of iterations."""
+    def run(self, driver, on_tick=None) -> ServoResult:
+        """Servo until converged, stopped or out of iterations.
+
+        Args:
+            driver: anything with ``read_state``, ``send_command`` and ``advance`` (the
+                in-process mock, or :class:`drivers.client.BusDriver` over zenoh).
+            on_tick: called with each :class:`Tick` (progress lines, telemetry).
+        """
+        try:
+            return self._run(driver, on_tick)
+        except DriverLost as err:
+            return ServoResult("driver-lost", str(err), self._ticks, self._first, self._final)
+
+    def _run(self, driver, on_tick) -> ServoResult:
         cfg, world = self.config, self.world
         threshold = cfg.threshold
         ticks: list[Tick] = []
+        self._ticks, self._first, self._final = ticks, None, None
         first = final = None
         for it in range(cfg.max_iterations):
             t0 = time.perf_counter()
@@ -142,6 +155,7 @@ class ServoLoop:
             image = self.camera.rgb(world.data)
             first = image if first is None else first
             final = image
+            self._first, self._final = first, final
             t2 = time.perf_counter()
             out = self.policy.act(image, self.goal_image, world)
             t3 = time.perf_counter()

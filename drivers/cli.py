@@ -2,7 +2,14 @@
 
 from __future__ import annotations
 
+import sys
+from pathlib import Path
+from typing import Annotated
+
 import typer
+
+#: HIRO's goInitial pose of the left arm [rad] (hiro.md §7), where the mock starts.
+HOME_LARM = (0.010472, 0.0, -1.745329, -0.265290, 0.164061, -0.055851)
 
 app = typer.Typer(
     help="Robot-side processes: the drivers that execute joint commands.",
@@ -33,6 +40,53 @@ def limits() -> None:
     for j in LARM_LIMITS:
         table.add_row(j.name, f"{j.lower:+.5f}", f"{j.upper:+.5f}", f"{j.velocity:.3f}")
     Console().print(table)
+
+
+@app.command()
+def serve(
+    driver: Annotated[str, typer.Option(help="mock (simulated arm) or hiro")] = "mock",
+    endpoint: Annotated[str, typer.Option(help="zenoh endpoint to listen on")] = (
+        "tcp/127.0.0.1:7447"
+    ),
+    namespace: Annotated[str, typer.Option(help="ROS namespace of the keys")] = "hiro",
+    rate: Annotated[float, typer.Option(help="state rate [Hz]")] = 100.0,
+    watchdog: Annotated[
+        float, typer.Option(help="hold after this long without a command [s]")
+    ] = 0.1,
+    noise: Annotated[float, typer.Option(help="mock: measurement noise [rad]")] = 0.0,
+    zenoh_config: Annotated[
+        Path | None, typer.Option(help="JSON5 zenoh config merged first (auth, ACL, TLS)")
+    ] = None,
+) -> None:
+    """Run a driver: apply commands from the bus through the safety layer, publish joint states.
+
+    Listens on loopback only unless --endpoint says otherwise. Stop with Ctrl-C.
+
+    Examples:
+        drivers serve --driver mock
+        drivers serve --driver mock --endpoint tcp/127.0.0.1:7450 --noise 0.0005
+    """
+    import logging
+    import signal
+    import threading
+
+    from .bus import BusConfig
+    from .mock import MockDriver
+    from .server import DriverServer
+
+    logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+    if driver != "mock":
+        print(f"error: --driver {driver!r}: only 'mock' is available yet", file=sys.stderr)
+        raise typer.Exit(2)
+    cfg = BusConfig(endpoint=endpoint, namespace=namespace, zenoh_config=zenoh_config)
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    with MockDriver(HOME_LARM, noise=noise) as arm:
+        server = DriverServer(arm, cfg, rate_hz=rate, watchdog_s=watchdog)
+        print(f"driver mock listening on {endpoint}; commands on {cfg.command_key}", flush=True)
+        server.serve(stop)
+    print(f"stopped: {dict(server.stats)}", flush=True)
 
 
 if __name__ == "__main__":

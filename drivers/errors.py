@@ -11,3 +11,11 @@ class CommandRejected(DriverError):
 
 class NotConnectedError(DriverError, ConnectionError):
     """The driver was used before ``connect()`` or after ``disconnect()``."""
+
+
+class MalformedMessage(DriverError):
+    """Bytes on the bus that are not the message they claim to be."""
+
+
+class DriverLost(DriverError, ConnectionError):
+    """The driver stopped answering (its token vanished or its states stopped)."""

@@ -90,6 +90,11 @@ class MockDriver:
         self._target = np.array(applied.position)
         return applied
 
+    def hold(self) -> None:
+        """Stop where the arm is now (the watchdog's answer to silence)."""
+        self._require()
+        self._target = self._q.copy()
+
     def advance(self, duration: float) -> None:
         """Simulate ``duration`` seconds of tracking at the internal rate."""
         alpha = 1.0 - np.exp(-self.dt / self.tau)

@@ -22,6 +22,24 @@ class Clamped(NamedTuple):
     clipped: tuple[str, ...]
 
 
+def validate_command(
+    names: Sequence[str], target: Sequence[float], limits: Sequence[JointLimit]
+) -> None:
+    """Refuse a command whose joints are not the driver's, in order, or whose values are not finite.
+
+    Raises:
+        CommandRejected: naming what is wrong.
+    """
+    expected = tuple(j.name for j in limits)
+    if tuple(names) != expected:
+        raise CommandRejected(f"joint names {list(names)} do not match {list(expected)}")
+    if len(target) != len(expected):
+        raise CommandRejected(f"{len(target)} positions for {len(expected)} joints")
+    bad = [n for n, v in zip(names, target, strict=True) if not math.isfinite(v)]
+    if bad:
+        raise CommandRejected(f"non-finite position for {', '.join(bad)}")
+
+
 def clamp_command(
     names: Sequence[str],
     target: Sequence[float],
@@ -41,14 +59,7 @@ def clamp_command(
     Raises:
         CommandRejected: wrong names or count, or a non-finite value.
     """
-    expected = tuple(j.name for j in limits)
-    if tuple(names) != expected:
-        raise CommandRejected(f"joint names {list(names)} do not match {list(expected)}")
-    if len(target) != len(expected):
-        raise CommandRejected(f"{len(target)} positions for {len(expected)} joints")
-    bad = [n for n, v in zip(names, target, strict=True) if not math.isfinite(v)]
-    if bad:
-        raise CommandRejected(f"non-finite position for {', '.join(bad)}")
+    validate_command(names, target, limits)
     out, clipped = [], []
     for j, goal, now in zip(limits, target, current, strict=True):
         step = j.velocity * dt

@@ -1,0 +1,40 @@
+"""An embedded driver: `drivers serve --driver mock` on a thread, on a free loopback port.
+
+``control servo --driver mock`` then talks to it over zenoh exactly as it would to a separate
+process or the robot, so the one-command demo exercises the real bus.
+"""
+
+from __future__ import annotations
+
+import socket
+import threading
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+
+from drivers.bus import BusConfig
+from drivers.mock import MockDriver
+from drivers.server import DriverServer
+
+
+def free_loopback_endpoint() -> str:
+    """A TCP endpoint on 127.0.0.1 whose port was free a moment ago."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+
+
+@contextmanager
+def embedded_mock(initial: Sequence[float], cfg: BusConfig) -> Iterator[DriverServer]:
+    """Serve a mock arm starting at ``initial`` on ``cfg.endpoint`` until the block ends."""
+    stop, ready = threading.Event(), threading.Event()
+    with MockDriver(initial) as arm:
+        server = DriverServer(arm, cfg)
+        thread = threading.Thread(target=server.serve, args=(stop, ready), daemon=True)
+        thread.start()
+        if not ready.wait(10.0):
+            raise RuntimeError(f"embedded driver did not start on {cfg.endpoint}")
+        try:
+            yield server
+        finally:
+            stop.set()
+            thread.join(5.0)

@@ -1,0 +1,144 @@
+"""The controller's side of the bus: a driver that lives in another process.
+
+It has the same methods the servo loop uses on the in-process mock (``read_state``,
+``send_command``, ``advance``), so the loop does not know which one it drives. It holds the
+controller's liveliness token, and raises :class:`DriverLost` when the driver's token vanishes
+or its joint states stop for longer than ``timeout_s``.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+import time
+from collections.abc import Sequence
+
+import numpy as np
+import zenoh
+
+from .bus import BusConfig, open_session
+from .errors import DriverLost, MalformedMessage, NotConnectedError
+from .limits import LARM_LIMITS
+from .protocol import Attachment, JointStateMsg, decode_state, encode_command
+from .safety import Clamped
+
+
+class BusDriver:
+    """Commands a remote driver over zenoh.
+
+    Args:
+        cfg: bus settings (the endpoint the driver listens on).
+        timeout_s: silence after which the driver counts as lost [s].
+    """
+
+    def __init__(self, cfg: BusConfig, timeout_s: float = 1.0) -> None:
+        self.cfg, self.timeout_s = cfg, timeout_s
+        self.joint_names = tuple(j.name for j in LARM_LIMITS)
+        self.gid = os.urandom(16)
+        self._session: zenoh.Session | None = None
+        self._entities: list = []
+        self._state: JointStateMsg | None = None
+        self._state_time = 0.0
+        self._driver_alive = False
+        self._seq = 0
+        self._used_stamp = 0
+        self._cond = threading.Condition()
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = decode_state(sample.payload.to_bytes(), self.cfg.distro)
+        except MalformedMessage:
+            return
+        with self._cond:
+            self._state, self._state_time = msg, time.monotonic()
+            self._cond.notify_all()
+
+    def _on_driver(self, sample: zenoh.Sample) -> None:
+        with self._cond:
+            self._driver_alive = sample.kind == zenoh.SampleKind.PUT
+            self._cond.notify_all()
+
+    def connect(self) -> None:
+        """Open the session and wait for the driver's first joint state.
+
+        Raises:
+            DriverLost: no state within ``timeout_s``.
+        """
+        cfg = self.cfg
+        self._session = open_session(cfg, listen=False)
+        s = self._session
+        self._entities = [
+            s.liveliness().declare_token(cfg.alive_key("controller")),
+            s.declare_subscriber(cfg.state_key, self._on_state),
+            s.liveliness().declare_subscriber(
+                cfg.alive_key("driver"), self._on_driver, history=True
+            ),
+        ]
+        self._pub = s.declare_publisher(
+            cfg.command_key, encoding=zenoh.Encoding.APPLICATION_CDR, express=True
+        )
+        with self._cond:
+            if not self._cond.wait_for(
+                lambda: self._state is not None and self._driver_alive, self.timeout_s
+            ):
+                self.disconnect()
+                raise DriverLost(
+                    f"no joint state from a driver at {cfg.endpoint} within "
+                    f"{self.timeout_s:.1f} s (is `drivers serve` running?)"
+                )
+
+    def disconnect(self) -> None:
+        """Undeclare everything and close the session (the driver's watchdog then holds)."""
+        if self._session is None:
+            return
+        for e in [*self._entities, getattr(self, "_pub", None)]:
+            if e is not None:
+                e.undeclare()
+        self._session.close()
+        self._session = None
+
+    @property
+    def is_connected(self) -> bool:
+        """Whether the session is open."""
+        return self._session is not None
+
+    def __enter__(self) -> BusDriver:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.disconnect()
+
+    def read_state(self) -> np.ndarray:
+        """The newest joint positions [rad].
+
+        Raises:
+            DriverLost: the driver's token is gone or its states stopped.
+        """
+        if self._session is None:
+            raise NotConnectedError("bus driver is not connected")
+        with self._cond:
+            silent = time.monotonic() - self._state_time
+            if not self._driver_alive or silent > self.timeout_s:
+                why = (
+                    "its liveliness token disappeared"
+                    if not self._driver_alive
+                    else (f"no joint state for {silent:.1f} s")
+                )
+                raise DriverLost(f"driver at {self.cfg.endpoint} lost: {why}")
+            assert self._state is not None
+            self._used_stamp = self._state.stamp_ns
+            return self._state.position.copy()
+
+    def send_command(self, names: Sequence[str], position: Sequence[float], dt: float) -> Clamped:
+        """Publish a position target, stamped with the state it was computed from."""
+        if self._session is None:
+            raise NotConnectedError("bus driver is not connected")
+        payload = encode_command(names, position, dt, self._used_stamp, self.cfg.distro)
+        self._pub.put(payload, attachment=Attachment(self._seq, time.time_ns(), self.gid).pack())
+        self._seq += 1
+        return Clamped(tuple(float(p) for p in position), ())
+
+    def advance(self, duration: float) -> None:
+        """Let the real arm move for ``duration`` seconds."""
+        time.sleep(duration)

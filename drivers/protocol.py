@@ -1,0 +1,192 @@
+"""The wire protocol: ROS 2 message types in CDR (rosbags) on rmw_zenoh-style keys.
+
+Keys follow rmw_zenoh's data layout, ``<domain>/<namespace>/<topic>/<dds type>/<RIHS01 hash>``,
+and every sample carries rmw_zenoh's 33-byte attachment (int64 LE sequence number, int64 LE
+source timestamp [ns since the epoch], uint8 GID length 16, 16-byte GID), so a ROS 2 node on
+rmw_zenoh reads the traffic as ordinary topics.
+
+- ``larm_controller/command``: trajectory_msgs/msg/JointTrajectory, one point, controller to driver;
+- ``joint_states``: sensor_msgs/msg/JointState, driver to controller.
+
+A command's header stamp is the stamp of the joint state it was computed from, which is what
+lets a recording be replayed against the controller deterministically.
+"""
+
+from __future__ import annotations
+
+import struct
+from collections.abc import Sequence
+from functools import cache
+from typing import NamedTuple
+
+import numpy as np
+from rosbags.typesys import Stores, get_typestore
+
+from .errors import MalformedMessage
+
+JOINT_STATE = "sensor_msgs/msg/JointState"
+JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
+COMMAND_TOPIC = "larm_controller/command"
+STATE_TOPIC = "joint_states"
+GID_LENGTH = 16
+_ATTACHMENT = struct.Struct("<qqB16s")
+
+DISTROS = {"humble": Stores.ROS2_HUMBLE, "jazzy": Stores.ROS2_JAZZY, "kilted": Stores.ROS2_KILTED}
+
+
+@cache
+def typestore(distro: str = "jazzy"):
+    """The rosbags type store of a ROS 2 distribution (type hashes depend on it)."""
+    try:
+        return get_typestore(DISTROS[distro])
+    except KeyError:
+        raise ValueError(f"unknown ROS 2 distro {distro!r}; known: {', '.join(DISTROS)}") from None
+
+
+def dds_type(msgtype: str) -> str:
+    """``pkg/msg/Name`` -> ``pkg::msg::dds_::Name_``, the type name rmw_zenoh puts in keys."""
+    pkg, kind, name = msgtype.split("/")
+    return f"{pkg}::{kind}::dds_::{name}_"
+
+
+def topic_key(
+    topic: str, msgtype: str, domain: int = 0, namespace: str = "", distro: str = "jazzy"
+) -> str:
+    """The rmw_zenoh data key of a topic."""
+    parts = [
+        str(domain),
+        namespace.strip("/"),
+        topic.strip("/"),
+        dds_type(msgtype),
+        typestore(distro).hash_rihs01(msgtype),
+    ]
+    return "/".join(p for p in parts if p)
+
+
+class Attachment(NamedTuple):
+    """rmw_zenoh's per-sample attachment."""
+
+    sequence: int
+    stamp_ns: int  # source timestamp [ns since the epoch]
+    gid: bytes  # 16-byte id of the publisher
+
+    def pack(self) -> bytes:
+        """The 33 bytes on the wire."""
+        return _ATTACHMENT.pack(self.sequence, self.stamp_ns, GID_LENGTH, self.gid)
+
+    @classmethod
+    def unpack(cls, raw: bytes | None) -> Attachment:
+        """Parse 33 bytes; raises MalformedMessage on any other shape."""
+        if raw is None or len(raw) != _ATTACHMENT.size:
+            size = "none" if raw is None else f"{len(raw)} bytes"
+            raise MalformedMessage(f"attachment: expected {_ATTACHMENT.size} bytes, got {size}")
+        seq, stamp, length, gid = _ATTACHMENT.unpack(raw)
+        if length != GID_LENGTH:
+            raise MalformedMessage(f"attachment: GID length {length}, expected {GID_LENGTH}")
+        return cls(seq, stamp, gid)
+
+
+class JointStateMsg(NamedTuple):
+    """A decoded joint state."""
+
+    names: tuple[str, ...]
+    position: np.ndarray  # [rad]
+    velocity: np.ndarray  # [rad/s]
+    stamp_ns: int
+
+
+class CommandMsg(NamedTuple):
+    """A decoded position command (the single point of a JointTrajectory)."""
+
+    names: tuple[str, ...]
+    position: np.ndarray  # [rad]
+    time_from_start: float  # [s]
+    stamp_ns: int  # stamp of the state the command was computed from
+
+
+def _header(ts, stamp_ns: int, frame_id: str = ""):
+    t = ts.types["builtin_interfaces/msg/Time"](
+        sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000
+    )
+    return ts.types["std_msgs/msg/Header"](stamp=t, frame_id=frame_id)
+
+
+def _stamp(header) -> int:
+    return int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+
+
+def encode_state(
+    names: Sequence[str],
+    position: Sequence[float],
+    velocity: Sequence[float],
+    stamp_ns: int,
+    distro: str = "jazzy",
+) -> bytes:
+    """CDR bytes of a sensor_msgs/msg/JointState."""
+    ts = typestore(distro)
+    msg = ts.types[JOINT_STATE](
+        header=_header(ts, stamp_ns),
+        name=list(names),
+        position=np.asarray(position, dtype=np.float64),
+        velocity=np.asarray(velocity, dtype=np.float64),
+        effort=np.zeros(0, dtype=np.float64),
+    )
+    return bytes(ts.serialize_cdr(msg, JOINT_STATE))
+
+
+def encode_command(
+    names: Sequence[str],
+    position: Sequence[float],
+    time_from_start: float,
+    stamp_ns: int,
+    distro: str = "jazzy",
+) -> bytes:
+    """CDR bytes of a trajectory_msgs/msg/JointTrajectory with one point."""
+    ts = typestore(distro)
+    sec = int(time_from_start)
+    point = ts.types["trajectory_msgs/msg/JointTrajectoryPoint"](
+        positions=np.asarray(position, dtype=np.float64),
+        velocities=np.zeros(0),
+        accelerations=np.zeros(0),
+        effort=np.zeros(0),
+        time_from_start=ts.types["builtin_interfaces/msg/Duration"](
+            sec=sec, nanosec=int(round((time_from_start - sec) * 1e9))
+        ),
+    )
+    msg = ts.types[JOINT_TRAJECTORY](
+        header=_header(ts, stamp_ns), joint_names=list(names), points=[point]
+    )
+    return bytes(ts.serialize_cdr(msg, JOINT_TRAJECTORY))
+
+
+def _decode(raw: bytes, msgtype: str, distro: str):
+    try:
+        return typestore(distro).deserialize_cdr(raw, msgtype)
+    except Exception as err:  # rosbags raises assorted errors on truncated or garbled bytes
+        raise MalformedMessage(f"{msgtype}: cannot decode {len(raw)} bytes: {err}") from None
+
+
+def decode_state(raw: bytes, distro: str = "jazzy") -> JointStateMsg:
+    """Parse a JointState; raises MalformedMessage on bad bytes or mismatched lengths."""
+    m = _decode(raw, JOINT_STATE, distro)
+    if len(m.position) != len(m.name):
+        raise MalformedMessage(f"JointState: {len(m.name)} names, {len(m.position)} positions")
+    return JointStateMsg(
+        tuple(m.name), np.asarray(m.position), np.asarray(m.velocity), _stamp(m.header)
+    )
+
+
+def decode_command(raw: bytes, distro: str = "jazzy") -> CommandMsg:
+    """Parse a one-point JointTrajectory; raises MalformedMessage otherwise."""
+    m = _decode(raw, JOINT_TRAJECTORY, distro)
+    if len(m.points) != 1:
+        raise MalformedMessage(f"JointTrajectory: expected 1 point, got {len(m.points)}")
+    p = m.points[0]
+    if len(p.positions) != len(m.joint_names):
+        raise MalformedMessage(
+            f"JointTrajectory: {len(m.joint_names)} joints, {len(p.positions)} positions"
+        )
+    tfs = int(p.time_from_start.sec) + int(p.time_from_start.nanosec) * 1e-9
+    return CommandMsg(
+        tuple(m.joint_names), np.asarray(p.positions, dtype=float), tfs, _stamp(m.header)
+    )

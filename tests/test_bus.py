@@ -1,0 +1,237 @@
+"""Driver and controller over real zenoh sessions on loopback: safety, watchdog, faults."""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import zenoh
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from control.embedded import embedded_mock, free_loopback_endpoint
+from drivers.bus import BusConfig, open_session
+from drivers.client import BusDriver
+from drivers.errors import DriverLost
+from drivers.limits import LARM_LIMITS
+from drivers.mock import MockDriver
+from drivers.protocol import Attachment, encode_command
+from drivers.server import DriverServer
+
+from .conftest import ROOT
+
+NAMES = tuple(j.name for j in LARM_LIMITS)
+LOWER = np.array([j.lower for j in LARM_LIMITS])
+UPPER = np.array([j.upper for j in LARM_LIMITS])
+HOME = np.array([0.010472, 0.0, -1.745329, -0.265290, 0.164061, -0.055851])
+
+
+def wait_for(predicate, timeout: float = 2.0) -> float:
+    """Seconds until ``predicate()`` held; fails after ``timeout``."""
+    start = time.monotonic()
+    while not predicate():
+        assert time.monotonic() - start < timeout, "timed out"
+        time.sleep(0.002)
+    return time.monotonic() - start
+
+
+class RawController:
+    """A controller that publishes hand-made commands (sequence numbers of its choosing)."""
+
+    def __init__(self, cfg: BusConfig) -> None:
+        self.session = open_session(cfg, listen=False)
+        self.token = self.session.liveliness().declare_token(cfg.alive_key("controller"))
+        self.pub = self.session.declare_publisher(cfg.command_key)
+        self.gid = os.urandom(16)
+
+    def put(self, seq: int, q, stamp_ns: int | None = None) -> None:
+        stamp = time.time_ns() if stamp_ns is None else stamp_ns
+        self.pub.put(
+            encode_command(NAMES, q, 0.08, 0), attachment=Attachment(seq, stamp, self.gid).pack()
+        )
+
+    def close(self) -> None:
+        self.session.close()
+
+
+@pytest.fixture
+def bus():
+    cfg = BusConfig(endpoint=free_loopback_endpoint())
+    with embedded_mock(HOME, cfg) as server:
+        ctl = RawController(cfg)
+        wait_for(lambda: server._controller_alive)
+        yield cfg, server, ctl
+        ctl.close()
+
+
+def test_out_of_order_and_duplicate_commands_are_dropped(bus) -> None:
+    """After 1, 4, 2, 3 (and 4 again) the driver has applied 1 and 4 only."""
+    _, server, ctl = bus
+    for seq in (1, 4, 2, 3, 4):
+        ctl.put(seq, HOME + 0.01 * seq)
+        time.sleep(0.03)
+    wait_for(lambda: server.stats["duplicate"] == 1)
+    assert server.applied == [1, 4]
+    assert server.stats["out-of-order"] == 2
+
+
+def test_stale_command_is_dropped(bus) -> None:
+    """A command stamped a second ago never reaches the arm."""
+    _, server, ctl = bus
+    ctl.put(1, HOME + 0.05, stamp_ns=time.time_ns() - 1_000_000_000)
+    wait_for(lambda: server.stats["stale"] == 1)
+    assert server.applied == []
+
+
+def test_limit_and_speed_are_clamped_and_reported(bus) -> None:
+    """A target beyond the limits is clipped to what the limits and caps allow, and counted."""
+    cfg, server, ctl = bus
+    with BusDriver(cfg) as client:
+        ctl.put(1, UPPER + 1.0)
+        wait_for(lambda: server.stats["clipped"] == 1)
+        time.sleep(0.05)
+        q = client.read_state()
+    assert np.all(q <= UPPER + 1e-12)
+
+
+def test_non_finite_command_is_rejected_and_the_arm_stays(bus) -> None:
+    """NaN or inf anywhere: dropped, counted, arm unmoved."""
+    cfg, server, ctl = bus
+    with BusDriver(cfg) as client:
+        before = client.read_state()
+        for seq, bad in enumerate((math.nan, math.inf, -math.inf), start=1):
+            q = HOME.copy()
+            q[seq] = bad
+            ctl.put(seq, q)
+        wait_for(lambda: server.stats["rejected"] == 3)
+        time.sleep(0.05)
+        np.testing.assert_allclose(client.read_state(), before, atol=1e-12)
+
+
+def test_watchdog_holds_within_100ms_plus_a_period(bus) -> None:
+    """When commands stop the arm is held within the watchdog time plus one state period."""
+    _, server, ctl = bus
+    ctl.put(1, HOME - 0.3)  # far: the arm is still moving when commands stop
+    wait_for(lambda: server.applied == [1])
+    sent = time.monotonic()
+    wait_for(lambda: server.stats["held"] == 1)
+    assert time.monotonic() - sent <= server.watchdog_s + server.period + 0.02
+
+
+@settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    payload=st.binary(max_size=300),
+    attachment=st.one_of(st.none(), st.binary(max_size=40)),
+    positions=st.lists(st.floats(allow_nan=True, allow_infinity=True), min_size=0, max_size=8),
+)
+def test_fuzzed_payloads_never_crash_or_leave_the_limits(payload, attachment, positions) -> None:
+    """Random bytes, random attachments and random numbers: no exception, arm inside limits."""
+    arm = MockDriver(HOME)
+    arm.connect()
+    server = DriverServer(arm, BusConfig())
+    good_att = Attachment(1, time.time_ns(), b"\x00" * 16).pack()
+    server.receive(payload, attachment)
+    server.receive(encode_command(NAMES[: len(positions)], positions, 0.08, 0), good_att)
+    if len(positions) == 6:
+        server.receive(
+            encode_command(NAMES, positions, 0.08, 0),
+            Attachment(2, time.time_ns(), b"\x00" * 16).pack(),
+        )
+    server.apply_pending()
+    arm.advance(0.1)
+    q = arm.read_state()
+    assert np.all(q >= LOWER) and np.all(q <= UPPER)
+
+
+def _spawn(code: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-c", code],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+
+
+def test_killing_the_driver_stops_the_controller_within_1s() -> None:
+    """Kill -9 of `drivers serve`: the controller's next read raises DriverLost within 1 s."""
+    endpoint = free_loopback_endpoint()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "drivers.cli", "serve", "--endpoint", endpoint],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+    )
+    try:
+        assert "listening" in proc.stdout.readline()
+        with BusDriver(BusConfig(endpoint=endpoint), timeout_s=5.0) as client:
+            client.read_state()
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+            killed = time.monotonic()
+
+            def lost() -> bool:
+                try:
+                    client.read_state()
+                except DriverLost:
+                    return True
+                return False
+
+            wait_for(lost, timeout=1.0)
+            assert time.monotonic() - killed < 1.0
+    finally:
+        proc.kill()
+
+
+def test_killing_the_controller_makes_the_driver_hold() -> None:
+    """Kill -9 of a controller streaming commands: the driver holds and the arm stops."""
+    cfg = BusConfig(endpoint=free_loopback_endpoint())
+    code = f"""
+import time, numpy as np
+from drivers.bus import BusConfig
+from drivers.client import BusDriver
+with BusDriver(BusConfig(endpoint={cfg.endpoint!r})) as c:
+    q = c.read_state()
+    print('streaming', flush=True)
+    for i in range(10000):
+        c.send_command(c.joint_names, q - 0.002 * i, 0.08)
+        time.sleep(0.02)
+"""
+    with embedded_mock(HOME, cfg) as server:
+        proc = _spawn(code)
+        try:
+            assert "streaming" in proc.stdout.readline()
+            wait_for(lambda: server.stats["applied"] > 5)
+            proc.send_signal(signal.SIGKILL)
+            proc.wait()
+            wait_for(lambda: server.stats["held"] >= 1, timeout=1.0)
+            q1 = server.driver.read_state()
+            time.sleep(0.2)
+            np.testing.assert_allclose(server.driver.read_state(), q1, atol=1e-6)
+        finally:
+            proc.kill()
+
+
+def test_bus_driver_without_a_driver_says_so() -> None:
+    """Connecting to an endpoint nobody serves fails within the timeout, naming it."""
+    cfg = BusConfig(endpoint=free_loopback_endpoint())
+    with pytest.raises(DriverLost, match=r"no joint state from a driver at tcp/127\.0\.0\.1"):
+        BusDriver(cfg, timeout_s=0.3).connect()
+
+
+def test_zenoh_defaults_are_loopback_and_a_short_lease() -> None:
+    """The session config listens on loopback only, multicast off, lease 1 s."""
+    from drivers.bus import session_config
+
+    conf = session_config(BusConfig(), listen=True)
+    assert conf.get_json("listen/endpoints") == '["tcp/127.0.0.1:7447"]'
+    assert conf.get_json("scouting/multicast/enabled") == "false"
+    assert conf.get_json("transport/link/tx/lease") == "1000"
+    assert isinstance(conf, zenoh.Config)
