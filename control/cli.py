@@ -67,6 +67,9 @@ def servo(
     ] = None,
     out: Annotated[Path, typer.Option(help="run folder")] = Path("runs/servo"),
     max_iterations: Annotated[int, typer.Option(help="step limit")] = 100,
+    record: Annotated[
+        Path | None, typer.Option(help="also record the bus traffic to this .mcap file")
+    ] = None,
 ) -> None:
     """Servo the left hand to the pre-grasp pose over zenoh and write a run folder.
 
@@ -87,6 +90,7 @@ def servo(
     from drivers.bus import BusConfig
     from drivers.client import BusDriver
     from drivers.errors import DriverError
+    from drivers.recording import Recorder
     from perception import PerceptionError, load_scene
     from twin.errors import TwinError
     from twin.goal import goal_pose
@@ -132,8 +136,9 @@ def servo(
         )
 
     server = embedded_mock(q0, bus) if connect is None else contextlib.nullcontext()
+    recorder = Recorder(bus, record) if record is not None else contextlib.nullcontext()
     try:
-        with server, BusDriver(bus) as arm:
+        with server, recorder, BusDriver(bus) as arm:
             result = loop.run(arm, on_tick=progress)
     except DriverError as err:
         _fail(str(err))

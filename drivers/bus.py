@@ -1,7 +1,7 @@
 """Zenoh sessions and key names shared by the driver and the controller.
 
-Defaults are safe: peer mode on loopback only (zenoh alone would listen on every interface),
-multicast scouting off, and a 1 s lease so a hung peer is noticed quickly (zenoh's default is
+Defaults are safe: the driver listens on loopback only (zenoh alone would listen on every
+interface), multicast scouting is off, and a 1 s lease so a hung peer is noticed quickly (zenoh's default is
 10 s). Presence is a liveliness token per role; the watchdog, not presence, holds the robot.
 """
 
@@ -55,7 +55,9 @@ class BusConfig(BaseModel):
 def session_config(cfg: BusConfig, listen: bool) -> zenoh.Config:
     """A zenoh config that listens on (driver) or connects to (others) ``cfg.endpoint``."""
     conf = zenoh.Config.from_file(str(cfg.zenoh_config)) if cfg.zenoh_config else zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
+    # The driver is the router (like rmw_zenohd), everyone else a client of it: all traffic
+    # passes the driver's session, which is where the access-control list applies.
+    conf.insert_json5("mode", '"router"' if listen else '"client"')
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("transport/link/tx/lease", str(cfg.lease_ms))
     conf.insert_json5("transport/link/tx/keep_alive", "4")

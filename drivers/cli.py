@@ -89,5 +89,73 @@ def serve(
     print(f"stopped: {dict(server.stats)}", flush=True)
 
 
+@app.command()
+def record(
+    out: Annotated[Path, typer.Option(help=".mcap file to write")],
+    endpoint: Annotated[str, typer.Option(help="the driver's endpoint")] = "tcp/127.0.0.1:7447",
+    namespace: Annotated[str, typer.Option(help="ROS namespace of the keys")] = "hiro",
+    duration: Annotated[float | None, typer.Option(help="stop after this long [s]")] = None,
+) -> None:
+    """Record every key of the robot, with schemas and attachments, until Ctrl-C or --duration.
+
+    Examples:
+        drivers record --out runs/session.mcap
+        drivers record --out runs/10s.mcap --duration 10
+    """
+    import signal
+    import threading
+
+    from .bus import BusConfig
+    from .recording import Recorder
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    signal.signal(signal.SIGINT, lambda *_: stop.set())
+    with Recorder(BusConfig(endpoint=endpoint, namespace=namespace), out) as rec:
+        print(f"recording {rec.cfg.root_key()} from {endpoint} into {out}", flush=True)
+        stop.wait(duration)
+    print(f"wrote {rec.count} samples to {out}")
+
+
+@app.command()
+def replay(
+    file: Annotated[Path, typer.Argument(help=".mcap recording")],
+    speed: Annotated[float, typer.Option(help="playback speed factor")] = 1.0,
+    endpoint: Annotated[str, typer.Option(help="zenoh endpoint")] = "tcp/127.0.0.1:7447",
+    namespace: Annotated[str, typer.Option(help="ROS namespace of the keys")] = "hiro",
+    keys: Annotated[str | None, typer.Option(help="only keys containing this text")] = None,
+    role: Annotated[
+        str | None, typer.Option(help="hold this liveliness token: controller or driver")
+    ] = None,
+    listen: Annotated[bool, typer.Option(help="listen on the endpoint (stand in for a driver)")] = (
+        False
+    ),
+) -> None:
+    """Republish a recording with its original timing.
+
+    Examples:
+        drivers replay fixtures/bus/mock_servo.mcap --keys larm_controller --role controller
+        drivers replay fixtures/bus/mock_servo.mcap --speed 2
+    """
+    from .bus import BusConfig
+    from .errors import DriverError
+    from .recording import replay as run_replay
+
+    if role not in (None, "controller", "driver"):
+        print(f"error: --role {role!r}: choose controller or driver", file=sys.stderr)
+        raise typer.Exit(2)
+    if speed <= 0:
+        print(f"error: --speed {speed}: must be > 0", file=sys.stderr)
+        raise typer.Exit(2)
+    try:
+        n = run_replay(
+            file, BusConfig(endpoint=endpoint, namespace=namespace), speed, keys, role, listen
+        )
+    except DriverError as err:
+        print(f"error: {err}", file=sys.stderr)
+        raise typer.Exit(2) from None
+    print(f"replayed {n} samples from {file}")
+
+
 if __name__ == "__main__":
     app()
