@@ -1,8 +1,9 @@
 """Zenoh sessions and key names shared by the driver and the controller.
 
 Defaults are safe: the driver listens on loopback only (zenoh alone would listen on every
-interface), multicast scouting is off, and a 1 s lease so a hung peer is noticed quickly (zenoh's default is
-10 s). Presence is a liveliness token per role; the watchdog, not presence, holds the robot.
+interface), multicast scouting is off, and a 1 s lease notices a hung peer quickly (zenoh's
+default is 10 s). Presence is a liveliness token per role; the watchdog, not presence, holds
+the robot.
 """
 
 from __future__ import annotations
