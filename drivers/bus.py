@@ -15,6 +15,7 @@ from typing import Literal
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
+from .errors import DriverError, DriverLost
 from .protocol import COMMAND_TOPIC, JOINT_STATE, JOINT_TRAJECTORY, STATE_TOPIC, topic_key
 
 Role = Literal["driver", "controller", "observer"]
@@ -76,5 +77,18 @@ def session_config(cfg: BusConfig, listen: bool) -> zenoh.Config:
 
 
 def open_session(cfg: BusConfig, listen: bool) -> zenoh.Session:
-    """Open a session; the caller closes it (or uses it as a context manager)."""
-    return zenoh.open(session_config(cfg, listen))
+    """Open a session; the caller closes it (or uses it as a context manager).
+
+    Raises:
+        DriverLost: a client found no driver at the endpoint (or was refused by it).
+        DriverError: the driver could not listen there.
+    """
+    try:
+        return zenoh.open(session_config(cfg, listen))
+    except zenoh.ZError as err:
+        first = str(err).split(" at /")[0]
+        if listen:
+            raise DriverError(f"cannot listen on {cfg.endpoint}: {first}") from None
+        raise DriverLost(
+            f"no driver reachable at {cfg.endpoint} (not running, or credentials refused): {first}"
+        ) from None

@@ -54,6 +54,12 @@ def serve(
         float, typer.Option(help="hold after this long without a command [s]")
     ] = 0.1,
     noise: Annotated[float, typer.Option(help="mock: measurement noise [rad]")] = 0.0,
+    robot: Annotated[
+        str, typer.Option(help="hiro: the robot PC's zenoh-ROS bridge endpoint")
+    ] = "tcp/127.0.0.1:7448",
+    robot_distro: Annotated[
+        str, typer.Option(help="hiro: noetic (ROS 1 bridge) or a ROS 2 distro")
+    ] = "noetic",
     zenoh_config: Annotated[
         Path | None, typer.Option(help="JSON5 zenoh config merged first (auth, ACL, TLS)")
     ] = None,
@@ -71,21 +77,35 @@ def serve(
     import threading
 
     from .bus import BusConfig
+    from .errors import DriverError
+    from .hiro import HiroConfig, HiroDriver
     from .mock import MockDriver
     from .server import DriverServer
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
-    if driver != "mock":
-        print(f"error: --driver {driver!r}: only 'mock' is available yet", file=sys.stderr)
+    if driver not in ("mock", "hiro"):
+        print(f"error: --driver {driver!r}: choose mock or hiro", file=sys.stderr)
         raise typer.Exit(2)
     cfg = BusConfig(endpoint=endpoint, namespace=namespace, zenoh_config=zenoh_config)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    with MockDriver(HOME_LARM, noise=noise) as arm:
-        server = DriverServer(arm, cfg, rate_hz=rate, watchdog_s=watchdog)
-        print(f"driver mock listening on {endpoint}; commands on {cfg.command_key}", flush=True)
-        server.serve(stop)
+    arm = (
+        MockDriver(HOME_LARM, noise=noise)
+        if driver == "mock"
+        else HiroDriver(HiroConfig(endpoint=robot, distro=robot_distro))
+    )
+    try:
+        with arm:
+            server = DriverServer(arm, cfg, rate_hz=rate, watchdog_s=watchdog)
+            print(
+                f"driver {driver} listening on {endpoint}; commands on {cfg.command_key}",
+                flush=True,
+            )
+            server.serve(stop)
+    except DriverError as err:
+        print(f"error: {err}", file=sys.stderr)
+        raise typer.Exit(1) from None
     print(f"stopped: {dict(server.stats)}", flush=True)
 
 

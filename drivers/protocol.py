@@ -31,7 +31,13 @@ STATE_TOPIC = "joint_states"
 GID_LENGTH = 16
 _ATTACHMENT = struct.Struct("<qqB16s")
 
-DISTROS = {"humble": Stores.ROS2_HUMBLE, "jazzy": Stores.ROS2_JAZZY, "kilted": Stores.ROS2_KILTED}
+DISTROS = {
+    "noetic": Stores.ROS1_NOETIC,  # ROS 1 serialisation, for a ROS 1 robot behind a bridge
+    "humble": Stores.ROS2_HUMBLE,
+    "jazzy": Stores.ROS2_JAZZY,
+    "kilted": Stores.ROS2_KILTED,
+}
+ROS1 = frozenset({"noetic"})
 
 
 @cache
@@ -104,11 +110,19 @@ class CommandMsg(NamedTuple):
     stamp_ns: int  # stamp of the state the command was computed from
 
 
-def _header(ts, stamp_ns: int, frame_id: str = ""):
+def _header(ts, stamp_ns: int, distro: str):
     t = ts.types["builtin_interfaces/msg/Time"](
         sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000
     )
-    return ts.types["std_msgs/msg/Header"](stamp=t, frame_id=frame_id)
+    if distro in ROS1:
+        return ts.types["std_msgs/msg/Header"](seq=0, stamp=t, frame_id="")
+    return ts.types["std_msgs/msg/Header"](stamp=t, frame_id="")
+
+
+def _serialize(msg, msgtype: str, distro: str) -> bytes:
+    ts = typestore(distro)
+    raw = ts.serialize_ros1(msg, msgtype) if distro in ROS1 else ts.serialize_cdr(msg, msgtype)
+    return bytes(raw)
 
 
 def _stamp(header) -> int:
@@ -125,13 +139,13 @@ def encode_state(
     """CDR bytes of a sensor_msgs/msg/JointState."""
     ts = typestore(distro)
     msg = ts.types[JOINT_STATE](
-        header=_header(ts, stamp_ns),
+        header=_header(ts, stamp_ns, distro),
         name=list(names),
         position=np.asarray(position, dtype=np.float64),
         velocity=np.asarray(velocity, dtype=np.float64),
         effort=np.zeros(0, dtype=np.float64),
     )
-    return bytes(ts.serialize_cdr(msg, JOINT_STATE))
+    return _serialize(msg, JOINT_STATE, distro)
 
 
 def encode_command(
@@ -154,14 +168,17 @@ def encode_command(
         ),
     )
     msg = ts.types[JOINT_TRAJECTORY](
-        header=_header(ts, stamp_ns), joint_names=list(names), points=[point]
+        header=_header(ts, stamp_ns, distro), joint_names=list(names), points=[point]
     )
-    return bytes(ts.serialize_cdr(msg, JOINT_TRAJECTORY))
+    return _serialize(msg, JOINT_TRAJECTORY, distro)
 
 
 def _decode(raw: bytes, msgtype: str, distro: str):
+    ts = typestore(distro)
     try:
-        return typestore(distro).deserialize_cdr(raw, msgtype)
+        if distro in ROS1:
+            return ts.deserialize_ros1(raw, msgtype)
+        return ts.deserialize_cdr(raw, msgtype)
     except Exception as err:  # rosbags raises assorted errors on truncated or garbled bytes
         raise MalformedMessage(f"{msgtype}: cannot decode {len(raw)} bytes: {err}") from None
 

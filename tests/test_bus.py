@@ -222,7 +222,7 @@ with BusDriver(BusConfig(endpoint={cfg.endpoint!r})) as c:
 def test_bus_driver_without_a_driver_says_so() -> None:
     """Connecting to an endpoint nobody serves fails within the timeout, naming it."""
     cfg = BusConfig(endpoint=free_loopback_endpoint())
-    with pytest.raises(DriverLost, match=r"no joint state from a driver at tcp/127\.0\.0\.1"):
+    with pytest.raises(DriverLost, match=r"no driver reachable at tcp/127\.0\.0\.1"):
         BusDriver(cfg, timeout_s=0.3).connect()
 
 

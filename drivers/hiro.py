@@ -1,0 +1,157 @@
+"""The HIRO driver: the real robot's standard ROS interface, reached over zenoh.
+
+On the robot side, hironx_ros_bridge (ROS 1, on the robot's Ubuntu PC) takes
+``trajectory_msgs/JointTrajectory`` on ``/larm_controller/command`` and publishes
+``sensor_msgs/JointState`` on ``/joint_states`` (all 15 body joints, hrpsys order). A zenoh–ROS
+bridge on that PC (zenoh-bridge-ros1, or zenoh-bridge-ros2dds behind ros1_bridge) carries the
+two topics as zenoh keys. This driver talks to that bridge: it sends the left-arm joints in
+HIRO's order, in radians, with ``time_from_start`` set to the step's duration, serialised in the
+ROS 1 or ROS 2 form the bridge expects, and reads the left arm's joints out of the full state.
+
+Keys: the topic name without its leading slash under an optional prefix, which is how
+zenoh-bridge-ros2dds and the classic zenoh-bridge-ros1 name them; set ``key_prefix`` to the
+bridge's namespace.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Sequence
+
+import numpy as np
+import zenoh
+from pydantic import BaseModel, ConfigDict, Field
+
+from .errors import DriverLost, MalformedMessage, NotConnectedError
+from .limits import LARM_LIMITS, JointLimit
+from .protocol import decode_state, encode_command
+from .safety import Clamped, clamp_command
+
+
+class HiroConfig(BaseModel):
+    """Where the robot's bridge is and how it speaks."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    endpoint: str = Field("tcp/127.0.0.1:7448", description="the bridge's zenoh endpoint")
+    distro: str = Field("noetic", description="noetic (ROS 1 bytes) or a ROS 2 distro (CDR)")
+    key_prefix: str = Field("", description="the bridge's namespace, prefixed to the keys")
+    command_topic: str = "/larm_controller/command"
+    state_topic: str = "/joint_states"
+    state_timeout: float = Field(0.5, gt=0, description="silence that counts as lost [s]")
+    hold_time: float = Field(0.05, gt=0, description="time_from_start of a hold command [s]")
+
+    def key(self, topic: str) -> str:
+        """The zenoh key the bridge uses for a ROS topic."""
+        return "/".join(p for p in (self.key_prefix.strip("/"), topic.strip("/")) if p)
+
+
+class HiroDriver:
+    """Left arm of a real HIRO behind a zenoh–ROS bridge.
+
+    Args:
+        cfg: bridge settings.
+        limits: the driver's own limits (the last line of defence).
+    """
+
+    def __init__(self, cfg: HiroConfig, limits: Sequence[JointLimit] = LARM_LIMITS) -> None:
+        self.cfg = cfg
+        self.limits = tuple(limits)
+        self.joint_names = tuple(j.name for j in self.limits)
+        self._session: zenoh.Session | None = None
+        self._q: np.ndarray | None = None
+        self._t = 0.0
+        self._cond = threading.Condition()
+        self.last_error: str | None = None
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = decode_state(sample.payload.to_bytes(), self.cfg.distro)
+            index = {n: i for i, n in enumerate(msg.names)}
+            q = np.array([msg.position[index[n]] for n in self.joint_names])
+        except (MalformedMessage, KeyError) as err:
+            self.last_error = f"bad joint state from the robot: {err}"
+            return
+        with self._cond:
+            self._q, self._t = q, time.monotonic()
+            self._cond.notify_all()
+
+    def connect(self) -> None:
+        """Connect to the bridge and wait for the robot's first joint state.
+
+        Raises:
+            DriverLost: no state with all left-arm joints within ``state_timeout``.
+        """
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"client"')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf.insert_json5("connect/endpoints", f'["{self.cfg.endpoint}"]')
+        try:
+            self._session = zenoh.open(conf)
+        except zenoh.ZError as err:
+            raise DriverLost(f"no robot bridge at {self.cfg.endpoint}: {err}") from None
+        self._sub = self._session.declare_subscriber(
+            self.cfg.key(self.cfg.state_topic), self._on_state
+        )
+        self._pub = self._session.declare_publisher(self.cfg.key(self.cfg.command_topic))
+        with self._cond:
+            if not self._cond.wait_for(lambda: self._q is not None, self.cfg.state_timeout):
+                self.disconnect()
+                raise DriverLost(
+                    f"no joint state on {self.cfg.key(self.cfg.state_topic)} from "
+                    f"{self.cfg.endpoint}" + (f" ({self.last_error})" if self.last_error else "")
+                )
+
+    def disconnect(self) -> None:
+        """Close the session (the robot keeps its last target)."""
+        if self._session is not None:
+            self._sub.undeclare()
+            self._pub.undeclare()
+            self._session.close()
+            self._session = None
+
+    @property
+    def is_connected(self) -> bool:
+        """Whether the session is open."""
+        return self._session is not None
+
+    def __enter__(self) -> HiroDriver:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.disconnect()
+
+    def read_state(self) -> np.ndarray:
+        """Measured left-arm positions [rad], HIRO order.
+
+        Raises:
+            DriverLost: the robot's states stopped.
+        """
+        if self._session is None:
+            raise NotConnectedError("HIRO driver is not connected")
+        with self._cond:
+            if time.monotonic() - self._t > self.cfg.state_timeout:
+                raise DriverLost(f"no joint state from the robot for {self.cfg.state_timeout} s")
+            assert self._q is not None
+            return self._q.copy()
+
+    def _publish(self, position: Sequence[float], duration: float) -> None:
+        payload = encode_command(
+            self.joint_names, position, duration, time.time_ns(), self.cfg.distro
+        )
+        self._pub.put(payload)
+
+    def send_command(self, names: Sequence[str], position: Sequence[float], dt: float) -> Clamped:
+        """Clamp to this driver's limits and caps, then send it as a one-point trajectory."""
+        applied = clamp_command(names, position, self.read_state(), self.limits, dt)
+        self._publish(applied.position, dt)
+        return applied
+
+    def hold(self) -> None:
+        """Command the measured position, reached within ``hold_time``."""
+        self._publish(self.read_state(), self.cfg.hold_time)
+
+    def advance(self, duration: float) -> None:
+        """Real time passes by itself; the server's loop does the waiting."""
