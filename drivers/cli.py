@@ -98,11 +98,17 @@ def serve(
     try:
         with arm:
             server = DriverServer(arm, cfg, rate_hz=rate, watchdog_s=watchdog)
-            print(
-                f"driver {driver} listening on {endpoint}; commands on {cfg.command_key}",
-                flush=True,
-            )
-            server.serve(stop)
+            ready = threading.Event()
+
+            def announce() -> None:  # only once the session listens
+                if ready.wait(30):
+                    print(
+                        f"driver {driver} listening on {endpoint}; commands on {cfg.command_key}",
+                        flush=True,
+                    )
+
+            threading.Thread(target=announce, daemon=True).start()
+            server.serve(stop, ready)
     except DriverError as err:
         print(f"error: {err}", file=sys.stderr)
         raise typer.Exit(1) from None
