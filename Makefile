@@ -25,3 +25,4 @@ test-all: setup
 ## Benchmarks: print tables and write JSON under bench/results/.
 bench: setup
 	$(VENV)/python bench/render.py
+	$(VENV)/python bench/bus.py

@@ -70,6 +70,10 @@ def servo(
     record: Annotated[
         Path | None, typer.Option(help="also record the bus traffic to this .mcap file")
     ] = None,
+    user: Annotated[
+        str | None,
+        typer.Option(help="zenoh login (password from $TWINSERVO_ZENOH_PASSWORD)"),
+    ] = None,
 ) -> None:
     """Servo the left hand to the pre-grasp pose over zenoh and write a run folder.
 
@@ -84,6 +88,7 @@ def servo(
         drivers serve --driver mock & control servo --driver mock --connect tcp/127.0.0.1:7447
     """
     import contextlib
+    import os
 
     import numpy as np
 
@@ -125,7 +130,11 @@ def servo(
         )
     except (PerceptionError, TwinError) as err:
         _fail(str(err))
-    bus = BusConfig(endpoint=connect or free_loopback_endpoint())
+    bus = BusConfig(
+        endpoint=connect or free_loopback_endpoint(),
+        user=user,
+        password=os.environ.get("TWINSERVO_ZENOH_PASSWORD") if user else None,
+    )
 
     def progress(t) -> None:
         ms = t.render_ms + t.policy_ms + t.qp_ms + t.io_ms

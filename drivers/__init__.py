@@ -3,3 +3,8 @@
 Imports none of the other packages (DESIGN.md §2): the joint limits here are the driver's own
 copy on purpose, the last line of defence that does not trust the planner.
 """
+
+import logging
+
+# Library code logs, applications decide where it goes (the CLIs configure logging).
+logging.getLogger(__name__).addHandler(logging.NullHandler())

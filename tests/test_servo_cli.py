@@ -70,3 +70,23 @@ def test_servo_that_cannot_converge_exits_1_with_the_reason(tmp_path: Path) -> N
     assert proc.returncode == 1
     assert "not converged after 3 iterations" in proc.stderr
     assert (out / "ticks.csv").is_file()
+
+
+def test_servo_against_a_separate_driver_process(tmp_path: Path) -> None:
+    """`drivers serve` in one process, `control servo --connect` in another: converges."""
+    from control.embedded import free_loopback_endpoint
+
+    endpoint = free_loopback_endpoint()
+    driver = subprocess.Popen(
+        [sys.executable, "-m", "drivers.cli", "serve", "--endpoint", endpoint], cwd=ROOT,
+        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        assert "listening" in driver.stdout.readline()
+        proc = run_control("servo", "--connect", endpoint, "--out", str(tmp_path / "run"))
+        assert proc.returncode == 0, proc.stderr
+        assert "converged" in proc.stdout
+    finally:
+        driver.terminate()
+        out, _ = driver.communicate(timeout=10)
+    assert driver.returncode == 0 and "stopped:" in out
