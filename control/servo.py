@@ -14,6 +14,7 @@ from typing import NamedTuple
 import numpy as np
 import pinocchio as pin
 
+from drivers.base import Driver
 from drivers.errors import DriverLost
 from twin.camera import MJ_TO_CV, CameraRenderer, project
 from twin.kinematics import ArmKinematics
@@ -118,7 +119,7 @@ class ServoLoop:
         """Free the renderer."""
         self.camera.close()
 
-    def run(self, driver, on_tick=None) -> ServoResult:
+    def run(self, driver: Driver, on_tick=None) -> ServoResult:
         """Servo until converged, stopped or out of iterations.
 
         Args:
@@ -131,7 +132,7 @@ class ServoLoop:
         except DriverLost as err:
             return ServoResult("driver-lost", str(err), self._ticks, self._first, self._final)
 
-    def _run(self, driver, on_tick) -> ServoResult:
+    def _run(self, driver: Driver, on_tick) -> ServoResult:
         cfg, world = self.config, self.world
         threshold = cfg.threshold
         ticks: list[Tick] = []

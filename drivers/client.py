@@ -16,14 +16,15 @@ from collections.abc import Sequence
 import numpy as np
 import zenoh
 
+from .base import Driver
 from .bus import BusConfig, open_session
-from .errors import DriverLost, MalformedMessage, NotConnectedError
+from .errors import DriverLost, MalformedMessage
 from .limits import LARM_LIMITS
 from .protocol import Attachment, JointStateMsg, decode_state, encode_command
 from .safety import Clamped
 
 
-class BusDriver:
+class BusDriver(Driver):
     """Commands a remote driver over zenoh.
 
     Args:
@@ -32,8 +33,8 @@ class BusDriver:
     """
 
     def __init__(self, cfg: BusConfig, timeout_s: float = 1.0) -> None:
+        super().__init__(LARM_LIMITS)
         self.cfg, self.timeout_s = cfg, timeout_s
-        self.joint_names = tuple(j.name for j in LARM_LIMITS)
         self.gid = os.urandom(16)
         self._session: zenoh.Session | None = None
         self._entities: list = []
@@ -102,21 +103,13 @@ class BusDriver:
         """Whether the session is open."""
         return self._session is not None
 
-    def __enter__(self) -> BusDriver:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.disconnect()
-
     def read_state(self) -> np.ndarray:
         """The newest joint positions [rad].
 
         Raises:
             DriverLost: the driver's token is gone or its states stopped.
         """
-        if self._session is None:
-            raise NotConnectedError("bus driver is not connected")
+        self.require_connected()
         with self._cond:
             silent = time.monotonic() - self._state_time
             if not self._driver_alive or silent > self.timeout_s:
@@ -131,13 +124,19 @@ class BusDriver:
             return self._state.position.copy()
 
     def send_command(self, names: Sequence[str], position: Sequence[float], dt: float) -> Clamped:
-        """Publish a position target, stamped with the state it was computed from."""
-        if self._session is None:
-            raise NotConnectedError("bus driver is not connected")
+        """Publish a position target, stamped with the state it was computed from.
+
+        The remote driver clamps it; what it applied shows in the next joint states.
+        """
+        self.require_connected()
         payload = encode_command(names, position, dt, self._used_stamp, self.cfg.distro)
         self._pub.put(payload, attachment=Attachment(self._seq, time.time_ns(), self.gid).pack())
         self._seq += 1
         return Clamped(tuple(float(p) for p in position), ())
+
+    def hold(self) -> None:
+        """Command the last measured position."""
+        self.send_command(self.joint_names, self.read_state(), 0.05)
 
     def advance(self, duration: float) -> None:
         """Let the real arm move for ``duration`` seconds."""

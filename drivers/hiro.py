@@ -23,7 +23,8 @@ import numpy as np
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
-from .errors import DriverLost, MalformedMessage, NotConnectedError
+from .base import Driver
+from .errors import DriverLost, MalformedMessage
 from .limits import LARM_LIMITS, JointLimit
 from .protocol import decode_state, encode_command
 from .safety import Clamped, clamp_command
@@ -47,7 +48,7 @@ class HiroConfig(BaseModel):
         return "/".join(p for p in (self.key_prefix.strip("/"), topic.strip("/")) if p)
 
 
-class HiroDriver:
+class HiroDriver(Driver):
     """Left arm of a real HIRO behind a zenoh–ROS bridge.
 
     Args:
@@ -56,9 +57,8 @@ class HiroDriver:
     """
 
     def __init__(self, cfg: HiroConfig, limits: Sequence[JointLimit] = LARM_LIMITS) -> None:
+        super().__init__(limits)
         self.cfg = cfg
-        self.limits = tuple(limits)
-        self.joint_names = tuple(j.name for j in self.limits)
         self._session: zenoh.Session | None = None
         self._q: np.ndarray | None = None
         self._t = 0.0
@@ -116,21 +116,13 @@ class HiroDriver:
         """Whether the session is open."""
         return self._session is not None
 
-    def __enter__(self) -> HiroDriver:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.disconnect()
-
     def read_state(self) -> np.ndarray:
         """Measured left-arm positions [rad], HIRO order.
 
         Raises:
             DriverLost: the robot's states stopped.
         """
-        if self._session is None:
-            raise NotConnectedError("HIRO driver is not connected")
+        self.require_connected()
         with self._cond:
             if time.monotonic() - self._t > self.cfg.state_timeout:
                 raise DriverLost(f"no joint state from the robot for {self.cfg.state_timeout} s")

@@ -12,12 +12,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .errors import NotConnectedError
+from .base import Driver
 from .limits import LARM_LIMITS, JointLimit
 from .safety import Clamped, clamp_command
 
 
-class MockDriver:
+class MockDriver(Driver):
     """Simulated arm behind the driver interface.
 
     Args:
@@ -38,8 +38,7 @@ class MockDriver:
         noise: float = 0.0,
         seed: int = 0,
     ) -> None:
-        self.limits = tuple(limits)
-        self.joint_names = tuple(j.name for j in self.limits)
+        super().__init__(limits)
         self._lower = np.array([j.lower for j in self.limits])
         self._upper = np.array([j.upper for j in self.limits])
         self._vmax = np.array([j.velocity for j in self.limits])
@@ -63,20 +62,9 @@ class MockDriver:
         """Whether commands are accepted."""
         return self._connected
 
-    def __enter__(self) -> MockDriver:
-        self.connect()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.disconnect()
-
-    def _require(self) -> None:
-        if not self._connected:
-            raise NotConnectedError("mock driver is not connected")
-
     def read_state(self) -> np.ndarray:
         """Measured joint positions [rad]."""
-        self._require()
+        self.require_connected()
         return (
             self._q + self._rng.normal(0.0, self.noise, self._q.size)
             if self.noise
@@ -85,14 +73,14 @@ class MockDriver:
 
     def send_command(self, names: Sequence[str], position: Sequence[float], dt: float) -> Clamped:
         """Clamp and accept a position target to reach within ``dt`` [s]; returns what applies."""
-        self._require()
+        self.require_connected()
         applied = clamp_command(names, position, self._q, self.limits, dt)
         self._target = np.array(applied.position)
         return applied
 
     def hold(self) -> None:
         """Stop where the arm is now (the watchdog's answer to silence)."""
-        self._require()
+        self.require_connected()
         self._target = self._q.copy()
 
     def advance(self, duration: float) -> None:

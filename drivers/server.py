@@ -14,42 +14,17 @@ import os
 import threading
 import time
 from collections import Counter
-from typing import Protocol
 
-import numpy as np
 import zenoh
 
+from .base import Driver
 from .bus import BusConfig, open_session
 from .errors import CommandRejected, DriverError
 from .gate import CommandGate
-from .limits import JointLimit
 from .protocol import Attachment, CommandMsg, decode_command, encode_state
-from .safety import Clamped, validate_command
+from .safety import validate_command
 
 log = logging.getLogger(__name__)
-
-
-class Driver(Protocol):
-    """What the server needs of a driver (the mock and the HIRO driver both provide it)."""
-
-    joint_names: tuple[str, ...]
-    limits: tuple[JointLimit, ...]
-
-    def read_state(self) -> np.ndarray:
-        """Measured joint positions [rad]."""
-        ...
-
-    def send_command(self, names, position, dt: float) -> Clamped:
-        """Clamp and execute a position target; returns what was applied."""
-        ...
-
-    def hold(self) -> None:
-        """Stop where the arm is."""
-        ...
-
-    def advance(self, duration: float) -> None:
-        """Let ``duration`` seconds pass (simulated for the mock, real for hardware)."""
-        ...
 
 
 class DriverServer:

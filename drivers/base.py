@@ -1,0 +1,71 @@
+"""The driver interface every robot backend implements (STYLE.md rule 8).
+
+The servo loop and ``drivers serve`` only use these methods, so the in-process mock, the HIRO
+driver and the bus proxy are interchangeable. ``send_command`` returns what was actually
+applied after the safety clamp; each implementation applies :func:`drivers.safety.clamp_command`
+with its own limits.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Sequence
+
+import numpy as np
+
+from .errors import NotConnectedError
+from .limits import LARM_LIMITS, JointLimit
+from .safety import Clamped
+
+
+class Driver(ABC):
+    """A left arm that takes position commands and reports joint positions.
+
+    Args:
+        limits: the limits this driver enforces (its own copy by default).
+    """
+
+    def __init__(self, limits: Sequence[JointLimit] = LARM_LIMITS) -> None:
+        self.limits = tuple(limits)
+        self.joint_names = tuple(j.name for j in self.limits)
+
+    @abstractmethod
+    def connect(self) -> None:
+        """Start talking to the arm."""
+
+    @abstractmethod
+    def disconnect(self) -> None:
+        """Stop talking to the arm; it keeps its last target."""
+
+    @property
+    @abstractmethod
+    def is_connected(self) -> bool:
+        """Whether commands are accepted."""
+
+    def require_connected(self) -> None:
+        """Raise NotConnectedError unless connected."""
+        if not self.is_connected:
+            raise NotConnectedError(f"{type(self).__name__} is not connected")
+
+    @abstractmethod
+    def read_state(self) -> np.ndarray:
+        """Measured joint positions [rad], in ``joint_names`` order."""
+
+    @abstractmethod
+    def send_command(self, names: Sequence[str], position: Sequence[float], dt: float) -> Clamped:
+        """Execute a position target to be reached within ``dt`` [s]; returns what was applied."""
+
+    @abstractmethod
+    def hold(self) -> None:
+        """Stop where the arm is."""
+
+    @abstractmethod
+    def advance(self, duration: float) -> None:
+        """Let ``duration`` seconds pass (simulated by the mock, real elsewhere)."""
+
+    def __enter__(self):
+        self.connect()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.disconnect()
