@@ -1,0 +1,104 @@
+"""The table: a RANSAC plane, its frame in the robot's WAIST frame, and its extent.
+
+With ``T_world_camera`` known, the plane is found in camera coordinates and expressed in WAIST.
+Without it the table itself defines the frame: z along the plane normal (towards the camera),
+x along the camera's viewing direction projected on the table and flipped to point at the
+robot, and the inliers' centre put at the configured nominal table pose.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import cv2
+import numpy as np
+import open3d as o3d
+
+from .errors import PerceptionError
+
+
+class NoTableError(PerceptionError):
+    """No plane large enough to be the table."""
+
+
+class TablePlane(NamedTuple):
+    """The table seen by the camera."""
+
+    normal_cam: np.ndarray  # unit normal in the camera frame, towards the camera
+    offset: float  # plane: normal . p + offset = 0 (camera frame)
+    inliers: np.ndarray  # indices into the cloud given to find_table
+    world_T_camera: np.ndarray  # 4x4 (given, or derived from the table)
+    derived: bool  # True when world_T_camera came from the nominal table pose
+    height: float  # z of the top in WAIST [m]
+    center: tuple[float, float]  # x, y of the top's centre in WAIST [m]
+    size: tuple[float, float]  # x, y extents in WAIST [m]
+    yaw: float  # rotation of the top's rectangle about z [rad]
+
+
+def _rectangle(xy: np.ndarray) -> tuple[np.ndarray, tuple[float, float], float]:
+    """Centre, extents and yaw of the minimum-area rectangle around the points (OpenCV)."""
+    (cx, cy), (w, h), angle = cv2.minAreaRect(xy.astype(np.float32))
+    yaw = float(np.radians(angle))
+    if w < h:
+        w, h, yaw = h, w, yaw + np.pi / 2
+    yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2
+    return np.array([cx, cy]), (float(w), float(h)), yaw
+
+
+def find_table(
+    points_cam: np.ndarray,
+    world_T_camera: np.ndarray | None,
+    nominal_center: tuple[float, float],
+    nominal_height: float,
+    distance: float = 0.006,
+    min_fraction: float = 0.15,
+) -> TablePlane:
+    """RANSAC the dominant plane and express the table in WAIST.
+
+    Raises:
+        NoTableError: the largest plane holds less than ``min_fraction`` of the points.
+    """
+    if len(points_cam) < 100:
+        raise NoTableError(f"no table: only {len(points_cam)} valid depth points")
+    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_cam))
+    plane, inliers = pcd.segment_plane(distance_threshold=distance, ransac_n=3,
+                                       num_iterations=500, probability=0.9999)
+    inliers = np.asarray(inliers)
+    if len(inliers) < min_fraction * len(points_cam):
+        raise NoTableError(
+            f"no table found: the largest plane holds {len(inliers)} of {len(points_cam)} points"
+        )
+    n = np.asarray(plane[:3], dtype=float)
+    d = float(plane[3])
+    if d < 0:  # the camera (origin) must be on the positive side: n . 0 + d > 0
+        n, d = -n, -d
+    norm = np.linalg.norm(n)
+    n, d = n / norm, d / norm
+    # refine with the inliers' least-squares plane
+    p = points_cam[inliers]
+    centroid = p.mean(axis=0)
+    _, _, vt = np.linalg.svd(p - centroid, full_matrices=False)
+    n2 = vt[2] if vt[2] @ n > 0 else -vt[2]
+    n, d = n2, float(-n2 @ centroid)
+    derived = world_T_camera is None
+    if derived:
+        z = n
+        view = np.array([0.0, 0.0, 1.0])  # the optical axis, camera frame
+        x = -(view - (view @ z) * z)  # towards the camera's side, flipped: at the robot
+        x /= np.linalg.norm(x)
+        y = np.cross(z, x)
+        R_wc = np.stack([x, y, z], axis=0)  # rows: world axes in camera coordinates
+        T = np.eye(4)
+        T[:3, :3] = R_wc
+        t_centroid = R_wc @ centroid
+        T[:3, 3] = np.array([nominal_center[0], nominal_center[1], nominal_height]) - t_centroid
+        world_T_camera = T
+    world = p @ world_T_camera[:3, :3].T + world_T_camera[:3, 3]
+    centre, size, yaw = _rectangle(world[:, :2])
+    if derived:  # move the table's rectangle centre, not the visible inliers' mean, to nominal
+        shift = np.array([*nominal_center]) - centre
+        world_T_camera[:2, 3] += shift
+        centre = centre + shift
+    height = float(np.median(world[:, 2]))
+    return TablePlane(n, d, inliers, world_T_camera, derived, height,
+                      (float(centre[0]), float(centre[1])), size, yaw)
