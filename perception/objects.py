@@ -48,8 +48,9 @@ def _rot(yaw: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def template(kind: str, size: tuple[float, float, float], step: float = 0.003
-             ) -> tuple[np.ndarray, np.ndarray]:
+def template(
+    kind: str, size: tuple[float, float, float], step: float = 0.003
+) -> tuple[np.ndarray, np.ndarray]:
     """Surface points and outward normals of a primitive centred at the origin."""
     ex, ey, ez = size
     pts, nrm = [], []
@@ -88,8 +89,9 @@ def _visible(points: np.ndarray, normals: np.ndarray, camera: np.ndarray) -> np.
     return np.sum(normals * (camera - points), axis=1) > 0
 
 
-def _moments(top_xy: np.ndarray, kind: str, rim: float
-             ) -> tuple[np.ndarray, float, tuple[float, float]]:
+def _moments(
+    top_xy: np.ndarray, kind: str, rim: float
+) -> tuple[np.ndarray, float, tuple[float, float]]:
     """Centre, yaw and extents of a rectangle or disc from its top-face points.
 
     The orientation comes from the minimum-area rectangle (stable for square faces, where
@@ -109,8 +111,15 @@ def _moments(top_xy: np.ndarray, kind: str, rim: float
     return mean, yaw, (float(lengths[0]), float(lengths[1]))
 
 
-def _fit_kind(kind: str, obj: o3d.geometry.PointCloud, top_xy: np.ndarray, top_z: float,
-              table_z: float, camera: np.ndarray, rim: float) -> Fit:
+def _fit_kind(
+    kind: str,
+    obj: o3d.geometry.PointCloud,
+    top_xy: np.ndarray,
+    top_z: float,
+    table_z: float,
+    camera: np.ndarray,
+    rim: float,
+) -> Fit:
     height = top_z - table_z
     centre_xy, yaw, (lx, ly) = _moments(top_xy, kind, rim)
     size = (lx, ly, height)
@@ -123,15 +132,25 @@ def _fit_kind(kind: str, obj: o3d.geometry.PointCloud, top_xy: np.ndarray, top_z
     keep = _visible(world_pts, world_nrm, camera) & (world_pts[:, 2] > table_z + 0.004)
     src = _pcd(world_pts[keep], world_nrm[keep])
     reg = o3d.pipelines.registration.registration_icp(
-        src, obj, 0.008, np.eye(4),
+        src,
+        obj,
+        0.008,
+        np.eye(4),
         o3d.pipelines.registration.TransformationEstimationPointToPlane(),
         o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=30),
     )
     D = np.asarray(reg.transformation)
     d_yaw = float(np.arctan2(D[1, 0], D[0, 0]))
     new_centre = D[:3, :3] @ T[:3, 3] + D[:3, 3]
-    return Fit(kind, np.array([new_centre[0], new_centre[1], table_z + height / 2]),
-               yaw + d_yaw, size, float(reg.inlier_rmse), float(reg.fitness), len(obj.points))
+    return Fit(
+        kind,
+        np.array([new_centre[0], new_centre[1], table_z + height / 2]),
+        yaw + d_yaw,
+        size,
+        float(reg.inlier_rmse),
+        float(reg.fitness),
+        len(obj.points),
+    )
 
 
 def _shrunk_hull(xy: np.ndarray, margin: float) -> Path:
@@ -143,25 +162,37 @@ def _shrunk_hull(xy: np.ndarray, margin: float) -> Path:
     return Path(c + v * np.maximum(0.0, 1.0 - margin / np.maximum(r, 1e-9)))
 
 
-def _floats(top_xy: np.ndarray, top_z: float, table_xy: np.ndarray,
-            lower_tops: list[tuple[np.ndarray, float]]) -> bool:
+def _floats(
+    top_xy: np.ndarray,
+    top_z: float,
+    table_xy: np.ndarray,
+    lower_tops: list[tuple[np.ndarray, float]],
+) -> bool:
     """Whether the table or a lower top face shows inside this top face's outline.
 
     Under an object standing on the table nothing is visible; under a floating thing (the
     robot's hand) the camera sees the table or the object it hovers over.
     """
     outline = _shrunk_hull(top_xy, 0.005)
-    if outline.contains_points(table_xy).sum() > 30:
+    if outline.contains_points(table_xy).sum() >= 10:
         return True
-    return any(z < top_z - 0.01 and outline.contains_points(xy).mean() > 0.3
-               for xy, z in lower_tops)
+    return any(z < top_z - 0.01 and outline.contains_points(xy).sum() >= 10 for xy, z in lower_tops)
 
 
-def fit_objects(points: np.ndarray, table_points: np.ndarray, table_z: float,
-                table_center: tuple[float, float], table_size: tuple[float, float],
-                table_yaw: float, camera: np.ndarray, focal: float, voxel: float = 0.003,
-                min_top_points: int = 40, min_fitness: float = 0.5,
-                rim_pixels: float = 1.0) -> list[Fit]:
+def fit_objects(
+    points: np.ndarray,
+    table_points: np.ndarray,
+    table_z: float,
+    table_center: tuple[float, float],
+    table_size: tuple[float, float],
+    table_yaw: float,
+    camera: np.ndarray,
+    focal: float,
+    voxel: float = 0.003,
+    min_top_points: int = 40,
+    min_fitness: float = 0.5,
+    rim_pixels: float = 1.0,
+) -> list[Fit]:
     """Find and fit every object standing on the table.
 
     Args:
@@ -214,12 +245,22 @@ def fit_objects(points: np.ndarray, table_points: np.ndarray, table_z: float,
         inside = np.all(np.abs(u) <= np.array([lx, ly]) / 2 + 0.006, axis=1)
         member = inside & (p[:, 2] < top_z + 0.006)
         obj = _pcd(p[member], n[member])
-        candidates = [_fit_kind(k, obj, tops[:, :2], top_z, table_z, camera, rim)
-                      for k in ("box", "cylinder")]
+        candidates = [
+            _fit_kind(k, obj, tops[:, :2], top_z, table_z, camera, rim) for k in ("box", "cylinder")
+        ]
         converged = [c for c in candidates if c.confidence >= min_fitness]
         if converged:
             fits.append(min(converged, key=lambda f: f.residual))
         else:  # neither template locked on: keep the PCA box, flagged by zero confidence
-            fits.append(Fit("box", np.array([*centre, table_z + (top_z - table_z) / 2]), yaw,
-                            (lx, ly, top_z - table_z), float("nan"), 0.0, int(member.sum())))
+            fits.append(
+                Fit(
+                    "box",
+                    np.array([*centre, table_z + (top_z - table_z) / 2]),
+                    yaw,
+                    (lx, ly, top_z - table_z),
+                    float("nan"),
+                    0.0,
+                    int(member.sum()),
+                )
+            )
     return fits

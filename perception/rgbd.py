@@ -101,18 +101,25 @@ def _frame(color_path: Path, depth_path: Path, cam: CameraJson) -> RGBDFrame:
         raise FrameError(f"{color_path}: expected 8-bit RGB, got {color.dtype} {color.shape}")
     raw = _read_png(depth_path)
     if raw.ndim != 2 or raw.dtype not in (np.uint16, np.int32, np.uint8):
-        raise FrameError(f"{depth_path}: expected a 16-bit single-channel PNG, got {raw.dtype} "
-                         f"{raw.shape}")
+        raise FrameError(
+            f"{depth_path}: expected a 16-bit single-channel PNG, got {raw.dtype} {raw.shape}"
+        )
     if raw.shape != color.shape[:2]:
-        raise FrameError(f"{depth_path}: {raw.shape[1]}x{raw.shape[0]} but {color_path.name} is "
-                         f"{color.shape[1]}x{color.shape[0]}")
+        raise FrameError(
+            f"{depth_path}: {raw.shape[1]}x{raw.shape[0]} but {color_path.name} is "
+            f"{color.shape[1]}x{color.shape[0]}"
+        )
     if (cam.width, cam.height) != (color.shape[1], color.shape[0]):
-        raise FrameError(f"{color_path.parent / 'camera.json'}: intrinsics are for "
-                         f"{cam.width}x{cam.height} but the images are "
-                         f"{color.shape[1]}x{color.shape[0]}")
+        raise FrameError(
+            f"{color_path.parent / 'camera.json'}: intrinsics are for "
+            f"{cam.width}x{cam.height} but the images are "
+            f"{color.shape[1]}x{color.shape[0]}"
+        )
     if not (0 <= cam.cx < cam.width and 0 <= cam.cy < cam.height):
-        raise FrameError(f"{color_path.parent / 'camera.json'}: principal point ({cam.cx}, "
-                         f"{cam.cy}) lies outside the {cam.width}x{cam.height} image")
+        raise FrameError(
+            f"{color_path.parent / 'camera.json'}: principal point ({cam.cx}, "
+            f"{cam.cy}) lies outside the {cam.width}x{cam.height} image"
+        )
     depth = raw.astype(np.float32) / cam.depth_scale
     depth[raw == 0] = np.nan
     if not np.isfinite(depth).any():

@@ -61,9 +61,11 @@ def find_table(
     if len(points_cam) < 100:
         raise NoTableError(f"no table: only {len(points_cam)} valid depth points")
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_cam))
-    plane, inliers = pcd.segment_plane(distance_threshold=distance, ransac_n=3,
-                                       num_iterations=500, probability=0.9999)
-    inliers = np.asarray(inliers)
+    coarse = pcd.voxel_down_sample(0.01)  # RANSAC on ~1 % of the points, then all inliers
+    plane, _ = coarse.segment_plane(
+        distance_threshold=distance, ransac_n=3, num_iterations=300, probability=0.9999
+    )
+    inliers = np.flatnonzero(np.abs(points_cam @ np.asarray(plane[:3]) + plane[3]) < distance)
     if len(inliers) < min_fraction * len(points_cam):
         raise NoTableError(
             f"no table found: the largest plane holds {len(inliers)} of {len(points_cam)} points"
@@ -100,5 +102,14 @@ def find_table(
         world_T_camera[:2, 3] += shift
         centre = centre + shift
     height = float(np.median(world[:, 2]))
-    return TablePlane(n, d, inliers, world_T_camera, derived, height,
-                      (float(centre[0]), float(centre[1])), size, yaw)
+    return TablePlane(
+        n,
+        d,
+        inliers,
+        world_T_camera,
+        derived,
+        height,
+        (float(centre[0]), float(centre[1])),
+        size,
+        yaw,
+    )

@@ -60,8 +60,9 @@ def _render(scene: Scene, world_T_cam: np.ndarray) -> tuple[np.ndarray, np.ndarr
     spec = build_spec(scene)
     quat = np.zeros(4)
     mujoco.mju_mat2Quat(quat, world_T_cam[:3, :3].flatten())
-    spec.worldbody.add_camera(name="rgbd", pos=world_T_cam[:3, 3].tolist(), quat=quat.tolist(),
-                              fovy=FOVY)
+    spec.worldbody.add_camera(
+        name="rgbd", pos=world_T_cam[:3, 3].tolist(), quat=quat.tolist(), fovy=FOVY
+    )
     model = spec.compile()
     data = mujoco.MjData(model)
     mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
@@ -82,8 +83,9 @@ def intrinsics() -> dict[str, float]:
     return {"fx": f, "fy": f, "cx": (WIDTH - 1) / 2, "cy": (HEIGHT - 1) / 2}
 
 
-def sensor_depth(depth: np.ndarray, rgb: np.ndarray, rng: np.random.Generator,
-                 m: DepthModel = DepthModel()) -> np.ndarray:
+def sensor_depth(
+    depth: np.ndarray, rgb: np.ndarray, rng: np.random.Generator, m: DepthModel = DepthModel()
+) -> np.ndarray:
     """The true planar depth [m] as a sensor reports it: uint16 millimetres, 0 = no reading."""
     k = intrinsics()
     z = depth.astype(np.float64)
@@ -126,14 +128,25 @@ class FixtureSpec(NamedTuple):
     frames: int = 1
 
 
-def _obj(oid: str, role: str, kind: str, xy: tuple[float, float], yaw_deg: float = 0.0,
-         size: tuple[float, float, float] | None = None, radius: float | None = None,
-         height: float | None = None) -> dict:
+def _obj(
+    oid: str,
+    role: str,
+    kind: str,
+    xy: tuple[float, float],
+    yaw_deg: float = 0.0,
+    size: tuple[float, float, float] | None = None,
+    radius: float | None = None,
+    height: float | None = None,
+) -> dict:
     h = size[2] if size is not None else height
     w = math.radians(yaw_deg) / 2
-    d = {"id": oid, "kind": kind, "role": role,
-         "position": [xy[0], xy[1], TABLE["height"] + h / 2],
-         "quaternion": [math.cos(w), 0.0, 0.0, math.sin(w)]}
+    d = {
+        "id": oid,
+        "kind": kind,
+        "role": role,
+        "position": [xy[0], xy[1], TABLE["height"] + h / 2],
+        "quaternion": [math.cos(w), 0.0, 0.0, math.sin(w)],
+    }
     if kind == "box":
         d["size"] = list(size)
     else:
@@ -142,23 +155,38 @@ def _obj(oid: str, role: str, kind: str, xy: tuple[float, float], yaw_deg: float
 
 
 FIXTURES = [
-    FixtureSpec("single_box", [_obj("target", "target", "box", (0.36, 0.15), 20,
-                                    size=(0.05, 0.10, 0.04))]),
-    FixtureSpec("single_cylinder", [_obj("target", "target", "cylinder", (0.38, 0.06),
-                                         radius=0.03, height=0.08)], with_pose=False),
-    FixtureSpec("target_obstacles", [
-        _obj("target", "target", "box", (0.34, 0.12), -10, size=(0.04, 0.08, 0.03)),
-        _obj("obstacle_0", "obstacle", "box", (0.46, 0.27), 30, size=(0.06, 0.06, 0.10)),
-        _obj("obstacle_1", "obstacle", "cylinder", (0.44, -0.04), radius=0.025, height=0.12),
-    ]),
-    FixtureSpec("touching", [  # the taller one behind, so both tops stay in view
-        _obj("target", "target", "box", (0.38, 0.10), 0, size=(0.06, 0.12, 0.05)),
-        _obj("obstacle_0", "obstacle", "cylinder", (0.32, 0.10), radius=0.03, height=0.07),
-    ]),
-    FixtureSpec("bump_sequence", [
-        _obj("target", "target", "box", (0.35, 0.08), 35, size=(0.045, 0.09, 0.035)),
-        _obj("obstacle_0", "obstacle", "cylinder", (0.46, 0.20), radius=0.03, height=0.09),
-    ], bump_after=2, frames=4),
+    FixtureSpec(
+        "single_box", [_obj("target", "target", "box", (0.36, 0.15), 20, size=(0.05, 0.10, 0.04))]
+    ),
+    FixtureSpec(
+        "single_cylinder",
+        [_obj("target", "target", "cylinder", (0.38, 0.06), radius=0.03, height=0.08)],
+        with_pose=False,
+    ),
+    FixtureSpec(
+        "target_obstacles",
+        [
+            _obj("target", "target", "box", (0.34, 0.12), -10, size=(0.04, 0.08, 0.03)),
+            _obj("obstacle_0", "obstacle", "box", (0.46, 0.27), 30, size=(0.06, 0.06, 0.10)),
+            _obj("obstacle_1", "obstacle", "cylinder", (0.44, -0.04), radius=0.025, height=0.12),
+        ],
+    ),
+    FixtureSpec(
+        "touching",
+        [  # the taller one behind, so both tops stay in view
+            _obj("target", "target", "box", (0.38, 0.10), 0, size=(0.06, 0.12, 0.05)),
+            _obj("obstacle_0", "obstacle", "cylinder", (0.32, 0.10), radius=0.03, height=0.07),
+        ],
+    ),
+    FixtureSpec(
+        "bump_sequence",
+        [
+            _obj("target", "target", "box", (0.35, 0.08), 35, size=(0.045, 0.09, 0.035)),
+            _obj("obstacle_0", "obstacle", "cylinder", (0.46, 0.20), radius=0.03, height=0.09),
+        ],
+        bump_after=2,
+        frames=4,
+    ),
 ]
 #: The camera bump of the sequence fixture: 10 mm along x, 1 deg about the camera's y axis.
 BUMP_TRANSLATION = np.array([0.010, 0.0, 0.0])
@@ -172,8 +200,9 @@ def _write_png(path: Path, array: np.ndarray) -> None:
 def make_fixture(spec: FixtureSpec, out: Path, seed: int) -> None:
     """Render one fixture folder into ``out`` (replaced atomically)."""
     rng = np.random.default_rng(seed)
-    scene = scene_from_dict({"table": TABLE, "objects": spec.objects,
-                             "source": f"twin fixture {spec.name}"})
+    scene = scene_from_dict(
+        {"table": TABLE, "objects": spec.objects, "source": f"twin fixture {spec.name}"}
+    )
     base = look_at(CAMERA_POSITION, CAMERA_LOOK_AT)
     bumped = base.copy()
     bump_R = Rotation.from_rotvec(np.radians(BUMP_ROTATION_DEG) * base[:3, 1]).as_matrix()
@@ -200,9 +229,11 @@ def make_fixture(spec: FixtureSpec, out: Path, seed: int) -> None:
             "table_normal": [0.0, 0.0, 1.0],
         }
         if spec.bump_after is not None:
-            truth["bump"] = {"from_frame": spec.bump_after,
-                             "translation_m": float(np.linalg.norm(BUMP_TRANSLATION)),
-                             "rotation_deg": BUMP_ROTATION_DEG}
+            truth["bump"] = {
+                "from_frame": spec.bump_after,
+                "translation_m": float(np.linalg.norm(BUMP_TRANSLATION)),
+                "rotation_deg": BUMP_ROTATION_DEG,
+            }
         (stage / "truth.json").write_text(json.dumps(truth, indent=2) + "\n")
         if out.exists():
             for f in out.iterdir():

@@ -1,0 +1,59 @@
+"""The fitted primitives drawn over the colour image: the check a person makes at a glance."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from .pipeline import Perceived, project
+
+TARGET_BGR = (0, 0, 255)
+OBSTACLE_BGR = (255, 160, 0)
+
+
+def _outline(
+    kind: str, center: np.ndarray, yaw: float, size: tuple[float, float, float]
+) -> list[np.ndarray]:
+    """Polylines of the primitive's edges in WAIST."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    ex, ey, ez = size
+    lines = []
+    if kind == "box":
+        sq = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1], [1, 1]]) * (ex / 2, ey / 2)
+        for z in (-ez / 2, ez / 2):
+            lines.append(np.column_stack([sq, np.full(5, z)]))
+        for x, y in sq[:4]:
+            lines.append(np.array([[x, y, -ez / 2], [x, y, ez / 2]]))
+    else:
+        a = np.linspace(0, 2 * np.pi, 48)
+        ring = np.column_stack([np.cos(a), np.sin(a)]) * ex / 2
+        for z in (-ez / 2, ez / 2):
+            lines.append(np.column_stack([ring, np.full(len(a), z)]))
+        for k in (0, 12, 24, 36):
+            lines.append(np.array([[*ring[k], -ez / 2], [*ring[k], ez / 2]]))
+    return [ln @ R.T + center for ln in lines]
+
+
+def draw_overlay(p: Perceived) -> np.ndarray:
+    """RGB image: the frame with every fitted primitive's edges and its label."""
+    img = cv2.cvtColor(p.frame.color, cv2.COLOR_RGB2BGR)
+    T = p.table.world_T_camera
+    for i, f in enumerate(p.fits):
+        colour = TARGET_BGR if i == p.target else OBSTACLE_BGR
+        for line in _outline(f.kind, f.center, f.yaw, f.size):
+            uv = project(line, p.frame, T)
+            cv2.polylines(img, [np.round(uv).astype(np.int32)], False, colour, 1, cv2.LINE_AA)
+        top = project(f.center + (0, 0, f.size[2] / 2), p.frame, T)[0]
+        label = f"{'target' if i == p.target else 'obstacle'} {f.kind}"
+        cv2.putText(
+            img,
+            label,
+            (int(top[0]) + 6, int(top[1]) - 6),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.4,
+            colour,
+            1,
+            cv2.LINE_AA,
+        )
+    return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
