@@ -264,3 +264,45 @@ def fit_objects(
                 )
             )
     return fits
+
+
+def _support(f: Fit, d: np.ndarray) -> float:
+    """How far the footprint of ``f`` reaches from its centre along unit direction ``d``."""
+    if f.kind == "cylinder":
+        return f.size[0] / 2
+    c, s = np.cos(f.yaw), np.sin(f.yaw)
+    return f.size[0] / 2 * abs(d @ (c, s)) + f.size[1] / 2 * abs(d @ (-s, c))
+
+
+def _shrink(f: Fit, d: np.ndarray, amount: float) -> Fit:
+    if f.kind == "cylinder":
+        r = f.size[0] / 2 - amount
+        return f._replace(size=(2 * r, 2 * r, f.size[2]))
+    c, s = np.cos(f.yaw), np.sin(f.yaw)
+    axis = 0 if abs(d @ (c, s)) >= abs(d @ (-s, c)) else 1
+    size = list(f.size)
+    size[axis] -= 2 * amount
+    return f._replace(size=tuple(size))
+
+
+def separate(fits: list[Fit], clearance: float = 0.0005) -> list[Fit]:
+    """Shrink fitted footprints that overlap along the line between their centres.
+
+    Touching objects come out of the fit overlapping by the fitting error (a few mm), which
+    a simulator would read as interpenetration; each of the pair gives up half the overlap
+    (plus ``clearance``) on its side facing the other.
+    """
+    out = list(fits)
+    for i in range(len(out)):
+        for j in range(i + 1, len(out)):
+            a, b = out[i], out[j]
+            gap = b.center[:2] - a.center[:2]
+            dist = float(np.linalg.norm(gap))
+            if dist < 1e-6:
+                continue
+            d = gap / dist
+            overlap = _support(a, d) + _support(b, -d) - dist
+            if overlap > -clearance:
+                half = overlap / 2 + clearance
+                out[i], out[j] = _shrink(a, d, half), _shrink(b, -d, half)
+    return out

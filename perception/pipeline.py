@@ -12,7 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from .cloud import back_project, transform
 from .motion import CameraMotion, fuse, register_sequence
-from .objects import Fit, fit_objects
+from .objects import Fit, fit_objects, separate
 from .rgbd import RGBDFrame, load_folder
 from .roles import TargetChoice, choose_target
 from .scene import Scene, scene_from_dict
@@ -116,12 +116,13 @@ def _scene_dict(
     }
 
 
-def perceive(folder: Path, cfg: PerceptionConfig = PerceptionConfig()) -> Perceived:
+def perceive(folder: Path, cfg: PerceptionConfig | None = None) -> Perceived:
     """Segment, fit and describe the scene of one RGBD folder.
 
     Raises:
         perception.PerceptionError: unusable input, no table, or no object.
     """
+    cfg = cfg or PerceptionConfig()
     t0 = time.perf_counter()
     frames = load_folder(folder)
     t_load = time.perf_counter()
@@ -158,15 +159,17 @@ def perceive(folder: Path, cfg: PerceptionConfig = PerceptionConfig()) -> Percei
     world = transform(table.world_T_camera, cloud)
     mask = np.ones(len(world), dtype=bool)
     mask[table.inliers] = False
-    fits = fit_objects(
-        world[mask],
-        world[table.inliers],
-        table.height,
-        table.center,
-        table.size,
-        table.yaw,
-        table.world_T_camera[:3, 3],
-        frames[0].camera.fx,
+    fits = separate(
+        fit_objects(
+            world[mask],
+            world[table.inliers],
+            table.height,
+            table.center,
+            table.size,
+            table.yaw,
+            table.world_T_camera[:3, 3],
+            frames[0].camera.fx,
+        )
     )
     t_fit = time.perf_counter()
     tops = [f.center + (0.0, 0.0, f.size[2] / 2) for f in fits]

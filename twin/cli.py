@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import sys
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, NoReturn
 
 import typer
 
@@ -43,10 +43,14 @@ def _size(preset: str, size: str | None) -> tuple[int, int]:
 
 @app.command()
 def capture(
-    scene: Annotated[Path, typer.Option(help="scene.json to virtualise")] = EXAMPLE_SCENE,
-    out: Annotated[Path, typer.Option(help="output folder (created; files replaced)")] = Path(
-        "runs/capture"
-    ),
+    scene: Annotated[Path | None, typer.Option(help="scene.json to virtualise")] = None,
+    rgbd: Annotated[
+        Path | None,
+        typer.Option(help="an RGBD scene folder, or a folder of them (searched recursively)"),
+    ] = None,
+    out: Annotated[
+        Path | None, typer.Option(help="output folder (created; files replaced)")
+    ] = None,
     preset: Annotated[
         str, typer.Option(help="image size preset: paper (640x480) or cpu")
     ] = "paper",
@@ -56,14 +60,26 @@ def capture(
     joint_state: Annotated[
         Path | None, typer.Option(help="JSON of joint name -> angle [rad] for current.png")
     ] = None,
+    target: Annotated[
+        str,
+        typer.Option(help="--rgbd: how to pick the target: colour, largest, index:N, pixel:U,V"),
+    ] = "colour",
 ) -> None:
-    """Write scene.json, twin.xml, goal.png, current.png and meta.json into OUT.
+    """Virtualise a scene: write scene.json, twin.xml, goal.png, current.png and meta.json.
+
+    With --rgbd, perception runs first and each scene folder also gets overlay.png (the fitted
+    primitives over the colour image) and perception.json (notes, camera motion, timings).
 
     Examples:
         twin capture --scene fixtures/scenes/example/scene.json --out runs/example
-        twin capture --scene my_scene.json --out runs/mine --preset cpu
+        twin capture --rgbd fixtures/
+        twin capture --rgbd fixtures/rgbd/single_box --out runs/box --target largest
     """
     width, height = _size(preset, size)
+    if (scene is None) == (rgbd is None):
+        scene = EXAMPLE_SCENE if rgbd is None else scene
+    if scene is not None and rgbd is not None:
+        _fail("give either --scene or --rgbd, not both")
     from perception import PerceptionError, load_scene
 
     from .capture import capture as run_capture
@@ -72,13 +88,60 @@ def capture(
 
     try:
         state = load_joint_state(joint_state) if joint_state else None
-        result = run_capture(load_scene(scene), out, width, height, state)
-    except (PerceptionError, TwinError) as err:
-        print(f"error: {err}", file=sys.stderr)
-        raise typer.Exit(2) from None
-    print(f"goal image: {result.out_dir / 'goal.png'}")
-    print(f"current image: {result.out_dir / 'current.png'}")
-    print(f"twin, scene and meta: {result.out_dir}/{{twin.xml,scene.json,meta.json}}")
+        if scene is not None:
+            result = run_capture(
+                load_scene(scene), out or Path("runs/capture"), width, height, state
+            )
+            print(f"goal image: {result.out_dir / 'goal.png'}")
+            print(f"current image: {result.out_dir / 'current.png'}")
+            print(f"twin, scene and meta: {result.out_dir}/{{twin.xml,scene.json,meta.json}}")
+            return
+        from .capture_rgbd import capture_rgbd, parse_target, scene_folders
+
+        assert rgbd is not None
+        folders = scene_folders(rgbd)
+        choice = parse_target(target)
+    except (PerceptionError, TwinError, ValueError) as err:
+        _fail(str(err))
+    failed = 0
+    for folder in folders:  # one bad folder does not stop the others
+        dest = (
+            out
+            if out is not None and len(folders) == 1
+            else ((out or Path("runs/capture")) / folder.name)
+        )
+        try:
+            res = capture_rgbd(folder, dest, width, height, state, choice)
+        except (PerceptionError, TwinError) as err:
+            print(f"error: {folder}: {err}", file=sys.stderr)
+            failed += 1
+            continue
+        kinds = ", ".join(f"{o.id}={o.kind}" for o in res.scene.objects)
+        print(f"{folder}: {kinds} -> {dest}/goal.png, {dest}/overlay.png")
+        for note in res.notes:
+            print(f"  note: {note}")
+    if failed:
+        raise typer.Exit(2)
+
+
+@app.command()
+def fixtures(
+    out: Annotated[Path, typer.Option(help="folder to (re)write")] = Path("fixtures/rgbd"),
+) -> None:
+    """Render the RGBD fixtures: the twin seen by a virtual tabletop RGBD camera, with truth.
+
+    Examples:
+        twin fixtures --out fixtures/rgbd
+    """
+    from .rgbd_fixtures import make_fixtures
+
+    for path in make_fixtures(out):
+        print(f"wrote {path}")
+
+
+def _fail(message: str) -> NoReturn:
+    print(f"error: {message}", file=sys.stderr)
+    raise typer.Exit(2)
 
 
 if __name__ == "__main__":

@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import shutil
 import tempfile
 from pathlib import Path
 from typing import NamedTuple
@@ -84,9 +85,10 @@ def intrinsics() -> dict[str, float]:
 
 
 def sensor_depth(
-    depth: np.ndarray, rgb: np.ndarray, rng: np.random.Generator, m: DepthModel = DepthModel()
+    depth: np.ndarray, rgb: np.ndarray, rng: np.random.Generator, m: DepthModel | None = None
 ) -> np.ndarray:
     """The true planar depth [m] as a sensor reports it: uint16 millimetres, 0 = no reading."""
+    m = m or DepthModel()
     k = intrinsics()
     z = depth.astype(np.float64)
     z[z > m.max_range] = 0.0
@@ -173,9 +175,9 @@ FIXTURES = [
     ),
     FixtureSpec(
         "touching",
-        [  # the taller one behind, so both tops stay in view
-            _obj("target", "target", "box", (0.38, 0.10), 0, size=(0.06, 0.12, 0.05)),
-            _obj("obstacle_0", "obstacle", "cylinder", (0.32, 0.10), radius=0.03, height=0.07),
+        [  # side by side across the view, the cylinder against the box's long side
+            _obj("target", "target", "box", (0.38, 0.08), 0, size=(0.06, 0.12, 0.05)),
+            _obj("obstacle_0", "obstacle", "cylinder", (0.38, 0.17), radius=0.03, height=0.07),
         ],
     ),
     FixtureSpec(
@@ -209,8 +211,8 @@ def make_fixture(spec: FixtureSpec, out: Path, seed: int) -> None:
     bumped[:3, :3] = bump_R @ base[:3, :3]
     bumped[:3, 3] = base[:3, 3] + base[:3, :3] @ BUMP_TRANSLATION
     out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.") as tmp:
-        stage = Path(tmp)
+    stage = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
+    try:
         for i in range(spec.frames):
             pose = bumped if spec.bump_after is not None and i >= spec.bump_after else base
             rgb, depth = _render(scene, pose)
@@ -236,11 +238,10 @@ def make_fixture(spec: FixtureSpec, out: Path, seed: int) -> None:
             }
         (stage / "truth.json").write_text(json.dumps(truth, indent=2) + "\n")
         if out.exists():
-            for f in out.iterdir():
-                f.unlink()
-            out.rmdir()
+            shutil.rmtree(out)
         os.replace(stage, out)
-        os.makedirs(stage, exist_ok=True)  # TemporaryDirectory removes its (now empty) folder
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
 
 
 def make_fixtures(root: Path) -> list[Path]:
