@@ -78,8 +78,11 @@ def test_servo_against_a_separate_driver_process(tmp_path: Path) -> None:
 
     endpoint = free_loopback_endpoint()
     driver = subprocess.Popen(
-        [sys.executable, "-m", "drivers.cli", "serve", "--endpoint", endpoint], cwd=ROOT,
-        stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        [sys.executable, "-m", "drivers.cli", "serve", "--endpoint", endpoint],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
     )
     try:
         assert "listening" in driver.stdout.readline()

@@ -1,0 +1,109 @@
+"""Perception on our RGBD fixtures: every object found, sized and placed within tolerance."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from perception.pipeline import perceive
+
+from .conftest import ROOT
+
+FIXTURES = ROOT / "fixtures" / "rgbd"
+NAMES = sorted(p.name for p in FIXTURES.iterdir() if (p / "camera.json").is_file())
+
+
+@pytest.fixture(scope="module", params=NAMES)
+def result(request):
+    folder = FIXTURES / request.param
+    truth = json.loads((folder / "truth.json").read_text())
+    return request.param, perceive(folder), truth
+
+
+def _yaw(q) -> float:
+    w, _, _, z = q
+    return 2 * math.atan2(z, w)
+
+
+def _footprint(o: dict) -> tuple[float, float]:
+    return tuple(o["size"][:2]) if o["kind"] == "box" else (2 * o["radius"],) * 2
+
+
+def _match(fitted, true_objects):
+    """Pair every true object with the nearest fitted one (by centre)."""
+    pairs = []
+    for t in true_objects:
+        d = [np.linalg.norm(np.subtract(f.position[:2], t["position"][:2])) for f in fitted]
+        pairs.append((fitted[int(np.argmin(d))], t))
+    return pairs
+
+
+def test_fixtures_are_all_here() -> None:
+    """The five scene kinds of the issue are bundled, small enough to ship."""
+    assert set(NAMES) == {
+        "single_box",
+        "single_cylinder",
+        "target_obstacles",
+        "touching",
+        "bump_sequence",
+    }
+    total = sum(f.stat().st_size for f in FIXTURES.rglob("*") if f.is_file())
+    assert total <= 5 * 1024 * 1024
+
+
+def test_table_normal_within_1_degree(result) -> None:
+    """The table plane's normal, in WAIST, is vertical to 1 deg; its height to 2 mm."""
+    _, p, truth = result
+    n = p.table.world_T_camera[:3, :3] @ p.table.normal_cam
+    assert math.degrees(math.acos(min(1.0, n @ truth["table_normal"]))) < 1.0
+    assert abs(p.table.height - truth["scene"]["table"]["height"]) < 0.002
+
+
+def test_objects_count_kind_size_pose(result) -> None:
+    """Exact count and kinds; size and position within 5 mm; yaw within 3 deg mod symmetry."""
+    name, p, truth = result
+    objects = truth["scene"]["objects"]
+    assert len(p.scene.objects) == len(objects)
+    derived = p.table.derived
+    for f, t in _match(p.scene.objects, objects):
+        assert f.kind == t["kind"], (name, t["id"])
+        assert f.role == t["role"], (name, t["id"])
+        height = t["size"][2] if t["kind"] == "box" else t["height"]
+        got, want = f.extents, (*_footprint(t), height)
+        swap = f.kind == "box" and abs(got[0] - want[1]) < abs(got[0] - want[0])
+        got_xy = (got[1], got[0]) if swap else (got[0], got[1])
+        assert np.allclose(got_xy, want[:2], atol=0.005), (name, t["id"], got, want)
+        assert abs(got[2] - want[2]) < 0.005, (name, t["id"])
+        if not derived:  # without the camera pose the WAIST position is only nominal
+            assert np.allclose(f.position, t["position"], atol=0.005), (name, t["id"])
+        if f.kind == "box":  # a box is symmetric under a half turn, a square one a quarter
+            period = 90.0 if abs(want[0] - want[1]) < 0.005 else 180.0
+            err = math.degrees(f.yaw + (math.pi / 2 if swap else 0.0) - _yaw(t["quaternion"]))
+            err = (err + period / 2) % period - period / 2
+            assert abs(err) < 3.0, (name, t["id"], err)
+
+
+def test_frame_without_a_camera_pose_says_so() -> None:
+    """single_cylinder has no T_world_camera: the output notes the nominal table frame."""
+    p = perceive(FIXTURES / "single_cylinder")
+    assert p.table.derived and any("nominal table pose" in n for n in p.notes)
+    assert "nominal table pose" in (p.scene.source or "")
+    assert p.table.center == pytest.approx((0.40, 0.10), abs=1e-6)
+
+
+def test_camera_bump_is_detected_and_estimated() -> None:
+    """The 1 cm / 1 deg bump is reported from frame 2 on, within 2 mm and 0.2 deg."""
+    folder = FIXTURES / "bump_sequence"
+    bump = json.loads((folder / "truth.json").read_text())["bump"]
+    p = perceive(folder)
+    for m in p.motions:
+        if m.frame < bump["from_frame"]:
+            assert not m.moved and m.translation_mm < 1.0
+        else:
+            assert m.moved
+            assert abs(m.translation_mm - 1000 * bump["translation_m"]) < 2.0
+            assert abs(m.rotation_deg - bump["rotation_deg"]) < 0.2
+    assert any("camera moved" in n for n in p.notes)
