@@ -9,8 +9,8 @@ setup:
 
 ## Run the main job end to end on the bundled defaults.
 demo: setup
-	$(VENV)/twin capture --scene fixtures/scenes/target_only/scene.json --out runs/demo/capture
-	$(VENV)/control servo --driver mock --scene fixtures/scenes/target_only/scene.json --out runs/demo/servo
+	$(VENV)/twin capture --rgbd fixtures/ --out runs/demo/capture
+	$(VENV)/control servo --driver mock --scene runs/demo/capture/single_box/scene.json --out runs/demo/servo
 
 ## Lint and run the fast test suite (what CI runs).
 test: setup
@@ -26,3 +26,4 @@ test-all: setup
 bench: setup
 	$(VENV)/python bench/render.py
 	$(VENV)/python bench/bus.py
+	$(VENV)/python bench/perception.py

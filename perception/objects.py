@@ -123,7 +123,7 @@ def _fit_kind(
     height = top_z - table_z
     centre_xy, yaw, (lx, ly) = _moments(top_xy, kind, rim)
     size = (lx, ly, height)
-    pts, nrm = template(kind, size)
+    pts, nrm = template(kind, size, step=0.005)
     T = np.eye(4)
     T[:3, :3] = _rot(yaw)
     T[:3, 3] = (*centre_xy, table_z + height / 2)
@@ -137,7 +137,7 @@ def _fit_kind(
         0.008,
         np.eye(4),
         o3d.pipelines.registration.TransformationEstimationPointToPlane(),
-        o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=30),
+        o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=20),
     )
     D = np.asarray(reg.transformation)
     d_yaw = float(np.arctan2(D[1, 0], D[0, 0]))

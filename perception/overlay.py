@@ -57,3 +57,17 @@ def draw_overlay(p: Perceived) -> np.ndarray:
             cv2.LINE_AA,
         )
     return cv2.cvtColor(img, cv2.COLOR_BGR2RGB)
+
+
+def silhouette(p: Perceived, index: int) -> np.ndarray:
+    """(H, W) bool mask of the image region fitted object ``index`` covers."""
+    from .objects import template
+
+    f = p.fits[index]
+    pts, _ = template(f.kind, f.size, 0.004)
+    c, s = np.cos(f.yaw), np.sin(f.yaw)
+    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    uv = project(pts @ R.T + f.center, p.frame, p.table.world_T_camera)
+    mask = np.zeros(p.frame.color.shape[:2], np.uint8)
+    cv2.fillConvexPoly(mask, cv2.convexHull(np.round(uv).astype(np.int32)), 1)
+    return mask.astype(bool)

@@ -1,0 +1,165 @@
+"""Perception: time per stage on 640x480 frames, accuracy on every fixture and real frame.
+
+Usage: .venv/bin/python bench/perception.py [--repeats 5] [--json bench/results/perception.json]
+Target: <= 100 ms in all per frame on this 2-core machine. Real frames come from
+../shared/rgbd when it is present (development data, not shipped).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from perception import PerceptionError  # noqa: E402
+from perception.external import graspnet_demo_to_folder  # noqa: E402
+from perception.overlay import silhouette  # noqa: E402
+from perception.pipeline import perceive  # noqa: E402
+
+SHARED = ROOT.parent / "shared" / "rgbd"
+STAGES = ("load", "cloud+motion", "table", "objects", "roles+scene", "total")
+
+
+def _yaw(q) -> float:
+    return 2 * math.atan2(q[3], q[0])
+
+
+def fixture_errors(folder: Path) -> dict:
+    """Worst size, position and yaw error over the fixture's objects."""
+    truth = json.loads((folder / "truth.json").read_text())
+    p = perceive(folder)
+    size = pos = yaw = 0.0
+    kinds_ok = len(p.scene.objects) == len(truth["scene"]["objects"])
+    for t in truth["scene"]["objects"]:
+        f = min(
+            p.scene.objects,
+            key=lambda o: np.linalg.norm(np.subtract(o.position[:2], t["position"][:2])),
+        )
+        kinds_ok &= f.kind == t["kind"]
+        want = t["size"] if t["kind"] == "box" else [2 * t["radius"], 2 * t["radius"], t["height"]]
+        got = list(f.extents)
+        swap = abs(got[0] - want[1]) < abs(got[0] - want[0]) and f.kind == "box"
+        if swap:
+            got[0], got[1] = got[1], got[0]
+        size = max(size, float(np.max(np.abs(np.subtract(got, want)))))
+        if not p.table.derived:
+            pos = max(pos, float(np.linalg.norm(np.subtract(f.position, t["position"]))))
+        if f.kind == "box":
+            period = 90.0 if abs(want[0] - want[1]) < 0.005 else 180.0
+            e = math.degrees(f.yaw + (math.pi / 2 if swap else 0) - _yaw(t["quaternion"]))
+            yaw = max(yaw, abs((e + period / 2) % period - period / 2))
+    n = p.table.world_T_camera[:3, :3] @ p.table.normal_cam
+    return {
+        "objects": len(p.scene.objects),
+        "kinds_ok": bool(kinds_ok),
+        "size_mm": 1000 * size,
+        "position_mm": None if p.table.derived else 1000 * pos,
+        "yaw_deg": yaw,
+        "normal_deg": math.degrees(math.acos(min(1.0, n[2]))),
+    }
+
+
+def real_frames(tmp: Path) -> list[dict]:
+    """IoU and size on the 6-DOF GraspNet demo frames."""
+    rows = []
+    folder = SHARED / "6dof_graspnet_demo"
+    for npy in sorted(folder.glob("*.npy")) if folder.is_dir() else []:
+        mask = graspnet_demo_to_folder(npy, tmp / npy.stem)
+        try:
+            p = perceive(tmp / npy.stem)
+        except PerceptionError as err:
+            rows.append({"frame": npy.stem, "error": str(err)})
+            continue
+        ious = [
+            float((silhouette(p, i) & mask).sum() / (silhouette(p, i) | mask).sum())
+            for i in range(len(p.fits))
+        ]
+        best = int(np.argmax(ious))
+        f = p.fits[best]
+        rows.append(
+            {
+                "frame": npy.stem,
+                "objects": len(p.fits),
+                "kind": f.kind,
+                "iou": ious[best],
+                "height_mm": 1000 * f.size[2],
+                "total_ms": p.timings_ms["total"],
+            }
+        )
+    return rows
+
+
+def main() -> None:
+    """Run the benchmark, print the tables and write the JSON."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--json", type=Path, default=ROOT / "bench" / "results" / "perception.json")
+    args = parser.parse_args()
+    fixtures = sorted(
+        p for p in (ROOT / "fixtures" / "rgbd").iterdir() if (p / "camera.json").is_file()
+    )
+    single = [f for f in fixtures if (f / "color.png").is_file()]
+    timings = {s: [] for s in STAGES}
+    for _ in range(args.repeats):
+        for f in single:
+            t = perceive(f).timings_ms
+            for s in STAGES:
+                timings[s].append(t[s])
+    print(
+        f"perception time per 640x480 frame, median over {len(single)} fixtures x "
+        f"{args.repeats} (ms), {os.cpu_count()} CPUs"
+    )
+    for s in STAGES:
+        print(f"  {s:>14} {np.median(timings[s]):7.1f}  (p90 {np.percentile(timings[s], 90):6.1f})")
+    print("  target: total <= 100 ms")
+    acc = {f.name: fixture_errors(f) for f in fixtures}
+    print("\naccuracy on fixtures (worst object): tolerances 5 mm, 5 mm, 3 deg, 1 deg")
+    print(
+        f"  {'fixture':>17} {'objects':>7} {'kinds':>5} {'size mm':>8} {'pos mm':>7} "
+        f"{'yaw deg':>7} {'normal':>6}"
+    )
+    for name, a in acc.items():
+        pos = "n/a" if a["position_mm"] is None else f"{a['position_mm']:.1f}"
+        print(
+            f"  {name:>17} {a['objects']:>7} {'ok' if a['kinds_ok'] else 'WRONG':>5} "
+            f"{a['size_mm']:8.1f} {pos:>7} {a['yaw_deg']:7.2f} {a['normal_deg']:6.2f}"
+        )
+    with tempfile.TemporaryDirectory() as tmp:
+        real = real_frames(Path(tmp))
+    if real:
+        print("\nreal frames (6-DOF GraspNet demo): IoU target >= 0.8, sugar height 175 +- 10 mm")
+        for r in real:
+            if "error" in r:
+                print(f"  {r['frame']:>10}  {r['error']}")
+            else:
+                print(
+                    f"  {r['frame']:>10} {r['kind']:>9} IoU {r['iou']:.3f} height "
+                    f"{r['height_mm']:6.1f} mm  {r['total_ms']:6.1f} ms"
+                )
+    else:
+        print("\nreal frames: ../shared/rgbd not present, skipped")
+    result = {
+        "benchmark": "perception",
+        "cpus": os.cpu_count(),
+        "timings_ms": {s: float(np.median(v)) for s, v in timings.items()},
+        "fixtures": acc,
+        "real_frames": real,
+    }
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    tmp_json = args.json.with_suffix(".json.tmp")
+    tmp_json.write_text(json.dumps(result, indent=2) + "\n")
+    tmp_json.replace(args.json)
+    print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()

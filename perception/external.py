@@ -1,0 +1,47 @@
+"""Converters from public RGBD recordings to our scene-folder layout (DESIGN.md §3).
+
+Any sensor's recording converts in a few lines; these are the ones our benchmarks read.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+
+def graspnet_demo_to_folder(npy: Path, out: Path) -> np.ndarray:
+    """Write a 6-DOF GraspNet demo frame (pickled dict, depth in metres) as a scene folder.
+
+    Returns:
+        (H, W) bool mask of the pixels of its ``smoothed_object_pc`` (the object's ground truth).
+    """
+    with warnings.catch_warnings():  # Python 2 pickles name numpy.core, now numpy._core
+        warnings.simplefilter("ignore", DeprecationWarning)
+        d = np.load(npy, allow_pickle=True, encoding="latin1").item()
+    out.mkdir(parents=True, exist_ok=True)
+    Image.fromarray(d["image"]).save(out / "color.png")
+    z = d["depth"]
+    Image.fromarray(np.where(np.isfinite(z), np.round(z * 1000), 0).astype(np.uint16)).save(
+        out / "depth.png"
+    )
+    K = d["intrinsics_matrix"]
+    h, w = z.shape
+    camera = {
+        "width": w,
+        "height": h,
+        "fx": K[0, 0],
+        "fy": K[1, 1],
+        "cx": K[0, 2],
+        "cy": K[1, 2],
+        "depth_scale": 1000.0,
+    }
+    (out / "camera.json").write_text(json.dumps(camera, indent=2) + "\n")
+    uvw = d["smoothed_object_pc"] @ K.T
+    uv = np.round(uvw[:, :2] / uvw[:, 2:3]).astype(int)
+    mask = np.zeros((h, w), dtype=bool)
+    mask[uv[:, 1].clip(0, h - 1), uv[:, 0].clip(0, w - 1)] = True
+    return mask

@@ -1,0 +1,37 @@
+"""Real RGBD frames from ../shared/rgbd (development data, not shipped): skipped without it."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from perception.external import graspnet_demo_to_folder
+from perception.overlay import silhouette
+from perception.pipeline import perceive
+
+from .conftest import ROOT
+
+GRASPNET = ROOT.parent / "shared" / "rgbd" / "6dof_graspnet_demo"
+pytestmark = pytest.mark.skipif(not GRASPNET.is_dir(), reason="../shared/rgbd is not present")
+
+
+def _iou(a, b) -> float:
+    return float((a & b).sum() / (a | b).sum())
+
+
+@pytest.mark.parametrize("name", ["cheezit", "sugar", "cylinder"])
+def test_fitted_object_covers_the_true_object_pixels(tmp_path: Path, name: str) -> None:
+    """The fitted primitive's silhouette overlaps the object's true pixels with IoU >= 0.8."""
+    mask = graspnet_demo_to_folder(GRASPNET / f"{name}.npy", tmp_path / name)
+    p = perceive(tmp_path / name)
+    assert p.fits, "no object found"
+    assert max(_iou(silhouette(p, i), mask) for i in range(len(p.fits))) >= 0.8
+
+
+def test_sugar_box_height(tmp_path: Path) -> None:
+    """The Domino sugar box (YCB 004) stands 0.175 m tall, within 10 mm."""
+    graspnet_demo_to_folder(GRASPNET / "sugar.npy", tmp_path / "sugar")
+    p = perceive(tmp_path / "sugar")
+    assert len(p.fits) == 1 and p.fits[0].kind == "box"
+    assert abs(p.fits[0].size[2] - 0.175) < 0.010
