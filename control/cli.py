@@ -74,6 +74,9 @@ def servo(
         str | None,
         typer.Option(help="zenoh login (password from $TWINSERVO_ZENOH_PASSWORD)"),
     ] = None,
+    rerun: Annotated[
+        str, typer.Option(help="telemetry: save (OUT/servo.rrd), FILE.rrd, serve, spawn or off")
+    ] = "save",
 ) -> None:
     """Servo the left hand to the pre-grasp pose over zenoh and write a run folder.
 
@@ -100,6 +103,7 @@ def servo(
     from twin.errors import TwinError
     from twin.goal import goal_pose
     from twin.kinematics import ArmKinematics
+    from twin.telemetry import TelemetryError, telemetry_session
     from twin.world import World
 
     from .config import ServoConfig
@@ -116,20 +120,6 @@ def servo(
     if connect is not None and seed is not None:
         _fail("--seed picks the embedded mock's start; a connected driver starts where it is")
     config = ServoConfig(max_iterations=max_iterations)
-    try:
-        world = World(load_scene(scene))
-        kin = ArmKinematics(locked=world.data.qpos.copy())
-        goal = goal_pose(world, kin)
-        loop = ServoLoop(
-            world, kin, OraclePolicy(goal.camera_pose), goal.q, goal.camera_pose, config
-        )
-        q0 = (
-            world.arm_q
-            if seed is None
-            else random_start(world, kin, goal.camera_pose, np.random.default_rng(seed), loop)
-        )
-    except (PerceptionError, TwinError) as err:
-        _fail(str(err))
     bus = BusConfig(
         endpoint=connect or free_loopback_endpoint(),
         user=user,
@@ -144,23 +134,45 @@ def servo(
             flush=True,
         )
 
-    server = embedded_mock(q0, bus) if connect is None else contextlib.nullcontext()
-    recorder = Recorder(bus, record) if record is not None else contextlib.nullcontext()
     try:
-        with server, recorder, BusDriver(bus) as arm:
-            result = loop.run(arm, on_tick=progress)
-    except DriverError as err:
+        with telemetry_session(rerun, out, "servo") as telemetry:
+            world = World(load_scene(scene))
+            kin = ArmKinematics(locked=world.data.qpos.copy())
+            goal = goal_pose(world, kin)
+            loop = ServoLoop(
+                world,
+                kin,
+                OraclePolicy(goal.camera_pose),
+                goal.q,
+                goal.camera_pose,
+                config,
+                telemetry,
+            )
+            try:
+                q0 = (
+                    world.arm_q
+                    if seed is None
+                    else random_start(
+                        world, kin, goal.camera_pose, np.random.default_rng(seed), loop
+                    )
+                )
+                server = embedded_mock(q0, bus) if connect is None else contextlib.nullcontext()
+                recorder = Recorder(bus, record) if record else contextlib.nullcontext()
+                with server, recorder, BusDriver(bus) as arm:
+                    result = loop.run(arm, on_tick=progress)
+            finally:
+                loop.close()
+            extra = {
+                "scene": str(scene),
+                "policy": policy,
+                "driver": driver,
+                "seed": seed,
+                "record": str(record) if record else None,
+                "bus": bus.model_dump(mode="json", exclude={"password"}),
+            }
+            write_run(out, config, extra, result, loop.goal_image)
+    except (PerceptionError, TwinError, TelemetryError, DriverError, ValueError) as err:
         _fail(str(err))
-    finally:
-        loop.close()
-    extra = {
-        "scene": str(scene),
-        "policy": policy,
-        "driver": driver,
-        "seed": seed,
-        "bus": bus.model_dump(mode="json"),
-    }
-    write_run(out, config, extra, result, loop.goal_image)
     last = result.ticks[-1] if result.ticks else None
     if last is not None:
         print(
@@ -168,6 +180,8 @@ def servo(
             f"{np.linalg.norm(last.error_mm):.3f} mm / {np.linalg.norm(last.error_deg):.3f} deg"
         )
     print(f"run folder: {out}")
+    if telemetry.path is not None:
+        print(f"telemetry: {telemetry.path} (open with: rerun {telemetry.path})")
     if result.status != "converged":
         print(f"error: {result.reason}", file=sys.stderr)
         raise typer.Exit(1)

@@ -32,7 +32,7 @@ COLUMNS = (
     ]
     + [f"q_{n}" for n in ARM_JOINTS]
     + [f"cmd_{n}" for n in ARM_JOINTS]
-    + ["render_ms", "policy_ms", "qp_ms", "io_ms"]
+    + ["render_ms", "policy_ms", "qp_ms", "io_ms", "telemetry_ms"]
 )
 
 
@@ -52,6 +52,7 @@ def _row(t: Tick) -> list:
         t.policy_ms,
         t.qp_ms,
         t.io_ms,
+        t.telemetry_ms,
     ]
 
 

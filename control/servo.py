@@ -20,6 +20,7 @@ from twin.camera import MJ_TO_CV, CameraRenderer, project
 from twin.kinematics import ArmKinematics
 from twin.robot import ARM_JOINTS, CAMERA_NAME
 from twin.sphere import sphere_points
+from twin.telemetry import NullTelemetry
 from twin.world import World
 
 from .config import ServoConfig
@@ -47,6 +48,7 @@ class Tick(NamedTuple):
     policy_ms: float
     qp_ms: float
     io_ms: float
+    telemetry_ms: float = 0.0
 
 
 class ServoResult(NamedTuple):
@@ -91,8 +93,10 @@ class ServoLoop:
         goal_q: np.ndarray,
         goal_pose: np.ndarray,
         config: ServoConfig,
+        telemetry: NullTelemetry | None = None,
     ) -> None:
         self.world, self.kin, self.policy, self.config = world, kin, policy, config
+        self.telemetry = telemetry or NullTelemetry()
         self.goal_pose = goal_pose
         self.camera = CameraRenderer(world.model, CAMERA_NAME, config.width, config.height)
         q_now = world.arm_q
@@ -104,6 +108,9 @@ class ServoLoop:
         self.fov = FieldOfView(self.camera.intrinsics, config.fov_margin)
         self.qp = QPFilter()
         self.reference = target_reference(world)
+        self.telemetry.scene(world)
+        self.telemetry.goal(self.goal_image)
+        self.telemetry.wrist_pinhole(self.camera.intrinsics)
 
     def scaled(self, v_g: np.ndarray) -> np.ndarray:
         """The gain applied to v_g, then shrunk uniformly to the per-step caps."""
@@ -197,6 +204,10 @@ class ServoLoop:
                 (t4 - t3) * 1000,
                 (t1 - t0 + t5 - t4) * 1000,
             )
+            t6 = time.perf_counter()
+            g_max = sphere_points()[med.point] if med.point >= 0 else None
+            self.telemetry.tick(it, world, image, tick, med.v, out.safety, g_max)
+            tick = tick._replace(telemetry_ms=(time.perf_counter() - t6) * 1000)
             ticks.append(tick)
             if on_tick is not None:
                 on_tick(tick)

@@ -38,7 +38,7 @@ def test_capture_writes_every_output(tmp_path: Path, arm_kinematics, example_sce
     )
     assert proc.returncode == 0, proc.stderr
     assert "goal image:" in proc.stdout and str(out / "goal.png") in proc.stdout
-    assert sorted(p.name for p in out.iterdir()) == sorted(OUTPUTS)
+    assert sorted(p.name for p in out.iterdir()) == sorted([*OUTPUTS, "capture.rrd"])
     for name in ("goal.png", "current.png"):
         img = np.asarray(Image.open(out / name))
         assert img.shape == (240, 320, 3) and img.std() > 5

@@ -21,6 +21,7 @@ from .errors import JointStateError
 from .goal import goal_pose
 from .kinematics import ArmKinematics
 from .robot import ARM_JOINTS, CAMERA_NAME
+from .telemetry import NullTelemetry
 from .world import World
 
 OUTPUTS = ("scene.json", "twin.xml", "goal.png", "current.png", "meta.json")
@@ -92,6 +93,7 @@ def capture(
     width: int,
     height: int,
     joint_state: dict[str, float] | None = None,
+    telemetry: NullTelemetry | None = None,
 ) -> CaptureResult:
     """Build the twin of ``scene``, render goal and current wrist views into ``out_dir``.
 
@@ -116,14 +118,21 @@ def capture(
         tempfile.TemporaryDirectory(dir=out_dir.parent, prefix=f".{out_dir.name}.staging-") as tmp,
     ):
         stage = Path(tmp)
-        _write_png(stage / "current.png", cam.rgb(world.data))
+        current = cam.rgb(world.data)
+        _write_png(stage / "current.png", current)
         meta = _meta(world, cam, goal.q, goal.camera_pose)
         world.set_arm(goal.q)
-        _write_png(stage / "goal.png", cam.rgb(world.data))
+        goal_image = cam.rgb(world.data)
+        _write_png(stage / "goal.png", goal_image)
         world.set_arm(current_q)
         (stage / "scene.json").write_text(scene.to_json())
         (stage / "twin.xml").write_text(world.spec.to_xml())
         (stage / "meta.json").write_text(json.dumps(meta, indent=2) + "\n")
+        tel = telemetry or NullTelemetry()
+        tel.scene(world)  # the robot as it is now, beside the goal view
+        tel.wrist_pinhole(cam.intrinsics)
+        tel.goal(goal_image)
+        tel.current(current)
         out_dir.mkdir(exist_ok=True)
         for name in OUTPUTS:
             (stage / name).replace(out_dir / name)

@@ -15,6 +15,7 @@ from perception.rgbd import is_scene_folder
 from perception.roles import TargetChoice
 
 from .capture import capture
+from .telemetry import NullTelemetry
 
 
 class RGBDCapture(NamedTuple):
@@ -67,10 +68,13 @@ def capture_rgbd(
     height: int,
     joint_state: dict[str, float] | None,
     target: TargetChoice,
+    telemetry: NullTelemetry | None = None,
 ) -> RGBDCapture:
     """Perceive ``folder``, capture its twin into ``out`` and add overlay.png, perception.json."""
     p = perceive(folder, PerceptionConfig(target=target))
-    capture(p.scene, out, width, height, joint_state)
+    tel = telemetry or NullTelemetry()
+    tel.rgbd(p.frame.color, p.frame.depth, p.frame.K, p.table.world_T_camera)
+    capture(p.scene, out, width, height, joint_state, tel)
     overlay = out / ".overlay.png.tmp"
     Image.fromarray(draw_overlay(p)).save(overlay, format="PNG")
     overlay.replace(out / "overlay.png")

@@ -64,6 +64,9 @@ def capture(
         str,
         typer.Option(help="--rgbd: how to pick the target: colour, largest, index:N, pixel:U,V"),
     ] = "colour",
+    rerun: Annotated[
+        str, typer.Option(help="telemetry: save (OUT/capture.rrd), FILE.rrd, serve, spawn or off")
+    ] = "save",
 ) -> None:
     """Virtualise a scene: write scene.json, twin.xml, goal.png, current.png and meta.json.
 
@@ -85,13 +88,14 @@ def capture(
     from .capture import capture as run_capture
     from .capture import load_joint_state
     from .errors import TwinError
+    from .telemetry import TelemetryError, telemetry_session
 
     try:
         state = load_joint_state(joint_state) if joint_state else None
         if scene is not None:
-            result = run_capture(
-                load_scene(scene), out or Path("runs/capture"), width, height, state
-            )
+            dest = out or Path("runs/capture")
+            with telemetry_session(rerun, dest, "capture") as tel:
+                result = run_capture(load_scene(scene), dest, width, height, state, tel)
             print(f"goal image: {result.out_dir / 'goal.png'}")
             print(f"current image: {result.out_dir / 'current.png'}")
             print(f"twin, scene and meta: {result.out_dir}/{{twin.xml,scene.json,meta.json}}")
@@ -101,7 +105,7 @@ def capture(
         assert rgbd is not None
         folders = scene_folders(rgbd)
         choice = parse_target(target)
-    except (PerceptionError, TwinError, ValueError) as err:
+    except (PerceptionError, TwinError, TelemetryError, ValueError) as err:
         _fail(str(err))
     failed = 0
     for folder in folders:  # one bad folder does not stop the others
@@ -111,8 +115,9 @@ def capture(
             else ((out or Path("runs/capture")) / folder.name)
         )
         try:
-            res = capture_rgbd(folder, dest, width, height, state, choice)
-        except (PerceptionError, TwinError) as err:
+            with telemetry_session(rerun, dest, "capture") as tel:
+                res = capture_rgbd(folder, dest, width, height, state, choice, tel)
+        except (PerceptionError, TwinError, TelemetryError, ValueError) as err:
             print(f"error: {folder}: {err}", file=sys.stderr)
             failed += 1
             continue
