@@ -27,3 +27,4 @@ bench: setup
 	$(VENV)/python bench/render.py
 	$(VENV)/python bench/bus.py
 	$(VENV)/python bench/perception.py
+	$(VENV)/python bench/servo.py

@@ -1,0 +1,123 @@
+"""Servo loop: time per iteration by stage, telemetry cost and .rrd size, oracle policy.
+
+Usage: .venv/bin/python bench/servo.py [--sessions 10] [--json bench/results/servo.json]
+
+Sessions start from seeded Range 1 poses on fixtures/scenes/target_only (no obstacle: the
+oracle stalls with obstacles, see the README), the mock arm in process, telemetry saved to a
+temporary .rrd. Compute time per iteration = render + policy + QP + I/O (the paper: 1.2 s on a
+GPU); telemetry is reported beside it. Target: median <= 10 ms, telemetry <= 1 ms.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from control.config import ServoConfig  # noqa: E402
+from control.policy import OraclePolicy  # noqa: E402
+from control.servo import ServoLoop  # noqa: E402
+from control.session import random_start  # noqa: E402
+from drivers.mock import MockDriver  # noqa: E402
+from perception import load_scene  # noqa: E402
+from twin.goal import goal_pose  # noqa: E402
+from twin.kinematics import ArmKinematics  # noqa: E402
+from twin.telemetry import telemetry_session  # noqa: E402
+from twin.world import World  # noqa: E402
+
+SCENE = ROOT / "fixtures" / "scenes" / "target_only" / "scene.json"
+
+
+def session(seed: int, tmp: Path) -> dict:
+    """One oracle session; per-iteration timings and the .rrd size."""
+    world = World(load_scene(SCENE))
+    kin = ArmKinematics(locked=world.data.qpos.copy())
+    goal = goal_pose(world, kin)
+    run = tmp / f"s{seed}"
+    with telemetry_session("save", run, "servo") as tel:
+        loop = ServoLoop(
+            world, kin, OraclePolicy(goal.camera_pose), goal.q, goal.camera_pose, ServoConfig(), tel
+        )
+        q0 = random_start(world, kin, goal.camera_pose, np.random.default_rng(seed), loop)
+        with MockDriver(q0) as arm:
+            result = loop.run(arm)
+        loop.close()
+    ticks = result.ticks
+    last = ticks[-1]
+    return {
+        "seed": seed,
+        "status": result.status,
+        "iterations": len(ticks),
+        "position_error_mm": float(np.linalg.norm(last.error_mm)),
+        "orientation_error_deg": float(np.linalg.norm(last.error_deg)),
+        "rrd_bytes": (run / "servo.rrd").stat().st_size,
+        "stages": {
+            k: [getattr(t, f"{k}_ms") for t in ticks]
+            for k in ("render", "policy", "qp", "io", "telemetry")
+        },
+    }
+
+
+def main() -> None:
+    """Run the benchmark, print the table and write the JSON."""
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sessions", type=int, default=10)
+    parser.add_argument("--json", type=Path, default=ROOT / "bench" / "results" / "servo.json")
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory() as tmp:
+        rows = [session(s, Path(tmp)) for s in range(args.sessions)]
+    stages = {
+        k: np.concatenate([r["stages"][k] for r in rows])
+        for k in ("render", "policy", "qp", "io", "telemetry")
+    }
+    compute = stages["render"] + stages["policy"] + stages["qp"] + stages["io"]
+    its = sum(r["iterations"] for r in rows)
+    rrd_per_100 = 100 * sum(r["rrd_bytes"] for r in rows) / its
+    print(
+        f"servo loop, oracle policy, {args.sessions} Range 1 sessions, {its} iterations, "
+        f"{os.cpu_count()} CPUs (ms per iteration)"
+    )
+    print(f"  {'stage':>10} {'median':>8} {'p90':>8}")
+    for k, v in stages.items():
+        print(f"  {k:>10} {np.median(v):8.3f} {np.percentile(v, 90):8.3f}")
+    print(
+        f"  {'compute':>10} {np.median(compute):8.3f} {np.percentile(compute, 90):8.3f}"
+        "   (render+policy+qp+io; target <= 10 ms; paper 1200 ms)"
+    )
+    conv = sum(r["status"] == "converged" for r in rows)
+    print(
+        f"  converged {conv}/{len(rows)}; iterations median "
+        f"{np.median([r['iterations'] for r in rows]):.0f}; worst final error "
+        f"{max(r['position_error_mm'] for r in rows):.3f} mm / "
+        f"{max(r['orientation_error_deg'] for r in rows):.3f} deg"
+    )
+    print(
+        f"  telemetry: {np.median(stages['telemetry']):.3f} ms per iteration, "
+        f".rrd {rrd_per_100 / 1e6:.2f} MB per 100 iterations"
+    )
+    result = {
+        "benchmark": "servo",
+        "cpus": os.cpu_count(),
+        "iterations": its,
+        "ms_median": {k: float(np.median(v)) for k, v in stages.items()},
+        "compute_ms_median": float(np.median(compute)),
+        "rrd_mb_per_100": rrd_per_100 / 1e6,
+        "sessions": [{k: v for k, v in r.items() if k != "stages"} for r in rows],
+    }
+    args.json.parent.mkdir(parents=True, exist_ok=True)
+    tmp_json = args.json.with_suffix(".json.tmp")
+    tmp_json.write_text(json.dumps(result, indent=2) + "\n")
+    tmp_json.replace(args.json)
+    print(f"wrote {args.json}")
+
+
+if __name__ == "__main__":
+    main()
