@@ -13,7 +13,6 @@ that reflects it, which includes waiting for the driver's next cycle.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import subprocess
 import sys
@@ -27,6 +26,7 @@ import zenoh
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.results_io import write_json  # noqa: E402
 from drivers.bus import BusConfig, open_session  # noqa: E402
 from drivers.limits import LARM_LIMITS  # noqa: E402
 from drivers.protocol import (  # noqa: E402
@@ -189,11 +189,7 @@ def main() -> None:
     )
     print(f"sustained: {wire['sustained_per_s']:.0f} command->state round trips per second")
     result = {"benchmark": "bus", "echo": wire, "driver_loop": drv, "cpus": os.cpu_count()}
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.json.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    tmp.replace(args.json)
-    print(f"wrote {args.json}")
+    write_json(args.json, result)
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.results_io import write_json  # noqa: E402
 from perception import PerceptionError  # noqa: E402
 from perception.external import graspnet_demo_to_folder  # noqa: E402
 from perception.overlay import silhouette  # noqa: E402
@@ -154,11 +155,7 @@ def main() -> None:
         "fixtures": acc,
         "real_frames": real,
     }
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    tmp_json = args.json.with_suffix(".json.tmp")
-    tmp_json.write_text(json.dumps(result, indent=2) + "\n")
-    tmp_json.replace(args.json)
-    print(f"wrote {args.json}")
+    write_json(args.json, result)
 
 
 if __name__ == "__main__":

@@ -7,22 +7,24 @@ Targets (2-core CPU, Mesa llvmpipe): <= 2 ms at the cpu preset, <= 10 ms at 640x
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
+import sys
 import time
 from pathlib import Path
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))  # the project before bench/ (bench/perception.py shadows it)
 
 import numpy as np  # noqa: E402
 
+from bench.results_io import write_json  # noqa: E402
 from perception import load_scene  # noqa: E402
 from twin.camera import CameraRenderer  # noqa: E402
 from twin.robot import CAMERA_NAME  # noqa: E402
 from twin.world import World  # noqa: E402
 
-ROOT = Path(__file__).resolve().parents[1]
 SIZES = [(128, 96, "cpu preset"), (320, 240, ""), (640, 480, "paper preset")]
 TARGET_MS = {(128, 96): 2.0, (640, 480): 10.0}
 
@@ -75,11 +77,7 @@ def main() -> None:
         "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
         "rows": rows,
     }
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.json.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(result, indent=2) + "\n")
-    tmp.replace(args.json)
-    print(f"wrote {args.json.relative_to(ROOT) if args.json.is_relative_to(ROOT) else args.json}")
+    write_json(args.json, result)
 
 
 if __name__ == "__main__":

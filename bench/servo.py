@@ -11,7 +11,6 @@ GPU); telemetry is reported beside it. Target: median <= 10 ms, telemetry <= 1 m
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -22,6 +21,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from bench.results_io import write_json  # noqa: E402
 from control.config import ServoConfig  # noqa: E402
 from control.policy import OraclePolicy  # noqa: E402
 from control.servo import ServoLoop  # noqa: E402
@@ -112,11 +112,7 @@ def main() -> None:
         "rrd_mb_per_100": rrd_per_100 / 1e6,
         "sessions": [{k: v for k, v in r.items() if k != "stages"} for r in rows],
     }
-    args.json.parent.mkdir(parents=True, exist_ok=True)
-    tmp_json = args.json.with_suffix(".json.tmp")
-    tmp_json.write_text(json.dumps(result, indent=2) + "\n")
-    tmp_json.replace(args.json)
-    print(f"wrote {args.json}")
+    write_json(args.json, result)
 
 
 if __name__ == "__main__":
