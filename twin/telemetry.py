@@ -24,6 +24,7 @@ import os
 import shutil
 import socket
 import subprocess
+import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -315,10 +316,15 @@ class RerunTelemetry(NullTelemetry):
             ),
         )
 
+    server: subprocess.Popen | None = None  # the gRPC server of --rerun serve
+
     def close(self) -> None:
-        """Flush everything to the sinks."""
+        """Flush everything to the sinks (and stop a server this run started)."""
         self.rec.flush()
         self.rec.disconnect()
+        if self.server is not None:
+            self.server.terminate()
+            self.server.wait(5)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:
@@ -388,11 +394,11 @@ def open_telemetry(mode: str, run_dir: Path, app: str) -> NullTelemetry:
         rec.spawn()
         return RerunTelemetry(rec)
     if mode == "serve":
-        exe = shutil.which("rerun") or str(Path(os.sys.executable).parent / "rerun")
+        exe = shutil.which("rerun") or str(Path(sys.executable).parent / "rerun")
         if not Path(exe).exists():
             raise TelemetryError("--rerun serve needs the rerun CLI (pip's rerun-sdk provides it)")
         port = _free_port()
-        subprocess.Popen(
+        server = subprocess.Popen(
             [exe, "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port)],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
@@ -400,8 +406,13 @@ def open_telemetry(mode: str, run_dir: Path, app: str) -> NullTelemetry:
         time.sleep(1.0)
         url = f"rerun+http://127.0.0.1:{port}/proxy"
         rec.connect_grpc(url)
-        print(f"rerun: serving on {url} (loopback only); view with: rerun --connect {url}")
-        return RerunTelemetry(rec)
+        print(
+            f"rerun: serving on {url} (loopback only, while the run lasts); "
+            f"view with: rerun --connect {url}"
+        )
+        tel = RerunTelemetry(rec)
+        tel.server = server
+        return tel
     raise ValueError(f"--rerun {mode!r}: use spawn, serve, save, FILE.rrd or off")
 
 
