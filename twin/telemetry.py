@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -323,7 +324,7 @@ class RerunTelemetry(NullTelemetry):
         self.rec.flush()
         self.rec.disconnect()
         if self.server is not None:
-            self.server.terminate()
+            os.killpg(self.server.pid, signal.SIGTERM)
             self.server.wait(5)
 
 
@@ -402,6 +403,7 @@ def open_telemetry(mode: str, run_dir: Path, app: str) -> NullTelemetry:
             [exe, "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port)],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.DEVNULL,
+            start_new_session=True,  # its own process group: the CLI wrapper has a child
         )
         time.sleep(1.0)
         url = f"rerun+http://127.0.0.1:{port}/proxy"
