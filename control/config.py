@@ -14,8 +14,10 @@ class ServoConfig(BaseModel):
     max_translation: float = Field(0.01, gt=0, description="largest commanded step [m]")
     max_rotation: float = Field(0.0873, gt=0, description="largest commanded step [rad] (5 deg)")
     threshold: float = Field(0.3, ge=0, le=1, description="t_g^0 of eq. (3)")
-    epsilon: float = Field(0.02, ge=0, description="increase of t_g in eq. (3)")
+    epsilon: float = Field(0.1, ge=0, description="increase of t_g in eq. (3)")
     # 80 ms plus ~5 ms of compute keeps commands inside the driver's 100 ms watchdog.
+    stall_window: int = Field(3, ge=0, description="steps over which progress is judged; 0: off")
+    stall_progress: float = Field(0.1, ge=0, lt=1, description="least relative progress expected")
     period: float = Field(0.08, gt=0, description="time given to each step [s]")
     velocity_scale: float = Field(0.5, gt=0, le=1, description="fraction of the velocity limits")
     joint_margin: float = Field(0.02, ge=0, description="distance kept from joint limits [rad]")

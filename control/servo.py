@@ -61,6 +61,19 @@ class ServoResult(NamedTuple):
     final_image: np.ndarray
 
 
+def stalled(remaining: list[float], window: int, progress: float) -> bool:
+    """Whether the distance still to go has shrunk by less than ``progress`` over ``window`` steps.
+
+    Eq. (3) relaxes t_g only when the chosen direction points away from the goal; a hand that
+    slides along an obstacle's cone keeps a positive component towards the goal and never
+    triggers it. The policy's own |v_g,xyz| not shrinking is the same deadlock, seen by any
+    policy (no ground truth needed).
+    """
+    if window <= 0 or len(remaining) <= window:
+        return False
+    return remaining[-1] > (1.0 - progress) * remaining[-1 - window]
+
+
 def pose_error(current: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Position error [m] and rotation-vector error [rad], both in WAIST axes."""
     rot = pin.log3(current[:3, :3] @ goal[:3, :3].T)
@@ -143,6 +156,7 @@ class ServoLoop:
         cfg, world = self.config, self.world
         threshold = cfg.threshold
         ticks: list[Tick] = []
+        remaining: list[float] = []  # |v_g,xyz| per step: the policy's own distance to go
         self._ticks, self._first, self._final = ticks, None, None
         first = final = None
         for it in range(cfg.max_iterations):
@@ -169,6 +183,9 @@ class ServoLoop:
             t3 = time.perf_counter()
             med = mediate(self.scaled(out.v_g), out.safety, sphere_points(), threshold, cfg.epsilon)
             threshold = med.threshold
+            remaining.append(float(np.linalg.norm(out.v_g[:3])))
+            if stalled(remaining, cfg.stall_window, cfg.stall_progress):
+                threshold += cfg.epsilon  # eq. (3)'s relaxation, for a deadlock it cannot see
             cam = world.camera_pose()
             u, v, depth = project(self.reference, cam, self.camera.intrinsics)[0]
             J = self.kin.jacobian(q, local=True)

@@ -72,3 +72,35 @@ def test_mock_rejects_bad_commands_and_use_before_connect() -> None:
             arm.send_command(("RARM_JOINT0",) + NAMES[1:], before, 0.1)
         arm.advance(0.1)
         np.testing.assert_array_equal(arm.read_state(), before)
+
+
+def test_stall_detector_needs_real_progress() -> None:
+    """Shrinking by less than 10 % over the window counts as stalled; steady halving does not."""
+    from control.servo import stalled
+
+    assert not stalled([8.0, 4.0, 2.0, 1.0], 3, 0.1)
+    assert stalled([10.0, 9.9, 10.1, 9.5], 3, 0.1)
+    assert not stalled([10.0, 9.9], 3, 0.1)  # too early to judge
+    assert not stalled([10.0, 10.0, 10.0, 10.0], 0, 0.1)  # switched off
+
+
+def test_an_obstacle_beside_the_path_is_escaped_without_contact(example_scene) -> None:
+    """A tall cylinder blocking the straight descent is escaped without contact (t_g relaxed)."""
+    from control.policy import OraclePolicy
+    from control.servo import ServoLoop
+    from twin.goal import goal_pose
+    from twin.kinematics import ArmKinematics
+
+    world = World(example_scene)
+    kin = ArmKinematics()
+    goal = goal_pose(world, kin)
+    cfg = ServoConfig()
+    loop = ServoLoop(world, kin, OraclePolicy(goal.camera_pose), goal.q, goal.camera_pose, cfg)
+    try:
+        with MockDriver(world.arm_q) as arm:
+            r = loop.run(arm)
+    finally:
+        loop.close()
+    assert r.status == "converged", r.reason
+    assert np.linalg.norm(r.ticks[-1].error_mm) < 0.1
+    assert max(t.threshold for t in r.ticks) > cfg.threshold  # the relaxation did the work
