@@ -187,6 +187,53 @@ def servo(
         raise typer.Exit(1)
 
 
+@app.command()
+def evaluate(
+    sessions: Annotated[int, typer.Option(min=1, help="number of servo sessions")] = 40,
+    seed: Annotated[int, typer.Option(help="seed of the scenes and starts")] = 0,
+    policy: Annotated[str, typer.Option(help="where v_g and G come from: oracle")] = "oracle",
+    json_out: Annotated[Path | None, typer.Option("--json", help="write the results here")] = None,
+) -> None:
+    """Run the evaluation protocol (DESIGN.md §5) and print the paper's Table 1 beside ours.
+
+    Examples:
+        control evaluate --sessions 40 --seed 0
+        control evaluate --sessions 10 --json runs/eval.json
+    """
+    import json
+    import tempfile
+
+    from twin.errors import TwinError
+
+    from .config import ServoConfig
+    from .evaluate import evaluate as run_evaluation
+    from .evaluate import table
+
+    if policy != "oracle":
+        _fail(f"--policy {policy!r}: only 'oracle' is available (no trained networks shipped yet)")
+
+    def progress(r: dict) -> None:
+        print(
+            f"session {r['session']:3d}: {r['status']:<10} {r['obstacles']} obstacles, "
+            f"{r['iterations']:3d} iterations, {r['ms_per_iteration']:.1f} ms/iteration",
+            flush=True,
+        )
+
+    try:
+        result = run_evaluation(sessions, seed, ServoConfig(), progress)
+    except TwinError as err:
+        _fail(str(err))
+    print(table(result["summary"], policy))
+    if json_out is not None:
+        json_out.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(
+            "w", dir=json_out.parent, delete=False, suffix=".tmp"
+        ) as f:
+            json.dump({"policy": policy, "seed": seed, **result}, f, indent=2)
+        Path(f.name).replace(json_out)
+        print(f"wrote {json_out}")
+
+
 def _fail(message: str) -> NoReturn:
     print(f"error: {message}", file=sys.stderr)
     raise typer.Exit(2)

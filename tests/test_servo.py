@@ -104,3 +104,17 @@ def test_an_obstacle_beside_the_path_is_escaped_without_contact(example_scene) -
     assert r.status == "converged", r.reason
     assert np.linalg.norm(r.ticks[-1].error_mm) < 0.1
     assert max(t.threshold for t in r.ticks) > cfg.threshold  # the relaxation did the work
+
+
+def test_evaluation_protocol_reports_table_1(tmp_path) -> None:
+    """Four random sessions: all converge under 0.1 mm with no collision or violation."""
+    from control.evaluate import evaluate, table
+
+    result = evaluate(4, 0, ServoConfig())
+    s = result["summary"]
+    assert len(result["per_session"]) == 4 and s["sessions"] == 4
+    assert s["converged"] == 4 and s["collisions"] == 0
+    assert s["fov_violations"] == 0 and s["joint_limit_violations"] == 0
+    assert s["position_error_mm"] < 0.1 and s["orientation_error_deg"] < 0.05
+    assert any(r["obstacles"] > 0 for r in result["per_session"])
+    assert "paper mean" in table(s, "oracle")
