@@ -13,44 +13,20 @@ from typing import NamedTuple
 
 import numpy as np
 from PIL import Image, UnidentifiedImageError
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import Field, ValidationError
 
 from .errors import PerceptionError
+from .scene import CameraInfo
 
 
 class FrameError(PerceptionError):
     """An RGBD folder or one of its files is missing or unusable."""
 
 
-class CameraJson(BaseModel):
-    """``camera.json``: pinhole intrinsics, depth units and, when known, the camera pose."""
+class CameraJson(CameraInfo):
+    """``camera.json``: the camera of scene.json plus the depth image's units."""
 
-    model_config = ConfigDict(extra="forbid")
-
-    width: int = Field(gt=0)
-    height: int = Field(gt=0)
-    fx: float = Field(gt=0)
-    fy: float = Field(gt=0)
-    cx: float
-    cy: float
     depth_scale: float = Field(gt=0, description="depth units per metre (1000: millimetres)")
-    T_world_camera: list[list[float]] | None = Field(
-        default=None, description="4x4 row-major camera pose in WAIST (OpenCV axes) [m]"
-    )
-
-    @field_validator("T_world_camera")
-    @classmethod
-    def _rigid(cls, T: list[list[float]] | None) -> list[list[float]] | None:
-        if T is None:
-            return None
-        m = np.asarray(T, dtype=float)
-        if m.shape != (4, 4) or not np.all(np.isfinite(m)):
-            raise ValueError("must be a finite 4x4 matrix")
-        if not np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3), atol=1e-4) or not np.allclose(
-            m[3], [0, 0, 0, 1]
-        ):
-            raise ValueError("must be a rigid transform (orthonormal rotation, last row 0 0 0 1)")
-        return T
 
 
 class RGBDFrame(NamedTuple):

@@ -12,6 +12,7 @@ import math
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import SceneError
@@ -110,8 +111,21 @@ class CameraInfo(_Strict):
     cx: float
     cy: float
     T_world_camera: list[list[float]] | None = Field(
-        default=None, description="4x4 row-major camera pose in WAIST [m]"
+        default=None, description="4x4 row-major camera pose in WAIST (OpenCV axes) [m]"
     )
+
+    @field_validator("T_world_camera")
+    @classmethod
+    def _rigid(cls, T: list[list[float]] | None) -> list[list[float]] | None:
+        if T is None:
+            return None
+        m = np.asarray(T, dtype=float)
+        if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+            raise ValueError("must be a finite 4x4 matrix")
+        rot_ok = np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3), atol=1e-4)
+        if not rot_ok or not np.allclose(m[3], [0, 0, 0, 1]):
+            raise ValueError("must be a rigid transform (orthonormal rotation, last row 0 0 0 1)")
+        return T
 
 
 class Scene(_Strict):
