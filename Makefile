@@ -28,3 +28,4 @@ bench: setup
 	$(VENV)/python bench/bus.py
 	$(VENV)/python bench/perception.py
 	$(VENV)/python bench/servo.py
+	$(VENV)/python bench/qp.py
