@@ -147,21 +147,17 @@ class ServoLoop:
                 in-process mock, or :class:`drivers.client.BusDriver` over zenoh).
             on_tick: called with each :class:`Tick` (progress lines, telemetry).
         """
-        try:
-            return self._run(driver, on_tick)
-        except DriverLost as err:
-            return ServoResult("driver-lost", str(err), self._ticks, self._first, self._final)
-
-    def _run(self, driver: Driver, on_tick) -> ServoResult:
         cfg, world = self.config, self.world
         threshold = cfg.threshold
         ticks: list[Tick] = []
         remaining: list[float] = []  # |v_g,xyz| per step: the policy's own distance to go
-        self._ticks, self._first, self._final = ticks, None, None
         first = final = None
         for it in range(cfg.max_iterations):
             t0 = time.perf_counter()
-            q = driver.read_state()
+            try:
+                q = driver.read_state()
+            except DriverLost as err:
+                return ServoResult("driver-lost", str(err), ticks, first, final)
             world.set_arm(q)
             contacts = world.robot_contacts()
             if contacts:
@@ -171,13 +167,12 @@ class ServoLoop:
                     f"{robot} touches {other} ({depth * 1000:.1f} mm deep)",
                     ticks,
                     first,
-                    final if final is not None else first,
+                    final,
                 )
             t1 = time.perf_counter()
             image = self.camera.rgb(world.data)
             first = image if first is None else first
             final = image
-            self._first, self._final = first, final
             t2 = time.perf_counter()
             out = self.policy.act(image, self.goal_image, world)
             t3 = time.perf_counter()
@@ -200,7 +195,10 @@ class ServoLoop:
             t4 = time.perf_counter()
             command = q + res.dq
             if res.ok:
-                driver.send_command(ARM_JOINTS, command, cfg.period)
+                try:
+                    driver.send_command(ARM_JOINTS, command, cfg.period)
+                except DriverLost as err:
+                    return ServoResult("driver-lost", str(err), ticks, first, final)
             t5 = time.perf_counter()
             err_p, err_r = pose_error(cam, self.goal_pose)
             twist = J @ res.dq

@@ -7,6 +7,10 @@ import os
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import json  # noqa: E402
+import subprocess  # noqa: E402
+import sys  # noqa: E402
+from collections.abc import Iterator  # noqa: E402
+from contextlib import contextmanager  # noqa: E402
 from pathlib import Path  # noqa: E402
 
 import pytest  # noqa: E402
@@ -32,3 +36,18 @@ def arm_kinematics():
     from twin.kinematics import ArmKinematics
 
     return ArmKinematics()
+
+
+@contextmanager
+def driver_process(endpoint: str) -> Iterator[subprocess.Popen]:
+    """`drivers serve --driver mock` as a separate process, yielded once it listens."""
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "drivers.cli", "serve", "--endpoint", endpoint],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )
+    try:
+        assert "listening" in proc.stdout.readline()
+        yield proc
+    finally:
+        proc.kill()
+        proc.wait(10)

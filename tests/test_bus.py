@@ -24,7 +24,7 @@ from drivers.mock import MockDriver
 from drivers.protocol import Attachment, encode_command
 from drivers.server import DriverServer
 
-from .conftest import ROOT
+from .conftest import ROOT, driver_process
 
 NAMES = tuple(j.name for j in LARM_LIMITS)
 LOWER = np.array([j.lower for j in LARM_LIMITS])
@@ -162,32 +162,23 @@ def _spawn(code: str) -> subprocess.Popen:
 def test_killing_the_driver_stops_the_controller_within_1s() -> None:
     """Kill -9 of `drivers serve`: the controller's next read raises DriverLost within 1 s."""
     endpoint = free_loopback_endpoint()
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "drivers.cli", "serve", "--endpoint", endpoint],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    try:
-        assert "listening" in proc.stdout.readline()
-        with BusDriver(BusConfig(endpoint=endpoint), timeout_s=5.0) as client:
-            client.read_state()
-            proc.send_signal(signal.SIGKILL)
-            proc.wait()
-            killed = time.monotonic()
+    with driver_process(endpoint) as proc, BusDriver(
+        BusConfig(endpoint=endpoint), timeout_s=5.0
+    ) as client:
+        client.read_state()
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+        killed = time.monotonic()
 
-            def lost() -> bool:
-                try:
-                    client.read_state()
-                except DriverLost:
-                    return True
-                return False
+        def lost() -> bool:
+            try:
+                client.read_state()
+            except DriverLost:
+                return True
+            return False
 
-            wait_for(lost, timeout=1.0)
-            assert time.monotonic() - killed < 1.0
-    finally:
-        proc.kill()
+        wait_for(lost, timeout=1.0)
+        assert time.monotonic() - killed < 1.0
 
 
 def test_killing_the_controller_makes_the_driver_hold() -> None:

@@ -118,3 +118,34 @@ def test_evaluation_protocol_reports_table_1(tmp_path) -> None:
     assert s["position_error_mm"] < 0.1 and s["orientation_error_deg"] < 0.05
     assert any(r["obstacles"] > 0 for r in result["per_session"])
     assert "paper mean" in table(s, "oracle")
+
+
+def test_a_lost_driver_stops_the_loop_with_the_reason(target_only) -> None:
+    """When the driver vanishes mid-run the loop ends as driver-lost, keeping the ticks so far."""
+    from control.policy import OraclePolicy
+    from control.servo import ServoLoop
+    from drivers.errors import DriverLost
+    from twin.goal import goal_pose
+    from twin.kinematics import ArmKinematics
+
+    class Vanishing(MockDriver):
+        reads = 0
+
+        def read_state(self):
+            self.reads += 1
+            if self.reads > 2:
+                raise DriverLost("driver at test lost: its liveliness token disappeared")
+            return super().read_state()
+
+    world = World(target_only)
+    kin = ArmKinematics()
+    goal = goal_pose(world, kin)
+    loop = ServoLoop(world, kin, OraclePolicy(goal.camera_pose), goal.q, goal.camera_pose,
+                     ServoConfig())
+    try:
+        with Vanishing(world.arm_q) as arm:
+            r = loop.run(arm)
+    finally:
+        loop.close()
+    assert r.status == "driver-lost" and "liveliness token" in r.reason
+    assert len(r.ticks) == 2 and r.final_image is not None

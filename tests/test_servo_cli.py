@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .conftest import ROOT
+from .conftest import ROOT, driver_process
 
 
 def run_control(*args: str) -> subprocess.CompletedProcess:
@@ -77,19 +77,10 @@ def test_servo_against_a_separate_driver_process(tmp_path: Path) -> None:
     from control.embedded import free_loopback_endpoint
 
     endpoint = free_loopback_endpoint()
-    driver = subprocess.Popen(
-        [sys.executable, "-m", "drivers.cli", "serve", "--endpoint", endpoint],
-        cwd=ROOT,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.STDOUT,
-        text=True,
-    )
-    try:
-        assert "listening" in driver.stdout.readline()
+    with driver_process(endpoint) as driver:
         proc = run_control("servo", "--connect", endpoint, "--out", str(tmp_path / "run"))
         assert proc.returncode == 0, proc.stderr
         assert "converged" in proc.stdout
-    finally:
         driver.terminate()
         out, _ = driver.communicate(timeout=10)
     assert driver.returncode == 0 and "stopped:" in out
