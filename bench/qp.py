@@ -92,8 +92,10 @@ def main() -> None:
     )
     for name, t, m in (("piqp (update + solve)", t_piqp, mp), ("cvxopt (paper)", t_cvx, mc)):
         print(f"  {name:<22} median {m:8.1f} us  p99 {1e6 * np.percentile(t, 99):8.1f} us")
-    print(f"  ratio cvxopt/piqp {mc / mp:.1f}x; solution difference median "
-          f"{np.median(diffs):.1e}, max {max(diffs):.1e} rad")
+    print(
+        f"  ratio cvxopt/piqp {mc / mp:.1f}x; solution difference median "
+        f"{np.median(diffs):.1e}, max {max(diffs):.1e} rad"
+    )
     write_json(
         args.json,
         {

@@ -16,14 +16,14 @@ import numpy as np
 from drivers.mock import MockDriver
 from twin.camera import project
 from twin.errors import TwinError
-from twin.goal import goal_pose
+from twin.goal import goal_pose, target_reference
 from twin.kinematics import ArmKinematics
 from twin.random_scene import random_scene
 from twin.world import World
 
 from .config import ServoConfig
 from .policy import OraclePolicy
-from .servo import ServoLoop, target_reference
+from .servo import ServoLoop
 from .session import random_start
 
 PAPER = {

@@ -10,14 +10,10 @@ from __future__ import annotations
 from typing import NamedTuple, Protocol
 
 import numpy as np
-import pinocchio as pin
 
-from twin.avoid import safety_values, world_elements
-from twin.sphere import sphere_points
+from twin.avoid import hand_safety, world_elements
+from twin.pose import pose_difference
 from twin.world import World
-
-#: Distal finger links whose origins serve as the hand's edge reference points (§4.2).
-EDGE_BODIES = ("LHAND_JOINT1_Link", "LHAND_JOINT3_Link")
 
 
 class PolicyOutput(NamedTuple):
@@ -35,16 +31,6 @@ class Policy(Protocol):
     def act(self, current: np.ndarray, goal: np.ndarray, world: World) -> PolicyOutput:
         """Propose v_g and G for the current step."""
         ...
-
-
-def pose_difference(current: np.ndarray, goal: np.ndarray) -> np.ndarray:
-    """(6,) motion from ``current`` to ``goal`` camera pose, in the current camera frame.
-
-    Moving the camera by the translation in its own axes and then rotating it by the rotation
-    vector reaches ``goal`` exactly: goal = current @ [exp(r), t].
-    """
-    rel = np.linalg.inv(current) @ goal
-    return np.concatenate([rel[:3, 3], pin.log3(rel[:3, :3])])
 
 
 class OraclePolicy:
@@ -67,9 +53,6 @@ class OraclePolicy:
         cam = world.camera_pose()
         if self._elements is None:
             self._elements = world_elements(world)
-        refs = np.vstack([cam[:3, 3]] + [world.data.body(b).xpos for b in EDGE_BODIES])
-        points_world = sphere_points() @ cam[:3, :3].T
         return PolicyOutput(
-            pose_difference(cam, self.goal_pose),
-            safety_values(refs, self._elements, points_world),
+            pose_difference(cam, self.goal_pose), hand_safety(world, self._elements)
         )

@@ -17,6 +17,7 @@ import pinocchio as pin
 from drivers.base import Driver
 from drivers.errors import DriverLost
 from twin.camera import MJ_TO_CV, CameraRenderer, project
+from twin.goal import target_reference
 from twin.kinematics import ArmKinematics
 from twin.robot import ARM_JOINTS, CAMERA_NAME
 from twin.sphere import sphere_points
@@ -78,12 +79,6 @@ def pose_error(current: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.nd
     """Position error [m] and rotation-vector error [rad], both in WAIST axes."""
     rot = pin.log3(current[:3, :3] @ goal[:3, :3].T)
     return current[:3, 3] - goal[:3, 3], rot
-
-
-def target_reference(world: World) -> np.ndarray:
-    """The point eq. (8) keeps in view: the centre of the target's top face (the red cross)."""
-    t = world.scene.target
-    return np.asarray(t.position) + (0.0, 0.0, t.extents[2] / 2)
 
 
 class ServoLoop:

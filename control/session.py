@@ -7,7 +7,7 @@ import numpy as np
 from drivers.mock import MockDriver
 from twin.camera import project
 from twin.errors import UnreachableError
-from twin.goal import goal_pose
+from twin.goal import goal_pose, target_reference
 from twin.ik import solve_ik
 from twin.kinematics import ArmKinematics
 from twin.ranges import RANGE_1, sample_pose
@@ -15,7 +15,7 @@ from twin.world import World
 
 from .config import ServoConfig
 from .policy import OraclePolicy
-from .servo import ServoLoop, ServoResult, target_reference
+from .servo import ServoLoop, ServoResult
 
 
 def random_start(

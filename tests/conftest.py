@@ -43,7 +43,10 @@ def driver_process(endpoint: str) -> Iterator[subprocess.Popen]:
     """`drivers serve --driver mock` as a separate process, yielded once it listens."""
     proc = subprocess.Popen(
         [sys.executable, "-m", "drivers.cli", "serve", "--endpoint", endpoint],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
     )
     try:
         assert "listening" in proc.stdout.readline()

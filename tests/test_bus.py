@@ -162,9 +162,10 @@ def _spawn(code: str) -> subprocess.Popen:
 def test_killing_the_driver_stops_the_controller_within_1s() -> None:
     """Kill -9 of `drivers serve`: the controller's next read raises DriverLost within 1 s."""
     endpoint = free_loopback_endpoint()
-    with driver_process(endpoint) as proc, BusDriver(
-        BusConfig(endpoint=endpoint), timeout_s=5.0
-    ) as client:
+    with (
+        driver_process(endpoint) as proc,
+        BusDriver(BusConfig(endpoint=endpoint), timeout_s=5.0) as client,
+    ):
         client.read_state()
         proc.send_signal(signal.SIGKILL)
         proc.wait()

@@ -140,8 +140,9 @@ def test_a_lost_driver_stops_the_loop_with_the_reason(target_only) -> None:
     world = World(target_only)
     kin = ArmKinematics()
     goal = goal_pose(world, kin)
-    loop = ServoLoop(world, kin, OraclePolicy(goal.camera_pose), goal.q, goal.camera_pose,
-                     ServoConfig())
+    loop = ServoLoop(
+        world, kin, OraclePolicy(goal.camera_pose), goal.q, goal.camera_pose, ServoConfig()
+    )
     try:
         with Vanishing(world.arm_q) as arm:
             r = loop.run(arm)

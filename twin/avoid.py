@@ -12,9 +12,12 @@ import numpy as np
 
 from perception import SceneObject
 
+from .sphere import sphere_points
 from .world import World
 
 ELEMENT_SIZE = 0.010  # [m]
+#: Distal finger links whose origins serve as the hand's edge reference points (§4.2).
+EDGE_BODIES = ("LHAND_JOINT1_Link", "LHAND_JOINT3_Link")
 
 
 def obstacle_elements(obj: SceneObject, size: float = ELEMENT_SIZE) -> np.ndarray:
@@ -55,3 +58,16 @@ def world_elements(world: World) -> np.ndarray:
     """Obstacle elements of every obstacle of the world's scene."""
     parts = [obstacle_elements(o) for o in world.scene.objects if o.role == "obstacle"]
     return np.concatenate(parts) if parts else np.zeros((0, 3))
+
+
+def hand_safety(world: World, elements: np.ndarray) -> np.ndarray:
+    """(180,) G_n at the world's current hand pose, measuring points in the camera frame.
+
+    The reference points are the camera's optical centre (the hand centre the paper's
+    Fig. 3 uses) and the two distal finger links (its edge points). The measuring points are
+    :func:`twin.sphere.sphere_points` in the camera's axes, so the map moves with the hand,
+    as CNN_avoid sees it.
+    """
+    cam = world.camera_pose()
+    refs = np.vstack([cam[:3, 3]] + [world.data.body(b).xpos for b in EDGE_BODIES])
+    return safety_values(refs, elements, sphere_points() @ cam[:3, :3].T)

@@ -54,6 +54,12 @@ def grasp_yaw(target: SceneObject, current_yaw: float) -> float:
     return min(candidates, key=lambda y: abs(_wrap(y - current_yaw)))
 
 
+def target_reference(world: World) -> np.ndarray:
+    """The point eq. (8) keeps in view: the centre of the target's top face (the red cross)."""
+    t = world.scene.target
+    return np.asarray(t.position) + (0.0, 0.0, t.extents[2] / 2)
+
+
 class Goal(NamedTuple):
     """The pre-grasp goal."""
 
