@@ -234,6 +234,99 @@ def evaluate(
         print(f"wrote {json_out}")
 
 
+@app.command()
+def train(
+    network: Annotated[str, typer.Argument(help="approach (CNN_approach) or avoid (CNN_avoid)")],
+    data: Annotated[list[Path], typer.Option(help="data set folder; repeat for several")],
+    out: Annotated[Path | None, typer.Option(help="output folder")] = None,
+    preset: Annotated[str, typer.Option(help="network size: cpu or paper")] = "cpu",
+    epochs: Annotated[int, typer.Option(help="passes over the training data")] = 20,
+    batch_size: Annotated[int, typer.Option(help="samples per step")] = 64,
+    lr: Annotated[float, typer.Option(help="peak learning rate (warm-up, then cosine)")] = 1e-3,
+    val_fraction: Annotated[float, typer.Option(help="share of shards held out")] = 0.1,
+    limit: Annotated[
+        int | None, typer.Option(help="train on at most this many samples (data-size curve)")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="seed of initial weights and batch order")] = 0,
+    restart: Annotated[
+        bool, typer.Option(help="discard a checkpoint in OUT instead of resuming it")
+    ] = False,
+) -> None:
+    """Train a network on `twin dataset` data; rerun the same command to resume.
+
+    Writes OUT/<network>.safetensors + .json (the best epoch), a checkpoint after every epoch
+    and OUT/curve.png. Validation error is printed in mm and degrees (approach) or as the
+    MSE of G_n (avoid).
+
+    Examples:
+        control train approach --data data/A --data data/B --data data/C --out runs/train/approach
+        control train avoid --data data/avoid --epochs 15 --out runs/train/avoid
+        control train approach --data data/A --limit 6500 --out runs/curve/6500
+    """
+    import os
+
+    import torch
+    from pydantic import ValidationError
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from twin.errors import TwinError
+
+    from .training import TrainConfig, TrainingError
+    from .training import train as run_training
+
+    if network not in ("approach", "avoid"):
+        _fail(f"network {network!r}: choose approach or avoid")
+    try:
+        config = TrainConfig(
+            task=network,
+            data=[str(d) for d in data],
+            preset=preset,
+            epochs=epochs,
+            batch_size=batch_size,
+            lr=lr,
+            val_fraction=val_fraction,
+            limit=limit,
+            seed=seed,
+        )
+    except ValidationError as err:
+        e = err.errors()[0]
+        _fail(f"--{'-'.join(str(x) for x in e['loc']).replace('_', '-')}: {e['msg']}")
+    dest = out or Path("runs/train") / network
+    torch.set_num_threads(os.cpu_count() or 1)
+    columns = (
+        *Progress.get_default_columns()[:1],
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+    )
+
+    def describe(v: dict) -> str:
+        if "mse" in v:
+            return f"val MSE {v['mse']:.4f}"
+        return f"val {v['position_mm']:.2f} mm {v['orientation_deg']:.2f} deg"
+
+    with Progress(*columns) as bar:
+        job = bar.add_task(f"{network}: starting", total=None)
+        last = {"text": "no validation yet"}
+
+        def on_step(step: int, total: int, loss: float) -> None:
+            bar.update(job, completed=step, total=total)
+            bar.update(job, description=f"{network} loss {loss:.4f}, {last['text']}")
+
+        def on_epoch(record: dict) -> None:
+            last["text"] = f"epoch {record['epoch']} {describe(record['val'])}"
+            bar.console.print(
+                f"epoch {record['epoch']:3d}  loss {record['train_loss']:.4f}  "
+                f"{describe(record['val'])}  ({record['seconds']:.0f} s)"
+            )
+
+        try:
+            best = run_training(config, dest, not restart, on_step, on_epoch)
+        except (TrainingError, TwinError) as err:
+            _fail(str(err))
+    print(f"best epoch {best['epoch']}: {describe(best['val'])} -> {dest}/{network}.safetensors")
+
+
 def _fail(message: str) -> NoReturn:
     print(f"error: {message}", file=sys.stderr)
     raise typer.Exit(2)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from pathlib import Path
 from typing import Annotated, NoReturn
@@ -142,6 +143,73 @@ def fixtures(
 
     for path in make_fixtures(out):
         print(f"wrote {path}")
+
+
+@app.command()
+def dataset(
+    network: Annotated[str, typer.Argument(help="approach (image pairs) or avoid (safety maps)")],
+    out: Annotated[Path, typer.Option(help="data set folder (created; a rerun resumes it)")],
+    set_name: Annotated[
+        str | None,
+        typer.Option("--set", help="approach: A, B, C or heldout (paper §6.2); avoid: avoid"),
+    ] = None,
+    size: Annotated[
+        int | None,
+        typer.Option(help="samples; default the paper's (A, B 20,000, C 12,000, avoid 20,000)"),
+    ] = None,
+    seed: Annotated[int, typer.Option(help="seed of every shard's generator")] = 0,
+    workers: Annotated[int, typer.Option(help="worker processes (one EGL context each)")] = 0,
+    preset: Annotated[str, typer.Option(help="image size preset: cpu (128x96) or paper")] = "cpu",
+    shard_size: Annotated[int, typer.Option(help="samples per shard")] = 500,
+) -> None:
+    """Generate training data in the twin into resumable NumPy shards (see twin/dataset.py).
+
+    Interrupt at any time: rerunning the same command generates only the missing shards.
+
+    Examples:
+        twin dataset approach --set A --out data/A
+        twin dataset approach --set B --size 10000 --out data/B --workers 2
+        twin dataset approach --set heldout --size 1500 --seed 1 --out data/heldout
+        twin dataset avoid --size 10000 --out data/avoid
+    """
+    import os
+
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+    from .dataset import DEFAULT_SIZES, generate, plan
+    from .errors import TwinError
+
+    if network not in ("approach", "avoid"):
+        _fail(f"network {network!r}: choose approach or avoid")
+    chosen = set_name or ("avoid" if network == "avoid" else "A")
+    if (network == "avoid") != (chosen == "avoid"):
+        _fail(
+            f"--set {chosen}: {network} data has sets "
+            + ("avoid" if network == "avoid" else "A, B, C, heldout")
+        )
+    if size is not None and size <= 0:
+        _fail(f"--size {size}: must be positive")
+    if shard_size <= 0:
+        _fail(f"--shard-size {shard_size}: must be positive")
+    width, height = _size(preset, None)
+    total = size or DEFAULT_SIZES.get(chosen, 0)
+    try:
+        tasks = plan(out, chosen, total, seed, width, height, shard_size)
+    except TwinError as err:
+        _fail(str(err))
+    done = total - sum(t.count for t in tasks)
+    n_workers = workers or os.cpu_count() or 1
+    columns = (
+        *Progress.get_default_columns()[:1],
+        BarColumn(),
+        MofNCompleteColumn(),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns) as bar:
+        job = bar.add_task(f"set {chosen} ({width}x{height})", total=total, completed=done)
+        generate(tasks, n_workers, lambda n: bar.advance(job, n))
+    kept = math.ceil(total / shard_size) - len(tasks)
+    print(f"{out}: {total} samples of set {chosen}; {len(tasks)} shards new, {kept} kept")
 
 
 def _fail(message: str) -> NoReturn:

@@ -37,8 +37,22 @@ def _primitive(rng: np.random.Generator, oid: str, role: str, xy: np.ndarray) ->
     return o
 
 
-def random_scene(rng: np.random.Generator, obstacles: int | None = None, tries: int = 100) -> Scene:
+def random_scene(
+    rng: np.random.Generator,
+    obstacles: int | None = None,
+    tries: int = 100,
+    anchor: tuple[float, float] = (0.0, 0.0),
+    distance: tuple[float, float] = (0.07, 0.12),
+) -> Scene:
     """A valid scene; ``obstacles`` None draws 0-3.
+
+    Args:
+        rng: random generator.
+        obstacles: number of obstacles, or None for 0-3.
+        tries: draws before giving up.
+        anchor: where obstacles gather, as an offset from the target's centre [m]: the
+            target itself by default (where the hand is at the goal).
+        distance: range of the obstacles' horizontal distances from the anchor [m].
 
     Raises:
         SceneRejected: no valid scene in ``tries`` draws.
@@ -48,15 +62,9 @@ def random_scene(rng: np.random.Generator, obstacles: int | None = None, tries: 
         t_xy = np.array([rng.uniform(*TARGET_AREA[0]), rng.uniform(*TARGET_AREA[1])])
         objects = [_primitive(rng, "target", "target", t_xy)]
         for k in range(n):
-            a, r = rng.uniform(-math.pi, math.pi), rng.uniform(0.07, 0.12)
-            objects.append(
-                _primitive(
-                    rng,
-                    f"obstacle_{k}",
-                    "obstacle",
-                    t_xy + r * np.array([math.cos(a), math.sin(a)]),
-                )
-            )
+            a, r = rng.uniform(-math.pi, math.pi), rng.uniform(*distance)
+            xy = t_xy + np.asarray(anchor) + r * np.array([math.cos(a), math.sin(a)])
+            objects.append(_primitive(rng, f"obstacle_{k}", "obstacle", xy))
         try:
             scene = scene_from_dict(
                 {"table": TABLE, "objects": objects, "source": "random scene (paper §6.2-6.3)"}

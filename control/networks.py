@@ -1,0 +1,168 @@
+"""CNN_approach and CNN_avoid (paper §4.1-4.2) in plain PyTorch.
+
+CNN_approach follows FlowNetC (the correlation variant of FlowNet, which FlowNet 2.0 stacks):
+a feature tower shared by both images down to 1/8 resolution, a correlation layer comparing
+every feature of Image 1 with Image 2's features within a window of displacements, a 1x1
+"redirect" of Image 1's features beside it, and further strided convolutions. The flattened
+map (flattened, not pooled: where things are in the image is the signal) feeds two fully
+connected layers and the 6-D output Δx. CNN_avoid runs the same tower and strided convolutions
+(FlowNetS-style, one image) and ends in 180 sigmoids, one per measuring point of eq. (1).
+
+Outputs of CNN_approach are in units of ``label_scale`` (the per-axis spread of the training
+labels), so the six axes weigh alike in the squared-error loss; :meth:`ApproachNet.predict`
+returns metres and radians.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+import torch
+import torch.nn.functional as F
+from pydantic import BaseModel, ConfigDict, Field
+from torch import nn
+
+#: Preset sizes: ``cpu`` measured on the 2-core machine (bench/networks.py), ``paper`` as
+#: FlowNetC and the paper (VGA input, 64-channel first layer, 2,048-wide fully connected layers).
+PRESETS: dict[str, dict] = {
+    "cpu": {"width": 128, "height": 96, "channels": 16, "fc": 512, "max_displacement": 4},
+    "paper": {"width": 640, "height": 480, "channels": 64, "fc": 2048, "max_displacement": 10},
+}
+
+
+class NetworkConfig(BaseModel):
+    """Shape of one network; saved beside its weights."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    task: Literal["approach", "avoid"]
+    preset: Literal["cpu", "paper"] = "cpu"
+    width: int = Field(gt=0, description="input image width [px]")
+    height: int = Field(gt=0, description="input image height [px]")
+    channels: int = Field(gt=0, description="width of the first convolution")
+    fc: int = Field(gt=0, description="width of the two fully connected layers")
+    max_displacement: int = Field(ge=1, description="correlation window radius [1/8 px]")
+    outputs: int = Field(gt=0, description="6 for approach, 180 for avoid")
+    label_scale: list[float] | None = Field(None, description="[m, m, m, rad, rad, rad]")
+
+
+def network_config(task: str, preset: str = "cpu", **overrides) -> NetworkConfig:
+    """The config of a preset, with any field overridden."""
+    outputs = 6 if task == "approach" else 180
+    return NetworkConfig(task=task, preset=preset, outputs=outputs, **PRESETS[preset] | overrides)
+
+
+def _conv(cin: int, cout: int, k: int, stride: int = 1) -> nn.Sequential:
+    return nn.Sequential(
+        nn.Conv2d(cin, cout, k, stride, k // 2, bias=False),
+        nn.BatchNorm2d(cout),
+        nn.LeakyReLU(0.1, inplace=True),
+    )
+
+
+def correlation(f1: torch.Tensor, f2: torch.Tensor, d: int) -> torch.Tensor:
+    """FlowNetC's correlation: (B, (2d+1)², H, W) channel means of f1 · shifted f2."""
+    _, _, h, w = f1.shape
+    f2 = F.pad(f2, (d, d, d, d))
+    shifts = [
+        (f1 * f2[:, :, i : i + h, j : j + w]).mean(1)
+        for i in range(2 * d + 1)
+        for j in range(2 * d + 1)
+    ]
+    return torch.stack(shifts, 1)
+
+
+def _to_input(images: torch.Tensor) -> torch.Tensor:
+    """(B, H, W, 3) uint8 → (B, 3, H, W) float around zero."""
+    return images.permute(0, 3, 1, 2).float().div(255.0).sub(0.5)
+
+
+class _Head(nn.Module):
+    """Strided convolutions from the 1/8 map down to 1/32, flattened, then the two FC layers."""
+
+    def __init__(self, cin: int, c: int, fc: int, outputs: int, size: tuple[int, int]) -> None:
+        super().__init__()
+        self.convs = nn.Sequential(
+            _conv(cin, 4 * c, 3),
+            _conv(4 * c, 8 * c, 3, 2),
+            _conv(8 * c, 8 * c, 3),
+            _conv(8 * c, 8 * c, 3, 2),
+            _conv(8 * c, 8 * c, 3),
+        )
+        with torch.no_grad():
+            flat = self.convs(torch.zeros(1, cin, *size)).numel()
+        self.fc = nn.Sequential(
+            nn.Linear(flat, fc),
+            nn.LeakyReLU(0.1, inplace=True),
+            nn.Linear(fc, fc),
+            nn.LeakyReLU(0.1, inplace=True),
+            nn.Linear(fc, outputs),
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc(self.convs(x).flatten(1))
+
+
+def _tower(c: int) -> nn.Sequential:
+    """FlowNet's first three layers: to 1/8 resolution with 4c channels."""
+    return nn.Sequential(_conv(3, c, 7, 2), _conv(c, 2 * c, 5, 2), _conv(2 * c, 4 * c, 5, 2))
+
+
+def _eighth(config: NetworkConfig) -> tuple[int, int]:
+    h, w = config.height, config.width
+    for _ in range(3):
+        h, w = (h + 1) // 2, (w + 1) // 2
+    return h, w
+
+
+class ApproachNet(nn.Module):
+    """CNN_approach: (current, goal) images → Δx from current to goal, in label_scale units."""
+
+    def __init__(self, config: NetworkConfig) -> None:
+        super().__init__()
+        if config.task != "approach":
+            raise ValueError(f"ApproachNet needs an approach config, got {config.task!r}")
+        self.config = config
+        c, d = config.channels, config.max_displacement
+        self.tower = _tower(c)
+        self.redirect = _conv(4 * c, c, 1)
+        self.head = _Head((2 * d + 1) ** 2 + c, c, config.fc, 6, _eighth(config))
+        scale = config.label_scale or [1.0] * 6
+        self.register_buffer("scale", torch.tensor(scale, dtype=torch.float32))
+
+    def forward(self, image_1: torch.Tensor, image_2: torch.Tensor) -> torch.Tensor:
+        """Normalised Δx of two (B, H, W, 3) uint8 batches."""
+        f = self.tower(torch.cat([_to_input(image_1), _to_input(image_2)]))
+        f1, f2 = f.chunk(2)
+        corr = F.leaky_relu(correlation(f1, f2, self.config.max_displacement), 0.1)
+        return self.head(torch.cat([corr, self.redirect(f1)], 1))
+
+    def predict(self, image_1: torch.Tensor, image_2: torch.Tensor) -> torch.Tensor:
+        """Δx [m, rad]."""
+        return self.forward(image_1, image_2) * self.scale
+
+
+class AvoidNet(nn.Module):
+    """CNN_avoid: current image → 180 collision-safety values G_n in [0, 1]."""
+
+    def __init__(self, config: NetworkConfig) -> None:
+        super().__init__()
+        if config.task != "avoid":
+            raise ValueError(f"AvoidNet needs an avoid config, got {config.task!r}")
+        self.config = config
+        c = config.channels
+        self.tower = _tower(c)
+        self.head = _Head(4 * c, c, config.fc, config.outputs, _eighth(config))
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor:
+        """Logits of G_n for a (B, H, W, 3) uint8 batch."""
+        return self.head(self.tower(_to_input(image)))
+
+    def predict(self, image: torch.Tensor) -> torch.Tensor:
+        """G_n in [0, 1]."""
+        return torch.sigmoid(self.forward(image))
+
+
+def build_network(config: NetworkConfig) -> ApproachNet | AvoidNet:
+    """The network a config describes."""
+    return ApproachNet(config) if config.task == "approach" else AvoidNet(config)

@@ -1,0 +1,332 @@
+"""Training CNN_approach and CNN_avoid on twin data, resumable, with the paper's losses.
+
+Losses (§4.1-4.2): the squared error of Δx (each axis divided by its spread in the training
+labels, so millimetres and degrees weigh alike) and the mean squared error of the 180 G_n.
+Whole shards are held out for validation, so validation scenes are never trained on. The
+learning rate warms up for one epoch and then follows a cosine to zero; it is a function of
+the step, so a resumed run continues exactly where it stopped.
+
+An output folder holds:
+
+- ``checkpoint.safetensors`` and ``checkpoint.json``: weights, optimiser moments and the
+  progress after the last finished epoch (what ``--resume`` reads);
+- ``<task>.safetensors`` and ``<task>.json``: the best weights by validation error and their
+  config, data and metrics (what :func:`control.models.load_network` reads);
+- ``curve.png``: training loss and validation error per epoch.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+from pydantic import BaseModel, ConfigDict, Field
+from safetensors.torch import load_file, save_file
+
+from twin.shards import Shards, open_shards
+
+from .networks import ApproachNet, AvoidNet, NetworkConfig, build_network, network_config
+
+
+class TrainingError(Exception):
+    """Training cannot start or resume (bad data, a checkpoint of other settings)."""
+
+
+class TrainConfig(BaseModel):
+    """What a training run was asked to do (saved in every checkpoint)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    task: Literal["approach", "avoid"]
+    data: list[str] = Field(description="data set folders")
+    preset: Literal["cpu", "paper"] = "cpu"
+    epochs: int = Field(20, gt=0)
+    batch_size: int = Field(64, gt=0)
+    lr: float = Field(1e-3, gt=0, description="peak learning rate")
+    weight_decay: float = Field(1e-4, ge=0)
+    val_fraction: float = Field(0.1, ge=0, lt=1, description="share of shards held out")
+    limit: int | None = Field(None, gt=0, description="use at most this many training samples")
+    seed: int = 0
+
+
+class Split:
+    """Training and validation indices over several data sets, and their labels in memory.
+
+    Args:
+        folders: data set folders (all of one task and image size).
+        val_fraction: share of each folder's shards held out (at least one when > 0).
+        limit: keep at most this many training samples (a seeded random subset).
+        seed: seed of that subset.
+    """
+
+    def __init__(
+        self, folders: list[Path], val_fraction: float, limit: int | None, seed: int
+    ) -> None:
+        self.sets: list[Shards] = [open_shards(f) for f in folders]
+        sizes = {
+            (s.manifest["width"], s.manifest["height"], s.manifest["views"]) for s in self.sets
+        }
+        if len(sizes) != 1:
+            raise TrainingError(f"data sets of different image sizes or views: {sorted(sizes)}")
+        self.width, self.height, self.views = sizes.pop()
+        train, val = [], []
+        base = 0
+        for s in self.sets:
+            n_shards = len(s.offsets) - 1
+            n_val = math.ceil(val_fraction * n_shards) if val_fraction > 0 else 0
+            if n_val >= n_shards and val_fraction > 0:
+                n_val = n_shards - 1
+            cut = int(s.offsets[n_shards - n_val])
+            train.append(np.arange(0, cut) + base)
+            val.append(np.arange(cut, len(s)) + base)
+            base += len(s)
+        self.train, self.val = np.concatenate(train), np.concatenate(val)
+        if limit is not None and limit < len(self.train):
+            self.train = np.sort(np.random.default_rng(seed).choice(self.train, limit, False))
+        if len(self.train) == 0:
+            raise TrainingError(f"no training samples in {', '.join(map(str, folders))}")
+        self.offsets = np.cumsum([0] + [len(s) for s in self.sets])
+        self.labels = np.concatenate([np.concatenate(s.labels) for s in self.sets])
+
+    def batch(self, index: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """(B, V, H, W, 3) uint8 images and (B, L) float labels of global indices."""
+        which = np.searchsorted(self.offsets, index, side="right") - 1
+        images = np.empty((len(index), self.views, self.height, self.width, 3), np.uint8)
+        for k in np.unique(which):
+            rows = np.flatnonzero(which == k)
+            images[rows] = self.sets[k].batch(index[rows] - self.offsets[k])[0]
+        return torch.from_numpy(images), torch.from_numpy(self.labels[index])
+
+
+def _forward(net: ApproachNet | AvoidNet, images: torch.Tensor) -> torch.Tensor:
+    """Network output in label units: normalised Δx, or G_n in [0, 1]."""
+    if isinstance(net, ApproachNet):
+        return net(images[:, 0], images[:, 1])
+    return net.predict(images[:, 0])
+
+
+def _loss(net: ApproachNet | AvoidNet, images: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+    out = _forward(net, images)
+    if isinstance(net, ApproachNet):
+        return ((out - labels / net.scale) ** 2).sum(1).mean()
+    return ((out - labels) ** 2).mean()
+
+
+@torch.inference_mode()
+def evaluate(net: ApproachNet | AvoidNet, split: Split, index: np.ndarray, batch: int) -> dict:
+    """Validation metrics: mean |error| per axis [mm, deg] for approach, MSE for avoid."""
+    net.eval()
+    errors = []
+    for start in range(0, len(index), batch):
+        images, labels = split.batch(index[start : start + batch])
+        if isinstance(net, ApproachNet):
+            errors.append((net.predict(images[:, 0], images[:, 1]) - labels).numpy())
+        else:
+            errors.append((net.predict(images[:, 0]) - labels).numpy())
+    err = (
+        np.concatenate(errors)
+        if errors
+        else np.zeros((0, 6 if isinstance(net, ApproachNet) else 180))
+    )
+    if isinstance(net, ApproachNet):
+        mae = np.abs(err).mean(0) if len(err) else np.full(6, np.nan)
+        return {
+            "mae_mm": (mae[:3] * 1000).round(3).tolist(),
+            "mae_deg": np.degrees(mae[3:]).round(3).tolist(),
+            "position_mm": float(np.linalg.norm(err[:, :3], axis=1).mean() * 1000)
+            if len(err)
+            else math.nan,
+            "orientation_deg": float(np.degrees(np.linalg.norm(err[:, 3:], axis=1)).mean())
+            if len(err)
+            else math.nan,
+        }
+    return {"mse": float((err**2).mean()) if len(err) else math.nan}
+
+
+def _score(metrics: dict) -> float:
+    """One number to pick the best epoch by (lower is better)."""
+    if "mse" in metrics:
+        return metrics["mse"]
+    return metrics["position_mm"] + metrics["orientation_deg"]  # 1 mm weighs as 1 degree
+
+
+def learning_rate(step: int, steps_per_epoch: int, total: int, peak: float) -> float:
+    """Linear warm-up over the first epoch, then a cosine to zero at ``total`` steps."""
+    warm = max(1, steps_per_epoch)
+    if step < warm:
+        return peak * (step + 1) / warm
+    return 0.5 * peak * (1 + math.cos(math.pi * min(1.0, (step - warm) / max(1, total - warm))))
+
+
+def _optimiser_state(opt: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
+    state = {}
+    for i, p in enumerate(opt.param_groups[0]["params"]):
+        for key, value in opt.state.get(p, {}).items():
+            state[f"optim.{i}.{key}"] = torch.as_tensor(value).clone()
+    return state
+
+
+def _restore_optimiser(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor]) -> None:
+    for i, p in enumerate(opt.param_groups[0]["params"]):
+        keys = {k.split(".", 2)[2]: v for k, v in tensors.items() if k.startswith(f"optim.{i}.")}
+        if keys:
+            opt.state[p] = keys
+
+
+def _write_json(path: Path, data: dict) -> None:
+    tmp = path.with_name(path.name + ".partial")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+def _save_weights(path: Path, tensors: dict[str, torch.Tensor]) -> None:
+    tmp = path.with_name(path.name + ".partial")
+    save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp))
+    os.replace(tmp, path)
+
+
+def plot_curve(history: list[dict], path: Path) -> None:
+    """Training loss and validation error per epoch, as a PNG."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    epochs = [h["epoch"] for h in history]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 3.5))
+    a.semilogy(epochs, [h["train_loss"] for h in history], "o-")
+    a.set(xlabel="epoch", ylabel="training loss", title="loss")
+    if "position_mm" in history[0]["val"]:
+        b.plot(epochs, [h["val"]["position_mm"] for h in history], "o-", label="position [mm]")
+        b.plot(
+            epochs, [h["val"]["orientation_deg"] for h in history], "s-", label="orientation [deg]"
+        )
+        b.set(ylabel="mean validation error")
+        b.legend()
+    else:
+        b.plot(epochs, [h["val"]["mse"] for h in history], "o-")
+        b.set(ylabel="validation MSE of G_n")
+    b.set(xlabel="epoch", title="validation")
+    for ax in (a, b):
+        ax.grid(alpha=0.3)
+    fig.tight_layout()
+    tmp = path.with_name(path.name + ".partial.png")
+    fig.savefig(tmp, dpi=100)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
+def train(
+    config: TrainConfig,
+    out: Path,
+    resume: bool = True,
+    on_step: Callable[[int, int, float], None] = lambda step, total, loss: None,
+    on_epoch: Callable[[dict], None] = lambda record: None,
+) -> dict:
+    """Train (or resume) one network into ``out``; returns the best epoch's record.
+
+    Raises:
+        TrainingError: unusable data, or a checkpoint made with another config.
+        twin.shards.DatasetError: a data folder is missing or empty.
+    """
+    torch.manual_seed(config.seed)
+    split = Split([Path(d) for d in config.data], config.val_fraction, config.limit, config.seed)
+    manifests = [s.manifest for s in split.sets]
+    views = 1 if config.task == "avoid" else 2
+    if split.views != views:
+        raise TrainingError(
+            f"{config.task} needs data with {views} image(s) per sample, got {split.views}"
+        )
+    scale = None
+    if config.task == "approach":
+        scale = np.maximum(split.labels[split.train].std(0), 1e-6).astype(float).round(6).tolist()
+    net_config = network_config(
+        config.task, config.preset, width=split.width, height=split.height, label_scale=scale
+    )
+    net = build_network(net_config)
+    opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
+    out.mkdir(parents=True, exist_ok=True)
+    ckpt_json, ckpt_weights = out / "checkpoint.json", out / "checkpoint.safetensors"
+    state = {"epoch": 0, "history": [], "best": None, "seconds": 0.0}
+    if resume and ckpt_json.exists():
+        saved = json.loads(ckpt_json.read_text())
+        # More epochs may be asked of a finished run; the cosine then stretches from here.
+        diff = [
+            k
+            for k, v in config.model_dump().items()
+            if saved["train"].get(k) != v and k != "epochs"
+        ]
+        if diff:
+            raise TrainingError(
+                f"{ckpt_json}: made with other settings ({', '.join(diff)}); "
+                "use another --out, the same flags, or --restart"
+            )
+        tensors = load_file(str(ckpt_weights))
+        net.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
+        _restore_optimiser(opt, tensors)
+        state = saved["state"]
+        net_config = NetworkConfig(**saved["network"])
+    steps_per_epoch = math.ceil(len(split.train) / config.batch_size)
+    total = steps_per_epoch * config.epochs
+    for epoch in range(state["epoch"], config.epochs):
+        started = time.perf_counter()
+        net.train()
+        order = np.random.default_rng([config.seed, epoch]).permutation(split.train)
+        losses = []
+        for k in range(steps_per_epoch):
+            step = epoch * steps_per_epoch + k
+            for group in opt.param_groups:
+                group["lr"] = learning_rate(step, steps_per_epoch, total, config.lr)
+            images, labels = split.batch(
+                np.sort(order[k * config.batch_size : (k + 1) * config.batch_size])
+            )
+            loss = _loss(net, images, labels)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+            losses.append(loss.item())
+            on_step(step + 1, total, float(np.mean(losses[-20:])))
+        metrics = evaluate(
+            net, split, split.val if len(split.val) else split.train, config.batch_size
+        )
+        state["seconds"] += time.perf_counter() - started
+        record = {
+            "epoch": epoch + 1,
+            "train_loss": float(np.mean(losses)),
+            "val": metrics,
+            "seconds": round(state["seconds"], 1),
+        }
+        state["history"].append(record)
+        state["epoch"] = epoch + 1
+        weights = {f"model.{k}": v for k, v in net.state_dict().items()}
+        if state["best"] is None or _score(metrics) <= _score(state["best"]["val"]):
+            state["best"] = record
+            _save_weights(out / f"{config.task}.safetensors", dict(net.state_dict()))
+            _write_json(
+                out / f"{config.task}.json",
+                {
+                    "network": net_config.model_dump(),
+                    "train": config.model_dump(),
+                    "data": [
+                        {"folder": d, "set": m["set"], "size": m["size"], "seed": m["seed"]}
+                        for d, m in zip(config.data, manifests, strict=True)
+                    ],
+                    "samples": {"train": int(len(split.train)), "val": int(len(split.val))},
+                    "best": record,
+                },
+            )
+        _save_weights(ckpt_weights, weights | _optimiser_state(opt))
+        _write_json(
+            ckpt_json,
+            {"train": config.model_dump(), "network": net_config.model_dump(), "state": state},
+        )
+        plot_curve(state["history"], out / "curve.png")
+        on_epoch(record)
+    return state["best"]
