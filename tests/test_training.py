@@ -1,0 +1,157 @@
+"""Networks and training: shapes, overfitting a small set, checkpoints that reload and resume."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from control.checkpoint import CheckpointError, load_network
+from control.networks import correlation, network_config
+from control.training import TrainConfig, TrainingError, evaluate, learning_rate, train
+from twin.dataset import generate, plan
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> dict[str, Path]:
+    """64 pairs of set B and 64 avoid samples."""
+    root = tmp_path_factory.mktemp("train_data")
+    out = {"B": root / "B", "avoid": root / "avoid"}
+    generate(plan(out["B"], "B", 64, 0, 128, 96, 32), workers=1)
+    generate(plan(out["avoid"], "avoid", 64, 0, 128, 96, 32), workers=1)
+    return out
+
+
+def test_correlation_finds_a_shift():
+    """Correlating a map with itself shifted by (1, 2) peaks at that displacement."""
+    torch.manual_seed(0)
+    f1 = torch.randn(1, 8, 12, 16)
+    f2 = torch.roll(f1, shifts=(1, 2), dims=(2, 3))
+    corr = correlation(f1, f2, 3)[0, :, 4:-4, 4:-4].mean((1, 2))
+    i, j = divmod(int(corr.argmax()), 7)
+    assert (i - 3, j - 3) == (1, 2)
+
+
+def test_cpu_preset_fits_the_shipping_budget():
+    """Both cpu-preset networks together have under 5 M parameters (≤ 20 MB as float32)."""
+    from control.networks import build_network
+
+    total = sum(
+        p.numel()
+        for task in ("approach", "avoid")
+        for p in build_network(network_config(task)).parameters()
+    )
+    assert total * 4 <= 20e6
+
+
+def test_learning_rate_warms_up_then_decays():
+    """The schedule rises over the first epoch, peaks, then falls to zero at the end."""
+    lrs = [learning_rate(s, 10, 100, 1e-3) for s in range(100)]
+    assert lrs[0] == pytest.approx(1e-4) and lrs[9] == pytest.approx(1e-3)
+    assert all(a >= b for a, b in zip(lrs[9:], lrs[10:], strict=False))
+    assert lrs[-1] < 1e-6
+
+
+@pytest.mark.parametrize("task", ["approach", "avoid"])
+def test_overfits_64_samples(data, tmp_path, task):
+    """Training on 64 samples drives the loss down at least tenfold."""
+    folder = data["B"] if task == "approach" else data["avoid"]
+    config = TrainConfig(
+        task=task, data=[str(folder)], epochs=25, batch_size=16, lr=2e-3, val_fraction=0
+    )
+    history = []
+    train(config, tmp_path / task, on_epoch=history.append)
+    assert history[-1]["train_loss"] <= history[0]["train_loss"] / 10
+
+
+def test_checkpoint_reloads_with_identical_outputs(data, tmp_path):
+    """The saved best network, reloaded, gives the same outputs as evaluation recorded."""
+    config = TrainConfig(task="approach", data=[str(data["B"])], epochs=2, batch_size=16)
+    best = train(config, tmp_path)
+    net = load_network(tmp_path, "approach")
+    from control.training import Split
+
+    split = Split([data["B"]], 0.1, None, 0)
+    again = evaluate(net, split, split.val, 16)
+    assert again == best["val"]
+    images, _ = split.batch(split.val[:4])
+    net2 = load_network(tmp_path, "approach")
+    with torch.inference_mode():
+        a = net.predict(images[:, 0], images[:, 1])
+        b = net2.predict(images[:, 0], images[:, 1])
+    assert torch.equal(a, b)
+    meta = json.loads((tmp_path / "approach.json").read_text())
+    assert meta["samples"] == {"train": 32, "val": 32}
+    assert (tmp_path / "curve.png").stat().st_size > 1000
+
+
+class _Interrupt(Exception):
+    pass
+
+
+def test_resume_continues_exactly(data, tmp_path):
+    """A run interrupted after epoch 2 and resumed ends as a run in one go does."""
+    config = TrainConfig(task="approach", data=[str(data["B"])], epochs=3, batch_size=16)
+
+    def interrupt(record: dict) -> None:
+        if record["epoch"] == 2:
+            raise _Interrupt
+
+    train(config, tmp_path / "straight")
+    with pytest.raises(_Interrupt):
+        train(config, tmp_path / "resumed", on_epoch=interrupt)
+    train(config, tmp_path / "resumed")
+
+    def history(name: str) -> list[dict]:
+        state = json.loads((tmp_path / name / "checkpoint.json").read_text())["state"]
+        return [{k: h[k] for k in ("epoch", "train_loss", "val")} for h in state["history"]]
+
+    a, b = history("straight"), history("resumed")
+    assert [h["epoch"] for h in b] == [1, 2, 3]
+    for x, y in zip(a, b, strict=True):
+        assert x["train_loss"] == pytest.approx(y["train_loss"], rel=1e-5)
+        assert x["val"]["mae_mm"] == pytest.approx(y["val"]["mae_mm"], abs=1e-3)
+
+
+def test_resume_refuses_other_settings(data, tmp_path):
+    """A checkpoint made with another batch size is refused, naming the field."""
+    train(TrainConfig(task="avoid", data=[str(data["avoid"])], epochs=1), tmp_path)
+    with pytest.raises(TrainingError, match="batch_size"):
+        train(
+            TrainConfig(task="avoid", data=[str(data["avoid"])], epochs=1, batch_size=8), tmp_path
+        )
+
+
+def test_wrong_data_and_broken_files_are_named(data, tmp_path):
+    """Pairs given to CNN_avoid, a missing model and a truncated weights file are reported."""
+    with pytest.raises(TrainingError, match="avoid needs data with 1 image"):
+        train(TrainConfig(task="avoid", data=[str(data["B"])], epochs=1), tmp_path / "x")
+    with pytest.raises(CheckpointError, match="approach.json: not found"):
+        load_network(tmp_path / "none", "approach")
+    train(TrainConfig(task="avoid", data=[str(data["avoid"])], epochs=1), tmp_path / "v")
+    broken = tmp_path / "broken"
+    shutil.copytree(tmp_path / "v", broken)
+    weights = broken / "avoid.safetensors"
+    weights.write_bytes(weights.read_bytes()[:1000])
+    with pytest.raises(CheckpointError, match="avoid.safetensors"):
+        load_network(broken, "avoid")
+    with pytest.raises(CheckpointError, match="holds a avoid network"):
+        shutil.copy(broken / "avoid.json", broken / "approach.json")
+        load_network(broken, "approach")
+
+
+def test_outputs_have_the_documented_shapes():
+    """Approach gives (B, 6) in metres and radians; avoid gives (B, 180) in [0, 1]."""
+    from control.networks import build_network
+
+    x = torch.from_numpy(np.random.default_rng(0).integers(0, 255, (2, 96, 128, 3), np.uint8))
+    a = build_network(network_config("approach", label_scale=[0.01] * 3 + [0.05] * 3)).eval()
+    v = build_network(network_config("avoid")).eval()
+    with torch.inference_mode():
+        assert a.predict(x, x).shape == (2, 6)
+        g = v.predict(x)
+    assert g.shape == (2, 180) and float(g.min()) >= 0 and float(g.max()) <= 1
