@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import torch
 from pydantic import ValidationError
 from safetensors.torch import load_file
@@ -57,6 +58,6 @@ def model_summary(folder: Path, task: str) -> dict:
     return json.loads((folder / f"{task}.json").read_text())
 
 
-def to_batch(image) -> torch.Tensor:
+def to_batch(image: np.ndarray) -> torch.Tensor:
     """A (H, W, 3) uint8 NumPy image as a batch of one."""
     return torch.from_numpy(image).unsqueeze(0)

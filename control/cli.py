@@ -57,7 +57,12 @@ def servo(
     scene: Annotated[Path, typer.Option(help="scene.json to servo in")] = Path(
         "fixtures/scenes/target_only/scene.json"
     ),
-    policy: Annotated[str, typer.Option(help="where v_g and G come from: oracle")] = "oracle",
+    policy: Annotated[
+        str, typer.Option(help="where v_g and G come from: learned (the networks), oracle or ibvs")
+    ] = "learned",
+    model: Annotated[
+        Path | None, typer.Option(help="learned: folder of approach/avoid networks")
+    ] = None,
     connect: Annotated[
         str | None,
         typer.Option(help="endpoint of a running `drivers serve` (default: start one embedded)"),
@@ -106,20 +111,23 @@ def servo(
     from twin.telemetry import TelemetryError, telemetry_session
     from twin.world import World
 
+    from .checkpoint import SHIPPED, CheckpointError
     from .config import ServoConfig
     from .embedded import embedded_mock, free_loopback_endpoint
-    from .policy import OraclePolicy
+    from .policy import policy_factory
     from .run_folder import write_run
     from .servo import ServoLoop
     from .session import random_start
 
     if driver != "mock":
         _fail(f"--driver {driver!r}: only 'mock' is available (the HIRO driver is not built yet)")
-    if policy != "oracle":
-        _fail(f"--policy {policy!r}: only 'oracle' is available (no trained networks shipped yet)")
     if connect is not None and seed is not None:
         _fail("--seed picks the embedded mock's start; a connected driver starts where it is")
-    config = ServoConfig(max_iterations=max_iterations)
+    config = ServoConfig.for_policy(policy, max_iterations=max_iterations)
+    try:
+        make_policy = policy_factory(policy, model or SHIPPED, (config.width, config.height))
+    except (ValueError, CheckpointError) as err:
+        _fail(str(err))
     bus = BusConfig(
         endpoint=connect or free_loopback_endpoint(),
         user=user,
@@ -142,7 +150,7 @@ def servo(
             loop = ServoLoop(
                 world,
                 kin,
-                OraclePolicy(goal.camera_pose),
+                make_policy(goal.camera_pose),
                 goal.q,
                 goal.camera_pose,
                 config,
@@ -165,6 +173,7 @@ def servo(
             extra = {
                 "scene": str(scene),
                 "policy": policy,
+                "model": str(model or SHIPPED) if policy == "learned" else None,
                 "driver": driver,
                 "seed": seed,
                 "record": str(record) if record else None,
@@ -191,7 +200,12 @@ def servo(
 def evaluate(
     sessions: Annotated[int, typer.Option(min=1, help="number of servo sessions")] = 40,
     seed: Annotated[int, typer.Option(help="seed of the scenes and starts")] = 0,
-    policy: Annotated[str, typer.Option(help="where v_g and G come from: oracle")] = "oracle",
+    policy: Annotated[
+        str, typer.Option(help="where v_g and G come from: learned, oracle or ibvs")
+    ] = "learned",
+    model: Annotated[
+        Path | None, typer.Option(help="learned: folder of approach/avoid networks")
+    ] = None,
     json_out: Annotated[Path | None, typer.Option("--json", help="write the results here")] = None,
 ) -> None:
     """Run the evaluation protocol (DESIGN.md §5) and print the paper's Table 1 beside ours.
@@ -205,12 +219,17 @@ def evaluate(
 
     from twin.errors import TwinError
 
+    from .checkpoint import SHIPPED, CheckpointError
     from .config import ServoConfig
     from .evaluate import evaluate as run_evaluation
     from .evaluate import table
+    from .policy import policy_factory
 
-    if policy != "oracle":
-        _fail(f"--policy {policy!r}: only 'oracle' is available (no trained networks shipped yet)")
+    config = ServoConfig.for_policy(policy)
+    try:
+        make_policy = policy_factory(policy, model or SHIPPED, (config.width, config.height))
+    except (ValueError, CheckpointError) as err:
+        _fail(str(err))
 
     def progress(r: dict) -> None:
         print(
@@ -220,7 +239,7 @@ def evaluate(
         )
 
     try:
-        result = run_evaluation(sessions, seed, ServoConfig(), progress)
+        result = run_evaluation(sessions, seed, config, progress, make_policy)
     except TwinError as err:
         _fail(str(err))
     print(table(result["summary"], policy))
@@ -229,7 +248,11 @@ def evaluate(
         with tempfile.NamedTemporaryFile(
             "w", dir=json_out.parent, delete=False, suffix=".tmp"
         ) as f:
-            json.dump({"policy": policy, "seed": seed, **result}, f, indent=2)
+            json.dump(
+                {"policy": policy, "seed": seed, "config": config.model_dump(), **result},
+                f,
+                indent=2,
+            )
         Path(f.name).replace(json_out)
         print(f"wrote {json_out}")
 

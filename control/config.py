@@ -28,3 +28,23 @@ class ServoConfig(BaseModel):
     stop_image: float = Field(2.0, gt=0, description="mean |current - goal| to stop [0-255]")
     width: int = Field(128, gt=0, le=640, description="policy image width [px]")
     height: int = Field(96, gt=0, le=480, description="policy image height [px]")
+
+    @classmethod
+    def for_policy(cls, policy: str, **overrides: float) -> ServoConfig:
+        """The defaults tuned for a policy, with any field overridden.
+
+        The oracle's v_g vanishes at the goal, so its stop thresholds sit near zero. A network's
+        estimate keeps a residual of its validation error there (bench/networks.py), so the
+        learned policy stops once the step it asks for falls within that residual and the image
+        matches the goal image.
+        """
+        return cls(**(POLICY_DEFAULTS.get(policy, {}) | overrides))
+
+
+#: Per-policy departures from the field defaults (measured by ``control evaluate``).
+POLICY_DEFAULTS: dict[str, dict] = {
+    "learned": {"stop_translation": 2e-4, "stop_rotation": 1e-3, "stop_image": 4.0},
+    # IBVS's corner features carry a depth bias of ~2 mm, which leaves the image ~4 grey
+    # levels from the goal when its own error has vanished.
+    "ibvs": {"stop_translation": 5e-5, "stop_rotation": 2e-4, "stop_image": 8.0},
+}

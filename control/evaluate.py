@@ -22,7 +22,7 @@ from twin.random_scene import random_scene
 from twin.world import World
 
 from .config import ServoConfig
-from .policy import OraclePolicy
+from .policy import OraclePolicy, Policy
 from .servo import ServoLoop
 from .session import random_start
 
@@ -51,7 +51,9 @@ def _violations(world: World, loop: ServoLoop, qs: list) -> tuple[int, int]:
     return fov, limits
 
 
-def run_session(index: int, seed: int, config: ServoConfig) -> dict:
+def run_session(
+    index: int, seed: int, config: ServoConfig, make_policy: Callable[[np.ndarray], Policy]
+) -> dict:
     """One session; scenes and starts that cannot be used are redrawn from the same stream."""
     rng = np.random.default_rng([seed, index])
     for _ in range(20):
@@ -60,7 +62,7 @@ def run_session(index: int, seed: int, config: ServoConfig) -> dict:
         try:
             goal = goal_pose(world, kin)
             loop = ServoLoop(
-                world, kin, OraclePolicy(goal.camera_pose), goal.q, goal.camera_pose, config
+                world, kin, make_policy(goal.camera_pose), goal.q, goal.camera_pose, config
             )
         except TwinError:
             continue
@@ -113,12 +115,19 @@ def summarise(rows: list[dict]) -> dict:
 
 
 def evaluate(
-    sessions: int, seed: int, config: ServoConfig, on_session: Callable[[dict], None] | None = None
+    sessions: int,
+    seed: int,
+    config: ServoConfig,
+    on_session: Callable[[dict], None] | None = None,
+    make_policy: Callable[[np.ndarray], Policy] = OraclePolicy,
 ) -> dict:
-    """Run the protocol; returns ``{"per_session": [...], "summary": {...}}``."""
+    """Run the protocol; returns ``{"per_session": [...], "summary": {...}}``.
+
+    Sessions draw the same scenes and starts whatever the policy, so policies compare alike.
+    """
     rows = []
     for i in range(sessions):
-        rows.append(run_session(i, seed, config))
+        rows.append(run_session(i, seed, config, make_policy))
         if on_session is not None:
             on_session(rows[-1])
     return {"per_session": rows, "summary": summarise(rows)}

@@ -7,13 +7,19 @@ Every policy returns v_g in the current camera frame (MuJoCo camera axes: the ca
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from pathlib import Path
 from typing import NamedTuple, Protocol
 
 import numpy as np
+import torch
 
 from twin.avoid import hand_safety, world_elements
 from twin.pose import pose_difference
 from twin.world import World
+
+from .checkpoint import SHIPPED, load_network, to_batch
+from .networks import ApproachNet, AvoidNet
 
 
 class PolicyOutput(NamedTuple):
@@ -56,3 +62,76 @@ class OraclePolicy:
         return PolicyOutput(
             pose_difference(cam, self.goal_pose), hand_safety(world, self._elements)
         )
+
+
+class LearnedPolicy:
+    """CNN_approach's Δx from the current to the goal image, and CNN_avoid's G (paper §4).
+
+    The networks see the images the loop renders, so their input size must match the
+    servo config's; :meth:`check_image_size` says which to change.
+
+    Args:
+        approach: a trained :class:`control.networks.ApproachNet`.
+        avoid: a trained :class:`control.networks.AvoidNet`.
+    """
+
+    name = "learned"
+
+    def __init__(self, approach: ApproachNet, avoid: AvoidNet) -> None:
+        self.approach, self.avoid = approach.eval(), avoid.eval()
+        self._goal: tuple[np.ndarray, torch.Tensor] | None = None  # (image, its batch)
+
+    @classmethod
+    def load(cls, folder: Path = SHIPPED) -> LearnedPolicy:
+        """The networks saved in ``folder`` (default: the shipped cpu model)."""
+        return cls(load_network(folder, "approach"), load_network(folder, "avoid"))
+
+    @property
+    def image_size(self) -> tuple[int, int]:
+        """(width, height) the networks were trained on [px]."""
+        return self.approach.config.width, self.approach.config.height
+
+    def act(self, current: np.ndarray, goal: np.ndarray, world: World) -> PolicyOutput:
+        """v_g = CNN_approach(current, goal); G = CNN_avoid(current). The twin is not read."""
+        if self._goal is None or self._goal[0] is not goal:
+            self._goal = (goal, to_batch(goal))
+        x = to_batch(current)
+        with torch.inference_mode():
+            v_g = self.approach.predict(x, self._goal[1])[0].double().numpy()
+            safety = self.avoid.predict(x)[0].double().numpy()
+        return PolicyOutput(v_g, safety)
+
+
+POLICIES = ("learned", "oracle", "ibvs")
+
+
+def policy_factory(
+    name: str, model: Path = SHIPPED, image_size: tuple[int, int] | None = None
+) -> Callable[[np.ndarray], Policy]:
+    """A function from the goal camera pose to a ready policy; networks load once.
+
+    Args:
+        name: one of :data:`POLICIES`.
+        model: folder of the learned policy's networks.
+        image_size: (width, height) the loop renders [px]; checked against the networks.
+
+    Raises:
+        ValueError: an unknown name, or networks trained on another image size.
+        control.checkpoint.CheckpointError: the model folder cannot be read.
+    """
+    if name == "oracle":
+        return OraclePolicy
+    if name == "ibvs":
+        from .ibvs import IBVSPolicy
+
+        return IBVSPolicy
+    if name != "learned":
+        raise ValueError(f"--policy {name!r}: choose one of {', '.join(POLICIES)}")
+    learned = LearnedPolicy.load(model)
+    if image_size is not None and learned.image_size != tuple(image_size):
+        w, h = learned.image_size
+        raise ValueError(
+            f"{model}: networks take {w}x{h} images, the loop renders "
+            f"{image_size[0]}x{image_size[1]}"
+        )
+    return lambda goal_pose: learned

@@ -1,0 +1,179 @@
+"""Networks: one-shot accuracy per range, the data-size curve, CNN_avoid's MSE, inference time.
+
+Usage: .venv/bin/python bench/networks.py [--model control/weights/cpu]
+       [--curve runs/curve/6500 --curve runs/curve/13000] [--sessions 20]
+       [--json bench/results/networks.json]
+
+- One-shot accuracy: CNN_approach on the held-out pairs of ``twin dataset approach --set
+  heldout`` (generated into data/heldout when missing: scenes never trained on), mean |error|
+  per axis, per pair kind. Target: <= 1 mm and <= 0.5 deg on Range 2b pairs.
+- Data-size curve: each model folder given (and the shipped one) on the same held-out pairs,
+  and servoed by ``control evaluate``'s protocol, beside the paper's Table 2 (whose numbers
+  are final servo errors).
+- CNN_avoid: MSE of G_n on held-out safety maps (``twin dataset avoid --seed 1``; the paper's
+  final training loss was 0.15).
+- Inference: both networks at batch 1 on this machine's cores, median of 200 (target <= 5 ms).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import torch  # noqa: E402
+
+from bench.results_io import write_json  # noqa: E402
+from control.checkpoint import SHIPPED, load_network, model_summary  # noqa: E402
+from control.config import ServoConfig  # noqa: E402
+from control.evaluate import evaluate  # noqa: E402
+from control.policy import policy_factory  # noqa: E402
+from control.training import Split  # noqa: E402
+from control.training import evaluate as one_shot  # noqa: E402
+from twin.dataset import check_folder, generate, plan  # noqa: E402
+from twin.shards import DatasetError  # noqa: E402
+
+PAPER_TABLE_2 = {52000: (4.5, 1.6), 26000: (19.8, 6.5), 13000: (22.3, 8.8), 6500: (39.3, 15.5)}
+
+
+def ensure(folder: Path, set_name: str, size: int, seed: int) -> Path:
+    """Generate a held-out set when it is not there yet."""
+    try:
+        check_folder(folder)
+    except DatasetError:
+        print(f"generating {folder} ({size} samples of set {set_name}, seed {seed})")
+        generate(plan(folder, set_name, size, seed, 128, 96, 250), os.cpu_count() or 1)
+    return folder
+
+
+def per_range(model: Path, heldout: Path) -> dict:
+    """Mean |error| per axis of CNN_approach on each pair kind of the held-out set."""
+    net = load_network(model, "approach")
+    split = Split([heldout], 0.0, None, 0)
+    names = json.loads((heldout / "dataset.json").read_text())["pairs"]
+    kinds = np.concatenate([np.asarray(p) for p in split.sets[0].pairs])
+    out = {}
+    for k, name in enumerate(names):
+        out[name] = one_shot(net, split, split.train[kinds == k], 64)
+        out[name]["pairs"] = int((kinds == k).sum())
+    return out
+
+
+def inference_ms(model: Path, threads: int) -> float:
+    """Median time of CNN_approach and CNN_avoid together on one 128x96 frame [ms]."""
+    torch.set_num_threads(threads)
+    a, v = load_network(model, "approach"), load_network(model, "avoid")
+    x = torch.from_numpy(np.random.default_rng(0).integers(0, 255, (1, 96, 128, 3), np.uint8))
+    times = []
+    with torch.inference_mode():
+        for i in range(220):
+            t = time.perf_counter()
+            a.predict(x, x)
+            v.predict(x)
+            if i >= 20:
+                times.append(time.perf_counter() - t)
+    return float(np.median(times) * 1000)
+
+
+def servo(model: Path, sessions: int) -> dict:
+    """``control evaluate --policy learned --model MODEL`` summary."""
+    config = ServoConfig.for_policy("learned")
+    make = policy_factory("learned", model, (config.width, config.height))
+    return evaluate(sessions, 0, config, make_policy=make)["summary"]
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--model", type=Path, default=SHIPPED)
+    parser.add_argument("--curve", type=Path, action="append", default=[])
+    parser.add_argument("--sessions", type=int, default=20)
+    parser.add_argument("--json", type=Path, default=ROOT / "bench/results/networks.json")
+    args = parser.parse_args()
+    heldout = ensure(ROOT / "data/heldout", "heldout", 1500, 0)
+    avoid_heldout = ensure(ROOT / "data/avoid_heldout", "avoid", 1000, 1)
+
+    ranges = per_range(args.model, heldout)
+    print(f"\nCNN_approach one-shot on held-out pairs ({args.model})")
+    print(
+        f"{'pairs':>8}{'n':>6}"
+        + "".join(f"{a:>9}" for a in ("x mm", "y mm", "z mm"))
+        + "".join(f"{a:>9}" for a in ("phi deg", "theta", "psi"))
+    )
+    for name, r in ranges.items():
+        print(
+            f"{name:>8}{r['pairs']:6d}"
+            + "".join(f"{e:9.2f}" for e in r["mae_mm"])
+            + "".join(f"{e:9.2f}" for e in r["mae_deg"])
+        )
+
+    avoid_net = load_network(args.model, "avoid")
+    avoid_split = Split([avoid_heldout], 0.0, None, 0)
+    mse = one_shot(avoid_net, avoid_split, avoid_split.train, 64)["mse"]
+    print(f"\nCNN_avoid MSE on {len(avoid_split.train)} held-out maps: {mse:.4f} (paper: 0.15)")
+
+    timing = {t: inference_ms(args.model, t) for t in (1, os.cpu_count() or 1)}
+    torch.set_num_threads(os.cpu_count() or 1)
+    print(
+        "\ninference, both networks, batch 1: "
+        + ", ".join(f"{t} thread(s) {ms:.2f} ms" for t, ms in timing.items())
+        + " (target <= 5 ms)"
+    )
+
+    curve = []
+    for folder in [*args.curve, args.model]:
+        meta = model_summary(folder, "approach")
+        shot = per_range(folder, heldout)
+        all_err = [shot[k] for k in shot]
+        s = servo(folder, args.sessions)
+        curve.append(
+            {
+                "model": str(folder),
+                "train_pairs": meta["samples"]["train"],
+                "epochs": meta["best"]["epoch"],
+                "train_seconds": meta["best"]["seconds"],
+                "one_shot_position_mm": float(np.mean([e["position_mm"] for e in all_err])),
+                "one_shot_orientation_deg": float(np.mean([e["orientation_deg"] for e in all_err])),
+                "servo_position_mm": s["position_error_mm"],
+                "servo_orientation_deg": s["orientation_error_deg"],
+                "servo_converged": f"{s['converged']}/{s['sessions']}",
+                "servo_collisions": s["collisions"],
+            }
+        )
+    curve.sort(key=lambda r: r["train_pairs"])
+    print("\ndata-size curve (servo: control evaluate protocol, seed 0)")
+    print(f"{'pairs':>8}{'one-shot mm':>13}{'deg':>7}{'servo mm':>10}{'deg':>7}{'converged':>11}")
+    for r in curve:
+        print(
+            f"{r['train_pairs']:8d}{r['one_shot_position_mm']:13.2f}"
+            f"{r['one_shot_orientation_deg']:7.2f}{r['servo_position_mm']:10.2f}"
+            f"{r['servo_orientation_deg']:7.2f}{r['servo_converged']:>11}"
+        )
+    print(
+        "paper's Table 2 (servo): "
+        + ", ".join(f"{n}: {mm} mm {deg} deg" for n, (mm, deg) in PAPER_TABLE_2.items())
+    )
+    write_json(
+        args.json,
+        {
+            "model": str(args.model),
+            "one_shot": ranges,
+            "avoid_mse": mse,
+            "inference_ms": {str(t): ms for t, ms in timing.items()},
+            "curve": curve,
+            "paper_table_2": {str(k): v for k, v in PAPER_TABLE_2.items()},
+            "servo_sessions": args.sessions,
+        },
+    )
+
+
+if __name__ == "__main__":
+    main()
