@@ -68,7 +68,8 @@ def servo(
         typer.Option(help="endpoint of a running `drivers serve` (default: start one embedded)"),
     ] = None,
     seed: Annotated[
-        int | None, typer.Option(help="embedded mock only: start from a random Range 1 pose")
+        int | None,
+        typer.Option(help="embedded mock: start at a random Range 1 pose (default: its centre)"),
     ] = None,
     out: Annotated[Path, typer.Option(help="run folder")] = Path("runs/servo"),
     max_iterations: Annotated[int, typer.Option(help="step limit")] = 100,
@@ -85,8 +86,11 @@ def servo(
 ) -> None:
     """Servo the left hand to the pre-grasp pose over zenoh and write a run folder.
 
-    Without --connect a mock driver runs embedded on a free loopback port; with it, the loop
-    drives whatever `drivers serve` listens there, starting from its current joint state.
+    Without --connect a mock driver runs embedded on a free loopback port, its arm starting at
+    the centre of the paper's Range 1 (150 mm above the target) or, with --seed, at a random
+    Range 1 pose; with --connect, the loop drives whatever `drivers serve` listens there,
+    starting from its current joint state (bring the hand above the target first: the
+    networks were trained on Range 1 starts).
     Exits 0 on convergence, 1 when the run stopped (contact, infeasible QP, step limit, driver
     lost), 2 on bad input.
 
@@ -157,14 +161,12 @@ def servo(
                 telemetry,
             )
             try:
-                q0 = (
-                    world.arm_q
-                    if seed is None
-                    else random_start(
-                        world, kin, goal.camera_pose, np.random.default_rng(seed), loop
-                    )
-                )
-                server = embedded_mock(q0, bus) if connect is None else contextlib.nullcontext()
+                if connect is None:
+                    rng = None if seed is None else np.random.default_rng(seed)
+                    q0 = random_start(world, kin, goal.camera_pose, rng, loop)
+                    server = embedded_mock(q0, bus)
+                else:
+                    server = contextlib.nullcontext()
                 recorder = Recorder(bus, record) if record else contextlib.nullcontext()
                 with server, recorder, BusDriver(bus) as arm:
                     result = loop.run(arm, on_tick=progress)

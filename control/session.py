@@ -22,11 +22,20 @@ def random_start(
     world: World,
     kin: ArmKinematics,
     goal: np.ndarray,
-    rng: np.random.Generator,
+    rng: np.random.Generator | None,
     loop: ServoLoop,
     tries: int = 50,
 ) -> np.ndarray:
     """Joint angles of a Range 1 pose that is reachable, collision-free and sees the target.
+
+    Args:
+        world: the twin (its arm is left where it was).
+        kin: the camera's kinematics.
+        goal: 4x4 goal camera pose.
+        rng: draws the pose; None takes the centre of Range 1 (150 mm above the target,
+            looking down with the goal's yaw): the default start of the embedded mock.
+        loop: supplies the camera and the field-of-view box.
+        tries: draws before giving up.
 
     Raises:
         UnreachableError: no such pose in ``tries`` draws.
@@ -44,13 +53,19 @@ def random_start(
         return bool(ok)
 
     target = np.asarray(world.scene.target.position)
-    for _ in range(tries):
-        pose = sample_pose(rng, RANGE_1, target, goal[:3, :3])
+    for _ in range(tries if rng is not None else 1):
+        if rng is None:
+            pose = goal.copy()
+            pose[:3, 3] = target + (0.0, 0.0, RANGE_1.height)
+        else:
+            pose = sample_pose(rng, RANGE_1, target, goal[:3, :3])
         try:
             return solve_ik(kin, pose, seeds=[home], accept=usable, random_restarts=8, rng=rng).q
         except UnreachableError:
             continue
-    raise UnreachableError(f"no usable Range 1 start in {tries} draws")
+    raise UnreachableError(
+        f"no usable Range 1 start in {tries} draws" if rng else "the centre of Range 1 is unusable"
+    )
 
 
 def oracle_session(world: World, config: ServoConfig, seed: int) -> ServoResult:
