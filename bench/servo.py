@@ -59,6 +59,7 @@ def session(seed: int, tmp: Path) -> dict:
         "position_error_mm": float(np.linalg.norm(last.error_mm)),
         "orientation_error_deg": float(np.linalg.norm(last.error_deg)),
         "rrd_bytes": (run / "servo.rrd").stat().st_size,
+        "telemetry_worker_ms": list(tel.worker_ms),
         "stages": {
             k: [getattr(t, f"{k}_ms") for t in ticks]
             for k in ("render", "policy", "qp", "io", "telemetry")
@@ -99,8 +100,10 @@ def main() -> None:
         f"{max(r['position_error_mm'] for r in rows):.3f} mm / "
         f"{max(r['orientation_error_deg'] for r in rows):.3f} deg"
     )
+    worker = [ms for r in rows for ms in r["telemetry_worker_ms"]]
     print(
-        f"  telemetry: {np.median(stages['telemetry']):.3f} ms per iteration, "
+        f"  telemetry: {np.median(stages['telemetry']):.3f} ms per iteration in the loop "
+        f"(the worker thread logs it in {np.median(worker):.3f} ms, off the control path), "
         f".rrd {rrd_per_100 / 1e6:.2f} MB per 100 iterations"
     )
     result = {
@@ -108,6 +111,7 @@ def main() -> None:
         "cpus": os.cpu_count(),
         "iterations": its,
         "ms_median": {k: float(np.median(v)) for k, v in stages.items()},
+        "telemetry_worker_ms_median": float(np.median(worker)),
         "compute_ms_median": float(np.median(compute)),
         "rrd_mb_per_100": rrd_per_100 / 1e6,
         "sessions": [{k: v for k, v in r.items() if k != "stages"} for r in rows],

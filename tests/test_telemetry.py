@@ -32,7 +32,7 @@ def _run(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
 @pytest.fixture(scope="module")
 def servo_run(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("servo") / "run"
-    proc = _run("servo", "--driver", "mock", "--out", str(out))
+    proc = _run("servo", "--driver", "mock", "--policy", "oracle", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     return out
 

@@ -21,15 +21,18 @@ imported only when a real sink is chosen.
 from __future__ import annotations
 
 import os
+import queue
 import shutil
 import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+from types import SimpleNamespace
 
 import cv2
 import mujoco
@@ -121,6 +124,11 @@ class RerunTelemetry(NullTelemetry):
 
         self._points = np.asarray(sphere_points())
         rec.send_blueprint(blueprint())
+        self._queue: queue.Queue = queue.Queue(maxsize=64)
+        self.error: Exception | None = None
+        self.worker_ms: list[float] = []  # time the worker spent per tick [ms]
+        self._worker = threading.Thread(target=self._drain, name="telemetry", daemon=True)
+        self._worker.start()
 
     def _paths(self, m: mujoco.MjModel) -> dict[int, str]:
         paths = {}
@@ -207,7 +215,7 @@ class RerunTelemetry(NullTelemetry):
             static=True,
         )
 
-    def _relative(self, m: mujoco.MjModel, d: mujoco.MjData, b: int, static: bool = False) -> None:
+    def _relative(self, m: mujoco.MjModel, d, b: int, static: bool = False) -> None:
         """Log body ``b``'s pose relative to its parent."""
         p = m.body_parentid[b]
         Rp = d.xmat[p].reshape(3, 3)
@@ -281,10 +289,42 @@ class RerunTelemetry(NullTelemetry):
         safety: np.ndarray,
         g_max: np.ndarray | None,
     ) -> None:
-        """Links, wrist view, safety map and the time series of one iteration (12 log calls)."""
+        """Queue one iteration's links, wrist view, safety map and time series.
+
+        The loop only copies what it must (link poses, arrays); a worker thread encodes and
+        logs it, mostly while the loop waits for the arm to move (``period``), so telemetry
+        stays off the control path.
+        """
+        poses = SimpleNamespace(xpos=world.data.xpos.copy(), xmat=world.data.xmat.copy())
+        snapshot = (i, world.model, poses, image.copy(), tick, np.array(v_g), np.array(safety))
+        self._queue.put((*snapshot, None if g_max is None else np.array(g_max)))
+
+    def _drain(self) -> None:
+        """The worker: log queued ticks until the sentinel; keep the first failure for close."""
+        while (item := self._queue.get()) is not None:
+            if self.error is not None:
+                continue  # keep consuming, so the loop never blocks on a full queue
+            started = time.perf_counter()
+            try:
+                self._log_tick(*item)
+            except Exception as err:  # any failure of rerun's; reported by close()
+                self.error = err
+            self.worker_ms.append((time.perf_counter() - started) * 1000)
+
+    def _log_tick(
+        self,
+        i: int,
+        m: mujoco.MjModel,
+        d: SimpleNamespace,
+        image: np.ndarray,
+        tick,
+        v_g: np.ndarray,
+        safety: np.ndarray,
+        g_max: np.ndarray | None,
+    ) -> None:
+        """Log one iteration (12 calls) from the worker thread."""
         rr, rec = self.rr, self.rec
         rec.set_time("tick", sequence=i)
-        m, d = world.model, world.data
         for b in self._moving:
             self._relative(m, d, b)
         _, jpeg = cv2.imencode(".jpg", image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, 90])
@@ -320,12 +360,16 @@ class RerunTelemetry(NullTelemetry):
     server: subprocess.Popen | None = None  # the gRPC server of --rerun serve
 
     def close(self) -> None:
-        """Flush everything to the sinks (and stop a server this run started)."""
+        """Log what is queued, flush everything to the sinks (and stop a server we started)."""
+        self._queue.put(None)
+        self._worker.join()
         self.rec.flush()
         self.rec.disconnect()
         if self.server is not None:
             os.killpg(self.server.pid, signal.SIGTERM)
             self.server.wait(5)
+        if self.error is not None:
+            raise TelemetryError(f"telemetry stopped logging: {self.error}")
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

@@ -1,0 +1,130 @@
+"""The learned and IBVS policies: the shipped model, one-shot estimates, servo sessions."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from control.checkpoint import SHIPPED, CheckpointError
+from control.config import ServoConfig
+from control.ibvs import IBVSPolicy, cross_corners
+from control.policy import LearnedPolicy, OraclePolicy, policy_factory
+from control.servo import ServoLoop
+from control.session import random_start
+from drivers.mock import MockDriver
+from perception import load_scene
+from twin.camera import CameraRenderer
+from twin.goal import goal_pose
+from twin.ik import solve_ik
+from twin.kinematics import ArmKinematics
+from twin.pose import pose_difference
+from twin.ranges import RANGE_2B, sample_pose
+from twin.world import World
+
+from .conftest import ROOT
+
+TARGET_ONLY = ROOT / "fixtures" / "scenes" / "target_only" / "scene.json"
+
+
+@pytest.fixture(scope="module")
+def twin():
+    """The target_only scene, its goal, a 128x96 wrist renderer and the goal image."""
+    world = World(load_scene(TARGET_ONLY))
+    kin = ArmKinematics(locked=world.data.qpos.copy())
+    goal = goal_pose(world, kin)
+    renderer = CameraRenderer(world.model, "wrist_cam", 128, 96)
+    world.set_arm(goal.q)
+    goal_image = renderer.rgb(world.data)
+    yield world, kin, goal, renderer, goal_image
+    renderer.close()
+
+
+def _near_goal_views(twin, n: int, seed: int = 0):
+    """(image, true Δx to the goal) at n Range 2b poses."""
+    world, kin, goal, renderer, _ = twin
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        pose = sample_pose(rng, RANGE_2B, np.asarray(world.scene.target.position), goal.camera_pose[:3, :3])
+        world.set_arm(solve_ik(kin, pose, [goal.q]).q)
+        out.append((renderer.rgb(world.data), pose_difference(world.camera_pose(), goal.camera_pose)))
+    return out
+
+
+def test_shipped_model_loads_with_no_flags_and_fits_20_mb():
+    """The default model folder holds both networks, 128x96, under 20 MB in all."""
+    policy = LearnedPolicy.load()
+    assert policy.image_size == (ServoConfig().width, ServoConfig().height)
+    size = sum(p.stat().st_size for p in SHIPPED.iterdir())
+    assert size <= 20e6
+    assert (SHIPPED / "MODEL_CARD.md").is_file()
+
+
+def test_learned_estimates_near_the_goal(twin):
+    """On Range 2b views of an unseen placement, CNN_approach's mean error is a few mm/deg."""
+    world, *_, goal_image = twin
+    policy = LearnedPolicy.load()
+    errors = np.array(
+        [policy.act(img, goal_image, world).v_g - true for img, true in _near_goal_views(twin, 20)]
+    )
+    mae = np.abs(errors).mean(0)
+    assert np.all(mae[:3] < 0.004), mae[:3] * 1000  # [m]
+    assert np.all(np.degrees(mae[3:]) < 2.0), np.degrees(mae[3:])
+    g = policy.act(goal_image, goal_image, world).safety
+    assert g.shape == (180,) and 0 <= g.min() and g.max() <= 1
+
+
+def _session(twin, policy, seed: int):
+    world, kin, goal, _, _ = twin
+    config = ServoConfig.for_policy(policy.name)
+    loop = ServoLoop(world, kin, policy, goal.q, goal.camera_pose, config)
+    try:
+        q0 = random_start(world, kin, goal.camera_pose, np.random.default_rng(seed), loop)
+        with MockDriver(q0) as arm:
+            return loop.run(arm)
+    finally:
+        loop.close()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_learned_servo_converges_from_range1(twin, seed):
+    """The shipped networks bring the hand from a Range 1 start to within 5 mm / 2 degrees."""
+    result = _session(twin, LearnedPolicy.load(), seed)
+    last = result.ticks[-1]
+    assert result.status == "converged", result.reason
+    assert np.linalg.norm(last.error_mm) < 5.0 and np.linalg.norm(last.error_deg) < 2.0
+
+
+def test_ibvs_features_and_servo(twin):
+    """The cross's inner corners form a square round the image of the target's centre, and
+    IBVS converges from a Range 1 start to within 3 mm / 0.5 degrees."""
+    world, _, goal, _, goal_image = twin
+    corners = cross_corners(goal_image)
+    assert corners is not None
+    sides = np.linalg.norm(corners - np.roll(corners, 1, axis=0), axis=1)
+    assert sides.max() - sides.min() < 2.0  # px: a square seen from straight above
+    assert np.allclose(corners.mean(0), (63.5, 47.5), atol=2.0)
+    result = _session(twin, IBVSPolicy(), 0)
+    last = result.ticks[-1]
+    assert result.status == "converged", result.reason
+    assert np.linalg.norm(last.error_mm) < 3.0 and np.linalg.norm(last.error_deg) < 0.5
+
+
+def test_ibvs_without_the_cross_does_not_move(twin):
+    """An image with no red pixels gives a zero step (and no crash)."""
+    world, *_, goal_image = twin
+    out = IBVSPolicy().act(np.full_like(goal_image, 200), goal_image, world)
+    assert np.all(out.v_g == 0)
+
+
+def test_factory_names_what_is_wrong(tmp_path: Path):
+    """Unknown policy, a missing model folder and a size mismatch are reported."""
+    with pytest.raises(ValueError, match="choose one of learned, oracle, ibvs"):
+        policy_factory("magic")
+    with pytest.raises(CheckpointError, match="approach.json: not found"):
+        policy_factory("learned", tmp_path)
+    with pytest.raises(ValueError, match="networks take 128x96 images, the loop renders 640x480"):
+        policy_factory("learned", SHIPPED, (640, 480))
+    assert policy_factory("oracle") is OraclePolicy
