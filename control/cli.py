@@ -209,12 +209,16 @@ def evaluate(
         Path | None, typer.Option(help="learned: folder of approach/avoid networks")
     ] = None,
     json_out: Annotated[Path | None, typer.Option("--json", help="write the results here")] = None,
+    over_zenoh: Annotated[
+        bool, typer.Option(help="serve each session's mock arm on loopback and drive it over zenoh")
+    ] = False,
 ) -> None:
     """Run the evaluation protocol (DESIGN.md §5) and print the paper's Table 1 beside ours.
 
     Examples:
         control evaluate --sessions 40 --seed 0
         control evaluate --sessions 10 --json runs/eval.json
+        control evaluate --sessions 40 --policy oracle --over-zenoh
     """
     import json
     import tempfile
@@ -241,7 +245,7 @@ def evaluate(
         )
 
     try:
-        result = run_evaluation(sessions, seed, config, progress, make_policy)
+        result = run_evaluation(sessions, seed, config, progress, make_policy, over_zenoh)
     except TwinError as err:
         _fail(str(err))
     print(table(result["summary"], policy))
@@ -251,7 +255,14 @@ def evaluate(
             "w", dir=json_out.parent, delete=False, suffix=".tmp"
         ) as f:
             json.dump(
-                {"policy": policy, "seed": seed, "config": config.model_dump(), **result},
+                {
+                    "policy": policy,
+                    "model": str(model or SHIPPED) if policy == "learned" else None,
+                    "seed": seed,
+                    "over_zenoh": over_zenoh,
+                    "config": config.model_dump(),
+                    **result,
+                },
                 f,
                 indent=2,
             )

@@ -9,10 +9,14 @@ taken of the per-axis mean absolute errors.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 
 import numpy as np
 
+from drivers.base import Driver
+from drivers.bus import BusConfig
+from drivers.client import BusDriver
 from drivers.mock import MockDriver
 from twin.camera import project
 from twin.errors import TwinError
@@ -22,6 +26,7 @@ from twin.random_scene import random_scene
 from twin.world import World
 
 from .config import ServoConfig
+from .embedded import embedded_mock, free_loopback_endpoint
 from .policy import OraclePolicy, Policy
 from .servo import ServoLoop
 from .session import random_start
@@ -51,8 +56,24 @@ def _violations(world: World, loop: ServoLoop, qs: list) -> tuple[int, int]:
     return fov, limits
 
 
+@contextmanager
+def _arm(q0: np.ndarray, over_zenoh: bool) -> Iterator[Driver]:
+    """The mock arm in process, or served on a loopback port and driven over zenoh."""
+    if not over_zenoh:
+        with MockDriver(q0) as arm:
+            yield arm
+        return
+    bus = BusConfig(endpoint=free_loopback_endpoint())
+    with embedded_mock(q0, bus), BusDriver(bus) as arm:
+        yield arm
+
+
 def run_session(
-    index: int, seed: int, config: ServoConfig, make_policy: Callable[[np.ndarray], Policy]
+    index: int,
+    seed: int,
+    config: ServoConfig,
+    make_policy: Callable[[np.ndarray], Policy],
+    over_zenoh: bool = False,
 ) -> dict:
     """One session; scenes and starts that cannot be used are redrawn from the same stream."""
     rng = np.random.default_rng([seed, index])
@@ -68,7 +89,7 @@ def run_session(
             continue
         try:
             q0 = random_start(world, kin, goal.camera_pose, rng, loop)
-            with MockDriver(q0) as arm:
+            with _arm(q0, over_zenoh) as arm:
                 result = loop.run(arm)
             fov, limits = _violations(world, loop, [t.q for t in result.ticks])
         except TwinError:
@@ -120,6 +141,7 @@ def evaluate(
     config: ServoConfig,
     on_session: Callable[[dict], None] | None = None,
     make_policy: Callable[[np.ndarray], Policy] = OraclePolicy,
+    over_zenoh: bool = False,
 ) -> dict:
     """Run the protocol; returns ``{"per_session": [...], "summary": {...}}``.
 
@@ -127,7 +149,7 @@ def evaluate(
     """
     rows = []
     for i in range(sessions):
-        rows.append(run_session(i, seed, config, make_policy))
+        rows.append(run_session(i, seed, config, make_policy, over_zenoh))
         if on_session is not None:
             on_session(rows[-1])
     return {"per_session": rows, "summary": summarise(rows)}

@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Reproduce the shipped cpu model (control/weights/cpu) on a 2-core machine, about 75 minutes.
+# Every step resumes: rerun the script after an interruption and it continues where it stopped.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+export MUJOCO_GL=egl
+T=.venv/bin/twin
+C=.venv/bin/control
+$T dataset approach --set A --size 10000 --out data/A
+$T dataset approach --set B --size 10000 --out data/B
+$T dataset approach --set C --size 6000 --out data/C
+$T dataset avoid --size 10000 --out data/avoid
+$C train approach --data data/A --data data/B --data data/C --epochs 20 --out runs/train/approach
+$C train avoid --data data/avoid --epochs 20 --out runs/train/avoid
+mkdir -p control/weights/cpu
+cp runs/train/approach/approach.{json,safetensors} runs/train/avoid/avoid.{json,safetensors} \
+   control/weights/cpu/
+echo "shipped model updated: control/weights/cpu (update MODEL_CARD.md from bench/networks.py)"
