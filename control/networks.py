@@ -26,7 +26,14 @@ from torch import nn
 #: FlowNetC and the paper (VGA input, 64-channel first layer, 2,048-wide fully connected layers).
 PRESETS: dict[str, dict] = {
     "cpu": {"width": 128, "height": 96, "channels": 16, "fc": 512, "max_displacement": 4},
-    "paper": {"width": 640, "height": 480, "channels": 64, "fc": 2048, "max_displacement": 10},
+    "paper": {
+        "width": 640,
+        "height": 480,
+        "channels": 64,
+        "fc": 2048,
+        "max_displacement": 10,
+        "pool": [2, 2],  # 512 channels x 2 x 2 = the paper's 2,048 inputs of the FC layer
+    },
 }
 
 
@@ -43,6 +50,9 @@ class NetworkConfig(BaseModel):
     fc: int = Field(gt=0, description="width of the two fully connected layers")
     max_displacement: int = Field(ge=1, description="correlation window radius [1/8 px]")
     outputs: int = Field(gt=0, description="6 for approach, 180 for avoid")
+    pool: list[int] | None = Field(
+        None, description="average-pool the 1/32 map to this (rows, columns) before the FC"
+    )
     label_scale: list[float] | None = Field(None, description="[m, m, m, rad, rad, rad]")
 
 
@@ -80,15 +90,26 @@ def _to_input(images: torch.Tensor) -> torch.Tensor:
 class _Head(nn.Module):
     """Strided convolutions from the 1/8 map down to 1/32, flattened, then the two FC layers."""
 
-    def __init__(self, cin: int, c: int, fc: int, outputs: int, size: tuple[int, int]) -> None:
+    def __init__(
+        self,
+        cin: int,
+        c: int,
+        fc: int,
+        outputs: int,
+        size: tuple[int, int],
+        pool: list[int] | None = None,
+    ) -> None:
         super().__init__()
-        self.convs = nn.Sequential(
+        layers = [
             _conv(cin, 4 * c, 3),
             _conv(4 * c, 8 * c, 3, 2),
             _conv(8 * c, 8 * c, 3),
             _conv(8 * c, 8 * c, 3, 2),
             _conv(8 * c, 8 * c, 3),
-        )
+        ]
+        if pool is not None:
+            layers.append(nn.AdaptiveAvgPool2d(tuple(pool)))
+        self.convs = nn.Sequential(*layers)
         with torch.no_grad():
             flat = self.convs(torch.zeros(1, cin, *size)).numel()
         self.fc = nn.Sequential(
@@ -126,7 +147,7 @@ class ApproachNet(nn.Module):
         c, d = config.channels, config.max_displacement
         self.tower = _tower(c)
         self.redirect = _conv(4 * c, c, 1)
-        self.head = _Head((2 * d + 1) ** 2 + c, c, config.fc, 6, _eighth(config))
+        self.head = _Head((2 * d + 1) ** 2 + c, c, config.fc, 6, _eighth(config), config.pool)
         scale = config.label_scale or [1.0] * 6
         self.register_buffer("scale", torch.tensor(scale, dtype=torch.float32))
 
@@ -152,7 +173,7 @@ class AvoidNet(nn.Module):
         self.config = config
         c = config.channels
         self.tower = _tower(c)
-        self.head = _Head(4 * c, c, config.fc, config.outputs, _eighth(config))
+        self.head = _Head(4 * c, c, config.fc, config.outputs, _eighth(config), config.pool)
 
     def forward(self, image: torch.Tensor) -> torch.Tensor:
         """Logits of G_n for a (B, H, W, 3) uint8 batch."""
