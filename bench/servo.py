@@ -1,6 +1,10 @@
-"""Servo loop: time per iteration by stage, telemetry cost and .rrd size, oracle policy.
+"""Servo loop: time per iteration by stage, telemetry cost and .rrd size.
 
-Usage: .venv/bin/python bench/servo.py [--sessions 10] [--json bench/results/servo.json]
+Usage: .venv/bin/python bench/servo.py [--policy learned|oracle|ibvs] [--sessions 10]
+       [--preset cpu|paper] [--json bench/results/servo_POLICY.json]
+
+``--preset paper`` times the paper's sizes instead: 640x480 renders and FlowNet-sized networks
+(untrained weights: the time, not the motion, is measured) for a few iterations per session.
 
 Sessions start from seeded Range 1 poses on fixtures/scenes/target_only (no obstacle: the
 oracle stalls with obstacles, see the README), the mock arm in process, telemetry saved to a
@@ -23,7 +27,8 @@ sys.path.insert(0, str(ROOT))
 
 from bench.results_io import write_json  # noqa: E402
 from control.config import ServoConfig  # noqa: E402
-from control.policy import OraclePolicy  # noqa: E402
+from control.networks import build_network, network_config  # noqa: E402
+from control.policy import POLICIES, LearnedPolicy, policy_factory  # noqa: E402
 from control.servo import ServoLoop  # noqa: E402
 from control.session import random_start  # noqa: E402
 from drivers.mock import MockDriver  # noqa: E402
@@ -36,15 +41,23 @@ from twin.world import World  # noqa: E402
 SCENE = ROOT / "fixtures" / "scenes" / "target_only" / "scene.json"
 
 
-def session(seed: int, tmp: Path) -> dict:
-    """One oracle session; per-iteration timings and the .rrd size."""
+def paper_policy(goal_pose: np.ndarray) -> LearnedPolicy:
+    """CNN_approach and CNN_avoid at the paper preset, untrained (for timing)."""
+    return LearnedPolicy(
+        build_network(network_config("approach", "paper")),
+        build_network(network_config("avoid", "paper")),
+    )
+
+
+def session(seed: int, tmp: Path, make_policy, config: ServoConfig) -> dict:
+    """One session; per-iteration timings and the .rrd size."""
     world = World(load_scene(SCENE))
     kin = ArmKinematics(locked=world.data.qpos.copy())
     goal = goal_pose(world, kin)
     run = tmp / f"s{seed}"
     with telemetry_session("save", run, "servo") as tel:
         loop = ServoLoop(
-            world, kin, OraclePolicy(goal.camera_pose), goal.q, goal.camera_pose, ServoConfig(), tel
+            world, kin, make_policy(goal.camera_pose), goal.q, goal.camera_pose, config, tel
         )
         q0 = random_start(world, kin, goal.camera_pose, np.random.default_rng(seed), loop)
         with MockDriver(q0) as arm:
@@ -70,11 +83,21 @@ def session(seed: int, tmp: Path) -> dict:
 def main() -> None:
     """Run the benchmark, print the table and write the JSON."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--policy", default="learned", choices=POLICIES)
+    parser.add_argument("--preset", default="cpu", choices=("cpu", "paper"))
     parser.add_argument("--sessions", type=int, default=10)
-    parser.add_argument("--json", type=Path, default=ROOT / "bench" / "results" / "servo.json")
+    parser.add_argument("--json", type=Path)
     args = parser.parse_args()
+    name = f"servo_{args.policy}" if args.preset == "cpu" else "servo_paper"
+    out = args.json or ROOT / "bench" / "results" / f"{name}.json"
+    if args.preset == "paper":
+        config = ServoConfig.for_policy("learned", width=640, height=480, max_iterations=5)
+        make_policy, label = paper_policy, "paper preset (640x480, untrained FlowNet-sized nets)"
+    else:
+        config = ServoConfig.for_policy(args.policy)
+        make_policy, label = policy_factory(args.policy), f"{args.policy} policy"
     with tempfile.TemporaryDirectory() as tmp:
-        rows = [session(s, Path(tmp)) for s in range(args.sessions)]
+        rows = [session(s, Path(tmp), make_policy, config) for s in range(args.sessions)]
     stages = {
         k: np.concatenate([r["stages"][k] for r in rows])
         for k in ("render", "policy", "qp", "io", "telemetry")
@@ -83,7 +106,7 @@ def main() -> None:
     its = sum(r["iterations"] for r in rows)
     rrd_per_100 = 100 * sum(r["rrd_bytes"] for r in rows) / its
     print(
-        f"servo loop, oracle policy, {args.sessions} Range 1 sessions, {its} iterations, "
+        f"servo loop, {label}, {args.sessions} Range 1 sessions, {its} iterations, "
         f"{os.cpu_count()} CPUs (ms per iteration)"
     )
     print(f"  {'stage':>10} {'median':>8} {'p90':>8}")
@@ -108,6 +131,8 @@ def main() -> None:
     )
     result = {
         "benchmark": "servo",
+        "policy": args.policy if args.preset == "cpu" else "learned (untrained, paper preset)",
+        "preset": args.preset,
         "cpus": os.cpu_count(),
         "iterations": its,
         "ms_median": {k: float(np.median(v)) for k, v in stages.items()},
@@ -116,7 +141,7 @@ def main() -> None:
         "rrd_mb_per_100": rrd_per_100 / 1e6,
         "sessions": [{k: v for k, v in r.items() if k != "stages"} for r in rows],
     }
-    write_json(args.json, result)
+    write_json(out, result)
 
 
 if __name__ == "__main__":
