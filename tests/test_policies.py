@@ -47,9 +47,11 @@ def _near_goal_views(twin, n: int, seed: int = 0):
     rng = np.random.default_rng(seed)
     out = []
     for _ in range(n):
-        pose = sample_pose(rng, RANGE_2B, np.asarray(world.scene.target.position), goal.camera_pose[:3, :3])
+        centre = np.asarray(world.scene.target.position)
+        pose = sample_pose(rng, RANGE_2B, centre, goal.camera_pose[:3, :3])
         world.set_arm(solve_ik(kin, pose, [goal.q]).q)
-        out.append((renderer.rgb(world.data), pose_difference(world.camera_pose(), goal.camera_pose)))
+        true = pose_difference(world.camera_pose(), goal.camera_pose)
+        out.append((renderer.rgb(world.data), true))
     return out
 
 
@@ -98,8 +100,7 @@ def test_learned_servo_converges_from_range1(twin, seed):
 
 
 def test_ibvs_features_and_servo(twin):
-    """The cross's inner corners form a square round the image of the target's centre, and
-    IBVS converges from a Range 1 start to within 3 mm / 0.5 degrees."""
+    """The cross's corners form a square at the image centre; IBVS converges to 3 mm / 0.5°."""
     world, _, goal, _, goal_image = twin
     corners = cross_corners(goal_image)
     assert corners is not None

@@ -53,7 +53,8 @@ def test_servo_refuses_what_is_not_there(tmp_path: Path) -> None:
     """An unknown driver or policy, or a bad scene: one line and exit 2, no run folder."""
     for args in (
         ["--driver", "hiro"],
-        ["--policy", "learned"],
+        ["--policy", "magic"],
+        ["--policy", "learned", "--model", str(tmp_path / "no_model")],
         ["--scene", str(tmp_path / "missing.json")],
     ):
         out = tmp_path / "run"
@@ -78,7 +79,10 @@ def test_servo_against_a_separate_driver_process(tmp_path: Path) -> None:
 
     endpoint = free_loopback_endpoint()
     with driver_process(endpoint) as driver:
-        proc = run_control("servo", "--connect", endpoint, "--out", str(tmp_path / "run"))
+        # The driver starts at home, outside Range 1: the oracle policy copes with that.
+        proc = run_control(
+            "servo", "--connect", endpoint, "--policy", "oracle", "--out", str(tmp_path / "run")
+        )
         assert proc.returncode == 0, proc.stderr
         assert "converged" in proc.stdout
         driver.terminate()
