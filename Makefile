@@ -27,5 +27,7 @@ bench: setup
 	$(VENV)/python bench/render.py
 	$(VENV)/python bench/bus.py
 	$(VENV)/python bench/perception.py
-	$(VENV)/python bench/servo.py
+	$(VENV)/python bench/servo.py --policy learned
+	$(VENV)/python bench/servo.py --policy oracle
 	$(VENV)/python bench/qp.py
+	$(VENV)/python bench/networks.py

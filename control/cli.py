@@ -121,7 +121,7 @@ def servo(
     from .policy import policy_factory
     from .run_folder import write_run
     from .servo import ServoLoop
-    from .session import random_start
+    from .session import goal_from, random_start
 
     if driver != "mock":
         _fail(f"--driver {driver!r}: only 'mock' is available (the HIRO driver is not built yet)")
@@ -151,19 +151,19 @@ def servo(
             world = World(load_scene(scene))
             kin = ArmKinematics(locked=world.data.qpos.copy())
             goal = goal_pose(world, kin)
-            loop = ServoLoop(
-                world,
-                kin,
-                make_policy(goal.camera_pose),
-                goal.q,
-                goal.camera_pose,
-                config,
-                telemetry,
-            )
+
+            def make_loop(goal) -> ServoLoop:
+                policy = make_policy(goal.camera_pose)
+                return ServoLoop(world, kin, policy, goal.q, goal.camera_pose, config, telemetry)
+
+            loop = make_loop(goal)
             try:
                 if connect is None:
                     rng = None if seed is None else np.random.default_rng(seed)
                     q0 = random_start(world, kin, goal.camera_pose, rng, loop)
+                    if (start_goal := goal_from(world, kin, q0, goal)) is not goal:
+                        loop.close()  # a cylinder's goal keeps the start's yaw
+                        goal, loop = start_goal, make_loop(start_goal)
                     server = embedded_mock(q0, bus)
                 else:
                     server = contextlib.nullcontext()

@@ -43,7 +43,7 @@ class ServoConfig(BaseModel):
 
 #: Per-policy departures from the field defaults (measured by ``control evaluate``).
 POLICY_DEFAULTS: dict[str, dict] = {
-    "learned": {"stop_translation": 2e-4, "stop_rotation": 1e-3, "stop_image": 4.0},
+    "learned": {"stop_translation": 3e-4, "stop_rotation": 3.5e-3, "stop_image": 12.0},
     # IBVS's corner features carry a depth bias of ~2 mm, which leaves the image ~4 grey
     # levels from the goal when its own error has vanished.
     "ibvs": {"stop_translation": 5e-5, "stop_rotation": 2e-4, "stop_image": 8.0},

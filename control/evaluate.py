@@ -29,7 +29,7 @@ from .config import ServoConfig
 from .embedded import embedded_mock, free_loopback_endpoint
 from .policy import OraclePolicy, Policy
 from .servo import ServoLoop
-from .session import random_start
+from .session import goal_from, random_start
 
 PAPER = {
     "mean": [1.72, 3.21, 2.61, 1.42, 0.72, 0.33],
@@ -89,6 +89,13 @@ def run_session(
             continue
         try:
             q0 = random_start(world, kin, goal.camera_pose, rng, loop)
+            start_goal = goal_from(world, kin, q0, goal)
+            if start_goal is not goal:
+                loop.close()
+                goal = start_goal
+                loop = ServoLoop(
+                    world, kin, make_policy(goal.camera_pose), goal.q, goal.camera_pose, config
+                )
             with _arm(q0, over_zenoh) as arm:
                 result = loop.run(arm)
             fov, limits = _violations(world, loop, [t.q for t in result.ticks])

@@ -77,8 +77,11 @@ class LearnedPolicy:
 
     name = "learned"
 
-    def __init__(self, approach: ApproachNet, avoid: AvoidNet) -> None:
+    def __init__(self, approach: ApproachNet, avoid: AvoidNet, threads: int = 1) -> None:
         self.approach, self.avoid = approach.eval(), avoid.eval()
+        # One thread: the loop shares the cores with the renderer and the bus, and torch's
+        # thread pool, oversubscribed, stalled iterations to 0.6 s (bench/networks.py).
+        torch.set_num_threads(threads)
         self._goal: tuple[np.ndarray, torch.Tensor] | None = None  # (image, its batch)
 
     @classmethod
@@ -92,13 +95,20 @@ class LearnedPolicy:
         return self.approach.config.width, self.approach.config.height
 
     def act(self, current: np.ndarray, goal: np.ndarray, world: World) -> PolicyOutput:
-        """v_g = CNN_approach(current, goal); G = CNN_avoid(current). The twin is not read."""
+        """v_g = CNN_approach(current, goal); G = CNN_avoid(current).
+
+        Only the target's kind is read from the twin: a cylinder's red cross looks the same
+        every 90°, so the network's ψ for it is noise, and any closing direction fits a
+        cylinder; ψ is dropped for cylinders (their goal keeps the start's yaw).
+        """
         if self._goal is None or self._goal[0] is not goal:
             self._goal = (goal, to_batch(goal))
         x = to_batch(current)
         with torch.inference_mode():
             v_g = self.approach.predict(x, self._goal[1])[0].double().numpy()
             safety = self.avoid.predict(x)[0].double().numpy()
+        if world.scene.target.kind == "cylinder":
+            v_g[5] = 0.0
         return PolicyOutput(v_g, safety)
 
 

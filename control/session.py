@@ -7,7 +7,7 @@ import numpy as np
 from drivers.mock import MockDriver
 from twin.camera import project
 from twin.errors import UnreachableError
-from twin.goal import goal_pose, target_reference
+from twin.goal import Goal, goal_pose, target_reference
 from twin.ik import solve_ik
 from twin.kinematics import ArmKinematics
 from twin.ranges import RANGE_1, sample_pose
@@ -68,6 +68,23 @@ def random_start(
     )
 
 
+def goal_from(world: World, kin: ArmKinematics, q: np.ndarray, goal: Goal) -> Goal:
+    """The goal as seen from joint angles ``q`` (the start of a run).
+
+    Any closing direction fits a cylinder, and its red cross looks the same every 90°, so no
+    image can say which yaw to turn to: a cylinder's goal keeps the hand's yaw at the start.
+    A box's goal (the nearer of its two grasp yaws) is ``goal`` itself.
+    """
+    if world.scene.target.kind != "cylinder":
+        return goal
+    home = world.arm_q
+    world.set_arm(q)
+    try:
+        return goal_pose(world, kin)
+    finally:
+        world.set_arm(home)
+
+
 def oracle_session(world: World, config: ServoConfig, seed: int) -> ServoResult:
     """One session of the oracle policy from a random Range 1 start (the mock arm in process)."""
     kin = ArmKinematics(locked=world.data.qpos.copy())
@@ -75,6 +92,11 @@ def oracle_session(world: World, config: ServoConfig, seed: int) -> ServoResult:
     loop = ServoLoop(world, kin, OraclePolicy(goal.camera_pose), goal.q, goal.camera_pose, config)
     try:
         q0 = random_start(world, kin, goal.camera_pose, np.random.default_rng(seed), loop)
+        if (start_goal := goal_from(world, kin, q0, goal)) is not goal:
+            loop.close()
+            goal = start_goal
+            policy = OraclePolicy(goal.camera_pose)
+            loop = ServoLoop(world, kin, policy, goal.q, goal.camera_pose, config)
         with MockDriver(q0) as driver:
             return loop.run(driver)
     finally:
