@@ -16,6 +16,7 @@ import base64
 import json
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import time
@@ -85,6 +86,7 @@ def main() -> None:
         ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
+        start_new_session=True,  # `rerun` runs a binary child: stop the whole group
     )
     chrome = subprocess.Popen(
         [
@@ -101,13 +103,15 @@ def main() -> None:
         ],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.DEVNULL,
+        start_new_session=True,
     )
     try:
         proxy = f"rerun%2Bhttp%3A%2F%2Flocalhost%3A{GRPC}%2Fproxy"
         png = asyncio.run(_shoot(f"http://127.0.0.1:{VIEWER}/?url={proxy}", args.wait))
     finally:
-        chrome.terminate()
-        server.terminate()
+        for proc in (chrome, server):
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(10)
     tmp = args.out.with_name(args.out.name + ".partial")
     tmp.write_bytes(png)
     os.replace(tmp, args.out)
