@@ -36,7 +36,8 @@ from bench.results_io import write_json  # noqa: E402
 from control.checkpoint import SHIPPED, load_network, model_summary  # noqa: E402
 from control.config import ServoConfig  # noqa: E402
 from control.evaluate import evaluate  # noqa: E402
-from control.policy import policy_factory  # noqa: E402
+from control.networks import frozen  # noqa: E402
+from control.policy import LearnedPolicy  # noqa: E402
 from control.training import Split  # noqa: E402
 from control.training import evaluate as one_shot  # noqa: E402
 from twin.dataset import check_folder, generate, plan  # noqa: E402
@@ -68,27 +69,28 @@ def per_range(model: Path, heldout: Path) -> dict:
     return out
 
 
-def inference_ms(model: Path, threads: int) -> float:
+def inference_ms(model: Path, threads: int, freeze: bool) -> float:
     """Median time of CNN_approach and CNN_avoid together on one 128x96 frame [ms]."""
     torch.set_num_threads(threads)
     a, v = load_network(model, "approach"), load_network(model, "avoid")
+    fa, fv = (frozen(a), frozen(v)) if freeze else (a.predict, v.predict)
     x = torch.from_numpy(np.random.default_rng(0).integers(0, 255, (1, 96, 128, 3), np.uint8))
     times = []
     with torch.inference_mode():
         for i in range(220):
             t = time.perf_counter()
-            a.predict(x, x)
-            v.predict(x)
+            fa(x, x)
+            fv(x)
             if i >= 20:
                 times.append(time.perf_counter() - t)
     return float(np.median(times) * 1000)
 
 
 def servo(model: Path, sessions: int) -> dict:
-    """``control evaluate --policy learned --model MODEL`` summary."""
+    """``control evaluate --policy learned`` with MODEL's CNN_approach and the shipped CNN_avoid."""
     config = ServoConfig.for_policy("learned")
-    make = policy_factory("learned", model, (config.width, config.height))
-    return evaluate(sessions, 0, config, make_policy=make)["summary"]
+    policy = LearnedPolicy(load_network(model, "approach"), load_network(SHIPPED, "avoid"))
+    return evaluate(sessions, 0, config, make_policy=lambda goal: policy)["summary"]
 
 
 def main() -> None:
@@ -120,13 +122,14 @@ def main() -> None:
     mse = one_shot(avoid_net, avoid_split, avoid_split.train, 64)["mse"]
     print(f"\nCNN_avoid MSE on {len(avoid_split.train)} held-out maps: {mse:.4f} (paper: 0.15)")
 
-    timing = {t: inference_ms(args.model, t) for t in (1, os.cpu_count() or 1)}
-    torch.set_num_threads(os.cpu_count() or 1)
-    print(
-        "\ninference, both networks, batch 1: "
-        + ", ".join(f"{t} thread(s) {ms:.2f} ms" for t, ms in timing.items())
-        + " (target <= 5 ms)"
-    )
+    timing = {
+        f"{'frozen' if f else 'eager'} {t} thread(s)": inference_ms(args.model, t, f)
+        for f in (False, True)
+        for t in (1, os.cpu_count() or 1)
+    }
+    print("\ninference, both networks, batch 1 (target <= 5 ms):")
+    for name, ms in timing.items():
+        print(f"  {name:>20} {ms:6.2f} ms")
 
     curve = []
     for folder in [*args.curve, args.model]:
@@ -167,7 +170,7 @@ def main() -> None:
             "model": str(args.model),
             "one_shot": ranges,
             "avoid_mse": mse,
-            "inference_ms": {str(t): ms for t, ms in timing.items()},
+            "inference_ms": timing,
             "curve": curve,
             "paper_table_2": {str(k): v for k, v in PAPER_TABLE_2.items()},
             "servo_sessions": args.sessions,

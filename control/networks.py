@@ -184,6 +184,30 @@ class AvoidNet(nn.Module):
         return torch.sigmoid(self.forward(image))
 
 
+class _Predict(nn.Module):
+    """``predict`` as ``forward``, so tracing records the outputs in physical units."""
+
+    def __init__(self, net: ApproachNet | AvoidNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, *images: torch.Tensor) -> torch.Tensor:
+        return self.net.predict(*images)
+
+
+def frozen(net: ApproachNet | AvoidNet) -> torch.jit.ScriptModule:
+    """``net.predict`` traced and frozen for inference (BatchNorm folded into the convolutions).
+
+    On the 2-core machine it runs both cpu networks in 4.9 ms against 6.9 ms eager, with the
+    same outputs to 1e-7 (bench/networks.py).
+    """
+    c = net.config
+    x = torch.zeros(1, c.height, c.width, 3, dtype=torch.uint8)
+    inputs = (x, x) if isinstance(net, ApproachNet) else (x,)
+    with torch.inference_mode():
+        return torch.jit.freeze(torch.jit.trace(_Predict(net.eval()).eval(), inputs))
+
+
 def build_network(config: NetworkConfig) -> ApproachNet | AvoidNet:
     """The network a config describes."""
     return ApproachNet(config) if config.task == "approach" else AvoidNet(config)

@@ -19,7 +19,7 @@ from twin.pose import pose_difference
 from twin.world import World
 
 from .checkpoint import SHIPPED, load_network, to_batch
-from .networks import ApproachNet, AvoidNet
+from .networks import ApproachNet, AvoidNet, frozen
 
 
 class PolicyOutput(NamedTuple):
@@ -82,6 +82,7 @@ class LearnedPolicy:
         # One thread: the loop shares the cores with the renderer and the bus, and torch's
         # thread pool, oversubscribed, stalled iterations to 0.6 s (bench/networks.py).
         torch.set_num_threads(threads)
+        self._approach, self._avoid = frozen(approach), frozen(avoid)
         self._goal: tuple[np.ndarray, torch.Tensor] | None = None  # (image, its batch)
 
     @classmethod
@@ -105,8 +106,8 @@ class LearnedPolicy:
             self._goal = (goal, to_batch(goal))
         x = to_batch(current)
         with torch.inference_mode():
-            v_g = self.approach.predict(x, self._goal[1])[0].double().numpy()
-            safety = self.avoid.predict(x)[0].double().numpy()
+            v_g = self._approach(x, self._goal[1])[0].double().numpy()
+            safety = self._avoid(x)[0].double().numpy()
         if world.scene.target.kind == "cylinder":
             v_g[5] = 0.0
         return PolicyOutput(v_g, safety)
