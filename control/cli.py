@@ -124,7 +124,10 @@ def servo(
     from .session import goal_from, random_start
 
     if driver != "mock":
-        _fail(f"--driver {driver!r}: only 'mock' is available (the HIRO driver is not built yet)")
+        _fail(
+            f"--driver {driver!r}: only the mock is embedded; for the robot run "
+            "`drivers serve --driver hiro` and pass --connect ENDPOINT"
+        )
     if connect is not None and seed is not None:
         _fail("--seed picks the embedded mock's start; a connected driver starts where it is")
     config = ServoConfig.for_policy(policy, max_iterations=max_iterations)
