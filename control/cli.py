@@ -53,7 +53,9 @@ def goal(
 
 @app.command()
 def servo(
-    driver: Annotated[str, typer.Option(help="mock: a simulated arm behind zenoh")] = "mock",
+    driver: Annotated[
+        str, typer.Option(help="mock (embedded, or --connect) or hiro (with --connect)")
+    ] = "mock",
     scene: Annotated[Path, typer.Option(help="scene.json to servo in")] = Path(
         "fixtures/scenes/target_only/scene.json"
     ),
@@ -123,9 +125,11 @@ def servo(
     from .servo import ServoLoop
     from .session import goal_from, random_start
 
-    if driver != "mock":
+    if driver not in ("mock", "hiro"):
+        _fail(f"--driver {driver!r}: choose mock or hiro")
+    if driver == "hiro" and connect is None:
         _fail(
-            f"--driver {driver!r}: only the mock is embedded; for the robot run "
+            "--driver hiro: only the mock is embedded; for the robot run "
             "`drivers serve --driver hiro` and pass --connect ENDPOINT"
         )
     if connect is not None and seed is not None:
