@@ -123,7 +123,7 @@ def servo(
     from .policy import policy_factory
     from .run_folder import write_run
     from .servo import ServoLoop
-    from .session import goal_from, random_start
+    from .session import prepare_session
 
     if driver not in ("mock", "hiro"):
         _fail(f"--driver {driver!r}: choose mock or hiro")
@@ -157,23 +157,23 @@ def servo(
         with telemetry_session(rerun, out, "servo") as telemetry:
             world = World(load_scene(scene))
             kin = ArmKinematics(locked=world.data.qpos.copy())
-            goal = goal_pose(world, kin)
-
-            def make_loop(goal) -> ServoLoop:
-                policy = make_policy(goal.camera_pose)
-                return ServoLoop(world, kin, policy, goal.q, goal.camera_pose, config, telemetry)
-
-            loop = make_loop(goal)
+            if connect is None:
+                rng = None if seed is None else np.random.default_rng(seed)
+                q0, loop = prepare_session(world, kin, make_policy, config, rng, telemetry)
+                server = embedded_mock(q0, bus)
+            else:  # the robot starts where it is
+                goal = goal_pose(world, kin)
+                loop = ServoLoop(
+                    world,
+                    kin,
+                    make_policy(goal.camera_pose),
+                    goal.q,
+                    goal.camera_pose,
+                    config,
+                    telemetry,
+                )
+                server = contextlib.nullcontext()
             try:
-                if connect is None:
-                    rng = None if seed is None else np.random.default_rng(seed)
-                    q0 = random_start(world, kin, goal.camera_pose, rng, loop)
-                    if (start_goal := goal_from(world, kin, q0, goal)) is not goal:
-                        loop.close()  # a cylinder's goal keeps the start's yaw
-                        goal, loop = start_goal, make_loop(start_goal)
-                    server = embedded_mock(q0, bus)
-                else:
-                    server = contextlib.nullcontext()
                 recorder = Recorder(bus, record) if record else contextlib.nullcontext()
                 with server, recorder, BusDriver(bus) as arm:
                     result = loop.run(arm, on_tick=progress)

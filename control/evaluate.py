@@ -20,7 +20,7 @@ from drivers.client import BusDriver
 from drivers.mock import MockDriver
 from twin.camera import project
 from twin.errors import TwinError
-from twin.goal import goal_pose, target_reference
+from twin.goal import target_reference
 from twin.kinematics import ArmKinematics
 from twin.random_scene import random_scene
 from twin.world import World
@@ -29,7 +29,7 @@ from .config import ServoConfig
 from .embedded import embedded_mock, free_loopback_endpoint
 from .policy import OraclePolicy, Policy
 from .servo import ServoLoop
-from .session import goal_from, random_start
+from .session import prepare_session
 
 PAPER = {
     "mean": [1.72, 3.21, 2.61, 1.42, 0.72, 0.33],
@@ -81,21 +81,10 @@ def run_session(
         world = World(random_scene(rng))
         kin = ArmKinematics(locked=world.data.qpos.copy())
         try:
-            goal = goal_pose(world, kin)
-            loop = ServoLoop(
-                world, kin, make_policy(goal.camera_pose), goal.q, goal.camera_pose, config
-            )
+            q0, loop = prepare_session(world, kin, make_policy, config, rng)
         except TwinError:
             continue
         try:
-            q0 = random_start(world, kin, goal.camera_pose, rng, loop)
-            start_goal = goal_from(world, kin, q0, goal)
-            if start_goal is not goal:
-                loop.close()
-                goal = start_goal
-                loop = ServoLoop(
-                    world, kin, make_policy(goal.camera_pose), goal.q, goal.camera_pose, config
-                )
             with _arm(q0, over_zenoh) as arm:
                 result = loop.run(arm)
             fov, limits = _violations(world, loop, [t.q for t in result.ticks])

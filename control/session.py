@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from drivers.mock import MockDriver
@@ -11,10 +13,11 @@ from twin.goal import Goal, goal_pose, target_reference
 from twin.ik import solve_ik
 from twin.kinematics import ArmKinematics
 from twin.ranges import RANGE_1, sample_pose
+from twin.telemetry import NullTelemetry
 from twin.world import World
 
 from .config import ServoConfig
-from .policy import OraclePolicy
+from .policy import OraclePolicy, Policy
 from .servo import ServoLoop, ServoResult
 
 
@@ -85,18 +88,45 @@ def goal_from(world: World, kin: ArmKinematics, q: np.ndarray, goal: Goal) -> Go
         world.set_arm(home)
 
 
+def prepare_session(
+    world: World,
+    kin: ArmKinematics,
+    make_policy: Callable[[np.ndarray], Policy],
+    config: ServoConfig,
+    rng: np.random.Generator | None,
+    telemetry: NullTelemetry | None = None,
+) -> tuple[np.ndarray, ServoLoop]:
+    """A Range 1 start (``rng`` None: its centre) and the loop that servos from it.
+
+    The loop is built for the goal seen from the start (:func:`goal_from`); the caller closes it.
+
+    Raises:
+        twin.errors.TwinError: no goal or no usable start.
+    """
+    goal = goal_pose(world, kin)
+
+    def make_loop(goal: Goal) -> ServoLoop:
+        policy = make_policy(goal.camera_pose)
+        return ServoLoop(world, kin, policy, goal.q, goal.camera_pose, config, telemetry)
+
+    loop = make_loop(goal)
+    try:
+        q0 = random_start(world, kin, goal.camera_pose, rng, loop)
+        if (start_goal := goal_from(world, kin, q0, goal)) is not goal:
+            loop.close()
+            loop = make_loop(start_goal)
+    except BaseException:
+        loop.close()
+        raise
+    return q0, loop
+
+
 def oracle_session(world: World, config: ServoConfig, seed: int) -> ServoResult:
     """One session of the oracle policy from a random Range 1 start (the mock arm in process)."""
     kin = ArmKinematics(locked=world.data.qpos.copy())
-    goal = goal_pose(world, kin)
-    loop = ServoLoop(world, kin, OraclePolicy(goal.camera_pose), goal.q, goal.camera_pose, config)
+    rng = np.random.default_rng(seed)
+    q0, loop = prepare_session(world, kin, OraclePolicy, config, rng)
     try:
-        q0 = random_start(world, kin, goal.camera_pose, np.random.default_rng(seed), loop)
-        if (start_goal := goal_from(world, kin, q0, goal)) is not goal:
-            loop.close()
-            goal = start_goal
-            policy = OraclePolicy(goal.camera_pose)
-            loop = ServoLoop(world, kin, policy, goal.q, goal.camera_pose, config)
         with MockDriver(q0) as driver:
             return loop.run(driver)
     finally:
