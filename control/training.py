@@ -101,7 +101,7 @@ class Split:
         images = np.empty((len(index), self.views, self.height, self.width, 3), np.uint8)
         for k in np.unique(which):
             rows = np.flatnonzero(which == k)
-            images[rows] = self.sets[k].batch(index[rows] - self.offsets[k])[0]
+            images[rows] = self.sets[k].images_at(index[rows] - self.offsets[k])
         return torch.from_numpy(images), torch.from_numpy(self.labels[index])
 
 

@@ -104,13 +104,10 @@ class Shards:
         shard = np.searchsorted(self.offsets, index, side="right") - 1
         return shard, index - self.offsets[shard]
 
-    def batch(self, index: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Images, labels and pair kinds of the given global indices, in that order."""
+    def images_at(self, index: np.ndarray) -> np.ndarray:
+        """The images of the given global indices, in that order (read from the maps)."""
         shard, row = self.locate(np.asarray(index))
-        images = np.stack([self.images[s][r] for s, r in zip(shard, row, strict=True)])
-        labels = np.stack([self.labels[s][r] for s, r in zip(shard, row, strict=True)])
-        pairs = np.array([self.pairs[s][r] for s, r in zip(shard, row, strict=True)])
-        return images, labels, pairs
+        return np.stack([self.images[s][r] for s, r in zip(shard, row, strict=True)])
 
 
 def open_shards(folder: Path) -> Shards:
