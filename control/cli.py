@@ -117,10 +117,8 @@ def servo(
     from twin.telemetry import TelemetryError, telemetry_session
     from twin.world import World
 
-    from .checkpoint import SHIPPED, CheckpointError
-    from .config import ServoConfig
+    from .checkpoint import SHIPPED
     from .embedded import embedded_mock, free_loopback_endpoint
-    from .policy import policy_factory
     from .run_folder import write_run
     from .servo import ServoLoop
     from .session import prepare_session
@@ -134,11 +132,7 @@ def servo(
         )
     if connect is not None and seed is not None:
         _fail("--seed picks the embedded mock's start; a connected driver starts where it is")
-    config = ServoConfig.for_policy(policy, max_iterations=max_iterations)
-    try:
-        make_policy = policy_factory(policy, model or SHIPPED, (config.width, config.height))
-    except (ValueError, CheckpointError) as err:
-        _fail(str(err))
+    config, make_policy = _policy(policy, model, max_iterations=max_iterations)
     bus = BusConfig(
         endpoint=connect or free_loopback_endpoint(),
         user=user,
@@ -232,17 +226,11 @@ def evaluate(
 
     from twin.errors import TwinError
 
-    from .checkpoint import SHIPPED, CheckpointError
-    from .config import ServoConfig
+    from .checkpoint import SHIPPED
     from .evaluate import evaluate as run_evaluation
     from .evaluate import table
-    from .policy import policy_factory
 
-    config = ServoConfig.for_policy(policy)
-    try:
-        make_policy = policy_factory(policy, model or SHIPPED, (config.width, config.height))
-    except (ValueError, CheckpointError) as err:
-        _fail(str(err))
+    config, make_policy = _policy(policy, model)
 
     def progress(r: dict) -> None:
         print(
@@ -368,6 +356,19 @@ def train(
         except (TrainingError, TwinError) as err:
             _fail(str(err))
     print(f"best epoch {best['epoch']}: {describe(best['val'])} -> {dest}/{network}.safetensors")
+
+
+def _policy(name: str, model: Path | None, **overrides):
+    """The policy's servo config and its factory (networks loaded once); bad input exits 2."""
+    from .checkpoint import SHIPPED, CheckpointError
+    from .config import ServoConfig
+    from .policy import policy_factory
+
+    config = ServoConfig.for_policy(name, **overrides)
+    try:
+        return config, policy_factory(name, model or SHIPPED, (config.width, config.height))
+    except (ValueError, CheckpointError) as err:
+        _fail(str(err))
 
 
 def _fail(message: str) -> NoReturn:
