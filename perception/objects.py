@@ -7,6 +7,13 @@ moments, which holes at the rim barely bias) and the height. Every point inside 
 footprint then belongs to the object, and a template of each primitive, sampled on the faces
 the camera can see, is registered to them with point-to-plane ICP (open3d); the template that
 fits better decides box or cylinder. The pose is kept upright (yaw only).
+
+A cylinder's radius comes from a circle through its side points when the camera sees enough
+of them and it is the larger (a can's lid is recessed and its top face shrinks). Objects
+without a flat top (an open mug, a bowl) are found in a second pass: the points above the
+table that no fitted object claims are clustered, and a cluster that stands on the table is
+fitted the same way, its footprint from the circle through its rim or from the rectangle
+around its points.
 """
 
 from __future__ import annotations
@@ -111,17 +118,59 @@ def _moments(
     return mean, yaw, (float(lengths[0]), float(lengths[1]))
 
 
+def _circle(xy: np.ndarray, trims: int = 2, keep: float = 0.003) -> tuple[np.ndarray, float]:
+    """Least-squares circle through ``xy`` (Kasa's fit).
+
+    It is refitted without the points more than ``keep`` off it (a mug's handle, the edge of
+    a neighbour).
+    """
+    use = np.ones(len(xy), dtype=bool)
+    for _ in range(trims + 1):
+        a = np.column_stack([2 * xy[use], np.ones(use.sum())])
+        cx, cy, k = np.linalg.lstsq(a, (xy[use] ** 2).sum(axis=1), rcond=None)[0]
+        r = float(np.sqrt(max(k + cx * cx + cy * cy, 0.0)))
+        off = np.abs(np.linalg.norm(xy - (cx, cy), axis=1) - r)
+        if (off <= keep).sum() < 3:
+            break
+        use = off <= keep
+    return np.array([cx, cy]), r
+
+
+def _side_circle(
+    obj: o3d.geometry.PointCloud, table_z: float, top_z: float, centre: np.ndarray, near: float
+) -> tuple[np.ndarray, float] | None:
+    """Centre and radius of the circle through a cylinder's visible outer side, if it is seen.
+
+    Side points have level normals pointing away from the initial ``centre`` (not a mug's
+    inner wall) and lie between 10 mm above the table and 10 mm below the top. A top face or
+    rim only ever looks smaller than the object (a sensor drops its edge pixels, a can's lid is
+    recessed), so a circle smaller than ``near``, or more than 50 % larger, gives None, as do
+    fewer than 50 side points.
+    """
+    p, n = np.asarray(obj.points), np.asarray(obj.normals)
+    out = np.sum(n[:, :2] * (p[:, :2] - centre), axis=1) > 0
+    level = (np.abs(n[:, 2]) < 0.3) & (p[:, 2] > table_z + 0.01) & (p[:, 2] < top_z - 0.01)
+    side = p[out & level]
+    if len(side) < 50:
+        return None
+    centre, r = _circle(side[:, :2])
+    return (centre, r) if near <= r <= 1.5 * near else None
+
+
 def _fit_kind(
     kind: str,
     obj: o3d.geometry.PointCloud,
-    top_xy: np.ndarray,
+    footprint: tuple[np.ndarray, float, tuple[float, float]],
     top_z: float,
     table_z: float,
     camera: np.ndarray,
-    rim: float,
 ) -> Fit:
+    """ICP of ``kind``'s template, started at ``footprint`` (centre, yaw, extents)."""
     height = top_z - table_z
-    centre_xy, yaw, (lx, ly) = _moments(top_xy, kind, rim)
+    centre_xy, yaw, (lx, ly) = footprint
+    seen = _side_circle(obj, table_z, top_z, centre_xy, lx / 2) if kind == "cylinder" else None
+    if seen is not None:
+        centre_xy, lx, ly = seen[0], 2 * seen[1], 2 * seen[1]
     size = (lx, ly, height)
     pts, nrm = template(kind, size, step=0.005)
     T = np.eye(4)
@@ -192,6 +241,7 @@ def fit_objects(
     min_top_points: int = 40,
     min_fitness: float = 0.5,
     rim_pixels: float = 1.0,
+    min_open_points: int = 150,
 ) -> list[Fit]:
     """Find and fit every object standing on the table.
 
@@ -208,6 +258,7 @@ def fit_objects(
         min_top_points: smaller top-face clusters are noise.
         min_fitness: a template matching fewer of its points than this did not converge.
         rim_pixels: pixels a depth sensor drops along each depth edge (its flying-pixel filter).
+        min_open_points: smaller clusters of points no top face claims are noise.
     """
     local = (points[:, :2] - table_center) @ _rot(table_yaw)[:2, :2]
     on_table = np.all(np.abs(local) <= np.asarray(table_size) / 2 + 0.01, axis=1)
@@ -221,11 +272,9 @@ def fit_objects(
     p, n = np.asarray(pcd.points), np.asarray(pcd.normals)
     top = (np.abs(n[:, 2]) > TOP_NORMAL_Z) & (p[:, 2] - table_z > MIN_HEIGHT)
     top_idx = np.flatnonzero(top)
-    if len(top_idx) == 0:
-        return []
-    labels = np.asarray(_pcd(p[top_idx]).cluster_dbscan(eps=2.5 * voxel, min_points=6))
+    labels = _clusters(p[top_idx], 2.5 * voxel)
     faces = []
-    for label in range(labels.max() + 1):
+    for label in range(labels.max(initial=-1) + 1):
         pts = p[top_idx[labels == label]]
         if len(pts) < min_top_points:
             continue
@@ -241,29 +290,88 @@ def fit_objects(
         others = [(t[:, :2], z) for t, z in faces if t is not tops]
         if _floats(tops[:, :2], top_z, table_points[:, :2], others):
             continue  # hovers over the table (e.g. the robot's hand), not an object on it
-        u = (p[:, :2] - centre) @ _rot(yaw)[:2, :2]
-        inside = np.all(np.abs(u) <= np.array([lx, ly]) / 2 + 0.006, axis=1)
-        member = inside & (p[:, 2] < top_z + 0.006)
-        obj = _pcd(p[member], n[member])
-        candidates = [
-            _fit_kind(k, obj, tops[:, :2], top_z, table_z, camera, rim) for k in ("box", "cylinder")
-        ]
-        converged = [c for c in candidates if c.confidence >= min_fitness]
-        if converged:
-            fits.append(min(converged, key=lambda f: f.residual))
-        else:  # neither template locked on: keep the PCA box, flagged by zero confidence
-            fits.append(
-                Fit(
-                    "box",
-                    np.array([*centre, table_z + (top_z - table_z) / 2]),
-                    yaw,
-                    (lx, ly, top_z - table_z),
-                    float("nan"),
-                    0.0,
-                    int(member.sum()),
-                )
-            )
+        member = _inside(p, centre, yaw, (lx, ly), 0.006) & (p[:, 2] < top_z + 0.006)
+        footprints = {k: _moments(tops[:, :2], k, rim) for k in ("box", "cylinder")}
+        fits.append(
+            _best(_pcd(p[member], n[member]), footprints, top_z, table_z, camera, min_fitness)
+        )
+    claimed = np.zeros(len(p), dtype=bool)
+    for f in fits:
+        claimed |= _inside(p, f.center[:2], f.yaw, f.size[:2], 0.01)
+    rest = np.flatnonzero(~claimed & (p[:, 2] - table_z > MIN_HEIGHT))
+    if len(rest) >= min_open_points:
+        labels = _clusters(p[rest], 2.5 * voxel)
+        for label in range(labels.max(initial=-1) + 1):
+            idx = rest[labels == label]
+            if len(idx) < min_open_points or p[idx, 2].min() - table_z > TOUCH_TOLERANCE:
+                continue  # noise, or not standing on the table (the robot's hand)
+            top_z = float(np.percentile(p[idx, 2], 99))
+            footprints = _open_footprints(p[idx], top_z)
+            c_local = (footprints["box"][0] - table_center) @ _rot(table_yaw)[:2, :2]
+            if top_z - table_z < 2 * MIN_HEIGHT or np.any(
+                np.abs(c_local) > np.asarray(table_size) / 2 - 0.01
+            ):
+                continue
+            obj = _pcd(p[idx], n[idx])
+            fits.append(_best(obj, footprints, top_z, table_z, camera, min_fitness))
     return fits
+
+
+def _clusters(points: np.ndarray, eps: float) -> np.ndarray:
+    """DBSCAN labels of ``points`` (-1: noise); open3d warns on an empty cloud, so skip it."""
+    if len(points) == 0:
+        return np.zeros(0, dtype=int)
+    return np.asarray(_pcd(points).cluster_dbscan(eps=eps, min_points=6))
+
+
+def _inside(
+    p: np.ndarray, centre: np.ndarray, yaw: float, extents: tuple[float, float], margin: float
+) -> np.ndarray:
+    """Which points lie inside a footprint grown by ``margin`` (any height)."""
+    u = (p[:, :2] - centre) @ _rot(yaw)[:2, :2]
+    return np.all(np.abs(u) <= np.asarray(extents) / 2 + margin, axis=1)
+
+
+def _open_footprints(points: np.ndarray, top_z: float) -> dict:
+    """Initial footprints of an object without a flat top, from all its points.
+
+    The cylinder's is the circle through its rim (the points within 5 mm of its top, the whole
+    ring of an open mug seen from above), the box's the minimum-area rectangle of its points.
+    """
+    rim = points[points[:, 2] > top_z - 0.005, :2]
+    centre, r = _circle(rim if len(rim) >= 20 else points[:, :2])
+    (cx, cy), (w, h), angle = cv2.minAreaRect(points[:, :2].astype(np.float32))
+    yaw = float(np.radians(angle)) + (np.pi / 2 if w < h else 0.0)
+    return {
+        "cylinder": (centre, 0.0, (2 * r, 2 * r)),
+        "box": (np.array([cx, cy]), yaw, (max(w, h), min(w, h))),
+    }
+
+
+def _best(
+    obj: o3d.geometry.PointCloud,
+    footprints: dict,
+    top_z: float,
+    table_z: float,
+    camera: np.ndarray,
+    min_fitness: float,
+) -> Fit:
+    """The better-fitting template of box and cylinder; the initial box when neither locks on."""
+    candidates = [_fit_kind(k, obj, footprints[k], top_z, table_z, camera) for k in footprints]
+    converged = [c for c in candidates if c.confidence >= min_fitness]
+    if converged:
+        return min(converged, key=lambda f: f.residual)
+    centre, yaw, (lx, ly) = footprints["box"]  # flagged by zero confidence
+    height = top_z - table_z
+    return Fit(
+        "box",
+        np.array([*centre, table_z + height / 2]),
+        yaw,
+        (lx, ly, height),
+        float("nan"),
+        0.0,
+        len(obj.points),
+    )
 
 
 def _support(f: Fit, d: np.ndarray) -> float:

@@ -107,3 +107,35 @@ def test_camera_bump_is_detected_and_estimated() -> None:
             assert abs(m.translation_mm - 1000 * bump["translation_m"]) < 2.0
             assert abs(m.rotation_deg - bump["rotation_deg"]) < 0.2
     assert any("camera moved" in n for n in p.notes)
+
+
+def _open_cup(centre, radius: float, height: float, camera: np.ndarray) -> np.ndarray:
+    """Points a camera sees of an open cylinder on a table at z 0: outer wall, far inner wall."""
+    a, z = np.meshgrid(np.linspace(0, 2 * np.pi, 240), np.linspace(0.002, height, 60))
+    ring = np.column_stack([np.cos(a.ravel()), np.sin(a.ravel())])
+    outer = np.column_stack([centre + radius * ring, z.ravel()])
+    inner = np.column_stack([centre + (radius - 0.004) * ring, z.ravel()])
+    to_cam = camera[:2] - centre
+    faces = ring @ to_cam
+    upper = z.ravel() > height / 2  # the inner wall's lower part hides behind the near rim
+    return np.concatenate([outer[faces > 0], inner[(faces < 0) & upper]])
+
+
+def test_open_cylinder_is_found_by_the_second_pass() -> None:
+    """A cup without a flat top is fitted by its rim and sides; a floating one is not an object."""
+    from perception.objects import fit_objects
+
+    camera = np.array([0.0, -0.45, 0.40])
+    g = np.linspace(-0.25, 0.25, 120)
+    table = np.column_stack([*(c.ravel() for c in np.meshgrid(g, g)), np.zeros(g.size**2)])
+    cup = _open_cup(np.array([0.05, 0.02]), 0.04, 0.10, camera)
+    floating = _open_cup(np.array([-0.12, 0.0]), 0.03, 0.05, camera) + (0, 0, 0.06)
+    fits = fit_objects(
+        np.concatenate([cup, floating]), table, 0.0, (0.0, 0.0), (0.5, 0.5), 0.0, camera, 600.0
+    )
+    assert len(fits) == 1
+    f = fits[0]
+    assert f.kind == "cylinder"
+    assert np.linalg.norm(f.center[:2] - (0.05, 0.02)) < 0.003
+    assert abs(f.size[0] / 2 - 0.04) < 0.003
+    assert abs(f.size[2] - 0.10) < 0.005

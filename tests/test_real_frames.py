@@ -20,13 +20,26 @@ def _iou(a, b) -> float:
     return float((a & b).sum() / (a | b).sum())
 
 
-@pytest.mark.parametrize("name", ["cheezit", "sugar", "cylinder"])
+@pytest.mark.parametrize("name", ["cheezit", "sugar", "cylinder", "pepper"])
 def test_fitted_object_covers_the_true_object_pixels(tmp_path: Path, name: str) -> None:
     """The fitted primitive's silhouette overlaps the object's true pixels with IoU >= 0.8."""
     mask = graspnet_demo_to_folder(GRASPNET / f"{name}.npy", tmp_path / name)
     p = perceive(tmp_path / name)
     assert p.fits, "no object found"
     assert max(_iou(silhouette(p, i), mask) for i in range(len(p.fits))) >= 0.8
+
+
+def test_open_mug_is_found_as_a_cylinder(tmp_path: Path) -> None:
+    """The blue mug has no flat top (open, tapered, a handle): the second pass finds it.
+
+    One cylinder cannot cover a tapered mug and its handle: IoU 0.77 is what it reaches, so
+    the bound here is 0.75; its height above the table is 0.117 m (the frame's README).
+    """
+    mask = graspnet_demo_to_folder(GRASPNET / "blue_mug.npy", tmp_path / "mug")
+    p = perceive(tmp_path / "mug")
+    assert [f.kind for f in p.fits] == ["cylinder"]
+    assert abs(p.fits[0].size[2] - 0.117) < 0.010
+    assert _iou(silhouette(p, 0), mask) >= 0.75
 
 
 def test_sugar_box_height(tmp_path: Path) -> None:
