@@ -282,6 +282,9 @@ def train(
     restart: Annotated[
         bool, typer.Option(help="discard a checkpoint in OUT instead of resuming it")
     ] = False,
+    init: Annotated[
+        Path | None, typer.Option(help="model folder to start from (fine-tuning)")
+    ] = None,
 ) -> None:
     """Train a network on `twin dataset` data; rerun the same command to resume.
 
@@ -293,6 +296,8 @@ def train(
         control train approach --data data/A --data data/B --data data/C --out runs/train/approach
         control train avoid --data data/avoid --epochs 15 --out runs/train/avoid
         control train approach --data data/A --limit 6500 --out runs/curve/6500
+        control train approach --data data/fine --init control/weights/cpu --epochs 12 \
+            --lr 3e-4 --out runs/train/fine
     """
     import os
 
@@ -302,6 +307,7 @@ def train(
 
     from twin.errors import TwinError
 
+    from .checkpoint import CheckpointError
     from .training import TrainConfig, TrainingError
     from .training import train as run_training
 
@@ -318,6 +324,7 @@ def train(
             val_fraction=val_fraction,
             limit=limit,
             seed=seed,
+            init=None if init is None else str(init),
         )
     except ValidationError as err:
         e = err.errors()[0]
@@ -353,7 +360,7 @@ def train(
 
         try:
             best = run_training(config, dest, not restart, on_step, on_epoch)
-        except (TrainingError, TwinError) as err:
+        except (TrainingError, TwinError, CheckpointError) as err:
             _fail(str(err))
     print(f"best epoch {best['epoch']}: {describe(best['val'])} -> {dest}/{network}.safetensors")
 

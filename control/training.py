@@ -54,6 +54,7 @@ class TrainConfig(BaseModel):
     val_fraction: float = Field(0.1, ge=0, lt=1, description="share of shards held out")
     limit: int | None = Field(None, gt=0, description="use at most this many training samples")
     seed: int = 0
+    init: str | None = Field(None, description="model folder whose weights the run starts from")
 
 
 class Split:
@@ -165,6 +166,31 @@ def learning_rate(step: int, steps_per_epoch: int, total: int, peak: float) -> f
     return 0.5 * peak * (1 + math.cos(math.pi * min(1.0, (step - warm) / max(1, total - warm))))
 
 
+def _warm_start(net: ApproachNet | AvoidNet, folder: Path, task: str) -> None:
+    """Start from the weights of ``folder``'s network (fine-tuning on other data).
+
+    CNN_approach's outputs are in units of its label scale, which the new data sets anew: the
+    last layer is rescaled so that the network starts out predicting the same Δx in metres.
+    """
+    from .checkpoint import load_network
+
+    old = load_network(folder, task)
+    if old.config.model_dump(exclude={"label_scale"}) != net.config.model_dump(
+        exclude={"label_scale"}
+    ):
+        raise TrainingError(f"{folder}: its {task} network has another architecture or input size")
+    scale = net.state_dict().get("scale")
+    scale = None if scale is None else scale.clone()
+    net.load_state_dict(old.state_dict())
+    if isinstance(net, ApproachNet) and scale is not None:
+        last = net.head.fc[-1]
+        with torch.no_grad():
+            ratio = old.scale / scale
+            last.weight.mul_(ratio[:, None])
+            last.bias.mul_(ratio)
+            net.scale.copy_(scale)
+
+
 def _optimiser_state(opt: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
     state = {}
     for i, p in enumerate(opt.param_groups[0]["params"]):
@@ -251,6 +277,8 @@ def train(
         config.task, config.preset, width=split.width, height=split.height, label_scale=scale
     )
     net = build_network(net_config)
+    if config.init is not None:
+        _warm_start(net, Path(config.init), config.task)
     opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_json, ckpt_weights = out / "checkpoint.json", out / "checkpoint.safetensors"

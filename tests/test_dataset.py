@@ -29,7 +29,7 @@ def sets(tmp_path_factory) -> dict[str, Path]:
     """A tiny folder of every set, generated in this process."""
     root = tmp_path_factory.mktemp("data")
     out = {}
-    for name in ("A", "B", "C", "heldout", "avoid"):
+    for name in ("A", "B", "C", "heldout", "avoid", "fine"):
         out[name] = root / name
         generate(plan(out[name], name, SIZE, 0, 128, 96, SHARD), workers=1)
     return out
@@ -50,7 +50,7 @@ def _scenes(folder: Path):
             yield scene_from_dict(scenes[s]), i * SHARD + k
 
 
-@pytest.mark.parametrize("name", ["A", "B", "C", "heldout"])
+@pytest.mark.parametrize("name", ["A", "B", "C", "heldout", "fine"])
 def test_label_moves_pose_1_to_pose_2(sets, name):
     """Applying the label to pose 1 reaches pose 2 to 1e-6, and the poses are the FK of q."""
     poses, labels = _load(sets[name], "poses"), _load(sets[name], "labels")
@@ -65,7 +65,7 @@ def test_label_moves_pose_1_to_pose_2(sets, name):
             np.testing.assert_allclose(kin.pose(q[v]), T[v], atol=1e-6)
 
 
-@pytest.mark.parametrize("name", ["A", "B", "C", "heldout", "avoid"])
+@pytest.mark.parametrize("name", ["A", "B", "C", "heldout", "avoid", "fine"])
 def test_every_sample_reachable_collision_free_and_sees_target(sets, name):
     """Joints within limits, no robot contact, and the red cross's centre inside the margin."""
     joints = _load(sets[name], "joints")
@@ -96,6 +96,18 @@ def test_ranges_of_set_a(sets):
                 assert lo - 1e-9 <= offset[2] <= hi + 1e-9
             else:  # Range 2b: within ±10 mm of the point 80 mm above the centre
                 assert np.all(np.abs(offset - (0, 0, 0.08)) <= 0.010 + 1e-9)
+
+
+def test_fine_pairs_end_in_range_2b_or_at_the_goal(sets):
+    """Set fine: both views within Range 2b, and the second kind's Image 2 is the goal pose."""
+    poses, pairs = _load(sets["fine"], "poses"), _load(sets["fine"], "pairs")
+    assert set(pairs.tolist()) <= {0, 1}
+    for scene, n in _scenes(sets["fine"]):
+        above = np.asarray(scene.target.position) + (0, 0, 0.08)
+        assert np.all(np.abs(poses[n, :, :3, 3] - above) <= 0.010 + 1e-6)
+        if pairs[n] == 1:
+            np.testing.assert_allclose(poses[n, 1, :3, 3], above, atol=1e-4)  # IK tolerance
+            assert poses[n, 1, 2, 2] == pytest.approx(1.0, abs=1e-6)  # looking straight down
 
 
 def test_avoid_labels_are_eq1_with_obstacles_70_to_120_mm_away(sets):

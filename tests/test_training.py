@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from control.checkpoint import CheckpointError, load_network
-from control.networks import correlation, network_config
+from control.networks import build_network, correlation, network_config
 from control.training import TrainConfig, TrainingError, evaluate, learning_rate, train
 from twin.dataset import generate, plan
 
@@ -87,6 +87,25 @@ def test_checkpoint_reloads_with_identical_outputs(data, tmp_path):
     meta = json.loads((tmp_path / "approach.json").read_text())
     assert meta["samples"] == {"train": 32, "val": 32}
     assert (tmp_path / "curve.png").stat().st_size > 1000
+
+
+def test_warm_start_keeps_the_predictions_in_metres(data, tmp_path):
+    """Fine-tuning starts from a model's weights: new label units, the same Δx in metres."""
+    from control.training import _warm_start
+
+    train(TrainConfig(task="approach", data=[str(data["B"])], epochs=1, batch_size=16), tmp_path)
+    old = load_network(tmp_path, "approach")
+    scale = [0.5 * s for s in old.config.label_scale]
+    new = build_network(network_config("approach", "cpu", label_scale=scale))
+    _warm_start(new, tmp_path, "approach")
+    assert new.scale.tolist() == pytest.approx(scale)
+    x = torch.from_numpy(np.random.default_rng(0).integers(0, 255, (2, 96, 128, 3), np.uint8))
+    with torch.inference_mode():
+        new.eval()
+        np.testing.assert_allclose(new.predict(x, x.flip(0)), old.predict(x, x.flip(0)), atol=1e-6)
+    other = build_network(network_config("approach", "cpu", channels=8))
+    with pytest.raises(TrainingError, match="architecture"):
+        _warm_start(other, tmp_path, "approach")
 
 
 class _Interrupt(Exception):

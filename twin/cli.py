@@ -151,7 +151,7 @@ def dataset(
     out: Annotated[Path, typer.Option(help="data set folder (created; a rerun resumes it)")],
     set_name: Annotated[
         str | None,
-        typer.Option("--set", help="approach: A, B, C or heldout (paper §6.2); avoid: avoid"),
+        typer.Option("--set", help="approach: A, B, C, heldout (paper §6.2) or fine; avoid: avoid"),
     ] = None,
     size: Annotated[
         int | None,
@@ -170,6 +170,7 @@ def dataset(
         twin dataset approach --set A --out data/A
         twin dataset approach --set B --size 10000 --out data/B --workers 2
         twin dataset approach --set heldout --size 1500 --seed 1 --out data/heldout
+        twin dataset approach --set fine --size 20000 --out data/fine
         twin dataset avoid --size 10000 --out data/avoid
     """
     import os
@@ -185,7 +186,7 @@ def dataset(
     if (network == "avoid") != (chosen == "avoid"):
         _fail(
             f"--set {chosen}: {network} data has sets "
-            + ("avoid" if network == "avoid" else "A, B, C, heldout")
+            + ("avoid" if network == "avoid" else "A, B, C, heldout, fine")
         )
     if size is not None and size <= 0:
         _fail(f"--size {size}: must be positive")

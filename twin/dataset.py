@@ -9,6 +9,9 @@ Sets (``--set``):
 - ``C``: as B with 1-3 obstacles on the table.
 - ``heldout``: random shapes, 0-3 obstacles, one third each of Range 1 → Range 1, Range 2a →
   Range 2b and Range 2b → Range 2b: the benchmark's test pairs, never trained on.
+- ``fine``: random shapes, 0-3 obstacles; pairs Range 2b → Range 2b and Range 2b → the goal
+  pose itself (what the servo loop's last steps see): data for the fine CNN_approach that
+  takes over near the goal (:mod:`control.policy`).
 - ``avoid``: a random target and 0-3 obstacles whose centres lie 70-120 mm horizontally from the
   hand; the label is eq. (1)'s 180 values at the hand (:func:`twin.avoid.hand_safety`).
 
@@ -41,7 +44,16 @@ from .ik import solve_ik
 from .kinematics import ArmKinematics
 from .pose import pose_difference
 from .random_scene import TABLE, TARGET_AREA, random_scene
-from .ranges import RANGE_1, RANGE_2A, RANGE_2B, RANGE_AVOID, RANGE_B, PoseRange, sample_pose
+from .ranges import (
+    RANGE_1,
+    RANGE_2A,
+    RANGE_2B,
+    RANGE_AVOID,
+    RANGE_B,
+    RANGE_GOAL,
+    PoseRange,
+    sample_pose,
+)
 from .robot import CAMERA_NAME
 from .shards import DatasetError, read_manifest, shard_length, write_manifest, write_shard
 from .world import World
@@ -69,18 +81,28 @@ RANGE1 = PairKind("range1", RANGE_1, RANGE_1)
 RANGE2 = PairKind("range2", RANGE_2A, RANGE_2B)
 RANGE2B = PairKind("range2b", RANGE_2B, RANGE_2B)
 RANGEB = PairKind("rangeB", RANGE_B, RANGE_B)
+RANGE2B_GOAL = PairKind("range2b_goal", RANGE_2B, RANGE_GOAL)
 AVOID = PairKind("avoid", RANGE_AVOID, RANGE_AVOID)
 
-#: The pair kinds of each set, drawn with equal probability.
+#: The pair kinds of each set, drawn with equal probability. Append new sets: a set's index
+#: seeds its shards.
 SETS: dict[str, tuple[PairKind, ...]] = {
     "A": (RANGE1, RANGE2),
     "B": (RANGEB, RANGE2B),
     "C": (RANGEB, RANGE2B),
     "heldout": (RANGE1, RANGE2, RANGE2B),
     "avoid": (AVOID,),
+    "fine": (RANGE2B, RANGE2B_GOAL),
 }
 #: The paper's sizes (§6.2) and ours for the sets it does not size.
-DEFAULT_SIZES = {"A": 20_000, "B": 20_000, "C": 12_000, "heldout": 1_500, "avoid": 20_000}
+DEFAULT_SIZES = {
+    "A": 20_000,
+    "B": 20_000,
+    "C": 12_000,
+    "heldout": 1_500,
+    "avoid": 20_000,
+    "fine": 20_000,
+}
 
 
 def fig5_scene(rng: np.random.Generator) -> Scene:

@@ -25,6 +25,8 @@ RANGE_2A = PoseRange(0.080, (0.050, 0.050, 0.030), (5.0, 5.0, 10.0))
 RANGE_2B = PoseRange(0.080, (0.010, 0.010, 0.010), (5.0, 5.0, 5.0))
 #: Dataset B's motions (§6.2): x, y ±30 mm, z ±20 mm, φ, θ ±5°, ψ ±10° around 80 mm.
 RANGE_B = PoseRange(0.080, (0.030, 0.030, 0.020), (5.0, 5.0, 10.0))
+#: The pre-grasp pose itself (the servo loop's goal image): the centre of Range 2a/2b.
+RANGE_GOAL = PoseRange(0.080, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0))
 #: CNN_avoid's hand poses: heights of Range 1 over a point chosen first, so that the obstacles
 #: can be placed 70-120 mm from where the hand will be (§6.3); ±5 mm around that point.
 RANGE_AVOID = PoseRange(0.150, (0.005, 0.005, 0.070), (5.0, 5.0, 30.0))
