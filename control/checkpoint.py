@@ -1,18 +1,24 @@
 """Loading trained networks: a ``<task>.json`` config beside its ``<task>.safetensors``.
 
 The shipped ``cpu`` model lives in ``control/weights/cpu/`` (see its MODEL_CARD.md); the
-learned policy loads it when no other model folder is given.
+learned policy loads it when no other model folder is given. A model folder holds
+``approach``, ``avoid`` and, optionally, ``approach_fine`` (the CNN_approach fine-tuned near
+the goal). :func:`export` writes one from training runs, CNN_avoid's weights in half
+precision (the repository's 20 MB budget; a safety value needs no more); every network
+computes in float32 after loading.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import shutil
 from pathlib import Path
 
 import numpy as np
 import torch
 from pydantic import ValidationError
-from safetensors.torch import load_file
+from safetensors.torch import load_file, save_file
 
 from .networks import ApproachNet, AvoidNet, NetworkConfig, build_network
 
@@ -24,13 +30,23 @@ class CheckpointError(Exception):
     """A model file that is missing, unreadable or does not match its config."""
 
 
-def load_network(folder: Path, task: str) -> ApproachNet | AvoidNet:
+#: The networks of a model folder: file stem → task.
+STEMS = {"approach": "approach", "approach_fine": "approach", "avoid": "avoid"}
+
+
+def load_network(folder: Path, task: str, stem: str | None = None) -> ApproachNet | AvoidNet:
     """The network ``task`` (approach or avoid) saved in ``folder``, in eval mode.
+
+    Args:
+        folder: the model folder (or a ``control train`` output folder).
+        task: approach or avoid.
+        stem: the file name without extension, when it is not the task's.
 
     Raises:
         CheckpointError: the message names the file.
     """
-    meta_path, weights_path = folder / f"{task}.json", folder / f"{task}.safetensors"
+    stem = stem or task
+    meta_path, weights_path = folder / f"{stem}.json", folder / f"{stem}.safetensors"
     try:
         meta = json.loads(meta_path.read_text())
         config = NetworkConfig(**meta["network"])
@@ -43,7 +59,7 @@ def load_network(folder: Path, task: str) -> ApproachNet | AvoidNet:
         raise CheckpointError(f"{meta_path}: holds a {config.task} network, not {task}")
     net = build_network(config)
     try:
-        net.load_state_dict(load_file(str(weights_path)))
+        net.load_state_dict({k: v.float() for k, v in load_file(str(weights_path)).items()})
     except FileNotFoundError:
         raise CheckpointError(f"{weights_path}: not found") from None
     except Exception as err:  # safetensors raises its own errors; torch raises RuntimeError
@@ -51,6 +67,55 @@ def load_network(folder: Path, task: str) -> ApproachNet | AvoidNet:
         raise CheckpointError(f"{weights_path}: does not fit {meta_path} ({reason})") from None
     net.eval()
     return net
+
+
+def has_network(folder: Path, stem: str) -> bool:
+    """Whether ``folder`` holds the network ``stem`` (an optional one: approach_fine)."""
+    return (folder / f"{stem}.json").is_file()
+
+
+def export(runs: dict[str, Path], out: Path) -> None:
+    """Write a model folder from training runs: stem → run folder (``control train --out``).
+
+    Each run's best network is copied (CNN_avoid's weights in float16), its training curve as
+    ``<stem>_curve.png``; other files already in ``out`` (the model card) are kept. ``out`` is
+    replaced as a whole (written beside it, then renamed), so a reader never sees half a
+    model.
+
+    Raises:
+        CheckpointError: an unknown stem or an unreadable run, named.
+    """
+    staging = out.with_name(out.name + ".partial")
+    shutil.rmtree(staging, ignore_errors=True)
+    staging.mkdir(parents=True)
+    for keep in out.glob("*") if out.is_dir() else []:
+        if keep.suffix not in (".json", ".safetensors"):  # the model card
+            shutil.copy2(keep, staging / keep.name)
+    for stem, run in runs.items():
+        if stem not in STEMS:
+            raise CheckpointError(f"{stem}: not a network of a model folder ({', '.join(STEMS)})")
+        net = load_network(run, STEMS[stem])
+        half = STEMS[stem] == "avoid"
+        save_file(
+            {
+                k: v.half() if half and v.is_floating_point() else v
+                for k, v in net.state_dict().items()
+            },
+            str(staging / f"{stem}.safetensors"),
+        )
+        meta = json.loads((run / f"{STEMS[stem]}.json").read_text())
+        meta["stored"] = "float16" if half else "float32"
+        (staging / f"{stem}.json").write_text(json.dumps(meta, indent=2) + "\n")
+        if (run / "curve.png").is_file():
+            shutil.copy2(run / "curve.png", staging / f"{stem}_curve.png")
+    if out.exists():
+        old = out.with_name(out.name + ".old")
+        shutil.rmtree(old, ignore_errors=True)
+        os.replace(out, old)
+        os.replace(staging, out)
+        shutil.rmtree(old)
+    else:
+        os.replace(staging, out)
 
 
 def model_summary(folder: Path, task: str) -> dict:

@@ -296,8 +296,7 @@ def train(
         control train approach --data data/A --data data/B --data data/C --out runs/train/approach
         control train avoid --data data/avoid --epochs 15 --out runs/train/avoid
         control train approach --data data/A --limit 6500 --out runs/curve/6500
-        control train approach --data data/fine --init control/weights/cpu --epochs 12 \
-            --lr 3e-4 --out runs/train/fine
+        control train approach --data data/fine --init control/weights/cpu --out runs/train/fine
     """
     import os
 
@@ -363,6 +362,38 @@ def train(
         except (TrainingError, TwinError, CheckpointError) as err:
             _fail(str(err))
     print(f"best epoch {best['epoch']}: {describe(best['val'])} -> {dest}/{network}.safetensors")
+
+
+@app.command()
+def export(
+    approach: Annotated[Path, typer.Option(help="control train output folder of CNN_approach")],
+    avoid: Annotated[Path, typer.Option(help="control train output folder of CNN_avoid")],
+    out: Annotated[Path, typer.Option(help="model folder to write (replaced as a whole)")],
+    fine: Annotated[
+        Path | None, typer.Option(help="folder of the CNN_approach fine-tuned near the goal")
+    ] = None,
+) -> None:
+    """Make a model folder (what --model and the shipped control/weights/cpu are) from runs.
+
+    CNN_avoid's weights are stored in float16 (half the size; computed in float32 after
+    loading), each run's curve.png is copied beside them, and a MODEL_CARD.md already in OUT
+    is kept.
+
+    Examples:
+        control export --approach runs/train/approach --avoid runs/train/avoid --out models/m1
+    """
+    from .checkpoint import CheckpointError
+    from .checkpoint import export as write_model
+
+    runs = {"approach": approach, "avoid": avoid}
+    if fine is not None:
+        runs["approach_fine"] = fine
+    try:
+        write_model(runs, out)
+    except CheckpointError as err:
+        _fail(str(err))
+    size = sum(f.stat().st_size for f in out.iterdir()) / 1e6
+    print(f"wrote {out}: {', '.join(runs)} ({size:.1f} MB)")
 
 
 def _policy(name: str, model: Path | None, **overrides):

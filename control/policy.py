@@ -18,7 +18,7 @@ from twin.avoid import hand_safety, world_elements
 from twin.pose import pose_difference
 from twin.world import World
 
-from .checkpoint import SHIPPED, load_network, to_batch
+from .checkpoint import SHIPPED, has_network, load_network, to_batch
 from .networks import ApproachNet, AvoidNet, frozen
 
 
@@ -64,31 +64,79 @@ class OraclePolicy:
         )
 
 
+#: The fine CNN_approach takes over when the coarse one predicts less than this from the goal
+#: (per axis, [m] and [rad]) and keeps the hand until its own prediction exceeds FINE_KEEP:
+#: it was trained on Range 2b, within 10 mm and 5° of the goal (twin dataset --set fine).
+FINE_ENTER = (0.008, np.radians(4.0))
+FINE_KEEP = (0.010, np.radians(5.0))
+
+
+def _within(dx: np.ndarray, bound: tuple[float, float]) -> bool:
+    return bool(np.abs(dx[:3]).max() <= bound[0] and np.abs(dx[3:]).max() <= bound[1])
+
+
 class LearnedPolicy:
     """CNN_approach's Δx from the current to the goal image, and CNN_avoid's G (paper §4).
 
     The networks see the images the loop renders, so their input size must match the
-    servo config's; :meth:`check_image_size` says which to change.
+    servo config's (:func:`policy_factory` checks it). With a ``fine``
+    CNN_approach, the coarse one brings the hand near the goal and the fine one, trained on
+    Range 2b alone, takes the last steps (FINE_ENTER, FINE_KEEP): one network still runs per
+    step, two on the step that hands over.
 
     Args:
         approach: a trained :class:`control.networks.ApproachNet`.
         avoid: a trained :class:`control.networks.AvoidNet`.
+        fine: an ApproachNet fine-tuned near the goal, or None.
     """
 
     name = "learned"
 
-    def __init__(self, approach: ApproachNet, avoid: AvoidNet, threads: int = 1) -> None:
+    def __init__(
+        self,
+        approach: ApproachNet,
+        avoid: AvoidNet,
+        fine: ApproachNet | None = None,
+        threads: int = 1,
+    ) -> None:
         self.approach, self.avoid = approach.eval(), avoid.eval()
         # One thread: the loop shares the cores with the renderer and the bus, and torch's
         # thread pool, oversubscribed, stalled iterations to 0.6 s (bench/networks.py).
         torch.set_num_threads(threads)
         self._approach, self._avoid = frozen(approach), frozen(avoid)
+        self._fine = None if fine is None else frozen(fine.eval())
         self._goal: tuple[np.ndarray, torch.Tensor] | None = None  # (image, its batch)
+        self._near = False  # the fine network has the hand
 
     @classmethod
     def load(cls, folder: Path = SHIPPED) -> LearnedPolicy:
         """The networks saved in ``folder`` (default: the shipped cpu model)."""
-        return cls(load_network(folder, "approach"), load_network(folder, "avoid"))
+        fine = (
+            load_network(folder, "approach", "approach_fine")
+            if has_network(folder, "approach_fine")
+            else None
+        )
+        return cls(load_network(folder, "approach"), load_network(folder, "avoid"), fine)
+
+    @property
+    def stage(self) -> str:
+        """Which CNN_approach made the last prediction: coarse or fine."""
+        return "fine" if self._near else "coarse"
+
+    def _delta(self, x: torch.Tensor, goal: torch.Tensor) -> np.ndarray:
+        """Δx from the network whose range the hand is in; the fine one must agree it is."""
+        if self._fine is not None and self._near:
+            dx = self._fine(x, goal)[0].double().numpy()
+            if _within(dx, FINE_KEEP):
+                return dx
+            self._near = False
+        dx = self._approach(x, goal)[0].double().numpy()
+        if self._fine is not None and _within(dx, FINE_ENTER):
+            fine = self._fine(x, goal)[0].double().numpy()
+            if _within(fine, FINE_KEEP):
+                self._near = True
+                return fine
+        return dx
 
     @property
     def image_size(self) -> tuple[int, int]:
@@ -104,9 +152,10 @@ class LearnedPolicy:
         """
         if self._goal is None or self._goal[0] is not goal:
             self._goal = (goal, to_batch(goal))
+            self._near = False  # a new session starts with the coarse network
         x = to_batch(current)
         with torch.inference_mode():
-            v_g = self._approach(x, self._goal[1])[0].double().numpy()
+            v_g = self._delta(x, self._goal[1])
             safety = self._avoid(x)[0].double().numpy()
         if world.scene.target.kind == "cylinder":
             v_g[5] = 0.0

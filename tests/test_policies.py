@@ -6,10 +6,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import torch
 
 from control.checkpoint import SHIPPED, CheckpointError
 from control.config import ServoConfig
 from control.ibvs import IBVSPolicy, cross_corners
+from control.networks import ApproachNet, build_network, network_config
 from control.policy import LearnedPolicy, OraclePolicy, policy_factory
 from control.servo import ServoLoop
 from control.session import random_start
@@ -129,3 +131,64 @@ def test_factory_names_what_is_wrong(tmp_path: Path):
     with pytest.raises(ValueError, match="networks take 128x96 images, the loop renders 640x480"):
         policy_factory("learned", SHIPPED, (640, 480))
     assert policy_factory("oracle") is OraclePolicy
+
+
+def _constant_net(dx) -> ApproachNet:
+    """An ApproachNet that outputs ``dx`` [m, rad] whatever it sees (last layer zeroed)."""
+    net = build_network(network_config("approach", "cpu", label_scale=[0.01] * 6))
+    last = net.head.fc[-1]
+    with torch.no_grad():
+        last.weight.zero_()
+        last.bias.copy_(torch.tensor(dx, dtype=torch.float32) / net.scale)
+    return net.eval()
+
+
+def test_fine_network_takes_over_near_the_goal_and_hands_back(twin):
+    """The coarse net's small prediction hands over to the fine one; a large fine one, back."""
+    world, *_, goal_image = twin
+    image = np.zeros_like(goal_image)
+    avoid = LearnedPolicy.load().avoid
+    far, near = [0.03, 0, 0, 0, 0, 0], [0.004, 0, 0, 0, 0, np.radians(2)]
+    fine_small, fine_large = [0.001, 0, 0, 0, 0, 0], [0.02, 0, 0, 0, 0, 0]
+
+    coarse_far = LearnedPolicy(_constant_net(far), avoid, _constant_net(fine_small))
+    assert coarse_far.act(image, goal_image, world).v_g[0] == pytest.approx(0.03, abs=1e-6)
+    assert coarse_far.stage == "coarse"
+
+    handing = LearnedPolicy(_constant_net(near), avoid, _constant_net(fine_small))
+    assert handing.act(image, goal_image, world).v_g[0] == pytest.approx(0.001, abs=1e-6)
+    assert handing.stage == "fine"
+    assert handing.act(image, goal_image, world).v_g[0] == pytest.approx(0.001, abs=1e-6)
+    assert handing.act(image, goal_image.copy(), world).v_g[0] == pytest.approx(0.001, abs=1e-6)
+
+    refused = LearnedPolicy(_constant_net(near), avoid, _constant_net(fine_large))
+    assert refused.act(image, goal_image, world).v_g[0] == pytest.approx(0.004, abs=1e-6)
+    assert refused.stage == "coarse"  # the fine net sees 20 mm: out of its range
+
+    handing._fine = refused._fine  # the fine net had the hand and now sees 20 mm
+    assert handing.act(image, goal_image, world).v_g[0] == pytest.approx(0.004, abs=1e-6)
+    assert handing.stage == "coarse"
+
+
+def test_exported_model_is_half_size_and_predicts_as_the_runs(tmp_path: Path):
+    """The export copies CNN_approach exactly and CNN_avoid in float16 (G_n to 1e-3)."""
+    from safetensors.torch import load_file
+
+    from control.checkpoint import export, has_network, load_network
+
+    out = tmp_path / "m"
+    export({"approach": SHIPPED, "avoid": SHIPPED, "approach_fine": SHIPPED}, out)
+    assert has_network(out, "approach_fine")
+    for stem, dtype in (("approach", torch.float32), ("avoid", torch.float16)):
+        tensors = load_file(str(out / f"{stem}.safetensors"))
+        assert {t.dtype for t in tensors.values() if t.is_floating_point()} == {dtype}
+    x = torch.from_numpy(np.random.default_rng(0).integers(0, 255, (4, 96, 128, 3), np.uint8))
+    a, b = load_network(SHIPPED, "approach"), load_network(out, "approach", "approach_fine")
+    with torch.inference_mode():
+        assert torch.equal(a.predict(x, x.flip(0)), b.predict(x, x.flip(0)))
+        g_a = load_network(SHIPPED, "avoid").predict(x)
+        g_b = load_network(out, "avoid").predict(x)
+        assert torch.allclose(g_a, g_b, atol=1e-3)
+    with pytest.raises(CheckpointError, match="not found"):
+        export({"approach": tmp_path / "none", "avoid": SHIPPED}, tmp_path / "m")
+    assert has_network(tmp_path / "m", "approach_fine")  # a failed export leaves OUT as it was
