@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Reproduce the shipped cpu model (control/weights/cpu) on a 2-core machine, about 75 minutes.
+# Reproduce the shipped cpu model (control/weights/cpu) on a 2-core machine, about 2 hours.
 # Every step resumes: rerun the script after an interruption and it continues where it stopped.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -10,10 +10,12 @@ C=.venv/bin/control
 $T dataset approach --set A --size 10000 --out data/A
 $T dataset approach --set B --size 10000 --out data/B
 $T dataset approach --set C --size 6000 --out data/C
+$T dataset approach --set fine --size 20000 --out data/fine
 $T dataset avoid --size 10000 --out data/avoid
 $C train approach --data data/A --data data/B --data data/C --epochs 20 --out runs/train/approach
+$C train approach --data data/fine --init runs/train/approach --epochs 12 --lr 3e-4 \
+   --out runs/train/fine
 $C train avoid --data data/avoid --epochs 20 --out runs/train/avoid
-mkdir -p control/weights/cpu
-cp runs/train/approach/approach.{json,safetensors} runs/train/avoid/avoid.{json,safetensors} \
-   control/weights/cpu/
+$C export --approach runs/train/approach --fine runs/train/fine --avoid runs/train/avoid \
+   --out control/weights/cpu
 echo "shipped model updated: control/weights/cpu (update MODEL_CARD.md from bench/networks.py)"
