@@ -6,9 +6,12 @@ Usage: .venv/bin/python bench/networks.py [--model control/weights/cpu]
 
 - One-shot accuracy: CNN_approach on the held-out pairs of ``twin dataset approach --set
   heldout`` (generated into data/heldout when missing: scenes never trained on), mean |error|
-  per axis, per pair kind. Target: <= 1 mm and <= 0.5 deg on Range 2b pairs.
+  per axis, per pair kind; and the fine CNN_approach (``approach_fine``, the one the learned
+  policy uses near the goal) on the pairs of its range. Target: <= 1 mm and <= 0.5 deg on
+  Range 2b pairs.
 - Data-size curve: each model folder given (and the shipped one) on the same held-out pairs,
-  and servoed by ``control evaluate``'s protocol, beside the paper's Table 2 (whose numbers
+  and servoed by ``control evaluate``'s protocol with that CNN_approach alone (no fine
+  network: the curve is about one network's data), beside the paper's Table 2 (whose numbers
   are final servo errors).
 - CNN_avoid: MSE of G_n on held-out safety maps (``twin dataset avoid --seed 1``; the paper's
   final training loss was 0.15).
@@ -33,7 +36,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 import torch  # noqa: E402
 
 from bench.results_io import write_json  # noqa: E402
-from control.checkpoint import SHIPPED, load_network, model_summary  # noqa: E402
+from control.checkpoint import SHIPPED, has_network, load_network, model_summary  # noqa: E402
 from control.config import ServoConfig  # noqa: E402
 from control.evaluate import evaluate  # noqa: E402
 from control.networks import frozen  # noqa: E402
@@ -56,9 +59,9 @@ def ensure(folder: Path, set_name: str, size: int, seed: int) -> Path:
     return folder
 
 
-def per_range(model: Path, heldout: Path) -> dict:
-    """Mean |error| per axis of CNN_approach on each pair kind of the held-out set."""
-    net = load_network(model, "approach")
+def per_range(model: Path, heldout: Path, stem: str = "approach") -> dict:
+    """Mean |error| per axis of a CNN_approach on each pair kind of the held-out set."""
+    net = load_network(model, "approach", stem)
     split = Split([heldout], 0.0, None, 0)
     names = json.loads((heldout / "dataset.json").read_text())["pairs"]
     kinds = np.concatenate([np.asarray(p) for p in split.sets[0].pairs])
@@ -104,18 +107,27 @@ def main() -> None:
     avoid_heldout = ensure(ROOT / "data/avoid_heldout", "avoid", 1000, 1)
 
     ranges = per_range(args.model, heldout)
+    fine = None
+    if has_network(args.model, "approach_fine"):
+        fine = {
+            k: v
+            for k, v in per_range(args.model, heldout, "approach_fine").items()
+            if k == "range2b"
+        }
     print(f"\nCNN_approach one-shot on held-out pairs ({args.model})")
     print(
-        f"{'pairs':>8}{'n':>6}"
+        f"{'network':>8}{'pairs':>9}{'n':>6}"
         + "".join(f"{a:>9}" for a in ("x mm", "y mm", "z mm"))
         + "".join(f"{a:>9}" for a in ("phi deg", "theta", "psi"))
     )
-    for name, r in ranges.items():
-        print(
-            f"{name:>8}{r['pairs']:6d}"
-            + "".join(f"{e:9.2f}" for e in r["mae_mm"])
-            + "".join(f"{e:9.2f}" for e in r["mae_deg"])
-        )
+    rows = [("coarse", ranges)] + ([("fine", fine)] if fine else [])
+    for net_name, table in rows:
+        for name, r in table.items():
+            print(
+                f"{net_name:>8}{name:>9}{r['pairs']:6d}"
+                + "".join(f"{e:9.2f}" for e in r["mae_mm"])
+                + "".join(f"{e:9.2f}" for e in r["mae_deg"])
+            )
 
     avoid_net = load_network(args.model, "avoid")
     avoid_split = Split([avoid_heldout], 0.0, None, 0)
@@ -169,6 +181,7 @@ def main() -> None:
         {
             "model": str(args.model),
             "one_shot": ranges,
+            "one_shot_fine": fine,
             "avoid_mse": mse,
             "inference_ms": timing,
             "curve": curve,
