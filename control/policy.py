@@ -71,8 +71,10 @@ FINE_ENTER = (0.008, np.radians(4.0))
 FINE_KEEP = (0.010, np.radians(5.0))
 
 
-def _within(dx: np.ndarray, bound: tuple[float, float]) -> bool:
-    return bool(np.abs(dx[:3]).max() <= bound[0] and np.abs(dx[3:]).max() <= bound[1])
+def _within(dx: np.ndarray, bound: tuple[float, float], yaw: bool) -> bool:
+    """Whether Δx lies inside ``bound`` (per axis), ψ counted only when ``yaw``."""
+    angles = dx[3:] if yaw else dx[3:5]
+    return bool(np.abs(dx[:3]).max() <= bound[0] and np.abs(angles).max() <= bound[1])
 
 
 class LearnedPolicy:
@@ -123,17 +125,17 @@ class LearnedPolicy:
         """Which CNN_approach made the last prediction: coarse or fine."""
         return "fine" if self._near else "coarse"
 
-    def _delta(self, x: torch.Tensor, goal: torch.Tensor) -> np.ndarray:
+    def _delta(self, x: torch.Tensor, goal: torch.Tensor, yaw: bool) -> np.ndarray:
         """Δx from the network whose range the hand is in; the fine one must agree it is."""
         if self._fine is not None and self._near:
             dx = self._fine(x, goal)[0].double().numpy()
-            if _within(dx, FINE_KEEP):
+            if _within(dx, FINE_KEEP, yaw):
                 return dx
             self._near = False
         dx = self._approach(x, goal)[0].double().numpy()
-        if self._fine is not None and _within(dx, FINE_ENTER):
+        if self._fine is not None and _within(dx, FINE_ENTER, yaw):
             fine = self._fine(x, goal)[0].double().numpy()
-            if _within(fine, FINE_KEEP):
+            if _within(fine, FINE_KEEP, yaw):
                 self._near = True
                 return fine
         return dx
@@ -148,16 +150,18 @@ class LearnedPolicy:
 
         Only the target's kind is read from the twin: a cylinder's red cross looks the same
         every 90°, so the network's ψ for it is noise, and any closing direction fits a
-        cylinder; ψ is dropped for cylinders (their goal keeps the start's yaw).
+        cylinder; ψ is dropped for cylinders (their goal keeps the start's yaw), and the
+        hand-over to the fine network does not wait on it.
         """
         if self._goal is None or self._goal[0] is not goal:
             self._goal = (goal, to_batch(goal))
             self._near = False  # a new session starts with the coarse network
         x = to_batch(current)
+        yaw = world.scene.target.kind != "cylinder"
         with torch.inference_mode():
-            v_g = self._delta(x, self._goal[1])
+            v_g = self._delta(x, self._goal[1], yaw)
             safety = self._avoid(x)[0].double().numpy()
-        if world.scene.target.kind == "cylinder":
+        if not yaw:
             v_g[5] = 0.0
         return PolicyOutput(v_g, safety)
 
