@@ -192,3 +192,20 @@ def test_exported_model_is_half_size_and_predicts_as_the_runs(tmp_path: Path):
     with pytest.raises(CheckpointError, match="not found"):
         export({"approach": tmp_path / "none", "avoid": SHIPPED}, tmp_path / "m")
     assert has_network(tmp_path / "m", "approach_fine")  # a failed export leaves OUT as it was
+
+
+def test_cylinder_psi_does_not_hold_back_the_hand_over(twin):
+    """A cylinder's ψ is dropped, so a coarse ψ of 10° does not keep the fine net out."""
+    from types import SimpleNamespace
+
+    _, *_, goal_image = twin
+    image = np.zeros_like(goal_image)
+    avoid = LearnedPolicy.load().avoid
+    coarse, fine = [0.004, 0, 0, 0, 0, np.radians(10)], [0.001, 0, 0, 0, 0, np.radians(1)]
+    for kind, stage, x in (("box", "coarse", 0.004), ("cylinder", "fine", 0.001)):
+        world = SimpleNamespace(scene=SimpleNamespace(target=SimpleNamespace(kind=kind)))
+        policy = LearnedPolicy(_constant_net(coarse), avoid, _constant_net(fine))
+        v_g = policy.act(image, goal_image, world).v_g
+        assert policy.stage == stage
+        assert v_g[0] == pytest.approx(x, abs=1e-6)
+        assert v_g[5] == (0.0 if kind == "cylinder" else pytest.approx(np.radians(10), abs=1e-6))
