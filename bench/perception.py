@@ -22,7 +22,7 @@ sys.path.insert(0, str(ROOT))
 
 from bench.results_io import write_json  # noqa: E402
 from perception import PerceptionError  # noqa: E402
-from perception.external import graspnet_demo_to_folder  # noqa: E402
+from perception.external import graspnet_demo_to_folder, osd_to_folder  # noqa: E402
 from perception.overlay import silhouette  # noqa: E402
 from perception.pipeline import perceive  # noqa: E402
 
@@ -99,6 +99,31 @@ def real_frames(tmp: Path) -> list[dict]:
     return rows
 
 
+def clutter_frames(tmp: Path) -> list[dict]:
+    """Objects found and time on the OSD frames (stacked and cluttered; no ground truth)."""
+    rows = []
+    folder = SHARED / "osd_uoais_sample"
+    for color in sorted((folder / "image_color").glob("*.png")) if folder.is_dir() else []:
+        osd_to_folder(color, folder / "disparity" / color.name, tmp / color.stem)
+        try:
+            p = perceive(tmp / color.stem)
+        except PerceptionError as err:
+            rows.append({"frame": color.stem, "error": str(err)})
+            continue
+        kinds = [f.kind for f in p.fits]
+        rows.append(
+            {
+                "frame": color.stem,
+                "objects": len(p.fits),
+                "boxes": kinds.count("box"),
+                "cylinders": kinds.count("cylinder"),
+                "merged_or_unfitted": sum(f.confidence == 0 for f in p.fits),
+                "total_ms": p.timings_ms["total"],
+            }
+        )
+    return rows
+
+
 def main() -> None:
     """Run the benchmark, print the tables and write the JSON."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -136,6 +161,7 @@ def main() -> None:
         )
     with tempfile.TemporaryDirectory() as tmp:
         real = real_frames(Path(tmp))
+        clutter = clutter_frames(Path(tmp))
     if real:
         print("\nreal frames (6-DOF GraspNet demo): IoU target >= 0.8, sugar height 175 +- 10 mm")
         for r in real:
@@ -148,12 +174,24 @@ def main() -> None:
                 )
     else:
         print("\nreal frames: ../shared/rgbd not present, skipped")
+    if clutter:
+        print("\nclutter (OSD, no ground truth; merged: stacked or overlapping fits as one box)")
+        for r in clutter:
+            if "error" in r:
+                print(f"  {r['frame']:>10}  {r['error']}")
+            else:
+                print(
+                    f"  {r['frame']:>10} {r['objects']:3d} objects ({r['boxes']} boxes, "
+                    f"{r['cylinders']} cylinders, {r['merged_or_unfitted']} merged or unfitted)"
+                    f"  {r['total_ms']:6.1f} ms"
+                )
     result = {
         "benchmark": "perception",
         "cpus": os.cpu_count(),
         "timings_ms": {s: float(np.median(v)) for s, v in timings.items()},
         "fixtures": acc,
         "real_frames": real,
+        "clutter_frames": clutter,
     }
     write_json(args.json, result)
 

@@ -393,24 +393,69 @@ def _shrink(f: Fit, d: np.ndarray, amount: float) -> Fit:
     return f._replace(size=tuple(size))
 
 
-def separate(fits: list[Fit], clearance: float = 0.0005) -> list[Fit]:
+def _outline_xy(f: Fit) -> np.ndarray:
+    """Points of a fit's footprint outline in the table plane (corners, or a 32-gon)."""
+    if f.kind == "cylinder":
+        a = np.linspace(0, 2 * np.pi, 32, endpoint=False)
+        return f.center[:2] + f.size[0] / 2 * np.column_stack([np.cos(a), np.sin(a)])
+    corners = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * np.asarray(f.size[:2]) / 2
+    return f.center[:2] + corners @ _rot(f.yaw)[:2, :2].T
+
+
+def _merge(a: Fit, b: Fit) -> Fit:
+    """One box around two fits that overlap too deeply to be neighbours.
+
+    They are stacked, or one object seen as two: the minimum-area rectangle of both
+    footprints, from the lower base to the higher top. It was not fitted to points, so its
+    confidence is 0.
+    """
+    (cx, cy), (w, h), angle = cv2.minAreaRect(
+        np.vstack([_outline_xy(a), _outline_xy(b)]).astype(np.float32)
+    )
+    base = min(a.center[2] - a.size[2] / 2, b.center[2] - b.size[2] / 2)
+    top = max(a.center[2] + a.size[2] / 2, b.center[2] + b.size[2] / 2)
+    return Fit(
+        "box",
+        np.array([cx, cy, (base + top) / 2]),
+        float(np.radians(angle)) + (np.pi / 2 if w < h else 0.0),
+        (max(w, h), min(w, h), top - base),
+        float("nan"),
+        0.0,
+        a.points + b.points,
+    )
+
+
+def separate(fits: list[Fit], clearance: float = 0.0005, keep: float = 0.5) -> list[Fit]:
     """Shrink fitted footprints that overlap along the line between their centres.
 
     Touching objects come out of the fit overlapping by the fitting error (a few mm), which
     a simulator would read as interpenetration; each of the pair gives up half the overlap
-    (plus ``clearance``) on its side facing the other.
+    (plus ``clearance``) on its side facing the other. A pair that would have to give up more
+    than ``1 - keep`` of an extent is not a pair of neighbours (objects stacked on each other,
+    clutter): it becomes one enveloping box (:func:`_merge`), and the search starts again.
     """
     out = list(fits)
-    for i in range(len(out)):
+    i = 0
+    while i < len(out):
         for j in range(i + 1, len(out)):
             a, b = out[i], out[j]
             gap = b.center[:2] - a.center[:2]
             dist = float(np.linalg.norm(gap))
-            if dist < 1e-6:
-                continue
-            d = gap / dist
+            d = gap / dist if dist > 1e-6 else np.array([1.0, 0.0])
             overlap = _support(a, d) + _support(b, -d) - dist
-            if overlap > -clearance:
-                half = overlap / 2 + clearance
-                out[i], out[j] = _shrink(a, d, half), _shrink(b, -d, half)
+            if overlap <= -clearance:
+                continue
+            half = overlap / 2 + clearance
+            shrunk = (_shrink(a, d, half), _shrink(b, -d, half)) if dist > 1e-6 else (a, b)
+            if dist <= 1e-6 or any(
+                min(np.divide(s.size, f.size)) < keep for s, f in zip(shrunk, (a, b), strict=True)
+            ):
+                out[i] = _merge(a, b)
+                del out[j]
+                break
+            out[i], out[j] = shrunk
+        else:
+            i += 1
+            continue
+        i = 0  # a merged box may now overlap fits already passed
     return out

@@ -139,3 +139,26 @@ def test_open_cylinder_is_found_by_the_second_pass() -> None:
     assert np.linalg.norm(f.center[:2] - (0.05, 0.02)) < 0.003
     assert abs(f.size[0] / 2 - 0.04) < 0.003
     assert abs(f.size[2] - 0.10) < 0.005
+
+
+def test_deeply_overlapping_fits_merge_into_one_envelope() -> None:
+    """Touching fits are shrunk apart; a fit on top of another (stacked) becomes one box."""
+    from perception.objects import Fit, separate
+
+    def box(x: float, y: float, size, z0: float = 0.0) -> Fit:
+        return Fit("box", np.array([x, y, z0 + size[2] / 2]), 0.0, size, 0.001, 0.9, 100)
+
+    touching = separate([box(0.0, 0.0, (0.06, 0.04, 0.05)), box(0.062, 0.0, (0.07, 0.04, 0.08))])
+    assert len(touching) == 2
+    gap = touching[1].center[0] - touching[0].center[0]
+    assert touching[0].size[0] / 2 + touching[1].size[0] / 2 <= gap
+    assert touching[0].size[0] > 0.05 and touching[1].size[0] > 0.06
+
+    base, top = box(0.0, 0.0, (0.10, 0.08, 0.05)), box(0.01, 0.0, (0.06, 0.06, 0.04), z0=0.05)
+    merged = separate([base, top, box(0.3, 0.0, (0.05, 0.05, 0.05))])
+    assert len(merged) == 2
+    env = merged[0]
+    assert env.kind == "box" and env.confidence == 0.0
+    assert env.size[2] == pytest.approx(0.09) and env.center[2] == pytest.approx(0.045)
+    assert sorted(env.size[:2]) == pytest.approx([0.08, 0.10], abs=1e-6)
+    assert merged[1].size == (0.05, 0.05, 0.05)  # the far one is untouched

@@ -6,13 +6,14 @@ from pathlib import Path
 
 import pytest
 
-from perception.external import graspnet_demo_to_folder
+from perception.external import graspnet_demo_to_folder, osd_to_folder
 from perception.overlay import silhouette
 from perception.pipeline import perceive
 
 from .conftest import ROOT
 
 GRASPNET = ROOT.parent / "shared" / "rgbd" / "6dof_graspnet_demo"
+OSD = ROOT.parent / "shared" / "rgbd" / "osd_uoais_sample"
 pytestmark = pytest.mark.skipif(not GRASPNET.is_dir(), reason="../shared/rgbd is not present")
 
 
@@ -48,3 +49,13 @@ def test_sugar_box_height(tmp_path: Path) -> None:
     p = perceive(tmp_path / "sugar")
     assert len(p.fits) == 1 and p.fits[0].kind == "box"
     assert abs(p.fits[0].size[2] - 0.175) < 0.010
+
+
+@pytest.mark.parametrize("name", ["learn6", "test42", "test50", "test63", "test64"])
+def test_clutter_gives_a_valid_scene(tmp_path: Path, name: str) -> None:
+    """Stacked and cluttered OSD frames give a valid scene (learn6: its two boxes)."""
+    osd_to_folder(OSD / "image_color" / f"{name}.png", OSD / "disparity" / f"{name}.png", tmp_path)
+    p = perceive(tmp_path)
+    assert p.scene.objects and all(min(f.size) > 0.005 for f in p.fits)
+    if name == "learn6":
+        assert [f.kind for f in p.fits] == ["box", "box"]
