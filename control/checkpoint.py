@@ -74,6 +74,22 @@ def has_network(folder: Path, stem: str) -> bool:
     return (folder / f"{stem}.json").is_file()
 
 
+def _export_network(stem: str, run: Path, folder: Path) -> None:
+    if stem not in STEMS:
+        raise CheckpointError(f"{stem}: not a network of a model folder ({', '.join(STEMS)})")
+    net = load_network(run, STEMS[stem])
+    half = STEMS[stem] == "avoid"
+    tensors = {
+        k: v.half() if half and v.is_floating_point() else v for k, v in net.state_dict().items()
+    }
+    save_file(tensors, str(folder / f"{stem}.safetensors"))
+    meta = json.loads((run / f"{STEMS[stem]}.json").read_text())
+    meta["stored"] = "float16" if half else "float32"
+    (folder / f"{stem}.json").write_text(json.dumps(meta, indent=2) + "\n")
+    if (run / "curve.png").is_file():
+        shutil.copy2(run / "curve.png", folder / f"{stem}_curve.png")
+
+
 def export(runs: dict[str, Path], out: Path) -> None:
     """Write a model folder from training runs: stem → run folder (``control train --out``).
 
@@ -88,26 +104,15 @@ def export(runs: dict[str, Path], out: Path) -> None:
     staging = out.with_name(out.name + ".partial")
     shutil.rmtree(staging, ignore_errors=True)
     staging.mkdir(parents=True)
-    for keep in out.glob("*") if out.is_dir() else []:
-        if keep.suffix not in (".json", ".safetensors"):  # the model card
-            shutil.copy2(keep, staging / keep.name)
-    for stem, run in runs.items():
-        if stem not in STEMS:
-            raise CheckpointError(f"{stem}: not a network of a model folder ({', '.join(STEMS)})")
-        net = load_network(run, STEMS[stem])
-        half = STEMS[stem] == "avoid"
-        save_file(
-            {
-                k: v.half() if half and v.is_floating_point() else v
-                for k, v in net.state_dict().items()
-            },
-            str(staging / f"{stem}.safetensors"),
-        )
-        meta = json.loads((run / f"{STEMS[stem]}.json").read_text())
-        meta["stored"] = "float16" if half else "float32"
-        (staging / f"{stem}.json").write_text(json.dumps(meta, indent=2) + "\n")
-        if (run / "curve.png").is_file():
-            shutil.copy2(run / "curve.png", staging / f"{stem}_curve.png")
+    try:
+        for keep in out.glob("*") if out.is_dir() else []:
+            if keep.suffix not in (".json", ".safetensors"):  # the model card
+                shutil.copy2(keep, staging / keep.name)
+        for stem, run in runs.items():
+            _export_network(stem, run, staging)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
     if out.exists():
         old = out.with_name(out.name + ".old")
         shutil.rmtree(old, ignore_errors=True)

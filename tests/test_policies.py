@@ -192,6 +192,7 @@ def test_exported_model_is_half_size_and_predicts_as_the_runs(tmp_path: Path):
     with pytest.raises(CheckpointError, match="not found"):
         export({"approach": tmp_path / "none", "avoid": SHIPPED}, tmp_path / "m")
     assert has_network(tmp_path / "m", "approach_fine")  # a failed export leaves OUT as it was
+    assert not (tmp_path / "m.partial").exists()
 
 
 def test_cylinder_psi_does_not_hold_back_the_hand_over(twin):
