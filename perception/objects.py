@@ -260,10 +260,14 @@ def fit_objects(
         rim_pixels: pixels a depth sensor drops along each depth edge (its flying-pixel filter).
         min_open_points: smaller clusters of points no top face claims are noise.
     """
-    local = (points[:, :2] - table_center) @ _rot(table_yaw)[:2, :2]
-    on_table = np.all(np.abs(local) <= np.asarray(table_size) / 2 + 0.01, axis=1)
+    half = np.asarray(table_size) / 2
+
+    def on_table(xy: np.ndarray, margin: float = -0.01) -> np.ndarray:
+        local = (np.asarray(xy) - table_center) @ _rot(table_yaw)[:2, :2]
+        return np.all(np.abs(local) <= half + margin, axis=-1)
+
     h = points[:, 2] - table_z
-    sel = points[on_table & (h > 0.003) & (h < MAX_HEIGHT)]
+    sel = points[on_table(points[:, :2], 0.01) & (h > 0.003) & (h < MAX_HEIGHT)]
     if len(sel) == 0:
         return []
     pcd = _pcd(sel).voxel_down_sample(voxel)
@@ -284,8 +288,7 @@ def fit_objects(
     for tops, top_z in faces:
         rim = rim_pixels * float(np.linalg.norm(tops.mean(axis=0) - camera)) / focal
         centre, yaw, (lx, ly) = _moments(tops[:, :2], "box", rim)
-        c_local = (centre - table_center) @ _rot(table_yaw)[:2, :2]
-        if np.any(np.abs(c_local) > np.asarray(table_size) / 2 - 0.01):
+        if not on_table(centre):
             continue  # not standing on the table (e.g. the robot's pedestal beyond its edge)
         others = [(t[:, :2], z) for t, z in faces if t is not tops]
         if _floats(tops[:, :2], top_z, table_points[:, :2], others):
@@ -299,19 +302,14 @@ def fit_objects(
     for f in fits:
         claimed |= _inside(p, f.center[:2], f.yaw, f.size[:2], 0.01)
     rest = np.flatnonzero(~claimed & (p[:, 2] - table_z > MIN_HEIGHT))
-    if len(rest) >= min_open_points:
-        labels = _clusters(p[rest], 2.5 * voxel)
-        for label in range(labels.max(initial=-1) + 1):
-            idx = rest[labels == label]
-            if len(idx) < min_open_points or p[idx, 2].min() - table_z > TOUCH_TOLERANCE:
-                continue  # noise, or not standing on the table (the robot's hand)
-            top_z = float(np.percentile(p[idx, 2], 99))
-            footprints = _open_footprints(p[idx], top_z)
-            c_local = (footprints["box"][0] - table_center) @ _rot(table_yaw)[:2, :2]
-            if top_z - table_z < 2 * MIN_HEIGHT or np.any(
-                np.abs(c_local) > np.asarray(table_size) / 2 - 0.01
-            ):
-                continue
+    labels = _clusters(p[rest], 2.5 * voxel)
+    for label in range(labels.max(initial=-1) + 1):  # the second pass: no flat top
+        idx = rest[labels == label]
+        if len(idx) < min_open_points or p[idx, 2].min() - table_z > TOUCH_TOLERANCE:
+            continue  # noise, or not standing on the table (the robot's hand)
+        top_z = float(np.percentile(p[idx, 2], 99))
+        footprints = _open_footprints(p[idx], top_z)
+        if top_z - table_z >= 2 * MIN_HEIGHT and on_table(footprints["box"][0]):
             obj = _pcd(p[idx], n[idx])
             fits.append(_best(obj, footprints, top_z, table_z, camera, min_fitness))
     return fits
