@@ -26,6 +26,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.results_io import write_json  # noqa: E402
+from control.checkpoint import SHIPPED  # noqa: E402
 from control.config import ServoConfig  # noqa: E402
 from control.networks import build_network, network_config  # noqa: E402
 from control.policy import POLICIES, LearnedPolicy, policy_factory  # noqa: E402
@@ -87,6 +88,7 @@ def main() -> None:
     parser.add_argument("--preset", default="cpu", choices=("cpu", "paper"))
     parser.add_argument("--sessions", type=int, default=10)
     parser.add_argument("--json", type=Path)
+    parser.add_argument("--model", type=Path, default=SHIPPED, help="learned: model folder")
     args = parser.parse_args()
     name = f"servo_{args.policy}" if args.preset == "cpu" else "servo_paper"
     out = args.json or ROOT / "bench" / "results" / f"{name}.json"
@@ -95,7 +97,7 @@ def main() -> None:
         make_policy, label = paper_policy, "paper preset (640x480, untrained FlowNet-sized nets)"
     else:
         config = ServoConfig.for_policy(args.policy)
-        make_policy, label = policy_factory(args.policy), f"{args.policy} policy"
+        make_policy, label = policy_factory(args.policy, args.model), f"{args.policy} policy"
     with tempfile.TemporaryDirectory() as tmp:
         rows = [session(s, Path(tmp), make_policy, config) for s in range(args.sessions)]
     stages = {

@@ -41,9 +41,17 @@ class ServoConfig(BaseModel):
         return cls(**(POLICY_DEFAULTS.get(policy, {}) | overrides))
 
 
-#: Per-policy departures from the field defaults (measured by ``control evaluate``).
+#: Per-policy departures from the field defaults (measured by ``control evaluate``, tuned on
+#: ``--seed 1`` and reported on ``--seed 0``). The learned policy takes steps of up to 25 mm:
+#: from a Range 1 start 150 mm away the 10 mm cap alone set the pace (26 iterations against 19);
+#: the oracle, whose stop thresholds sit near zero, settles slower with long steps.
 POLICY_DEFAULTS: dict[str, dict] = {
-    "learned": {"stop_translation": 3e-4, "stop_rotation": 3.5e-3, "stop_image": 12.0},
+    "learned": {
+        "max_translation": 0.025,
+        "stop_translation": 3e-4,
+        "stop_rotation": 3.5e-3,
+        "stop_image": 12.0,
+    },
     # IBVS's corner features carry a depth bias of ~2 mm, which leaves the image ~4 grey
     # levels from the goal when its own error has vanished.
     "ibvs": {"stop_translation": 5e-5, "stop_rotation": 2e-4, "stop_image": 8.0},
