@@ -271,7 +271,8 @@ def fit_objects(
     if len(sel) == 0:
         return []
     pcd = _pcd(sel).voxel_down_sample(voxel)
-    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=20))
+    # 12 neighbours: as accurate on the fixtures as 20, and normals were a third of the time.
+    pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=12))
     pcd.orient_normals_towards_camera_location(camera)
     p, n = np.asarray(pcd.points), np.asarray(pcd.normals)
     top = (np.abs(n[:, 2]) > TOP_NORMAL_Z) & (p[:, 2] - table_z > MIN_HEIGHT)
