@@ -124,6 +124,15 @@ def clutter_frames(tmp: Path) -> list[dict]:
     return rows
 
 
+def _print_frames(title: str, rows: list[dict], describe) -> None:
+    """One line per frame: its error, or ``describe(row)`` and the time."""
+    if rows:
+        print(f"\n{title}")
+    for r in rows:
+        text = r["error"] if "error" in r else f"{describe(r)}  {r['total_ms']:6.1f} ms"
+        print(f"  {r['frame']:>10}  {text}")
+
+
 def main() -> None:
     """Run the benchmark, print the tables and write the JSON."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -162,29 +171,21 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         real = real_frames(Path(tmp))
         clutter = clutter_frames(Path(tmp))
-    if real:
-        print("\nreal frames (6-DOF GraspNet demo): IoU target >= 0.8, sugar height 175 +- 10 mm")
-        for r in real:
-            if "error" in r:
-                print(f"  {r['frame']:>10}  {r['error']}")
-            else:
-                print(
-                    f"  {r['frame']:>10} {r['kind']:>9} IoU {r['iou']:.3f} height "
-                    f"{r['height_mm']:6.1f} mm  {r['total_ms']:6.1f} ms"
-                )
-    else:
+    if not real:
         print("\nreal frames: ../shared/rgbd not present, skipped")
-    if clutter:
-        print("\nclutter (OSD, no ground truth; merged: stacked or overlapping fits as one box)")
-        for r in clutter:
-            if "error" in r:
-                print(f"  {r['frame']:>10}  {r['error']}")
-            else:
-                print(
-                    f"  {r['frame']:>10} {r['objects']:3d} objects ({r['boxes']} boxes, "
-                    f"{r['cylinders']} cylinders, {r['merged_or_unfitted']} merged or unfitted)"
-                    f"  {r['total_ms']:6.1f} ms"
-                )
+    _print_frames(
+        "real frames (6-DOF GraspNet demo): IoU target >= 0.8, sugar height 175 +- 10 mm",
+        real,
+        lambda r: f"{r['kind']:>9} IoU {r['iou']:.3f} height {r['height_mm']:6.1f} mm",
+    )
+    _print_frames(
+        "clutter (OSD, no ground truth; merged: stacked or overlapping fits as one box)",
+        clutter,
+        lambda r: (
+            f"{r['objects']:3d} objects ({r['boxes']} boxes, {r['cylinders']} cylinders, "
+            f"{r['merged_or_unfitted']} merged or unfitted)"
+        ),
+    )
     result = {
         "benchmark": "perception",
         "cpus": os.cpu_count(),
