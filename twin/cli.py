@@ -155,7 +155,7 @@ def dataset(
     ] = None,
     size: Annotated[
         int | None,
-        typer.Option(help="samples; default the paper's (A, B 20,000, C 12,000, avoid 20,000)"),
+        typer.Option(help="samples; default A, B, avoid, fine 20,000, C 12,000 (paper's)"),
     ] = None,
     seed: Annotated[int, typer.Option(help="seed of every shard's generator")] = 0,
     workers: Annotated[int, typer.Option(help="worker processes (one EGL context each)")] = 0,
