@@ -146,7 +146,7 @@ def main() -> None:
     curve = []
     for folder in [*args.curve, args.model]:
         meta = model_summary(folder, "approach")
-        shot = per_range(folder, heldout)
+        shot = ranges if folder == args.model else per_range(folder, heldout)
         all_err = [shot[k] for k in shot]
         s = servo(folder, args.sessions)
         curve.append(

@@ -127,13 +127,14 @@ class LearnedPolicy:
 
     def _delta(self, x: torch.Tensor, goal: torch.Tensor, yaw: bool) -> np.ndarray:
         """Δx from the network whose range the hand is in; the fine one must agree it is."""
+        fine = None
         if self._fine is not None and self._near:
-            dx = self._fine(x, goal)[0].double().numpy()
-            if _within(dx, FINE_KEEP, yaw):
-                return dx
+            fine = self._fine(x, goal)[0].double().numpy()
+            if _within(fine, FINE_KEEP, yaw):
+                return fine
             self._near = False
         dx = self._approach(x, goal)[0].double().numpy()
-        if self._fine is not None and _within(dx, FINE_ENTER, yaw):
+        if self._fine is not None and fine is None and _within(dx, FINE_ENTER, yaw):
             fine = self._fine(x, goal)[0].double().numpy()
             if _within(fine, FINE_KEEP, yaw):
                 self._near = True

@@ -179,10 +179,9 @@ def _warm_start(net: ApproachNet | AvoidNet, folder: Path, task: str) -> None:
         exclude={"label_scale"}
     ):
         raise TrainingError(f"{folder}: its {task} network has another architecture or input size")
-    scale = net.state_dict().get("scale")
-    scale = None if scale is None else scale.clone()
+    scale = net.scale.clone() if isinstance(net, ApproachNet) else None
     net.load_state_dict(old.state_dict())
-    if isinstance(net, ApproachNet) and scale is not None:
+    if scale is not None:
         last = net.head.fc[-1]
         with torch.no_grad():
             ratio = old.scale / scale
