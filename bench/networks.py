@@ -8,7 +8,8 @@ Usage: .venv/bin/python bench/networks.py [--model control/weights/cpu]
   heldout`` (generated into data/heldout when missing: scenes never trained on), mean |error|
   per axis, per pair kind; and the fine CNN_approach (``approach_fine``, the one the learned
   policy uses near the goal) on the pairs of its range. Target: <= 1 mm and <= 0.5 deg on
-  Range 2b pairs.
+  Range 2b pairs. Beside it, the fine network's symmetric estimate (an experiment, not what
+  the policy runs): the mean of its Δx for (1, 2) and the inverse of its Δx for (2, 1).
 - Data-size curve: each model folder given (and the shipped one) on the same held-out pairs,
   and servoed by ``control evaluate``'s protocol with that CNN_approach alone (no fine
   network: the curve is about one network's data), beside the paper's Table 2 (whose numbers
@@ -44,6 +45,7 @@ from control.policy import LearnedPolicy  # noqa: E402
 from control.training import Split  # noqa: E402
 from control.training import evaluate as one_shot  # noqa: E402
 from twin.dataset import check_folder, generate, plan  # noqa: E402
+from twin.pose import apply_difference, pose_difference  # noqa: E402
 from twin.shards import DatasetError  # noqa: E402
 
 PAPER_TABLE_2 = {52000: (4.5, 1.6), 26000: (19.8, 6.5), 13000: (22.3, 8.8), 6500: (39.3, 15.5)}
@@ -70,6 +72,32 @@ def per_range(model: Path, heldout: Path, stem: str = "approach") -> dict:
         out[name] = one_shot(net, split, split.train[kinds == k], 64)
         out[name]["pairs"] = int((kinds == k).sum())
     return out
+
+
+@torch.inference_mode()
+def symmetric(model: Path, heldout: Path, stem: str, kind: int) -> dict:
+    """Mean |error| per axis of (Δx(1, 2) + Δx(2, 1)⁻¹) / 2 on one pair kind.
+
+    Both orders see the same two images, so their errors are partly independent: averaging
+    them is what a second pass of the head would buy.
+    """
+    net = load_network(model, "approach", stem)
+    split = Split([heldout], 0.0, None, 0)
+    kinds = np.concatenate([np.asarray(p) for p in split.sets[0].pairs])
+    index = split.train[kinds == kind]
+    errors = []
+    for start in range(0, len(index), 64):
+        images, labels = split.batch(index[start : start + 64])
+        forward = net.predict(images[:, 0], images[:, 1]).double().numpy()
+        backward = net.predict(images[:, 1], images[:, 0]).double().numpy()
+        inverse = [pose_difference(apply_difference(np.eye(4), b), np.eye(4)) for b in backward]
+        errors.append((forward + np.asarray(inverse)) / 2 - labels.double().numpy())
+    mae = np.abs(np.concatenate(errors)).mean(0)
+    return {
+        "mae_mm": (mae[:3] * 1000).round(3).tolist(),
+        "mae_deg": np.degrees(mae[3:]).round(3).tolist(),
+        "pairs": len(index),
+    }
 
 
 def inference_ms(model: Path, threads: int, freeze: bool) -> float:
@@ -107,20 +135,22 @@ def main() -> None:
     avoid_heldout = ensure(ROOT / "data/avoid_heldout", "avoid", 1000, 1)
 
     ranges = per_range(args.model, heldout)
-    fine = None
+    fine = both = None
     if has_network(args.model, "approach_fine"):
         fine = {
             k: v
             for k, v in per_range(args.model, heldout, "approach_fine").items()
             if k == "range2b"
         }
+        kind = json.loads((heldout / "dataset.json").read_text())["pairs"].index("range2b")
+        both = {"range2b": symmetric(args.model, heldout, "approach_fine", kind)}
     print(f"\nCNN_approach one-shot on held-out pairs ({args.model})")
     print(
         f"{'network':>8}{'pairs':>9}{'n':>6}"
         + "".join(f"{a:>9}" for a in ("x mm", "y mm", "z mm"))
         + "".join(f"{a:>9}" for a in ("phi deg", "theta", "psi"))
     )
-    rows = [("coarse", ranges)] + ([("fine", fine)] if fine else [])
+    rows = [("coarse", ranges)] + ([("fine", fine), ("fine 2x", both)] if fine else [])
     for net_name, table in rows:
         for name, r in table.items():
             print(
@@ -182,6 +212,7 @@ def main() -> None:
             "model": str(args.model),
             "one_shot": ranges,
             "one_shot_fine": fine,
+            "one_shot_fine_symmetric": both,
             "avoid_mse": mse,
             "inference_ms": timing,
             "curve": curve,

@@ -285,6 +285,10 @@ def train(
     init: Annotated[
         Path | None, typer.Option(help="model folder to start from (fine-tuning)")
     ] = None,
+    swap: Annotated[
+        bool,
+        typer.Option(help="approach: also train on pairs reversed (2 → 1, the inverse Δx)"),
+    ] = False,
 ) -> None:
     """Train a network on `twin dataset` data; rerun the same command to resume.
 
@@ -297,6 +301,7 @@ def train(
         control train avoid --data data/avoid --epochs 15 --out runs/train/avoid
         control train approach --data data/A --limit 6500 --out runs/curve/6500
         control train approach --data data/fine --init control/weights/cpu --out runs/train/fine
+        control train approach --data data/fine --init runs/train/fine --swap --out runs/train/s
     """
     import os
 
@@ -324,10 +329,12 @@ def train(
             limit=limit,
             seed=seed,
             init=None if init is None else str(init),
+            swap=swap,
         )
     except ValidationError as err:
         e = err.errors()[0]
-        _fail(f"--{'-'.join(str(x) for x in e['loc']).replace('_', '-')}: {e['msg']}")
+        name = "-".join(str(x) for x in e["loc"]).replace("_", "-")
+        _fail(f"--{name}: {e['msg']}" if name else e["msg"].removeprefix("Value error, "))
     dest = out or Path("runs/train") / network
     torch.set_num_threads(os.cpu_count() or 1)
     columns = (

@@ -27,8 +27,9 @@ from typing import Literal
 
 import numpy as np
 import torch
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 from safetensors.torch import load_file, save_file
+from scipy.spatial.transform import Rotation
 
 from twin.shards import Shards, open_shards
 
@@ -55,6 +56,15 @@ class TrainConfig(BaseModel):
     limit: int | None = Field(None, gt=0, description="use at most this many training samples")
     seed: int = 0
     init: str | None = Field(None, description="model folder whose weights the run starts from")
+    swap: bool = Field(
+        False, description="approach: train on half the pairs reversed, with the inverse Δx"
+    )
+
+    @model_validator(mode="after")
+    def _swap_needs_pairs(self) -> TrainConfig:
+        if self.swap and self.task != "approach":
+            raise ValueError("--swap reverses image pairs: approach only")
+        return self
 
 
 class Split:
@@ -104,6 +114,23 @@ class Split:
             rows = np.flatnonzero(which == k)
             images[rows] = self.sets[k].images_at(index[rows] - self.offsets[k])
         return torch.from_numpy(images), torch.from_numpy(self.labels[index])
+
+
+def reverse(images: torch.Tensor, labels: torch.Tensor, rows: np.ndarray) -> None:
+    """Swap Image 1 and Image 2 of ``rows`` in place and give them the inverse motion.
+
+    A pair read backwards is another valid pair: from pose 2, the motion (-R^T t, -r) reaches
+    pose 1 (twin.pose's convention). It doubles what a data set shows the network.
+    """
+    if len(rows) == 0:
+        return
+    rows_t = torch.from_numpy(rows)
+    images[rows_t] = images[rows_t].flip(1)
+    dx = labels[rows_t].double().numpy()
+    back = Rotation.from_rotvec(dx[:, 3:]).inv()
+    labels[rows_t] = torch.from_numpy(np.hstack([-back.apply(dx[:, :3]), -dx[:, 3:]])).to(
+        labels.dtype
+    )
 
 
 def _forward(net: ApproachNet | AvoidNet, images: torch.Tensor) -> torch.Tensor:
@@ -285,10 +312,11 @@ def train(
     if resume and ckpt_json.exists():
         saved = json.loads(ckpt_json.read_text())
         # More epochs may be asked of a finished run; the cosine then stretches from here.
+        fields = TrainConfig.model_fields
         diff = [
             k
             for k, v in config.model_dump().items()
-            if saved["train"].get(k) != v and k != "epochs"
+            if saved["train"].get(k, fields[k].default) != v and k != "epochs"
         ]
         if diff:
             raise TrainingError(
@@ -305,15 +333,18 @@ def train(
     for epoch in range(state["epoch"], config.epochs):
         started = time.perf_counter()
         net.train()
-        order = np.random.default_rng([config.seed, epoch]).permutation(split.train)
+        rng = np.random.default_rng([config.seed, epoch])
+        order = rng.permutation(split.train)
+        flip = rng.random(len(split.labels)) < 0.5 if config.swap else None
         losses = []
         for k in range(steps_per_epoch):
             step = epoch * steps_per_epoch + k
             for group in opt.param_groups:
                 group["lr"] = learning_rate(step, steps_per_epoch, total, config.lr)
-            images, labels = split.batch(
-                np.sort(order[k * config.batch_size : (k + 1) * config.batch_size])
-            )
+            index = np.sort(order[k * config.batch_size : (k + 1) * config.batch_size])
+            images, labels = split.batch(index)
+            if flip is not None:
+                reverse(images, labels, np.flatnonzero(flip[index]))
             loss = _loss(net, images, labels)
             opt.zero_grad(set_to_none=True)
             loss.backward()

@@ -108,6 +108,52 @@ def test_warm_start_keeps_the_predictions_in_metres(data, tmp_path):
         _warm_start(other, tmp_path, "approach")
 
 
+def test_a_reversed_pair_leads_back_to_pose_1():
+    """--swap's reversed rows: images exchanged, and their label moves pose 2 to pose 1."""
+    from control.training import reverse
+    from twin.pose import apply_difference
+
+    rng = np.random.default_rng(3)
+    labels = torch.tensor(
+        np.hstack([rng.uniform(-0.03, 0.03, (6, 3)), rng.uniform(-0.2, 0.2, (6, 3))]),
+        dtype=torch.float64,
+    )
+    images = torch.from_numpy(rng.integers(0, 255, (6, 2, 4, 5, 3), np.uint8))
+    before, first = labels.clone(), images.clone()
+    reverse(images, labels, np.array([0, 4]))
+    for r in range(6):
+        pose_2 = apply_difference(np.eye(4), before[r].numpy())
+        if r in (0, 4):
+            np.testing.assert_allclose(
+                apply_difference(pose_2, labels[r].numpy()), np.eye(4), atol=1e-9
+            )
+            assert torch.equal(images[r, 0], first[r, 1]) and torch.equal(images[r, 1], first[r, 0])
+        else:
+            assert torch.equal(labels[r], before[r]) and torch.equal(images[r], first[r])
+
+
+def test_swap_training_and_older_checkpoints(data, tmp_path):
+    """A --swap run trains; a checkpoint saved before the flag existed still resumes."""
+    from pydantic import ValidationError
+
+    swapped = TrainConfig(
+        task="approach", data=[str(data["B"])], epochs=1, batch_size=16, swap=True
+    )
+    assert np.isfinite(train(swapped, tmp_path / "swap")["train_loss"])
+    plain = TrainConfig(task="approach", data=[str(data["B"])], epochs=1, batch_size=16)
+    train(plain, tmp_path / "old")
+    ckpt = tmp_path / "old" / "checkpoint.json"
+    saved = json.loads(ckpt.read_text())
+    del saved["train"]["swap"]
+    ckpt.write_text(json.dumps(saved))
+    more = train(plain.model_copy(update={"epochs": 2}), tmp_path / "old")
+    assert more["epoch"] >= 1
+    with pytest.raises(TrainingError, match="swap"):
+        train(swapped.model_copy(update={"epochs": 2}), tmp_path / "old")
+    with pytest.raises(ValidationError, match="approach only"):
+        TrainConfig(task="avoid", data=[str(data["avoid"])], swap=True)
+
+
 class _Interrupt(Exception):
     pass
 
