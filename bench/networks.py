@@ -45,7 +45,7 @@ from control.policy import LearnedPolicy  # noqa: E402
 from control.training import Split  # noqa: E402
 from control.training import evaluate as one_shot  # noqa: E402
 from twin.dataset import check_folder, generate, plan  # noqa: E402
-from twin.pose import apply_difference, pose_difference  # noqa: E402
+from twin.pose import invert_difference  # noqa: E402
 from twin.shards import DatasetError  # noqa: E402
 
 PAPER_TABLE_2 = {52000: (4.5, 1.6), 26000: (19.8, 6.5), 13000: (22.3, 8.8), 6500: (39.3, 15.5)}
@@ -90,8 +90,7 @@ def symmetric(model: Path, heldout: Path, stem: str, kind: int) -> dict:
         images, labels = split.batch(index[start : start + 64])
         forward = net.predict(images[:, 0], images[:, 1]).double().numpy()
         backward = net.predict(images[:, 1], images[:, 0]).double().numpy()
-        inverse = [pose_difference(apply_difference(np.eye(4), b), np.eye(4)) for b in backward]
-        errors.append((forward + np.asarray(inverse)) / 2 - labels.double().numpy())
+        errors.append((forward + invert_difference(backward)) / 2 - labels.double().numpy())
     mae = np.abs(np.concatenate(errors)).mean(0)
     return {
         "mae_mm": (mae[:3] * 1000).round(3).tolist(),

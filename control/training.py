@@ -29,8 +29,8 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from safetensors.torch import load_file, save_file
-from scipy.spatial.transform import Rotation
 
+from twin.pose import invert_difference
 from twin.shards import Shards, open_shards
 
 from .networks import ApproachNet, AvoidNet, NetworkConfig, build_network, network_config
@@ -119,18 +119,15 @@ class Split:
 def reverse(images: torch.Tensor, labels: torch.Tensor, rows: np.ndarray) -> None:
     """Swap Image 1 and Image 2 of ``rows`` in place and give them the inverse motion.
 
-    A pair read backwards is another valid pair: from pose 2, the motion (-R^T t, -r) reaches
-    pose 1 (twin.pose's convention). It doubles what a data set shows the network.
+    A pair read backwards is another valid pair, labelled with the motion from pose 2 back to
+    pose 1. It doubles what a data set shows the network.
     """
     if len(rows) == 0:
         return
     rows_t = torch.from_numpy(rows)
     images[rows_t] = images[rows_t].flip(1)
-    dx = labels[rows_t].double().numpy()
-    back = Rotation.from_rotvec(dx[:, 3:]).inv()
-    labels[rows_t] = torch.from_numpy(np.hstack([-back.apply(dx[:, :3]), -dx[:, 3:]])).to(
-        labels.dtype
-    )
+    back = invert_difference(labels[rows_t].double().numpy())
+    labels[rows_t] = torch.from_numpy(back).to(labels.dtype)
 
 
 def _forward(net: ApproachNet | AvoidNet, images: torch.Tensor) -> torch.Tensor:

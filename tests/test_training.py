@@ -146,8 +146,8 @@ def test_swap_training_and_older_checkpoints(data, tmp_path):
     saved = json.loads(ckpt.read_text())
     del saved["train"]["swap"]
     ckpt.write_text(json.dumps(saved))
-    more = train(plain.model_copy(update={"epochs": 2}), tmp_path / "old")
-    assert more["epoch"] >= 1
+    train(plain.model_copy(update={"epochs": 2}), tmp_path / "old")
+    assert json.loads(ckpt.read_text())["state"]["epoch"] == 2
     with pytest.raises(TrainingError, match="swap"):
         train(swapped.model_copy(update={"epochs": 2}), tmp_path / "old")
     with pytest.raises(ValidationError, match="approach only"):

@@ -10,12 +10,20 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+from scipy.spatial.transform import Rotation
 
 
 def pose_difference(pose_1: np.ndarray, pose_2: np.ndarray) -> np.ndarray:
     """(6,) motion from camera pose 1 to camera pose 2: pose_2 = pose_1 @ [exp(r), t]."""
     rel = np.linalg.inv(pose_1) @ pose_2
     return np.concatenate([rel[:3, 3], pin.log3(rel[:3, :3])])
+
+
+def invert_difference(delta: np.ndarray) -> np.ndarray:
+    """(N, 6) motions back: from pose 2, (-R^T t, -r) reaches pose 1 (vectorised)."""
+    delta = np.asarray(delta, dtype=float).reshape(-1, 6)
+    back = Rotation.from_rotvec(delta[:, 3:]).inv()
+    return np.hstack([-back.apply(delta[:, :3]), -delta[:, 3:]])
 
 
 def apply_difference(pose_1: np.ndarray, delta: np.ndarray) -> np.ndarray:
