@@ -36,6 +36,24 @@ def test_correlation_finds_a_shift():
     assert (i - 3, j - 3) == (1, 2)
 
 
+def test_correlation_is_the_mean_of_shifted_products():
+    """Every channel, edges included, equals its definition: mean_c f1 · (f2 shifted, 0 outside)."""
+    torch.manual_seed(1)
+    f1, f2, d = torch.randn(2, 5, 6, 7), torch.randn(2, 5, 6, 7), 2
+    padded = torch.nn.functional.pad(f2, (d, d, d, d))
+    expected = torch.stack(
+        [
+            (f1 * padded[:, :, i : i + 6, j : j + 7]).mean(1)
+            for i in range(2 * d + 1)
+            for j in range(2 * d + 1)
+        ],
+        1,
+    )
+    torch.testing.assert_close(correlation(f1, f2, d), expected, atol=1e-6, rtol=0)
+    small = [torch.randn(1, 2, 3, 4, dtype=torch.float64, requires_grad=True) for _ in range(2)]
+    assert torch.autograd.gradcheck(lambda a, b: correlation(a, b, 1), small)
+
+
 def test_cpu_preset_fits_the_shipping_budget():
     """Both cpu-preset networks together have under 5 M parameters (≤ 20 MB as float32)."""
     from control.networks import build_network
