@@ -7,7 +7,8 @@ Usage: .venv/bin/python bench/networks.py [--model control/weights/cpu]
 - One-shot accuracy: CNN_approach on the held-out pairs of ``twin dataset approach --set
   heldout`` (generated into data/heldout when missing: scenes never trained on), mean |error|
   per axis, per pair kind; and the fine CNN_approach (``approach_fine``, the one the learned
-  policy uses near the goal) on the pairs of its range. Target: <= 1 mm and <= 0.5 deg on
+  policy uses near the goal) on the pairs of its range, all and per target kind (box,
+  cylinder). Target: <= 1 mm and <= 0.5 deg on
   Range 2b pairs. Beside it, the fine network's symmetric estimate (an experiment, not what
   the policy runs): the mean of its Δx for (1, 2) and the inverse of its Δx for (2, 1).
 - Data-size curve: each model folder given (and the shipped one) on the same held-out pairs,
@@ -61,30 +62,37 @@ def ensure(folder: Path, set_name: str, size: int, seed: int) -> Path:
     return folder
 
 
-def per_range(model: Path, heldout: Path, stem: str = "approach") -> dict:
-    """Mean |error| per axis of a CNN_approach on each pair kind of the held-out set."""
-    net = load_network(model, "approach", stem)
-    split = Split([heldout], 0.0, None, 0)
+def groups(heldout: Path, split: Split) -> dict[str, np.ndarray]:
+    """Sample indices of each pair kind, and of Range 2b split by the target's kind."""
     names = json.loads((heldout / "dataset.json").read_text())["pairs"]
     kinds = np.concatenate([np.asarray(p) for p in split.sets[0].pairs])
-    out = {}
-    for k, name in enumerate(names):
-        out[name] = one_shot(net, split, split.train[kinds == k], 64)
-        out[name]["pairs"] = int((kinds == k).sum())
+    targets = []
+    for shard in sorted(heldout.glob("shard_*")):
+        scenes = json.loads((shard / "scenes.json").read_text())
+        targets += [scenes[i]["objects"][0]["kind"] for i in np.load(shard / "scenes.npy")]
+    targets = np.asarray(targets)
+    out = {name: split.train[kinds == k] for k, name in enumerate(names)}
+    r2b = kinds == names.index("range2b")
+    for kind in ("box", "cylinder"):
+        out[f"2b {kind}"] = split.train[r2b & (targets == kind)]
     return out
 
 
+def table(net: torch.nn.Module, split: Split, index: dict[str, np.ndarray]) -> dict:
+    """Mean |error| per axis of a CNN_approach on each group of held-out pairs."""
+    return {
+        name: one_shot(net, split, idx, 64) | {"pairs": int(len(idx))}
+        for name, idx in index.items()
+    }
+
+
 @torch.inference_mode()
-def symmetric(model: Path, heldout: Path, stem: str, kind: int) -> dict:
-    """Mean |error| per axis of (Δx(1, 2) + Δx(2, 1)⁻¹) / 2 on one pair kind.
+def symmetric(net: torch.nn.Module, split: Split, index: np.ndarray) -> dict:
+    """Mean |error| per axis of (Δx(1, 2) + Δx(2, 1)⁻¹) / 2 on the given pairs.
 
     Both orders see the same two images, so their errors are partly independent: averaging
-    them is what a second pass of the head would buy.
+    them is what a second pass of the correlation and head would buy.
     """
-    net = load_network(model, "approach", stem)
-    split = Split([heldout], 0.0, None, 0)
-    kinds = np.concatenate([np.asarray(p) for p in split.sets[0].pairs])
-    index = split.train[kinds == kind]
     errors = []
     for start in range(0, len(index), 64):
         images, labels = split.batch(index[start : start + 64])
@@ -133,27 +141,27 @@ def main() -> None:
     heldout = ensure(ROOT / "data/heldout", "heldout", 1500, 0)
     avoid_heldout = ensure(ROOT / "data/avoid_heldout", "avoid", 1000, 1)
 
-    ranges = per_range(args.model, heldout)
+    split = Split([heldout], 0.0, None, 0)
+    index = groups(heldout, split)
+    ranges_index = {k: v for k, v in index.items() if not k.startswith("2b ")}
+    near = {k: v for k, v in index.items() if k == "range2b" or k.startswith("2b ")}
+    ranges = table(load_network(args.model, "approach"), split, ranges_index)
     fine = both = None
     if has_network(args.model, "approach_fine"):
-        fine = {
-            k: v
-            for k, v in per_range(args.model, heldout, "approach_fine").items()
-            if k == "range2b"
-        }
-        kind = json.loads((heldout / "dataset.json").read_text())["pairs"].index("range2b")
-        both = {"range2b": symmetric(args.model, heldout, "approach_fine", kind)}
+        fine_net = load_network(args.model, "approach", "approach_fine")
+        fine = table(fine_net, split, near)
+        both = {name: symmetric(fine_net, split, idx) for name, idx in near.items()}
     print(f"\nCNN_approach one-shot on held-out pairs ({args.model})")
     print(
-        f"{'network':>8}{'pairs':>9}{'n':>6}"
+        f"{'network':>8}{'pairs':>12}{'n':>6}"
         + "".join(f"{a:>9}" for a in ("x mm", "y mm", "z mm"))
         + "".join(f"{a:>9}" for a in ("phi deg", "theta", "psi"))
     )
     rows = [("coarse", ranges)] + ([("fine", fine), ("fine 2x", both)] if fine else [])
-    for net_name, table in rows:
-        for name, r in table.items():
+    for net_name, results in rows:
+        for name, r in results.items():
             print(
-                f"{net_name:>8}{name:>9}{r['pairs']:6d}"
+                f"{net_name:>8}{name:>12}{r['pairs']:6d}"
                 + "".join(f"{e:9.2f}" for e in r["mae_mm"])
                 + "".join(f"{e:9.2f}" for e in r["mae_deg"])
             )
@@ -175,7 +183,11 @@ def main() -> None:
     curve = []
     for folder in [*args.curve, args.model]:
         meta = model_summary(folder, "approach")
-        shot = ranges if folder == args.model else per_range(folder, heldout)
+        shot = (
+            ranges
+            if folder == args.model
+            else table(load_network(folder, "approach"), split, ranges_index)
+        )
         all_err = [shot[k] for k in shot]
         s = servo(folder, args.sessions)
         curve.append(
