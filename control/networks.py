@@ -204,8 +204,8 @@ class _Predict(nn.Module):
 def frozen(net: ApproachNet | AvoidNet) -> torch.jit.ScriptModule:
     """``net.predict`` traced and frozen for inference (BatchNorm folded into the convolutions).
 
-    On the 2-core machine it runs both cpu networks in 4.9 ms against 6.9 ms eager, with the
-    same outputs to 1e-7 (bench/networks.py).
+    On one core of the 2-core machine it runs both cpu networks in 4.3 ms against 5.0 ms
+    eager, with the same outputs to 1e-7 (bench/networks.py).
     """
     c = net.config
     x = torch.zeros(1, c.height, c.width, 3, dtype=torch.uint8)
