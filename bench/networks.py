@@ -8,9 +8,9 @@ Usage: .venv/bin/python bench/networks.py [--model control/weights/cpu]
   heldout`` (generated into data/heldout when missing: scenes never trained on), mean |error|
   per axis, per pair kind; and the fine CNN_approach (``approach_fine``, the one the learned
   policy uses near the goal) on the pairs of its range, all and per target kind (box,
-  cylinder). Target: <= 1 mm and <= 0.5 deg on
-  Range 2b pairs. Beside it, the fine network's symmetric estimate (an experiment, not what
-  the policy runs): the mean of its Δx for (1, 2) and the inverse of its Δx for (2, 1).
+  cylinder). Target: <= 1 mm and <= 0.5 deg on Range 2b pairs. Beside it, the fine network's
+  symmetric estimate (an experiment, not what the policy runs): the mean of its Δx for (1, 2)
+  and the inverse of its Δx for (2, 1).
 - Data-size curve: each model folder given (and the shipped one) on the same held-out pairs,
   and servoed by ``control evaluate``'s protocol with that CNN_approach alone (no fine
   network: the curve is about one network's data), beside the paper's Table 2 (whose numbers

@@ -77,7 +77,8 @@ def correlation(f1: torch.Tensor, f2: torch.Tensor, d: int) -> torch.Tensor:
     outside f2). It is computed as one matrix product of every f1 position with every position
     of the zero-padded f2, from which each position's window is gathered: a dozen times faster
     to train than 81 shifted products (whose backward allocates a padded gradient per shift),
-    at the cost of an (H W) x (H + 2d)(W + 2d) matrix per sample (0.4 MB at the cpu preset).
+    at the cost of an (H W) x (H + 2d)(W + 2d) matrix per sample (0.4 MB at the cpu preset,
+    154 MB at the paper preset: mind the batch size there).
     """
     b, c, h, w = f1.shape
     k, wide = 2 * d + 1, w + 2 * d
