@@ -47,7 +47,7 @@ from control.training import Split  # noqa: E402
 from control.training import evaluate as one_shot  # noqa: E402
 from twin.dataset import check_folder, generate, plan  # noqa: E402
 from twin.pose import invert_difference  # noqa: E402
-from twin.shards import DatasetError  # noqa: E402
+from twin.shards import DatasetError, shard_dir  # noqa: E402
 
 PAPER_TABLE_2 = {52000: (4.5, 1.6), 26000: (19.8, 6.5), 13000: (22.3, 8.8), 6500: (39.3, 15.5)}
 
@@ -62,20 +62,26 @@ def ensure(folder: Path, set_name: str, size: int, seed: int) -> Path:
     return folder
 
 
-def groups(heldout: Path, split: Split) -> dict[str, np.ndarray]:
-    """Sample indices of each pair kind, and of Range 2b split by the target's kind."""
-    names = json.loads((heldout / "dataset.json").read_text())["pairs"]
+def groups(heldout: Path, split: Split) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Sample indices of each pair kind, and of Range 2b (all, then per target kind).
+
+    ``heldout`` is complete (:func:`ensure` checks it), so its shards are all of split's.
+    """
+    manifest = split.sets[0].manifest
+    names = manifest["pairs"]
     kinds = np.concatenate([np.asarray(p) for p in split.sets[0].pairs])
     targets = []
-    for shard in sorted(heldout.glob("shard_*")):
-        scenes = json.loads((shard / "scenes.json").read_text())
-        targets += [scenes[i]["objects"][0]["kind"] for i in np.load(shard / "scenes.npy")]
+    for i in range(manifest["shards"]):
+        scenes = json.loads((shard_dir(heldout, i) / "scenes.json").read_text())
+        kind = [next(o["kind"] for o in s["objects"] if o["role"] == "target") for s in scenes]
+        targets += [kind[j] for j in np.load(shard_dir(heldout, i) / "scenes.npy")]
     targets = np.asarray(targets)
-    out = {name: split.train[kinds == k] for k, name in enumerate(names)}
+    pairs = {name: split.train[kinds == k] for k, name in enumerate(names)}
     r2b = kinds == names.index("range2b")
-    for kind in ("box", "cylinder"):
-        out[f"2b {kind}"] = split.train[r2b & (targets == kind)]
-    return out
+    near = {"range2b": pairs["range2b"]} | {
+        f"2b {t}": split.train[r2b & (targets == t)] for t in ("box", "cylinder")
+    }
+    return pairs, near
 
 
 def table(net: torch.nn.Module, split: Split, index: dict[str, np.ndarray]) -> dict:
@@ -142,9 +148,7 @@ def main() -> None:
     avoid_heldout = ensure(ROOT / "data/avoid_heldout", "avoid", 1000, 1)
 
     split = Split([heldout], 0.0, None, 0)
-    index = groups(heldout, split)
-    ranges_index = {k: v for k, v in index.items() if not k.startswith("2b ")}
-    near = {k: v for k, v in index.items() if k == "range2b" or k.startswith("2b ")}
+    ranges_index, near = groups(heldout, split)
     ranges = table(load_network(args.model, "approach"), split, ranges_index)
     fine = both = None
     if has_network(args.model, "approach_fine"):

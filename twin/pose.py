@@ -19,16 +19,16 @@ def pose_difference(pose_1: np.ndarray, pose_2: np.ndarray) -> np.ndarray:
     return np.concatenate([rel[:3, 3], pin.log3(rel[:3, :3])])
 
 
-def invert_difference(delta: np.ndarray) -> np.ndarray:
-    """(N, 6) motions back: from pose 2, (-R^T t, -r) reaches pose 1 (vectorised)."""
-    delta = np.asarray(delta, dtype=float).reshape(-1, 6)
-    back = Rotation.from_rotvec(delta[:, 3:]).inv()
-    return np.hstack([-back.apply(delta[:, :3]), -delta[:, 3:]])
-
-
 def apply_difference(pose_1: np.ndarray, delta: np.ndarray) -> np.ndarray:
     """The 4x4 pose reached from ``pose_1`` by the motion ``delta`` (the inverse of the above)."""
     step = np.eye(4)
     step[:3, :3] = pin.exp3(np.asarray(delta[3:], dtype=float))
     step[:3, 3] = delta[:3]
     return pose_1 @ step
+
+
+def invert_difference(delta: np.ndarray) -> np.ndarray:
+    """(N, 6) motions back: from pose 2, (-R^T t, -r) reaches pose 1 (vectorised)."""
+    delta = np.asarray(delta, dtype=float).reshape(-1, 6)
+    back = Rotation.from_rotvec(delta[:, 3:]).inv()
+    return np.hstack([-back.apply(delta[:, :3]), -delta[:, 3:]])
