@@ -8,16 +8,19 @@ Usage: .venv/bin/python bench/networks.py [--model control/weights/cpu]
   heldout`` (generated into data/heldout when missing: scenes never trained on), mean |error|
   per axis, per pair kind; and the fine CNN_approach (``approach_fine``, the one the learned
   policy uses near the goal) on the pairs of its range, all and per target kind (box,
-  cylinder). Target: <= 1 mm and <= 0.5 deg on Range 2b pairs. Beside it, the fine network's
-  symmetric estimate (an experiment, not what the policy runs): the mean of its Δx for (1, 2)
-  and the inverse of its Δx for (2, 1).
+  cylinder), read one way (``fine 1x``: Δx(1, 2)) and both ways as the policy reads it
+  (``fine 2x``: the mean of Δx(1, 2) and the inverse of Δx(2, 1)). Target: <= 1 mm and
+  <= 0.5 deg on Range 2b pairs.
 - Data-size curve: each model folder given (and the shipped one) on the same held-out pairs,
   and servoed by ``control evaluate``'s protocol with that CNN_approach alone (no fine
   network: the curve is about one network's data), beside the paper's Table 2 (whose numbers
   are final servo errors).
 - CNN_avoid: MSE of G_n on held-out safety maps (``twin dataset avoid --seed 1``; the paper's
   final training loss was 0.15).
-- Inference: both networks at batch 1 on this machine's cores, median of 200 (target <= 5 ms).
+- Inference: both networks at batch 1 on this machine's cores, median of 200 (target <= 5 ms):
+  eager (both images through CNN_approach, then CNN_avoid), and the learned policy's two kinds
+  of step, frozen, the goal encoded once: the coarse network one way + CNN_avoid, the fine one
+  both ways + CNN_avoid.
 """
 
 from __future__ import annotations
@@ -41,7 +44,7 @@ from bench.results_io import write_json  # noqa: E402
 from control.checkpoint import SHIPPED, has_network, load_network, model_summary  # noqa: E402
 from control.config import ServoConfig  # noqa: E402
 from control.evaluate import evaluate  # noqa: E402
-from control.networks import frozen  # noqa: E402
+from control.networks import SessionApproach, frozen  # noqa: E402
 from control.policy import LearnedPolicy  # noqa: E402
 from control.training import Split  # noqa: E402
 from control.training import evaluate as one_shot  # noqa: E402
@@ -96,8 +99,8 @@ def table(net: torch.nn.Module, split: Split, index: dict[str, np.ndarray]) -> d
 def symmetric(net: torch.nn.Module, split: Split, index: np.ndarray) -> dict:
     """Mean |error| per axis of (Δx(1, 2) + Δx(2, 1)⁻¹) / 2 on the given pairs.
 
-    Both orders see the same two images, so their errors are partly independent: averaging
-    them is what a second pass of the correlation and head would buy.
+    What the learned policy's fine step computes (``LearnedPolicy._fine_delta``, with the
+    goal encoded once: the same numbers to 1e-6, tests/test_policies.py).
     """
     errors = []
     for start in range(0, len(index), 64):
@@ -113,18 +116,40 @@ def symmetric(net: torch.nn.Module, split: Split, index: np.ndarray) -> dict:
     }
 
 
-def inference_ms(model: Path, threads: int, freeze: bool) -> float:
-    """Median time of CNN_approach and CNN_avoid together on one 128x96 frame [ms]."""
+STEPS = ("eager", "coarse step", "fine step")
+
+
+def inference_ms(model: Path, threads: int, step: str) -> float:
+    """Median time of CNN_approach and CNN_avoid together on one 128x96 frame [ms].
+
+    ``step``: one of :data:`STEPS` (the fine step needs the model's ``approach_fine``).
+    """
     torch.set_num_threads(threads)
-    a, v = load_network(model, "approach"), load_network(model, "avoid")
-    fa, fv = (frozen(a), frozen(v)) if freeze else (a.predict, v.predict)
-    x = torch.from_numpy(np.random.default_rng(0).integers(0, 255, (1, 96, 128, 3), np.uint8))
+    v = load_network(model, "avoid")
+    x, goal = torch.from_numpy(
+        np.random.default_rng(0).integers(0, 255, (2, 1, 96, 128, 3), np.uint8)
+    )
+    if step == "eager":
+        a = load_network(model, "approach")
+
+        def run() -> None:
+            a.predict(x, goal)
+            v.predict(x)
+    else:
+        fine = step == "fine step"
+        a = SessionApproach(load_network(model, "approach", "approach_fine" if fine else None))
+        a.set_goal(goal)
+        read, fv = (a.both_ways if fine else a.one_way), frozen(v)
+
+        def run() -> None:
+            read(x)
+            fv(x)
+
     times = []
     with torch.inference_mode():
         for i in range(220):
             t = time.perf_counter()
-            fa(x, x)
-            fv(x)
+            run()
             if i >= 20:
                 times.append(time.perf_counter() - t)
     return float(np.median(times) * 1000)
@@ -161,7 +186,7 @@ def main() -> None:
         + "".join(f"{a:>9}" for a in ("x mm", "y mm", "z mm"))
         + "".join(f"{a:>9}" for a in ("phi deg", "theta", "psi"))
     )
-    rows = [("coarse", ranges)] + ([("fine", fine), ("fine 2x", both)] if fine else [])
+    rows = [("coarse", ranges)] + ([("fine 1x", fine), ("fine 2x", both)] if fine else [])
     for net_name, results in rows:
         for name, r in results.items():
             print(
@@ -175,9 +200,10 @@ def main() -> None:
     mse = one_shot(avoid_net, avoid_split, avoid_split.train, 64)["mse"]
     print(f"\nCNN_avoid MSE on {len(avoid_split.train)} held-out maps: {mse:.4f} (paper: 0.15)")
 
+    steps = STEPS if fine else STEPS[:2]
     timing = {
-        f"{'frozen' if f else 'eager'} {t} thread(s)": inference_ms(args.model, t, f)
-        for f in (False, True)
+        f"{step} {t} thread(s)": inference_ms(args.model, t, step)
+        for step in steps
         for t in (1, os.cpu_count() or 1)
     }
     print("\ninference, both networks, batch 1 (target <= 5 ms):")

@@ -15,6 +15,7 @@ returns metres and radians.
 
 from __future__ import annotations
 
+import copy
 from typing import Literal
 
 import torch
@@ -158,12 +159,23 @@ class ApproachNet(nn.Module):
         scale = config.label_scale or [1.0] * 6
         self.register_buffer("scale", torch.tensor(scale, dtype=torch.float32))
 
-    def forward(self, image_1: torch.Tensor, image_2: torch.Tensor) -> torch.Tensor:
-        """Normalised Δx of two (B, H, W, 3) uint8 batches."""
-        f = self.tower(torch.cat([_to_input(image_1), _to_input(image_2)]))
-        f1, f2 = f.chunk(2)
+    def encode(self, images: torch.Tensor) -> torch.Tensor:
+        """The tower's (B, 4c, H/8, W/8) features of a (B, H, W, 3) uint8 batch.
+
+        Apart from :meth:`compare` because a servo session's goal image never changes: its
+        features are computed once (:class:`SessionApproach`).
+        """
+        return self.tower(_to_input(images))
+
+    def compare(self, f1: torch.Tensor, f2: torch.Tensor) -> torch.Tensor:
+        """Normalised Δx from the image whose features are ``f1`` to that of ``f2``."""
         corr = F.leaky_relu(correlation(f1, f2, self.config.max_displacement), 0.1)
         return self.head(torch.cat([corr, self.redirect(f1)], 1))
+
+    def forward(self, image_1: torch.Tensor, image_2: torch.Tensor) -> torch.Tensor:
+        """Normalised Δx of two (B, H, W, 3) uint8 batches."""
+        f1, f2 = self.encode(torch.cat([image_1, image_2])).chunk(2)
+        return self.compare(f1, f2)
 
     def predict(self, image_1: torch.Tensor, image_2: torch.Tensor) -> torch.Tensor:
         """Δx [m, rad]."""
@@ -191,28 +203,81 @@ class AvoidNet(nn.Module):
         return torch.sigmoid(self.forward(image))
 
 
-class _Predict(nn.Module):
-    """``predict`` as ``forward``, so tracing records the outputs in physical units."""
+class _Method(nn.Module):
+    """One method of a network as ``forward``, so that it can be traced."""
 
-    def __init__(self, net: ApproachNet | AvoidNet) -> None:
+    def __init__(self, net: ApproachNet | AvoidNet, method: str) -> None:
         super().__init__()
-        self.net = net
+        self.net, self.method = net, method
 
-    def forward(self, *images: torch.Tensor) -> torch.Tensor:
-        return self.net.predict(*images)
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return getattr(self.net, self.method)(*inputs)
+
+
+def _freeze(net: ApproachNet | AvoidNet, method: str, *inputs: torch.Tensor):
+    """``net.method`` traced on ``inputs`` and frozen (BatchNorm folded into the convolutions).
+
+    The frozen copy keeps its weights channels-last, the layout of the (B, H, W, 3) images
+    it is fed: with NCHW weights every convolution reordered its weights on every call, a
+    quarter of the time at batch 1 (bench/networks.py). The trace fixes the batch size (the
+    correlation's gather is built for it).
+    """
+    net = copy.deepcopy(net).eval().to(memory_format=torch.channels_last)
+    with torch.inference_mode():
+        return torch.jit.freeze(torch.jit.trace(_Method(net, method).eval(), inputs))
 
 
 def frozen(net: ApproachNet | AvoidNet) -> torch.jit.ScriptModule:
-    """``net.predict`` traced and frozen for inference (BatchNorm folded into the convolutions).
+    """``net.predict`` traced and frozen for inference at batch 1.
 
     On one core of the 2-core machine it runs both cpu networks in 4.3 ms against 5.0 ms
     eager, with the same outputs to 1e-7 (bench/networks.py).
     """
     c = net.config
     x = torch.zeros(1, c.height, c.width, 3, dtype=torch.uint8)
-    inputs = (x, x) if isinstance(net, ApproachNet) else (x,)
-    with torch.inference_mode():
-        return torch.jit.freeze(torch.jit.trace(_Predict(net.eval()).eval(), inputs))
+    return _freeze(net, "predict", *((x, x) if isinstance(net, ApproachNet) else (x,)))
+
+
+class SessionApproach:
+    """A CNN_approach frozen for one servo session: the goal's features are computed once.
+
+    Each frame then costs one tower pass (the current image), not two. Read both ways, the
+    current and the goal features go through the correlation and the head as a batch of two:
+    (current → goal, goal → current), whose errors are partly independent
+    (:func:`control.policy.two_way`).
+    """
+
+    def __init__(self, net: ApproachNet) -> None:
+        c = net.config
+        image = torch.zeros(1, c.height, c.width, 3, dtype=torch.uint8)
+        with torch.inference_mode():
+            f = net.eval().encode(image)
+        self._encode = _freeze(net, "encode", image)
+        self._one = _freeze(net, "compare", f, f)
+        self._two = _freeze(net, "compare", torch.cat([f, f]), torch.cat([f, f]))
+        self._scale = net.scale.clone()
+        self._goal: torch.Tensor | None = None
+
+    @torch.inference_mode()
+    def set_goal(self, goal: torch.Tensor) -> None:
+        """Encode the goal image, a (1, H, W, 3) uint8 batch."""
+        self._goal = self._encode(goal)
+
+    @torch.inference_mode()
+    def one_way(self, current: torch.Tensor) -> torch.Tensor:
+        """Δx from the current image (a batch of one) to the goal [m, rad], shape (6,)."""
+        return self._one(self._encode(current), self._features_of_goal())[0] * self._scale
+
+    @torch.inference_mode()
+    def both_ways(self, current: torch.Tensor) -> torch.Tensor:
+        """(Δx current → goal, Δx goal → current) [m, rad], shape (2, 6)."""
+        f, g = self._encode(current), self._features_of_goal()
+        return self._two(torch.cat([f, g]), torch.cat([g, f])) * self._scale
+
+    def _features_of_goal(self) -> torch.Tensor:
+        if self._goal is None:
+            raise RuntimeError("SessionApproach: set_goal before reading an image")
+        return self._goal
 
 
 def build_network(config: NetworkConfig) -> ApproachNet | AvoidNet:

@@ -15,11 +15,11 @@ import numpy as np
 import torch
 
 from twin.avoid import hand_safety, world_elements
-from twin.pose import pose_difference
+from twin.pose import invert_difference, pose_difference
 from twin.world import World
 
 from .checkpoint import SHIPPED, has_network, load_network, to_batch
-from .networks import ApproachNet, AvoidNet, frozen
+from .networks import ApproachNet, AvoidNet, SessionApproach, frozen
 
 
 class PolicyOutput(NamedTuple):
@@ -83,8 +83,9 @@ class LearnedPolicy:
     The networks see the images the loop renders, so their input size must match the
     servo config's (:func:`policy_factory` checks it). With a ``fine``
     CNN_approach, the coarse one brings the hand near the goal and the fine one, trained on
-    Range 2b alone, takes the last steps (FINE_ENTER, FINE_KEEP): one network still runs per
-    step, two on the step that hands over.
+    Range 2b alone, takes the last steps (FINE_ENTER, FINE_KEEP), reading each pair both ways:
+    one network still runs per step, two on the step that hands over. Each network encodes
+    the goal image once per session (:class:`control.networks.SessionApproach`).
 
     Args:
         approach: a trained :class:`control.networks.ApproachNet`.
@@ -105,9 +106,9 @@ class LearnedPolicy:
         # One thread: the loop shares the cores with the renderer and the bus, and torch's
         # thread pool, oversubscribed, stalled iterations to 0.6 s (bench/networks.py).
         torch.set_num_threads(threads)
-        self._approach, self._avoid = frozen(approach), frozen(avoid)
-        self._fine = None if fine is None else frozen(fine.eval())
-        self._goal: tuple[np.ndarray, torch.Tensor] | None = None  # (image, its batch)
+        self._approach, self._avoid = SessionApproach(approach), frozen(avoid)
+        self._fine = None if fine is None else SessionApproach(fine.eval())
+        self._goal: np.ndarray | None = None  # the image the networks encoded
         self._near = False  # the fine network has the hand
 
     @classmethod
@@ -125,18 +126,32 @@ class LearnedPolicy:
         """Which CNN_approach made the last prediction: coarse or fine."""
         return "fine" if self._near else "coarse"
 
-    def _delta(self, x: torch.Tensor, goal: torch.Tensor, yaw: bool) -> np.ndarray:
+    def _fine_delta(self, x: torch.Tensor, yaw: bool) -> np.ndarray | None:
+        """The fine network's Δx read both ways, or None when either reading leaves its range.
+
+        The mean of Δx(current → goal) and the inverse of Δx(goal → current): both see the
+        same two images, through the correlation in opposite order, so their errors are
+        partly independent; on held-out Range 2b pairs the mean ψ error falls from 0.57° (one
+        way) to 0.47° (bench/networks.py, ``fine 2x``).
+        """
+        readings = self._fine.both_ways(x).double().numpy()
+        forward, backward = readings[0], invert_difference(readings[1])[0]
+        if _within(forward, FINE_KEEP, yaw) and _within(backward, FINE_KEEP, yaw):
+            return (forward + backward) / 2
+        return None
+
+    def _delta(self, x: torch.Tensor, yaw: bool) -> np.ndarray:
         """Δx from the network whose range the hand is in; the fine one must agree it is."""
-        fine = None
         if self._fine is not None and self._near:
-            fine = self._fine(x, goal)[0].double().numpy()
-            if _within(fine, FINE_KEEP, yaw):
+            fine = self._fine_delta(x, yaw)
+            if fine is not None:
                 return fine
             self._near = False
-        dx = self._approach(x, goal)[0].double().numpy()
-        if self._fine is not None and fine is None and _within(dx, FINE_ENTER, yaw):
-            fine = self._fine(x, goal)[0].double().numpy()
-            if _within(fine, FINE_KEEP, yaw):
+            return self._approach.one_way(x).double().numpy()
+        dx = self._approach.one_way(x).double().numpy()
+        if self._fine is not None and _within(dx, FINE_ENTER, yaw):
+            fine = self._fine_delta(x, yaw)
+            if fine is not None:
                 self._near = True
                 return fine
         return dx
@@ -154,13 +169,16 @@ class LearnedPolicy:
         cylinder; ψ is dropped for cylinders (their goal keeps the start's yaw), and the
         hand-over to the fine network does not wait on it.
         """
-        if self._goal is None or self._goal[0] is not goal:
-            self._goal = (goal, to_batch(goal))
+        if self._goal is not goal:
+            for net in (self._approach, self._fine):
+                if net is not None:
+                    net.set_goal(to_batch(goal))
+            self._goal = goal
             self._near = False  # a new session starts with the coarse network
         x = to_batch(current)
         yaw = world.scene.target.kind != "cylinder"
         with torch.inference_mode():
-            v_g = self._delta(x, self._goal[1], yaw)
+            v_g = self._delta(x, yaw)
             safety = self._avoid(x)[0].double().numpy()
         if not yaw:
             v_g[5] = 0.0

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 import torch
 
-from control.checkpoint import SHIPPED, CheckpointError
+from control.checkpoint import SHIPPED, CheckpointError, load_network, to_batch
 from control.config import ServoConfig
 from control.ibvs import IBVSPolicy, cross_corners
-from control.networks import ApproachNet, build_network, network_config
+from control.networks import ApproachNet, SessionApproach, build_network, network_config
 from control.policy import LearnedPolicy, OraclePolicy, policy_factory
 from control.servo import ServoLoop
 from control.session import random_start
@@ -21,7 +21,7 @@ from twin.camera import CameraRenderer
 from twin.goal import goal_pose
 from twin.ik import solve_ik
 from twin.kinematics import ArmKinematics
-from twin.pose import pose_difference
+from twin.pose import invert_difference, pose_difference
 from twin.ranges import RANGE_2B, sample_pose
 from twin.world import World
 
@@ -80,6 +80,48 @@ def test_learned_estimates_near_the_goal(twin):
     assert g.shape == (180,) and 0 <= g.min() and g.max() <= 1
 
 
+def test_session_network_matches_the_network(twin):
+    """Goal encoded once, one way and both ways: the eager network's outputs to 1e-6."""
+    net = load_network(SHIPPED, "approach", "approach_fine")
+    session = SessionApproach(net)
+    (current, _), *_ = _near_goal_views(twin, 1, seed=3)
+    x, goal = to_batch(current), to_batch(twin[-1])
+    with pytest.raises(RuntimeError, match="set_goal"):
+        session.one_way(x)
+    session.set_goal(goal)
+    with torch.inference_mode():
+        forward, backward = net.predict(x, goal)[0], net.predict(goal, x)[0]
+        torch.testing.assert_close(session.one_way(x), forward, atol=1e-6, rtol=0)
+        torch.testing.assert_close(
+            session.both_ways(x), torch.stack([forward, backward]), atol=1e-6, rtol=0
+        )
+
+
+def test_fine_reading_both_ways_is_closer_than_one(twin):
+    """Near the goal the policy steps by the mean of the fine net's two readings.
+
+    On Range 2b views that mean errs less than the forward reading alone.
+    """
+    world, *_, goal_image = twin
+    fine = load_network(SHIPPED, "approach", "approach_fine")
+    hands_over = _constant_net([0.0] * 6)  # a coarse net that always sees the goal near
+    policy = LearnedPolicy(hands_over, LearnedPolicy.load().avoid, fine)
+    one, two = [], []
+    for image, true in _near_goal_views(twin, 20, seed=5):
+        v_g = policy.act(image, goal_image, world).v_g
+        if policy.stage != "fine":  # the fine net reads the view outside its 10 mm / 5°
+            continue
+        with torch.inference_mode():
+            x, goal = to_batch(image), to_batch(goal_image)
+            forward = fine.predict(x, goal)[0].double().numpy()
+            backward = invert_difference(fine.predict(goal, x)[0].double().numpy())[0]
+        np.testing.assert_allclose(v_g, (forward + backward) / 2, atol=1e-6)
+        one.append(np.abs(forward - true))
+        two.append(np.abs(v_g - true))
+    assert len(two) >= 15
+    assert np.mean(two) < np.mean(one), (np.mean(two), np.mean(one))
+
+
 def _session(twin, policy, seed: int):
     world, kin, goal, _, _ = twin
     config = ServoConfig.for_policy(policy.name)
@@ -133,6 +175,12 @@ def test_factory_names_what_is_wrong(tmp_path: Path):
     assert policy_factory("oracle") is OraclePolicy
 
 
+def _two_way(dx) -> np.ndarray:
+    """The policy's fine step for a network that reads ``dx`` both ways."""
+    dx = np.asarray(dx, dtype=float)
+    return (dx + invert_difference(dx)[0]) / 2
+
+
 def _constant_net(dx) -> ApproachNet:
     """An ApproachNet that outputs ``dx`` [m, rad] whatever it sees (last layer zeroed)."""
     net = build_network(network_config("approach", "cpu", label_scale=[0.01] * 6))
@@ -149,24 +197,30 @@ def test_fine_network_takes_over_near_the_goal_and_hands_back(twin):
     image = np.zeros_like(goal_image)
     avoid = LearnedPolicy.load().avoid
     far, near = [0.03, 0, 0, 0, 0, 0], [0.004, 0, 0, 0, 0, np.radians(2)]
-    fine_small, fine_large = [0.001, 0, 0, 0, 0, 0], [0.02, 0, 0, 0, 0, 0]
+    fine_small, fine_large = [0.001, 0, 0, 0, 0, np.radians(1)], [0.02, 0, 0, 0, 0, 0]
+    # Read both ways, a constant Δx and its inverse average to nearly nothing.
+    fine_step = _two_way(fine_small)
+    assert np.abs(fine_step).max() < 1e-5
 
     coarse_far = LearnedPolicy(_constant_net(far), avoid, _constant_net(fine_small))
-    assert coarse_far.act(image, goal_image, world).v_g[0] == pytest.approx(0.03, abs=1e-6)
+    np.testing.assert_allclose(coarse_far.act(image, goal_image, world).v_g, far, atol=1e-6)
     assert coarse_far.stage == "coarse"
 
     handing = LearnedPolicy(_constant_net(near), avoid, _constant_net(fine_small))
-    assert handing.act(image, goal_image, world).v_g[0] == pytest.approx(0.001, abs=1e-6)
+    np.testing.assert_allclose(handing.act(image, goal_image, world).v_g, fine_step, atol=1e-6)
     assert handing.stage == "fine"
-    assert handing.act(image, goal_image, world).v_g[0] == pytest.approx(0.001, abs=1e-6)
-    assert handing.act(image, goal_image.copy(), world).v_g[0] == pytest.approx(0.001, abs=1e-6)
+    np.testing.assert_allclose(handing.act(image, goal_image, world).v_g, fine_step, atol=1e-6)
+    assert handing.stage == "fine"
+    other_goal = goal_image.copy()
+    handing.act(image, other_goal, world)  # a new goal: the coarse net hands over again
+    assert handing.stage == "fine"
 
     refused = LearnedPolicy(_constant_net(near), avoid, _constant_net(fine_large))
     assert refused.act(image, goal_image, world).v_g[0] == pytest.approx(0.004, abs=1e-6)
     assert refused.stage == "coarse"  # the fine net sees 20 mm: out of its range
 
     handing._fine = refused._fine  # the fine net had the hand and now sees 20 mm
-    assert handing.act(image, goal_image, world).v_g[0] == pytest.approx(0.004, abs=1e-6)
+    assert handing.act(image, other_goal, world).v_g[0] == pytest.approx(0.004, abs=1e-6)
     assert handing.stage == "coarse"
 
 
@@ -203,7 +257,7 @@ def test_cylinder_psi_does_not_hold_back_the_hand_over(twin):
     image = np.zeros_like(goal_image)
     avoid = LearnedPolicy.load().avoid
     coarse, fine = [0.004, 0, 0, 0, 0, np.radians(10)], [0.001, 0, 0, 0, 0, np.radians(1)]
-    for kind, stage, x in (("box", "coarse", 0.004), ("cylinder", "fine", 0.001)):
+    for kind, stage, x in (("box", "coarse", 0.004), ("cylinder", "fine", _two_way(fine)[0])):
         world = SimpleNamespace(scene=SimpleNamespace(target=SimpleNamespace(kind=kind)))
         policy = LearnedPolicy(_constant_net(coarse), avoid, _constant_net(fine))
         v_g = policy.act(image, goal_image, world).v_g
