@@ -116,43 +116,38 @@ def symmetric(net: torch.nn.Module, split: Split, index: np.ndarray) -> dict:
     }
 
 
-STEPS = ("eager", "coarse step", "fine step")
+def inference_ms(model: Path, threads: int) -> dict[str, float]:
+    """Median time of CNN_approach and CNN_avoid together on one 128x96 frame [ms], per step.
 
-
-def inference_ms(model: Path, threads: int, step: str) -> float:
-    """Median time of CNN_approach and CNN_avoid together on one 128x96 frame [ms].
-
-    ``step``: one of :data:`STEPS` (the fine step needs the model's ``approach_fine``).
+    Steps: eager (both images through CNN_approach, then CNN_avoid), and the learned policy's
+    frozen steps with the goal encoded once: the coarse network one way and, when the model
+    has ``approach_fine``, the fine one both ways, each with CNN_avoid. The steps take turns
+    within one loop, so a slow spell of the machine slows them alike.
     """
     torch.set_num_threads(threads)
-    v = load_network(model, "avoid")
+    v, coarse = load_network(model, "avoid"), load_network(model, "approach")
     x, goal = torch.from_numpy(
         np.random.default_rng(0).integers(0, 255, (2, 1, 96, 128, 3), np.uint8)
     )
-    if step == "eager":
-        a = load_network(model, "approach")
-
-        def run() -> None:
-            a.predict(x, goal)
-            v.predict(x)
-    else:
-        fine = step == "fine step"
-        a = SessionApproach(load_network(model, "approach", "approach_fine" if fine else None))
-        a.set_goal(goal)
-        read, fv = (a.both_ways if fine else a.one_way), frozen(v)
-
-        def run() -> None:
-            read(x)
-            fv(x)
-
-    times = []
+    fv, session = frozen(v), SessionApproach(coarse)
+    steps = {
+        "eager": lambda: (coarse.predict(x, goal), v.predict(x)),
+        "coarse step": lambda: (session.one_way(x), fv(x)),
+    }
+    session.set_goal(goal)
+    if has_network(model, "approach_fine"):
+        fine = SessionApproach(load_network(model, "approach", "approach_fine"))
+        fine.set_goal(goal)
+        steps["fine step"] = lambda: (fine.both_ways(x), fv(x))
+    times: dict[str, list[float]] = {name: [] for name in steps}
     with torch.inference_mode():
         for i in range(220):
-            t = time.perf_counter()
-            run()
-            if i >= 20:
-                times.append(time.perf_counter() - t)
-    return float(np.median(times) * 1000)
+            for name, step in steps.items():
+                t = time.perf_counter()
+                step()
+                if i >= 20:
+                    times[name].append(time.perf_counter() - t)
+    return {f"{name} {threads} thread(s)": float(np.median(t) * 1000) for name, t in times.items()}
 
 
 def servo(model: Path, sessions: int) -> dict:
@@ -200,15 +195,10 @@ def main() -> None:
     mse = one_shot(avoid_net, avoid_split, avoid_split.train, 64)["mse"]
     print(f"\nCNN_avoid MSE on {len(avoid_split.train)} held-out maps: {mse:.4f} (paper: 0.15)")
 
-    steps = STEPS if fine else STEPS[:2]
-    timing = {
-        f"{step} {t} thread(s)": inference_ms(args.model, t, step)
-        for step in steps
-        for t in (1, os.cpu_count() or 1)
-    }
+    timing = inference_ms(args.model, 1) | inference_ms(args.model, os.cpu_count() or 1)
     print("\ninference, both networks, batch 1 (target <= 5 ms):")
     for name, ms in timing.items():
-        print(f"  {name:>20} {ms:6.2f} ms")
+        print(f"  {name:>24} {ms:6.2f} ms")
 
     curve = []
     for folder in [*args.curve, args.model]:
