@@ -214,7 +214,9 @@ class _Method(nn.Module):
         return getattr(self.net, self.method)(*inputs)
 
 
-def _freeze(net: ApproachNet | AvoidNet, method: str, *inputs: torch.Tensor):
+def _freeze(
+    net: ApproachNet | AvoidNet, method: str, *inputs: torch.Tensor
+) -> torch.jit.ScriptModule:
     """``net.method`` traced on ``inputs`` and frozen (BatchNorm folded into the convolutions).
 
     The frozen copy keeps its weights channels-last, the layout of the (B, H, W, 3) images
@@ -227,15 +229,14 @@ def _freeze(net: ApproachNet | AvoidNet, method: str, *inputs: torch.Tensor):
         return torch.jit.freeze(torch.jit.trace(_Method(net, method).eval(), inputs))
 
 
-def frozen(net: ApproachNet | AvoidNet) -> torch.jit.ScriptModule:
-    """``net.predict`` traced and frozen for inference at batch 1.
+def frozen(net: AvoidNet) -> torch.jit.ScriptModule:
+    """CNN_avoid's ``predict`` traced and frozen for inference at batch 1.
 
-    On one core of the 2-core machine it runs both cpu networks in 4.3 ms against 5.0 ms
-    eager, with the same outputs to 1e-7 (bench/networks.py).
+    The same outputs as eager to 1e-7, in about 60 % of its time at batch 1 (channels-last,
+    BatchNorm folded).
     """
     c = net.config
-    x = torch.zeros(1, c.height, c.width, 3, dtype=torch.uint8)
-    return _freeze(net, "predict", *((x, x) if isinstance(net, ApproachNet) else (x,)))
+    return _freeze(net, "predict", torch.zeros(1, c.height, c.width, 3, dtype=torch.uint8))
 
 
 class SessionApproach:
@@ -243,8 +244,8 @@ class SessionApproach:
 
     Each frame then costs one tower pass (the current image), not two. Read both ways, the
     current and the goal features go through the correlation and the head as a batch of two:
-    (current → goal, goal → current), whose errors are partly independent
-    (:func:`control.policy.two_way`).
+    (current → goal, goal → current), whose errors are partly independent (the learned
+    policy's fine step averages them, control/policy.py). Frozen as :func:`frozen`.
     """
 
     def __init__(self, net: ApproachNet) -> None:
