@@ -11,7 +11,7 @@ import torch
 from control.checkpoint import SHIPPED, CheckpointError, load_network, to_batch
 from control.config import ServoConfig
 from control.ibvs import IBVSPolicy, cross_corners
-from control.networks import ApproachNet, SessionApproach, build_network, network_config
+from control.networks import ApproachNet, SessionApproach, build_network, frozen, network_config
 from control.policy import LearnedPolicy, OraclePolicy, policy_factory
 from control.servo import ServoLoop
 from control.session import random_start
@@ -81,7 +81,7 @@ def test_learned_estimates_near_the_goal(twin):
 
 
 def test_session_network_matches_the_network(twin):
-    """Goal encoded once, one way and both ways: the eager network's outputs to 1e-6."""
+    """Goal encoded once, one way and both ways, and the frozen CNN_avoid: eager to 1e-6."""
     net = load_network(SHIPPED, "approach", "approach_fine")
     session = SessionApproach(net)
     (current, _), *_ = _near_goal_views(twin, 1, seed=3)
@@ -95,6 +95,8 @@ def test_session_network_matches_the_network(twin):
         torch.testing.assert_close(
             session.both_ways(x), torch.stack([forward, backward]), atol=1e-6, rtol=0
         )
+        avoid = load_network(SHIPPED, "avoid")
+        torch.testing.assert_close(frozen(avoid)(x), avoid.predict(x), atol=1e-6, rtol=0)
 
 
 def test_fine_reading_both_ways_is_closer_than_one(twin):
