@@ -130,11 +130,11 @@ def inference_ms(model: Path, threads: int) -> dict[str, float]:
         np.random.default_rng(0).integers(0, 255, (2, 1, 96, 128, 3), np.uint8)
     )
     fv, session = frozen(v), SessionApproach(coarse)
+    session.set_goal(goal)
     steps = {
         "eager": lambda: (coarse.predict(x, goal), v.predict(x)),
         "coarse step": lambda: (session.one_way(x), fv(x)),
     }
-    session.set_goal(goal)
     if has_network(model, "approach_fine"):
         fine = SessionApproach(load_network(model, "approach", "approach_fine"))
         fine.set_goal(goal)
