@@ -44,7 +44,7 @@ from bench.results_io import write_json  # noqa: E402
 from control.checkpoint import SHIPPED, has_network, load_network, model_summary  # noqa: E402
 from control.config import ServoConfig  # noqa: E402
 from control.evaluate import evaluate  # noqa: E402
-from control.networks import SessionApproach, frozen  # noqa: E402
+from control.networks import ApproachNet, SessionApproach, frozen  # noqa: E402
 from control.policy import LearnedPolicy  # noqa: E402
 from control.training import Split  # noqa: E402
 from control.training import evaluate as one_shot  # noqa: E402
@@ -96,17 +96,19 @@ def table(net: torch.nn.Module, split: Split, index: dict[str, np.ndarray]) -> d
 
 
 @torch.inference_mode()
-def symmetric(net: torch.nn.Module, split: Split, index: np.ndarray) -> dict:
+def symmetric(net: ApproachNet, split: Split, index: np.ndarray) -> dict:
     """Mean |error| per axis of (Δx(1, 2) + Δx(2, 1)⁻¹) / 2 on the given pairs.
 
-    What the learned policy's fine step computes (``LearnedPolicy._fine_delta``, with the
-    goal encoded once: the same numbers to 1e-6, tests/test_policies.py).
+    Both images are encoded once, then compared in each order: what the learned policy's
+    fine step computes (``LearnedPolicy._fine_delta``, the same numbers to 1e-6,
+    tests/test_policies.py).
     """
     errors = []
     for start in range(0, len(index), 64):
         images, labels = split.batch(index[start : start + 64])
-        forward = net.predict(images[:, 0], images[:, 1]).double().numpy()
-        backward = net.predict(images[:, 1], images[:, 0]).double().numpy()
+        f1, f2 = net.encode(torch.cat([images[:, 0], images[:, 1]])).chunk(2)
+        forward = (net.compare(f1, f2) * net.scale).double().numpy()
+        backward = (net.compare(f2, f1) * net.scale).double().numpy()
         errors.append((forward + invert_difference(backward)) / 2 - labels.double().numpy())
     mae = np.abs(np.concatenate(errors)).mean(0)
     return {

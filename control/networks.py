@@ -214,17 +214,24 @@ class _Method(nn.Module):
         return getattr(self.net, self.method)(*inputs)
 
 
+def _inference_copy(net: ApproachNet | AvoidNet) -> ApproachNet | AvoidNet:
+    """An eval-mode copy of ``net`` with channels-last weights, to trace (the caller's stays).
+
+    Channels-last is the layout of the (B, H, W, 3) images the network is fed: with NCHW
+    weights every convolution reordered its weights on every call, a quarter of the time at
+    batch 1 (bench/networks.py).
+    """
+    return copy.deepcopy(net).eval().to(memory_format=torch.channels_last)
+
+
 def _freeze(
     net: ApproachNet | AvoidNet, method: str, *inputs: torch.Tensor
 ) -> torch.jit.ScriptModule:
     """``net.method`` traced on ``inputs`` and frozen (BatchNorm folded into the convolutions).
 
-    The frozen copy keeps its weights channels-last, the layout of the (B, H, W, 3) images
-    it is fed: with NCHW weights every convolution reordered its weights on every call, a
-    quarter of the time at batch 1 (bench/networks.py). The trace fixes the batch size (the
-    correlation's gather is built for it).
+    ``net`` is an :func:`_inference_copy`. The trace fixes the batch size (the correlation's
+    gather is built for it).
     """
-    net = copy.deepcopy(net).eval().to(memory_format=torch.channels_last)
     with torch.inference_mode():
         return torch.jit.freeze(torch.jit.trace(_Method(net, method).eval(), inputs))
 
@@ -236,7 +243,8 @@ def frozen(net: AvoidNet) -> torch.jit.ScriptModule:
     BatchNorm folded).
     """
     c = net.config
-    return _freeze(net, "predict", torch.zeros(1, c.height, c.width, 3, dtype=torch.uint8))
+    image = torch.zeros(1, c.height, c.width, 3, dtype=torch.uint8)
+    return _freeze(_inference_copy(net), "predict", image)
 
 
 class SessionApproach:
@@ -249,10 +257,10 @@ class SessionApproach:
     """
 
     def __init__(self, net: ApproachNet) -> None:
-        c = net.config
+        c, net = net.config, _inference_copy(net)
         image = torch.zeros(1, c.height, c.width, 3, dtype=torch.uint8)
         with torch.inference_mode():
-            f = net.eval().encode(image)
+            f = net.encode(image)
         self._encode = _freeze(net, "encode", image)
         self._one = _freeze(net, "compare", f, f)
         self._two = _freeze(net, "compare", torch.cat([f, f]), torch.cat([f, f]))

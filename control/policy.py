@@ -170,9 +170,10 @@ class LearnedPolicy:
         hand-over to the fine network does not wait on it.
         """
         if self._goal is not goal:
+            goal_batch = to_batch(goal)
             for net in (self._approach, self._fine):
                 if net is not None:
-                    net.set_goal(to_batch(goal))
+                    net.set_goal(goal_batch)
             self._goal = goal
             self._near = False  # a new session starts with the coarse network
         x = to_batch(current)
