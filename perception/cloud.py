@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from .rgbd import RGBDFrame
@@ -20,8 +21,13 @@ def back_project(frame: RGBDFrame, stride: int = 1) -> tuple[np.ndarray, np.ndar
     ok = np.isfinite(depth) & (depth > 0)
     z = depth[ok].astype(np.float64)
     uu, vv = u[ok].astype(np.float64), v[ok].astype(np.float64)
-    pts = np.stack([(uu - c.cx) * z / c.fx, (vv - c.cy) * z / c.fy, z], axis=1)
-    return pts, np.stack([uu, vv], axis=1)
+    uv = np.stack([uu, vv], axis=1)
+    if c.distortion and any(c.distortion):  # the ray of each pixel through the lens model
+        xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), frame.K, np.asarray(c.distortion))
+        xy = xy.reshape(-1, 2).astype(np.float64)
+    else:
+        xy = np.stack([(uu - c.cx) / c.fx, (vv - c.cy) / c.fy], axis=1)
+    return np.column_stack([xy * z[:, None], z]), uv
 
 
 def transform(T: np.ndarray, pts: np.ndarray) -> np.ndarray:

@@ -1,4 +1,12 @@
-"""From an RGBD scene folder to the scene description the twin spawns."""
+"""From RGB-D frames to the scene description the twin spawns.
+
+The frames come from any source (:mod:`perception.rgbd`, :mod:`perception.realsense`). Two
+inputs make a real cell usable: the camera's calibrated pose, which puts the table and every
+object where they really are in WAIST, and a mask of pixels to leave out, which the caller
+makes (the twin renders the robot at its measured joint state from the calibrated camera), so
+the robot's own arm never becomes an obstacle. Points outside a workspace box are dropped
+before the table is searched, so the floor, the room and furniture cannot win its plane.
+"""
 
 from __future__ import annotations
 
@@ -13,7 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from .cloud import back_project, transform
 from .motion import CameraMotion, fuse, register_sequence
 from .objects import Fit, fit_objects, separate
-from .rgbd import RGBDFrame, load_folder
+from .rgbd import FrameError, RGBDFrame, load_folder
 from .roles import TargetChoice, choose_target
 from .scene import Scene, scene_from_dict
 from .table import TablePlane, find_table
@@ -29,7 +37,15 @@ class PerceptionConfig(BaseModel):
     )
     nominal_table_height: float = Field(-0.12, description="its top's z in WAIST [m]")
     max_range: float = Field(1.6, gt=0, description="depth beyond this is ignored [m]")
-    stride: int = Field(2, ge=1, le=4, description="use every n-th pixel row and column")
+    stride: int = Field(2, ge=1, le=8, description="use every n-th pixel row and column")
+    max_points: int = Field(
+        80_000, ge=10_000, description="the stride grows until the cloud has at most this many"
+    )
+    workspace: tuple[float, float, float, float, float, float] | None = Field(
+        None,
+        description="x0 y0 z0 x1 y1 z1 in WAIST [m]: points outside are dropped (needs the "
+        "camera pose)",
+    )
     target: TargetChoice = TargetChoice()
 
 
@@ -122,14 +138,73 @@ def perceive(folder: Path, cfg: PerceptionConfig | None = None) -> Perceived:
     Raises:
         perception.PerceptionError: unusable input, no table, or no object.
     """
-    cfg = cfg or PerceptionConfig()
     t0 = time.perf_counter()
     frames = load_folder(folder)
-    t_load = time.perf_counter()
-    clouds = []
-    for f in frames:
-        pts, _ = back_project(f, cfg.stride)
-        clouds.append(pts[pts[:, 2] < cfg.max_range])
+    p = perceive_frames(frames, cfg, str(folder))
+    p.timings_ms["load"] = (time.perf_counter() - t0) * 1000 - p.timings_ms["total"]
+    p.timings_ms["total"] += p.timings_ms["load"]
+    return p
+
+
+def _stride(frame: RGBDFrame, cfg: PerceptionConfig) -> int:
+    """The configured stride, grown so an HD frame gives no more points than a VGA one."""
+    valid = int(np.isfinite(frame.depth).sum())
+    stride = cfg.stride
+    while stride < 8 and valid / stride**2 > cfg.max_points:
+        stride += 1
+    return stride
+
+
+def _keep(
+    frame: RGBDFrame,
+    stride: int,
+    cfg: PerceptionConfig,
+    exclude: np.ndarray | None,
+    world_T_camera: np.ndarray | None,
+) -> np.ndarray:
+    """Camera-frame points of ``frame`` inside range and workspace, outside ``exclude``."""
+    pts, uv = back_project(frame, stride)
+    keep = pts[:, 2] < cfg.max_range
+    if exclude is not None:
+        if exclude.shape != frame.depth.shape:
+            raise FrameError(
+                f"{frame.source}: the exclusion mask is {exclude.shape[1]}x{exclude.shape[0]}, "
+                f"the frame {frame.depth.shape[1]}x{frame.depth.shape[0]}"
+            )
+        keep &= ~exclude[uv[:, 1].astype(int), uv[:, 0].astype(int)]
+    if cfg.workspace is not None and world_T_camera is not None:
+        w = transform(world_T_camera, pts)
+        lo, hi = np.asarray(cfg.workspace[:3]), np.asarray(cfg.workspace[3:])
+        keep &= np.all((w >= lo) & (w <= hi), axis=1)
+    return pts[keep]
+
+
+def perceive_frames(
+    frames: list[RGBDFrame],
+    cfg: PerceptionConfig | None = None,
+    origin: str = "frames",
+    world_T_camera: np.ndarray | None = None,
+    exclude: np.ndarray | None = None,
+) -> Perceived:
+    """Segment, fit and describe the scene seen in ``frames`` (one, or a sequence of a scene).
+
+    Args:
+        frames: the reference frame first.
+        cfg: settings.
+        origin: where the frames came from, for messages and the scene's ``source``.
+        world_T_camera: the calibrated camera pose in WAIST; overrides the frames' own.
+        exclude: (H, W) pixels to drop (the robot's own, from the twin's self-filter).
+
+    Raises:
+        perception.PerceptionError: unusable input, no table, or no object.
+    """
+    cfg = cfg or PerceptionConfig()
+    t0 = time.perf_counter()
+    t_load = t0
+    given = frames[0].camera.T_world_camera if world_T_camera is None else world_T_camera
+    given = None if given is None else np.asarray(given, dtype=float)
+    stride = _stride(frames[0], cfg)
+    clouds = [_keep(f, stride, cfg, exclude, given) for f in frames]
     notes: list[str] = []
     motions = [CameraMotion(0, np.eye(4), 0.0, 0.0, False)]
     if len(frames) > 1:
@@ -142,10 +217,9 @@ def perceive(folder: Path, cfg: PerceptionConfig | None = None) -> Perceived:
                 )
     cloud = fuse(clouds, motions)
     t_cloud = time.perf_counter()
-    given = frames[0].camera.T_world_camera
     table = find_table(
         cloud,
-        None if given is None else np.asarray(given),
+        given,
         cfg.nominal_table_center,
         cfg.nominal_table_height,
     )
@@ -176,8 +250,8 @@ def perceive(folder: Path, cfg: PerceptionConfig | None = None) -> Perceived:
     pixels = [project(p, frames[0], table.world_T_camera)[0] for p in tops]
     colours = [_top_colour(f, frames[0], table.world_T_camera) for f in fits]
     target = choose_target(fits, cfg.target, pixels, colours)
-    source = f"perception of {folder}" + ("; " + "; ".join(notes) if notes else "")
-    scene = scene_from_dict(_scene_dict(fits, target, table, frames[0], source), str(folder))
+    source = f"perception of {origin}" + ("; " + "; ".join(notes) if notes else "")
+    scene = scene_from_dict(_scene_dict(fits, target, table, frames[0], source), origin)
     t_end = time.perf_counter()
     timings = {
         "load": t_load - t0,

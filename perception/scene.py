@@ -17,8 +17,9 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from .errors import SceneError
 
+Finite = Annotated[float, Field(allow_inf_nan=False)]
 PositiveLength = Annotated[float, Field(gt=0.0, le=2.0)]
-Vec3 = tuple[float, float, float]
+Vec3 = tuple[Finite, Finite, Finite]
 Quat = tuple[float, float, float, float]
 
 #: Largest tilt of an object's z axis from vertical that still counts as upright [rad].
@@ -35,9 +36,9 @@ class Table(_Strict):
     """The table top: a horizontal rectangle in the WAIST frame."""
 
     height: float = Field(ge=-0.9, le=0.5, description="z of the top surface [m]")
-    center: tuple[float, float] = Field(description="x, y of the top's centre [m]")
+    center: tuple[Finite, Finite] = Field(description="x, y of the top's centre [m]")
     size: tuple[PositiveLength, PositiveLength] = Field(description="x, y full extents [m]")
-    yaw: float = Field(default=0.0, description="rotation of the top about z [rad]")
+    yaw: Finite = Field(default=0.0, description="rotation of the top about z [rad]")
 
 
 class SceneObject(_Strict):
@@ -125,6 +126,9 @@ class CameraInfo(_Strict):
         rot_ok = np.allclose(m[:3, :3] @ m[:3, :3].T, np.eye(3), atol=1e-4)
         if not rot_ok or not np.allclose(m[3], [0, 0, 0, 1]):
             raise ValueError("must be a rigid transform (orthonormal rotation, last row 0 0 0 1)")
+        det = float(np.linalg.det(m[:3, :3]))
+        if det < 0:
+            raise ValueError(f"its rotation is a reflection (determinant {det:.3f}), not a pose")
         return T
 
 
@@ -158,7 +162,7 @@ class Scene(_Strict):
         return json.dumps(self.model_dump(mode="json", exclude_none=True), indent=2) + "\n"
 
 
-def _format_error(origin: str, err: ValidationError) -> str:
+def format_error(origin: str, err: ValidationError) -> str:
     """One line naming the first offending field and its value."""
     first = err.errors()[0]
     loc = "".join(f"[{p}]" if isinstance(p, int) else f".{p}" for p in first["loc"]).lstrip(".")
@@ -181,7 +185,7 @@ def scene_from_dict(data: Any, origin: str = "scene") -> Scene:
     try:
         return Scene.model_validate(data)
     except ValidationError as err:
-        raise SceneError(_format_error(origin, err)) from None
+        raise SceneError(format_error(origin, err)) from None
 
 
 def load_scene(path: Path) -> Scene:

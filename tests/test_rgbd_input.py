@@ -50,7 +50,16 @@ def _break(folder: Path, case: str) -> str:
     if case == "bad-camera-json":
         cam["fx"] = -5
         (folder / "camera.json").write_text(json.dumps(cam))
-        return r"camera\.json: fx: Input should be greater than 0"
+        return r"camera\.json: fx = -5: Input should be greater than 0"
+    if case == "8-bit-depth":
+        Image.fromarray(np.full((480, 640), 200, np.uint8)).save(folder / "depth.png")
+        return r"depth\.png: expected 16-bit single-channel depth, got uint8"
+    if case == "reflection":
+        T = np.asarray(cam["T_world_camera"])
+        T[:3, 0] *= -1  # a mirrored x axis: orthonormal, determinant -1
+        cam["T_world_camera"] = T.tolist()
+        (folder / "camera.json").write_text(json.dumps(cam))
+        return r"camera\.json: T_world_camera = .*reflection \(determinant -1\.000\)"
     if case == "no-table":  # a cloud with no plane: every pixel at a random depth
         rng = np.random.default_rng(0)
         depth = rng.integers(400, 1500, (480, 640)).astype(np.uint16)
@@ -68,6 +77,8 @@ def _break(folder: Path, case: str) -> str:
         "zero-depth",
         "intrinsics",
         "bad-camera-json",
+        "8-bit-depth",
+        "reflection",
         "no-table",
     ],
 )

@@ -1,0 +1,297 @@
+"""RGB-D frames from the RealSense SDK: a live camera or a recording, through one code path.
+
+A live camera and a recording are both opened as an SDK pipeline; from there the frames take
+the same way: depth mapped into the colour image (``rs.align``, skipped when the two streams
+are already registered, where it would only punch occlusion holes), the SDK's spatial and
+temporal filters in the disparity domain, intrinsics, distortion and depth scale read from the
+stream profiles, never typed in. A live capture then fuses its last frames into one (the
+per-pixel median of the valid readings), which halves the depth noise a single frame carries.
+
+Recordings in this SDK are ROS 2 bags (``.db3``); older SDKs wrote ROS 1 ``.bag`` files, which
+play back the same way. :func:`record_frames` writes any frames (a fixture folder, say) into a
+``.db3`` through the SDK's software device, so the live code path runs without a camera.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pyrealsense2 as rs
+
+from .rgbd import CameraJson, FrameError, RGBDFrame, validate_frame
+
+
+class NoCameraError(FrameError):
+    """No RealSense is connected (or not the one asked for)."""
+
+
+RECORDING_SUFFIXES = (".db3", ".bag")
+
+
+def camera_serials() -> list[str]:
+    """Serial numbers of the RealSense cameras connected now."""
+    return [d.get_info(rs.camera_info.serial_number) for d in rs.context().query_devices()]
+
+
+def _registered(depth: rs.video_stream_profile, color: rs.video_stream_profile) -> bool:
+    """Whether depth already lies in the colour image (same pinhole, identity extrinsics)."""
+    a, b = depth.get_intrinsics(), color.get_intrinsics()
+    same = (a.width, a.height) == (b.width, b.height) and np.allclose(
+        [a.fx, a.fy, a.ppx, a.ppy, *a.coeffs], [b.fx, b.fy, b.ppx, b.ppy, *b.coeffs], atol=1e-3
+    )
+    e = depth.get_extrinsics_to(color)
+    return same and np.allclose(e.rotation, np.eye(3).ravel()) and np.allclose(e.translation, 0)
+
+
+class _Filters:
+    """The SDK's spatial and temporal filters, run in the disparity domain as the SDK advises."""
+
+    def __init__(self) -> None:
+        self._steps = [
+            rs.disparity_transform(True),
+            rs.spatial_filter(),
+            rs.temporal_filter(),
+            rs.disparity_transform(False),
+        ]
+
+    def __call__(self, depth: rs.frame) -> rs.frame:
+        for step in self._steps:
+            depth = step.process(depth)
+        return depth
+
+
+def _camera(profile: rs.video_stream_profile, depth_scale: float) -> CameraJson:
+    k = profile.get_intrinsics()
+    coeffs = [float(c) for c in k.coeffs]
+    return CameraJson(
+        width=k.width,
+        height=k.height,
+        fx=k.fx,
+        fy=k.fy,
+        cx=k.ppx,
+        cy=k.ppy,
+        depth_scale=1.0 / depth_scale,
+        distortion=coeffs if any(coeffs) else None,
+    )
+
+
+def _frames(
+    pipeline: rs.pipeline,
+    profile: rs.pipeline_profile,
+    origin: str,
+    count: int | None,
+    filtered: bool,
+    timeout_ms: int,
+) -> list[RGBDFrame]:
+    """Read ``count`` framesets (None: until the recording ends) as RGB-D frames."""
+    device = profile.get_device()
+    scale = device.first_depth_sensor().get_depth_scale()
+    d_prof = profile.get_stream(rs.stream.depth).as_video_stream_profile()
+    c_prof = profile.get_stream(rs.stream.color).as_video_stream_profile()
+    align = None if _registered(d_prof, c_prof) else rs.align(rs.stream.color)
+    filters = _Filters() if filtered else None
+    camera = _camera(c_prof, scale)
+    out: list[RGBDFrame] = []
+    while count is None or len(out) < count:
+        try:
+            fs = pipeline.wait_for_frames(timeout_ms)
+        except RuntimeError:
+            if count is None:
+                break  # the end of a recording
+            raise FrameError(f"{origin}: no frame arrived within {timeout_ms} ms") from None
+        if align is not None:
+            fs = align.process(fs)
+        depth, color = fs.get_depth_frame(), fs.get_color_frame()
+        if not depth or not color:
+            continue
+        if filters is not None:
+            depth = filters(depth)
+        rgb = np.asanyarray(color.get_data())
+        if color.profile.format() == rs.format.bgr8:
+            rgb = rgb[..., ::-1]
+        raw = np.asanyarray(depth.get_data()).copy()
+        out.append(
+            validate_frame(
+                np.ascontiguousarray(rgb), raw, camera, f"{origin}#{len(out)}", fs.get_timestamp() / 1000
+            )
+        )
+    if not out:
+        raise FrameError(f"{origin}: holds no frame with both depth and colour")
+    return out
+
+
+def fuse_static(frames: Sequence[RGBDFrame]) -> RGBDFrame:
+    """One frame from several of a still camera: per-pixel median of the valid depths.
+
+    A pixel keeps a reading where at least half the frames have one (a reading that comes and
+    goes is an edge or a dark spot, where a single frame's value is least trustworthy).
+    """
+    if len(frames) == 1:
+        return frames[0]
+    stack = np.stack([f.depth for f in frames])
+    valid = np.isfinite(stack).sum(axis=0)
+    depth = np.full(stack.shape[1:], np.nan, dtype=np.float32)
+    keep = valid * 2 >= len(frames)
+    with np.errstate(all="ignore"):
+        depth[keep] = np.nanmedian(stack[:, keep], axis=0)
+    last = frames[-1]
+    return last._replace(depth=depth)
+
+
+@contextmanager
+def _started(config: rs.config, origin: str) -> Iterator[tuple[rs.pipeline, rs.pipeline_profile]]:
+    pipeline = rs.pipeline()
+    try:
+        profile = pipeline.start(config)
+    except RuntimeError as err:
+        raise FrameError(f"{origin}: cannot start: {err}") from None
+    try:
+        yield pipeline, profile
+    finally:
+        pipeline.stop()
+
+
+def read_recording(
+    path: Path, filtered: bool = True, limit: int | None = None
+) -> list[RGBDFrame]:
+    """Every frame of a RealSense recording (``.db3``, or ``.bag`` from older SDKs), in order.
+
+    Raises:
+        FrameError: missing, unreadable, or without depth and colour; the message names it.
+    """
+    if not path.is_file():
+        raise FrameError(f"{path}: missing")
+    if path.suffix not in RECORDING_SUFFIXES:
+        raise FrameError(f"{path}: a recording ends in {' or '.join(RECORDING_SUFFIXES)}")
+    config = rs.config()
+    try:
+        config.enable_device_from_file(str(path), repeat_playback=False)
+    except RuntimeError as err:
+        raise FrameError(f"{path}: not a RealSense recording ({err})") from None
+    with _started(config, str(path)) as (pipeline, profile):
+        profile.get_device().as_playback().set_real_time(False)
+        frames = _frames(pipeline, profile, str(path), None, filtered, 1000)
+    return frames[:limit] if limit else frames
+
+
+def _live_config(serial: str | None, width: int, height: int, fps: int) -> rs.config:
+    serials = camera_serials()
+    if not serials:
+        raise NoCameraError("no RealSense camera connected")
+    if serial is not None and serial not in serials:
+        raise NoCameraError(f"no RealSense with serial {serial} (connected: {', '.join(serials)})")
+    config = rs.config()
+    if serial is not None:
+        config.enable_device(serial)
+    config.enable_stream(rs.stream.depth, width, height, rs.format.z16, fps)
+    config.enable_stream(rs.stream.color, width, height, rs.format.rgb8, fps)
+    return config
+
+
+def read_live(
+    serial: str | None = None,
+    frames: int = 10,
+    warmup: int = 30,
+    width: int = 1280,
+    height: int = 720,
+    fps: int = 30,
+) -> RGBDFrame:
+    """One fused frame from a live RealSense, after ``warmup`` frames of auto-exposure.
+
+    Raises:
+        NoCameraError: none is connected, or not the one with ``serial``.
+        FrameError: it started but delivered no usable frame.
+    """
+    config = _live_config(serial, width, height, fps)
+    origin = f"realsense:{serial or 'first'}"
+    with _started(config, origin) as (pipeline, profile):
+        for _ in range(warmup):
+            pipeline.wait_for_frames(5000)
+        got = _frames(pipeline, profile, origin, frames, True, 5000)
+    return fuse_static(got)
+
+
+def record_live(
+    out: Path, seconds: float, serial: str | None = None, width: int = 1280, height: int = 720
+) -> Path:
+    """Record a live RealSense into ``out`` (``.db3``) for ``seconds``; written beside, renamed.
+
+    Raises:
+        NoCameraError: none is connected, or not the one with ``serial``.
+    """
+    _check_out(out)
+    config = _live_config(serial, width, height, 30)
+    tmp = out.with_name(f".{out.stem}.partial.db3")
+    config.enable_record_to_file(str(tmp))
+    with _started(config, f"realsense:{serial or 'first'}"):
+        time.sleep(seconds)
+    tmp.replace(out)
+    return out
+
+
+def _check_out(out: Path) -> None:
+    if out.suffix != ".db3":
+        raise FrameError(f"{out}: this SDK records ROS 2 bags: the file must end in .db3")
+    out.parent.mkdir(parents=True, exist_ok=True)
+
+
+def _stream(
+    sensor: rs.software_sensor, kind: rs.stream, uid: int, frame: RGBDFrame, fmt: rs.format
+) -> rs.stream_profile:
+    c = frame.camera
+    k = rs.intrinsics()
+    k.width, k.height, k.fx, k.fy, k.ppx, k.ppy = c.width, c.height, c.fx, c.fy, c.cx, c.cy
+    k.model = rs.distortion.brown_conrady
+    k.coeffs = list(c.distortion or [0.0] * 5)
+    s = rs.video_stream()
+    s.type, s.index, s.uid, s.width, s.height, s.fps = kind, 0, uid, c.width, c.height, 30
+    s.bpp = 2 if fmt == rs.format.z16 else 3
+    s.fmt, s.intrinsics = fmt, k
+    return sensor.add_video_stream(s)
+
+
+def record_frames(frames: Sequence[RGBDFrame], out: Path, serial: str = "software") -> Path:
+    """Write frames into a RealSense recording (``.db3``) through the SDK's software device.
+
+    The file is what a camera would have recorded: the same SDK plays it back, so everything
+    downstream of :func:`read_recording` is the live path. Depth goes in as millimetres.
+    """
+    _check_out(out)
+    tmp = out.with_name(f".{out.stem}.partial.db3")
+    tmp.unlink(missing_ok=True)
+    device = rs.software_device()
+    device.register_info(rs.camera_info.serial_number, serial)
+    device.register_info(rs.camera_info.name, "twinservo software device")
+    d_sensor, c_sensor = device.add_sensor("Depth"), device.add_sensor("Color")
+    d_prof = _stream(d_sensor, rs.stream.depth, 0, frames[0], rs.format.z16)
+    c_prof = _stream(c_sensor, rs.stream.color, 1, frames[0], rs.format.rgb8)
+    d_sensor.add_read_only_option(rs.option.depth_units, 0.001)
+    recorder = rs.recorder(str(tmp), device)
+    sync = rs.syncer()
+    d_sensor.open(d_prof)
+    c_sensor.open(c_prof)
+    d_sensor.start(sync)
+    c_sensor.start(sync)
+    for i, f in enumerate(frames):
+        mm = np.nan_to_num(f.depth * 1000.0, nan=0.0)
+        pixels = (
+            (d_sensor, d_prof, np.round(mm).clip(0, 65535).astype(np.uint16), 2),
+            (c_sensor, c_prof, np.ascontiguousarray(f.color), 3),
+        )
+        for sensor, prof, img, bpp in pixels:
+            sw = rs.software_video_frame()
+            sw.pixels, sw.bpp, sw.stride = img, bpp, f.camera.width * bpp
+            sw.timestamp = f.timestamp * 1000.0 if f.timestamp else i * 1000.0 / 30
+            sw.domain, sw.frame_number = rs.timestamp_domain.system_time, i
+            sw.profile = prof.as_video_stream_profile()
+            sensor.on_video_frame(sw)
+    for sensor in (d_sensor, c_sensor):
+        sensor.stop()
+        sensor.close()
+    del recorder, device  # the recorder writes the file when it is released
+    tmp.replace(out)
+    return out
