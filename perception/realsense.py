@@ -114,11 +114,8 @@ def _frames(
         if color.profile.format() == rs.format.bgr8:
             rgb = rgb[..., ::-1]
         raw = np.asanyarray(depth.get_data()).copy()
-        out.append(
-            validate_frame(
-                np.ascontiguousarray(rgb), raw, camera, f"{origin}#{len(out)}", fs.get_timestamp() / 1000
-            )
-        )
+        name, stamp = f"{origin}#{len(out)}", fs.get_timestamp() / 1000  # the SDK's ms
+        out.append(validate_frame(np.ascontiguousarray(rgb), raw, camera, name, stamp))
     if not out:
         raise FrameError(f"{origin}: holds no frame with both depth and colour")
     return out
@@ -155,9 +152,7 @@ def _started(config: rs.config, origin: str) -> Iterator[tuple[rs.pipeline, rs.p
         pipeline.stop()
 
 
-def read_recording(
-    path: Path, filtered: bool = True, limit: int | None = None
-) -> list[RGBDFrame]:
+def read_recording(path: Path, filtered: bool = True, limit: int | None = None) -> list[RGBDFrame]:
     """Every frame of a RealSense recording (``.db3``, or ``.bag`` from older SDKs), in order.
 
     Raises:

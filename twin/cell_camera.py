@@ -1,0 +1,102 @@
+"""The cell's RGB-D camera inside the twin: renders from its calibrated pose, and the robot mask.
+
+MuJoCo's camera takes a real camera's pinhole exactly: ``focal_pixel`` and a principal point
+given as its offset from the image centre (the sign flipped: measured here to 0.1 px against
+a projected point), so a render lines up with the real frame pixel for pixel.
+
+:func:`robot_mask` is the twin's half of the self-filter (as ROS's ``robot_self_filter``
+does it): HIRO is rendered alone, at its measured joint state, from the calibrated camera,
+and every pixel whose measured depth lies within a margin of the rendered robot is masked, so
+perception (which takes the mask and stays a leaf) never sees the robot's own points.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+from scipy.ndimage import grey_dilation, grey_erosion
+
+from perception import CameraInfo
+
+from .camera import MJ_TO_CV
+from .errors import JointStateError
+from .robot import HOME_KEY, ROBOT_XML, joint_table
+
+CELL_CAMERA = "cell_camera"
+
+
+def add_cell_camera(spec: mujoco.MjSpec, camera: CameraInfo, world_T_camera: np.ndarray) -> None:
+    """Add the cell camera (OpenCV pose in WAIST) to ``spec``, its offscreen buffer sized."""
+    w, h = camera.width, camera.height
+    g = spec.visual.global_
+    g.offwidth, g.offheight = max(g.offwidth, w), max(g.offheight, h)
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, (world_T_camera[:3, :3] @ MJ_TO_CV).flatten())
+    cam = spec.worldbody.add_camera(
+        name=CELL_CAMERA, pos=world_T_camera[:3, 3].tolist(), quat=quat.tolist()
+    )
+    cam.resolution = [w, h]
+    cam.sensor_size = [w * 1e-3, h * 1e-3]  # only the ratio to the focal length matters
+    cam.focal_pixel = [camera.fx, camera.fy]
+    cam.principal_pixel = [(w - 1) / 2 - camera.cx, (h - 1) / 2 - camera.cy]
+
+
+def render(
+    model: mujoco.MjModel, data: mujoco.MjData, width: int, height: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """Colour (H, W, 3) uint8 and depth along the optical axis (H, W) [m] of the cell camera."""
+    with mujoco.Renderer(model, height, width) as r:
+        r.update_scene(data, camera=CELL_CAMERA)
+        r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        rgb = r.render().copy()
+        r.enable_depth_rendering()
+        r.update_scene(data, camera=CELL_CAMERA)
+        depth = r.render().copy()
+    return rgb, depth
+
+
+def robot_depth(
+    camera: CameraInfo, world_T_camera: np.ndarray, joint_state: dict[str, float] | None
+) -> np.ndarray:
+    """Depth [m] of HIRO alone at ``joint_state`` (home where unset); inf where it is not.
+
+    Raises:
+        JointStateError: an unknown joint or a value outside its limits.
+    """
+    spec = mujoco.MjSpec.from_file(str(ROBOT_XML))
+    add_cell_camera(spec, camera, world_T_camera)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key(HOME_KEY).id)
+    table = joint_table()
+    for name, value in (joint_state or {}).items():
+        if name not in table.names:
+            raise JointStateError(f"unknown joint {name!r}; known: {', '.join(table.names)}")
+        data.qpos[table.names.index(name)] = value
+    mujoco.mj_forward(model, data)
+    _, depth = render(model, data, camera.width, camera.height)
+    far = model.vis.map.zfar * model.stat.extent
+    return np.where(depth < 0.99 * far, depth, np.inf).astype(np.float32)
+
+
+def robot_mask(
+    measured: np.ndarray,
+    camera: CameraInfo,
+    world_T_camera: np.ndarray,
+    joint_state: dict[str, float] | None,
+    margin: float = 0.03,
+    grow_px: int = 7,
+) -> np.ndarray:
+    """(H, W) pixels of ``measured`` depth [m] that are the robot's own.
+
+    A pixel is the robot's when its depth lies between the nearest and the farthest robot
+    surface rendered within ``grow_px`` of it, widened by ``margin`` [m]: that absorbs the
+    calibration's and the model's errors at the robot's outline without masking the table
+    seen past it.
+    """
+    rendered = robot_depth(camera, world_T_camera, joint_state)
+    size = 2 * grow_px + 1
+    near = grey_erosion(rendered, size=size)
+    far = grey_dilation(np.where(np.isfinite(rendered), rendered, -np.inf), size=size)
+    with np.errstate(invalid="ignore"):
+        return (measured >= near - margin) & (measured <= far + margin)
