@@ -193,9 +193,9 @@ def calibrate_eye_to_hand(
 ) -> HandEyeCalibration:
     """Solve the camera in WAIST and the board on the hand (``cv2.calibrateRobotWorldHandEye``).
 
-    OpenCV solves cTw = cTg gTb bTw. With the board (k) on the hand (g) and the camera (c)
-    fixed in WAIST (b), kTc = kTg gTb bTc has that form: OpenCV's "camera" is our board and
-    its "world" our camera, so its base-to-world is the camera in WAIST.
+    OpenCV solves cTw wTb = cTg gTb (AX = ZB). With the board (k) on the hand (g) and the camera (c)
+    fixed in WAIST (b), kTc cTb = kTg gTb has that form: OpenCV's "camera" is our board and
+    its "world" our camera, so its base-to-world is cTb, the inverse of the camera in WAIST.
 
     Raises:
         CalibrationError: fewer than :data:`MIN_HAND_POSES` poses, or rotations about fewer
@@ -220,14 +220,15 @@ def calibrate_eye_to_hand(
     k_T_c = [np.linalg.inv(t) for t in camera_T_board]
     g_T_b = [np.linalg.inv(t) for t in world_T_hand]
     R_bc, t_bc, R_kg, t_kg = cv2.calibrateRobotWorldHandEye(
-        [t[:3, :3] for t in k_T_c],
-        [t[:3, 3] for t in k_T_c],
-        [t[:3, :3] for t in g_T_b],
-        [t[:3, 3] for t in g_T_b],
+        [t[:3, :3].copy() for t in k_T_c],
+        [t[:3, 3:4].copy() for t in k_T_c],
+        [t[:3, :3].copy() for t in g_T_b],
+        [t[:3, 3:4].copy() for t in g_T_b],
         method=cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH,
     )
-    world_T_camera = np.eye(4)
-    world_T_camera[:3, :3], world_T_camera[:3, 3] = R_bc, t_bc.ravel()
+    camera_T_world = np.eye(4)  # OpenCV's base-to-world maps WAIST into our camera's frame
+    camera_T_world[:3, :3], camera_T_world[:3, 3] = R_bc, t_bc.ravel()
+    world_T_camera = np.linalg.inv(camera_T_world)
     board_T_hand = np.eye(4)
     board_T_hand[:3, :3], board_T_hand[:3, 3] = R_kg, t_kg.ravel()
     hand_T_board = np.linalg.inv(board_T_hand)

@@ -30,6 +30,7 @@ class NoCameraError(FrameError):
 
 
 RECORDING_SUFFIXES = (".db3", ".bag")
+MAX_RECORDING_FRAMES = 10_000  # a longer recording is read up to here
 
 
 def camera_serials() -> list[str]:
@@ -43,7 +44,10 @@ def _registered(depth: rs.video_stream_profile, color: rs.video_stream_profile) 
     same = (a.width, a.height) == (b.width, b.height) and np.allclose(
         [a.fx, a.fy, a.ppx, a.ppy, *a.coeffs], [b.fx, b.fy, b.ppx, b.ppy, *b.coeffs], atol=1e-3
     )
-    e = depth.get_extrinsics_to(color)
+    try:
+        e = depth.get_extrinsics_to(color)
+    except RuntimeError:  # none recorded: only a registered pair can be used as it is
+        return same
     return same and np.allclose(e.rotation, np.eye(3).ravel()) and np.allclose(e.translation, 0)
 
 
@@ -74,51 +78,39 @@ def _camera(profile: rs.video_stream_profile, depth_scale: float) -> CameraJson:
         fy=k.fy,
         cx=k.ppx,
         cy=k.ppy,
-        depth_scale=1.0 / depth_scale,
+        depth_scale=float(f"{1.0 / depth_scale:.7g}"),  # the SDK's float32 0.001: 1000
         distortion=coeffs if any(coeffs) else None,
     )
 
 
-def _frames(
-    pipeline: rs.pipeline,
-    profile: rs.pipeline_profile,
-    origin: str,
-    count: int | None,
-    filtered: bool,
-    timeout_ms: int,
-) -> list[RGBDFrame]:
-    """Read ``count`` framesets (None: until the recording ends) as RGB-D frames."""
-    device = profile.get_device()
-    scale = device.first_depth_sensor().get_depth_scale()
-    d_prof = profile.get_stream(rs.stream.depth).as_video_stream_profile()
-    c_prof = profile.get_stream(rs.stream.color).as_video_stream_profile()
-    align = None if _registered(d_prof, c_prof) else rs.align(rs.stream.color)
-    filters = _Filters() if filtered else None
-    camera = _camera(c_prof, scale)
-    out: list[RGBDFrame] = []
-    while count is None or len(out) < count:
-        try:
-            fs = pipeline.wait_for_frames(timeout_ms)
-        except RuntimeError:
-            if count is None:
-                break  # the end of a recording
-            raise FrameError(f"{origin}: no frame arrived within {timeout_ms} ms") from None
-        if align is not None:
-            fs = align.process(fs)
+class _Convert:
+    """SDK framesets of one pipeline to checked RGB-D frames: the path every source shares."""
+
+    def __init__(self, profile: rs.pipeline_profile, origin: str, filtered: bool) -> None:
+        scale = profile.get_device().first_depth_sensor().get_depth_scale()
+        d_prof = profile.get_stream(rs.stream.depth).as_video_stream_profile()
+        c_prof = profile.get_stream(rs.stream.color).as_video_stream_profile()
+        self._align = None if _registered(d_prof, c_prof) else rs.align(rs.stream.color)
+        self._filters = _Filters() if filtered else None
+        self._camera = _camera(c_prof, scale)
+        self._origin = origin
+
+    def __call__(self, fs: rs.composite_frame, index: int) -> tuple[int, RGBDFrame] | None:
+        """(the depth frame's number, the frame), or None for a frameset missing a stream."""
+        if self._align is not None:
+            fs = self._align.process(fs)
         depth, color = fs.get_depth_frame(), fs.get_color_frame()
         if not depth or not color:
-            continue
-        if filters is not None:
-            depth = filters(depth)
+            return None
+        number = depth.get_frame_number()
+        if self._filters is not None:
+            depth = self._filters(depth)
         rgb = np.asanyarray(color.get_data())
         if color.profile.format() == rs.format.bgr8:
             rgb = rgb[..., ::-1]
         raw = np.asanyarray(depth.get_data()).copy()
-        name, stamp = f"{origin}#{len(out)}", fs.get_timestamp() / 1000  # the SDK's ms
-        out.append(validate_frame(np.ascontiguousarray(rgb), raw, camera, name, stamp))
-    if not out:
-        raise FrameError(f"{origin}: holds no frame with both depth and colour")
-    return out
+        name, stamp = f"{self._origin}#{index}", fs.get_timestamp() / 1000  # the SDK's ms
+        return number, validate_frame(np.ascontiguousarray(rgb), raw, self._camera, name, stamp)
 
 
 def fuse_static(frames: Sequence[RGBDFrame]) -> RGBDFrame:
@@ -152,8 +144,19 @@ def _started(config: rs.config, origin: str) -> Iterator[tuple[rs.pipeline, rs.p
         pipeline.stop()
 
 
-def read_recording(path: Path, filtered: bool = True, limit: int | None = None) -> list[RGBDFrame]:
-    """Every frame of a RealSense recording (``.db3``, or ``.bag`` from older SDKs), in order.
+def _serial(profile: rs.pipeline_profile) -> str | None:
+    device = profile.get_device()
+    if device.supports(rs.camera_info.serial_number):
+        return device.get_info(rs.camera_info.serial_number)
+    return None
+
+
+def read_recording(
+    path: Path, filtered: bool = False, limit: int | None = None
+) -> tuple[list[RGBDFrame], str | None]:
+    """Every frame of a RealSense recording, in order, and the recording camera's serial.
+
+    Recordings are ``.db3`` from this SDK, or ``.bag`` from older ones.
 
     Raises:
         FrameError: missing, unreadable, or without depth and colour; the message names it.
@@ -164,13 +167,35 @@ def read_recording(path: Path, filtered: bool = True, limit: int | None = None) 
         raise FrameError(f"{path}: a recording ends in {' or '.join(RECORDING_SUFFIXES)}")
     config = rs.config()
     try:
-        config.enable_device_from_file(str(path), repeat_playback=False)
+        # Played in a loop, and read until it wraps: at the end of a file the SDK stops the
+        # pipeline and may drop what it still holds, so the end is never waited for.
+        config.enable_device_from_file(str(path), repeat_playback=True)
     except RuntimeError as err:
         raise FrameError(f"{path}: not a RealSense recording ({err})") from None
+    got: dict[int, RGBDFrame] = {}
     with _started(config, str(path)) as (pipeline, profile):
         profile.get_device().as_playback().set_real_time(False)
-        frames = _frames(pipeline, profile, str(path), None, filtered, 1000)
-    return frames[:limit] if limit else frames
+        convert = _Convert(profile, str(path), filtered)
+        last = -1
+        for _ in range(MAX_RECORDING_FRAMES):
+            try:
+                fs = pipeline.wait_for_frames(5000)
+            except RuntimeError:
+                break
+            item = convert(fs, len(got))
+            if item is None:
+                continue
+            number, frame = item
+            if number <= last and number in got:
+                break  # wrapped to a frame already read: the whole file has been seen
+            last = number
+            got.setdefault(number, frame)
+        serial = _serial(profile)
+    if not got:
+        raise FrameError(f"{path}: holds no frame with both depth and colour")
+    frames = [got[n] for n in sorted(got)]
+    frames = [f._replace(source=f"{path}#{i}") for i, f in enumerate(frames)]
+    return (frames[:limit] if limit else frames), serial
 
 
 def _live_config(serial: str | None, width: int, height: int, fps: int) -> rs.config:
@@ -194,8 +219,10 @@ def read_live(
     width: int = 1280,
     height: int = 720,
     fps: int = 30,
-) -> RGBDFrame:
-    """One fused frame from a live RealSense, after ``warmup`` frames of auto-exposure.
+) -> tuple[RGBDFrame, str | None]:
+    """One fused frame from a live RealSense and its serial, after ``warmup`` frames.
+
+    The warm-up frames let auto-exposure settle.
 
     Raises:
         NoCameraError: none is connected, or not the one with ``serial``.
@@ -206,8 +233,18 @@ def read_live(
     with _started(config, origin) as (pipeline, profile):
         for _ in range(warmup):
             pipeline.wait_for_frames(5000)
-        got = _frames(pipeline, profile, origin, frames, True, 5000)
-    return fuse_static(got)
+        convert = _Convert(profile, origin, filtered=True)
+        got: list[RGBDFrame] = []
+        for _ in range(3 * frames):
+            item = convert(pipeline.wait_for_frames(5000), len(got))
+            if item is not None:
+                got.append(item[1])
+            if len(got) == frames:
+                break
+        serial = _serial(profile)
+    if not got:
+        raise FrameError(f"{origin}: delivered no frame with both depth and colour")
+    return fuse_static(got), serial
 
 
 def record_live(
@@ -265,6 +302,9 @@ def record_frames(frames: Sequence[RGBDFrame], out: Path, serial: str = "softwar
     d_prof = _stream(d_sensor, rs.stream.depth, 0, frames[0], rs.format.z16)
     c_prof = _stream(c_sensor, rs.stream.color, 1, frames[0], rs.format.rgb8)
     d_sensor.add_read_only_option(rs.option.depth_units, 0.001)
+    identity = rs.extrinsics()
+    identity.rotation, identity.translation = [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0], [0.0, 0, 0]
+    d_prof.register_extrinsics_to(c_prof, identity)  # the frames are registered already
     recorder = rs.recorder(str(tmp), device)
     sync = rs.syncer()
     d_sensor.open(d_prof)

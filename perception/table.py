@@ -62,6 +62,7 @@ def find_table(
         raise NoTableError(f"no table: only {len(points_cam)} valid depth points")
     pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_cam))
     coarse = pcd.voxel_down_sample(0.01)  # RANSAC on ~1 % of the points, then all inliers
+    o3d.utility.random.seed(0)  # the same frame gives the same plane, run after run
     plane, _ = coarse.segment_plane(
         distance_threshold=distance, ransac_n=3, num_iterations=300, probability=0.9999
     )

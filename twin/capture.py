@@ -17,7 +17,7 @@ from PIL import Image
 from perception import Scene
 
 from .camera import CameraRenderer
-from .errors import JointStateError
+from .errors import JointStateError, TwinError
 from .goal import goal_pose
 from .kinematics import ArmKinematics
 from .robot import ARM_JOINTS, CAMERA_NAME
@@ -94,23 +94,29 @@ def capture(
     height: int,
     joint_state: dict[str, float] | None = None,
     telemetry: NullTelemetry | None = None,
+    origin: str = "scene",
 ) -> CaptureResult:
     """Build the twin of ``scene``, render goal and current wrist views into ``out_dir``.
 
     Raises:
-        perception.SceneError, twin.errors.TwinError: bad input; nothing was written.
+        perception.SceneError, twin.errors.TwinError: bad input, named after ``origin``;
+            nothing was written.
     """
-    world = World(scene)
-    if joint_state:
-        world.set_joint_state(joint_state)
-    contacts = world.robot_contacts()
-    if contacts:
-        robot, other, depth = contacts[0]
-        raise JointStateError(
-            f"the robot's current pose touches {other} with {robot} ({depth * 1000:.1f} mm deep)"
-        )
-    kin = ArmKinematics(locked=world.data.qpos.copy())
-    goal = goal_pose(world, kin)
+    try:
+        world = World(scene)
+        if joint_state:
+            world.set_joint_state(joint_state)
+        contacts = world.robot_contacts()
+        if contacts:
+            robot, other, depth = contacts[0]
+            raise JointStateError(
+                f"the robot's current pose touches {other} with {robot} "
+                f"({depth * 1000:.1f} mm deep)"
+            )
+        kin = ArmKinematics(locked=world.data.qpos.copy())
+        goal = goal_pose(world, kin)
+    except TwinError as err:
+        raise type(err)(f"{origin}: {err}") from None
     current_q = world.arm_q
     out_dir.parent.mkdir(parents=True, exist_ok=True)
     with (

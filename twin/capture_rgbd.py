@@ -1,44 +1,41 @@
-"""``twin capture --rgbd``: perception, then the capture of the scene it found."""
+"""``twin perceive`` and ``twin capture`` from frames: perception, its report, then the twin.
+
+Perception's own outputs (``scene.json``, ``overlay.png``, ``perception.json``) are written
+first and completely, so when the twin then refuses the scene (a fit touching the robot, an
+unreachable target) the user still has the overlay that shows why; the twin's files are then
+removed from the folder, so nothing in it describes a different run.
+"""
 
 from __future__ import annotations
 
-import json
+import datetime as dt
 from pathlib import Path
 from typing import NamedTuple
 
+import numpy as np
 from PIL import Image
 
-from perception import PerceptionError, Scene
+from perception import Scene
+from perception.calibration import Calibration, write_json
 from perception.overlay import draw_overlay
-from perception.pipeline import PerceptionConfig, perceive
-from perception.rgbd import is_scene_folder
+from perception.pipeline import Perceived, PerceptionConfig, perceive_frames
 from perception.roles import TargetChoice
 
-from .capture import capture
+from .capture import OUTPUTS, capture
+from .cell_camera import robot_mask
+from .errors import TwinError
+from .sources import Source
 from .telemetry import NullTelemetry
+
+PERCEPTION_OUTPUTS = ("overlay.png", "perception.json")
 
 
 class RGBDCapture(NamedTuple):
-    """What one folder gave."""
+    """What one source gave."""
 
     scene: Scene
     notes: list[str]
-
-
-def scene_folders(path: Path) -> list[Path]:
-    """``path`` itself when it is a scene folder, else every scene folder below it, sorted.
-
-    Raises:
-        PerceptionError: not a folder, or no scene folder in it.
-    """
-    if not path.is_dir():
-        raise PerceptionError(f"{path}: not a folder")
-    if is_scene_folder(path):
-        return [path]
-    found = sorted(p.parent for p in path.rglob("camera.json"))
-    if not found:
-        raise PerceptionError(f"{path}: no RGBD scene folder (with a camera.json) inside")
-    return found
+    perceived: Perceived
 
 
 def parse_target(text: str) -> TargetChoice:
@@ -61,25 +58,45 @@ def parse_target(text: str) -> TargetChoice:
     raise ValueError(f"--target {text!r}: use colour, largest, index:N or pixel:U,V")
 
 
-def capture_rgbd(
-    folder: Path,
+def _write_png(path: Path, rgb: np.ndarray) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    Image.fromarray(rgb).save(tmp, format="PNG")
+    tmp.replace(path)
+
+
+def perceive_source(
+    source: Source,
     out: Path,
-    width: int,
-    height: int,
-    joint_state: dict[str, float] | None,
-    target: TargetChoice,
-    telemetry: NullTelemetry | None = None,
-) -> RGBDCapture:
-    """Perceive ``folder``, capture its twin into ``out`` and add overlay.png, perception.json."""
-    p = perceive(folder, PerceptionConfig(target=target))
-    tel = telemetry or NullTelemetry()
-    tel.rgbd(p.frame.color, p.frame.depth, p.frame.K, p.table.world_T_camera)
-    capture(p.scene, out, width, height, joint_state, tel)
-    overlay = out / ".overlay.png.tmp"
-    Image.fromarray(draw_overlay(p)).save(overlay, format="PNG")
-    overlay.replace(out / "overlay.png")
+    cfg: PerceptionConfig,
+    calibration: Calibration | None = None,
+    joint_state: dict[str, float] | None = None,
+) -> Perceived:
+    """Perceive ``source`` and write scene.json, overlay.png and perception.json into ``out``.
+
+    With a camera pose (calibrated, or in the frames), the robot's own pixels are masked
+    first: HIRO rendered at ``joint_state`` (home where unset) from that pose.
+    """
+    frame = source.frames[0]
+    notes: list[str] = []
+    pose = None
+    if calibration is not None:
+        calibration.check_camera(frame.camera, source.origin)
+        pose = calibration.world_T_camera
+    elif frame.camera.T_world_camera is not None:
+        pose = np.asarray(frame.camera.T_world_camera)
+    exclude = None
+    if pose is not None:
+        exclude = robot_mask(frame.depth, frame.camera, pose, joint_state)
+        if exclude.any():
+            notes.append(f"self-filter: {int(exclude.sum())} pixels of the robot left out")
+    p = perceive_frames(source.frames, cfg, source.origin, pose, exclude)
+    p.notes.extend(notes)
+    out.mkdir(parents=True, exist_ok=True)
+    _write_png(out / "overlay.png", draw_overlay(p))
     report = {
-        "folder": str(folder),
+        "source": source.origin,
+        "serial": source.serial,
+        "calibration": None if calibration is None else calibration.method,
         "notes": p.notes,
         "table": {
             "height": p.table.height,
@@ -96,9 +113,53 @@ def capture_rgbd(
             }
             for m in p.motions
         ],
+        "self_filter_pixels": 0 if exclude is None else int(exclude.sum()),
         "timings_ms": p.timings_ms,
+        "date": dt.datetime.now(dt.UTC).isoformat(),
     }
-    tmp = out / ".perception.json.tmp"
-    tmp.write_text(json.dumps(report, indent=2) + "\n")
-    tmp.replace(out / "perception.json")
-    return RGBDCapture(p.scene, p.notes)
+    write_json(out / "perception.json", report)
+    tmp = out / ".scene.json.tmp"
+    tmp.write_text(p.scene.to_json())
+    tmp.replace(out / "scene.json")
+    return p
+
+
+def capture_source(
+    source: Source,
+    out: Path,
+    width: int,
+    height: int,
+    joint_state: dict[str, float] | None,
+    cfg: PerceptionConfig,
+    calibration: Calibration | None = None,
+    telemetry: NullTelemetry | None = None,
+) -> RGBDCapture:
+    """Perceive ``source`` into ``out``, then capture its twin there.
+
+    Raises:
+        perception.PerceptionError: perception failed; nothing was written.
+        twin.errors.TwinError: the twin refused the scene; ``out`` holds perception's outputs
+            only, and the message says which object and why.
+    """
+    p = perceive_source(source, out, cfg, calibration, joint_state)
+    tel = telemetry or NullTelemetry()
+    tel.rgbd(p.frame.color, p.frame.depth, p.frame.K, p.table.world_T_camera)
+    try:
+        capture(p.scene, out, width, height, joint_state, tel, origin=source.origin)
+    except TwinError as err:
+        for name in OUTPUTS:
+            if name != "scene.json":
+                (out / name).unlink(missing_ok=True)
+        raise type(err)(f"{err} (perception's overlay: {out / 'overlay.png'})") from None
+    return RGBDCapture(p.scene, p.notes, p)
+
+
+def clear_perception_outputs(out: Path) -> None:
+    """Remove a previous RGBD capture's report from ``out`` (a --scene capture has none)."""
+    for name in PERCEPTION_OUTPUTS:
+        (out / name).unlink(missing_ok=True)
+
+
+def scene_summary(scene: Scene) -> str:
+    """``target=box, obstacle_0=cylinder`` for the command's output."""
+    return ", ".join(f"{o.id}={o.kind}" for o in scene.objects)

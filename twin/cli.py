@@ -42,92 +42,341 @@ def _size(preset: str, size: str | None) -> tuple[int, int]:
     return PRESETS[preset]
 
 
+RgbdOpt = Annotated[
+    Path | None,
+    typer.Option(help="an RGBD scene folder, or a folder of them (searched recursively)"),
+]
+RealsenseOpt = Annotated[bool, typer.Option("--realsense", help="a live RealSense camera")]
+SerialOpt = Annotated[str | None, typer.Option(help="--realsense: the camera's serial number")]
+RecordingOpt = Annotated[
+    Path | None, typer.Option(help="a RealSense recording (.db3, or .bag from older SDKs)")
+]
+CalibrationOpt = Annotated[
+    Path | None,
+    typer.Option(
+        help="calibration.json from `twin calibrate` (a live camera reads the default one: "
+        "$TWINSERVO_CALIBRATION or ~/.config/twinservo/calibration.json)"
+    ),
+]
+JointStateOpt = Annotated[
+    Path | None,
+    typer.Option(help="JSON of joint name -> angle [rad]: the robot now (default: home)"),
+]
+TargetOpt = Annotated[
+    str, typer.Option(help="how to pick the target: colour, largest, index:N, pixel:U,V")
+]
+WorkspaceOpt = Annotated[
+    str | None,
+    typer.Option(help="x0,y0,z0,x1,y1,z1 in WAIST [m]: points outside are dropped"),
+]
+
+
+def _floats(text: str, n: int, flag: str) -> tuple[float, ...]:
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        values = ()
+    if len(values) != n or not all(math.isfinite(v) for v in values):
+        raise typer.BadParameter(f"{flag} {text!r}: expected {n} comma-separated numbers")
+    return values
+
+
+def _sources(rgbd: Path | None, realsense: bool, serial: str | None, recording: Path | None):
+    """(choice, folders): the folders to read one by one for --rgbd, else [None]."""
+    from .sources import SourceChoice, scene_folders
+
+    choice = SourceChoice(rgbd, realsense, serial, recording)
+    choice.check()
+    return choice, (scene_folders(rgbd) if rgbd is not None else [None])
+
+
+def _calibration(path: Path | None, live: bool):
+    """The calibration to use: the one given, or a live camera's default one if present."""
+    from perception.calibration import camera_bumps, default_path, load_calibration
+
+    if path is None and live and default_path().is_file():
+        path = default_path()
+    if path is None:
+        return None
+    cal = load_calibration(path)
+    for warning in cal.warnings(camera_bumps(path)):
+        print(f"warning: {path}: {warning}", file=sys.stderr)
+    return cal
+
+
+def _perception_config(target: str, workspace: str | None):
+    from perception.pipeline import PerceptionConfig
+
+    from .capture_rgbd import parse_target
+
+    box = None if workspace is None else _floats(workspace, 6, "--workspace")
+    return PerceptionConfig(target=parse_target(target), workspace=box)
+
+
+@app.command()
+def perceive(
+    out: Annotated[Path, typer.Option(help="output folder (created; files replaced)")],
+    rgbd: RgbdOpt = None,
+    realsense: RealsenseOpt = False,
+    serial: SerialOpt = None,
+    recording: RecordingOpt = None,
+    calibration: CalibrationOpt = None,
+    joint_state: JointStateOpt = None,
+    target: TargetOpt = "colour",
+    workspace: WorkspaceOpt = None,
+) -> None:
+    """Perception alone: scene.json, overlay.png and perception.json, no twin.
+
+    For a scene the twin refuses, or a cell other than HIRO's.
+
+    Examples:
+        twin perceive --rgbd fixtures/rgbd/target_obstacles --out runs/perceive
+        twin perceive --recording table.db3 --calibration calibration.json --out runs/p
+    """
+    from perception import PerceptionError
+
+    from .capture import load_joint_state
+    from .capture_rgbd import perceive_source, scene_summary
+    from .errors import TwinError
+    from .sources import read
+
+    try:
+        choice, folders = _sources(rgbd, realsense, serial, recording)
+        cal = _calibration(calibration, realsense)
+        state = load_joint_state(joint_state) if joint_state else None
+        cfg = _perception_config(target, workspace)
+    except (PerceptionError, TwinError, ValueError) as err:
+        _fail(str(err))
+    failed = 0
+    for folder in folders:
+        try:
+            source = read(choice, folder)
+            dest = out if len(folders) == 1 else out / source.name
+            p = perceive_source(source, dest, cfg, cal, state)
+        except (PerceptionError, TwinError, ValueError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            failed += 1
+            continue
+        print(f"{source.origin}: {scene_summary(p.scene)} -> {dest}/scene.json, overlay.png")
+        for note in p.notes:
+            print(f"  note: {note}")
+    if failed:
+        raise typer.Exit(2)
+
+
 @app.command()
 def capture(
     scene: Annotated[Path | None, typer.Option(help="scene.json to virtualise")] = None,
-    rgbd: Annotated[
-        Path | None,
-        typer.Option(help="an RGBD scene folder, or a folder of them (searched recursively)"),
-    ] = None,
+    rgbd: RgbdOpt = None,
+    realsense: RealsenseOpt = False,
+    serial: SerialOpt = None,
+    recording: RecordingOpt = None,
     out: Annotated[
         Path | None, typer.Option(help="output folder (created; files replaced)")
     ] = None,
+    calibration: CalibrationOpt = None,
     preset: Annotated[
         str, typer.Option(help="image size preset: paper (640x480) or cpu")
     ] = "paper",
     size: Annotated[
         str | None, typer.Option(help="image size WIDTHxHEIGHT, overrides --preset")
     ] = None,
-    joint_state: Annotated[
-        Path | None, typer.Option(help="JSON of joint name -> angle [rad] for current.png")
-    ] = None,
-    target: Annotated[
-        str,
-        typer.Option(help="--rgbd: how to pick the target: colour, largest, index:N, pixel:U,V"),
-    ] = "colour",
+    joint_state: JointStateOpt = None,
+    target: TargetOpt = "colour",
+    workspace: WorkspaceOpt = None,
     rerun: Annotated[
         str, typer.Option(help="telemetry: save (OUT/capture.rrd), FILE.rrd, serve, spawn or off")
     ] = "save",
 ) -> None:
     """Virtualise a scene: write scene.json, twin.xml, goal.png, current.png and meta.json.
 
-    With --rgbd, perception runs first and each scene folder also gets overlay.png (the fitted
-    primitives over the colour image) and perception.json (notes, camera motion, timings).
+    From frames (--rgbd, --realsense, --recording), perception runs first and each scene also
+    gets overlay.png (the fitted primitives over the colour image) and perception.json. When
+    the twin refuses a perceived scene, those two stay so the overlay shows why.
 
     Examples:
         twin capture --scene fixtures/scenes/example/scene.json --out runs/example
         twin capture --rgbd fixtures/
-        twin capture --rgbd fixtures/rgbd/single_box --out runs/box --target largest
+        twin capture --recording table.db3 --calibration calibration.json --out runs/cell
+        twin capture --realsense --out runs/live
     """
     width, height = _size(preset, size)
-    if (scene is None) == (rgbd is None):
-        scene = EXAMPLE_SCENE if rgbd is None else scene
-    if scene is not None and rgbd is not None:
-        _fail("give either --scene or --rgbd, not both")
+    framed = rgbd is not None or realsense or recording is not None
+    if scene is not None and framed:
+        _fail("give either --scene or a source of frames (--rgbd, --realsense, --recording)")
     from perception import PerceptionError, load_scene
 
     from .capture import capture as run_capture
     from .capture import load_joint_state
+    from .capture_rgbd import capture_source, clear_perception_outputs, scene_summary
     from .errors import TwinError
+    from .sources import read
     from .telemetry import TelemetryError, telemetry_session
 
     try:
         state = load_joint_state(joint_state) if joint_state else None
-        if scene is not None:
+        if not framed:
+            path = scene or EXAMPLE_SCENE
             dest = out or Path("runs/capture")
             with telemetry_session(rerun, dest, "capture") as tel:
-                result = run_capture(load_scene(scene), dest, width, height, state, tel)
+                result = run_capture(load_scene(path), dest, width, height, state, tel, str(path))
+            clear_perception_outputs(dest)
             print(f"goal image: {result.out_dir / 'goal.png'}")
             print(f"current image: {result.out_dir / 'current.png'}")
             print(f"twin, scene and meta: {result.out_dir}/{{twin.xml,scene.json,meta.json}}")
             return
-        from .capture_rgbd import capture_rgbd, parse_target, scene_folders
-
-        assert rgbd is not None
-        folders = scene_folders(rgbd)
-        choice = parse_target(target)
+        choice, folders = _sources(rgbd, realsense, serial, recording)
+        cal = _calibration(calibration, realsense)
+        cfg = _perception_config(target, workspace)
     except (PerceptionError, TwinError, TelemetryError, ValueError) as err:
         _fail(str(err))
     failed = 0
     for folder in folders:  # one bad folder does not stop the others
-        dest = (
-            out
-            if out is not None and len(folders) == 1
-            else ((out or Path("runs/capture")) / folder.name)
-        )
         try:
+            source = read(choice, folder)
+            dest = (
+                out
+                if out is not None and len(folders) == 1
+                else ((out or Path("runs/capture")) / source.name)
+            )
             with telemetry_session(rerun, dest, "capture") as tel:
-                res = capture_rgbd(folder, dest, width, height, state, choice, tel)
+                res = capture_source(source, dest, width, height, state, cfg, cal, tel)
         except (PerceptionError, TwinError, TelemetryError, ValueError) as err:
-            print(f"error: {folder}: {err}", file=sys.stderr)
+            print(f"error: {err}", file=sys.stderr)
             failed += 1
             continue
-        kinds = ", ".join(f"{o.id}={o.kind}" for o in res.scene.objects)
-        print(f"{folder}: {kinds} -> {dest}/goal.png, {dest}/overlay.png")
+        print(f"{source.origin}: {scene_summary(res.scene)} -> {dest}/goal.png, {dest}/overlay.png")
         for note in res.notes:
             print(f"  note: {note}")
     if failed:
         raise typer.Exit(2)
+
+
+@app.command()
+def record(
+    out: Annotated[Path, typer.Option(help="the recording to write (.db3)")],
+    seconds: Annotated[float, typer.Option(help="how long to record a live camera [s]")] = 3.0,
+    serial: SerialOpt = None,
+    rgbd: Annotated[
+        Path | None,
+        typer.Option(help="write this RGBD folder's frames instead (the SDK's software device)"),
+    ] = None,
+) -> None:
+    """Save a RealSense recording: from a live camera, or from an RGBD folder's frames.
+
+    Examples:
+        twin record --out runs/table.db3 --seconds 3
+        twin record --rgbd fixtures/rgbd/single_box --out runs/single_box.db3
+    """
+    from perception import PerceptionError, realsense
+    from perception.rgbd import load_folder
+
+    if seconds <= 0:
+        _fail(f"--seconds {seconds}: must be positive")
+    try:
+        if rgbd is not None:
+            path = realsense.record_frames(load_folder(rgbd), out)
+        else:
+            path = realsense.record_live(out, seconds, serial)
+    except PerceptionError as err:
+        _fail(str(err))
+    print(f"recording: {path}")
+
+
+@app.command()
+def calibrate(
+    out: Annotated[Path, typer.Option(help="calibration.json to write")],
+    board_origin: Annotated[
+        str,
+        typer.Option(
+            help="x,y,yaw of the board's origin corner in WAIST [m, m, deg] (board face up, "
+            "its x axis along yaw)"
+        ),
+    ],
+    table_height: Annotated[
+        float, typer.Option(help="z of the table top in WAIST [m] (the board lies on it)")
+    ] = -0.12,
+    board_thickness: Annotated[float, typer.Option(help="[m]")] = 0.002,
+    squares: Annotated[str, typer.Option(help="board squares along x,y")] = "7,5",
+    square: Annotated[float, typer.Option(help="square side [m]")] = 0.04,
+    marker: Annotated[float, typer.Option(help="marker side [m]")] = 0.03,
+    rgbd: RgbdOpt = None,
+    realsense: RealsenseOpt = False,
+    serial: SerialOpt = None,
+    recording: RecordingOpt = None,
+) -> None:
+    """Calibrate the cell camera from a ChArUco board lying on the table at a known pose.
+
+    Writes calibration.json (T_world_camera, the camera's serial and intrinsics, residuals,
+    date) for `twin capture --calibration`. Print the board with `twin board`.
+
+    Examples:
+        twin calibrate --realsense --board-origin 0.25,0.20,0 --out calibration.json
+        twin calibrate --recording board.db3 --board-origin 0.25,0.20,0 --out calibration.json
+    """
+    from perception import PerceptionError
+    from perception.calibration import save_calibration
+    from perception.charuco import (
+        BoardSpec,
+        board_on_table,
+        calibrate_table,
+        table_calibration_record,
+    )
+
+    from .sources import read
+
+    x, y, yaw = _floats(board_origin, 3, "--board-origin")
+    nx, ny = (int(v) for v in _floats(squares, 2, "--squares"))
+    try:
+        spec = BoardSpec(squares=(nx, ny), square=square, marker=marker)
+        choice, folders = _sources(rgbd, realsense, serial, recording)
+        if len(folders) != 1:
+            raise ValueError(f"--rgbd {rgbd}: give one scene folder, not {len(folders)}")
+        source = read(choice, folders[0])
+        board = board_on_table(x, y, math.radians(yaw), table_height + board_thickness)
+        result = calibrate_table(source.frames, board, spec)
+        cal = table_calibration_record(result, source.frames[0], source.serial)
+        save_calibration(cal, out)
+    except (PerceptionError, ValueError) as err:
+        _fail(str(err))
+    t = cal.world_T_camera[:3, 3]
+    print(
+        f"{out}: camera at ({t[0]:.4f}, {t[1]:.4f}, {t[2]:.4f}) m in WAIST from "
+        f"{cal.frames} frame(s)"
+    )
+    print(
+        f"  spread {cal.residual_mm:.2f} mm / {cal.residual_deg:.3f} deg, reprojection "
+        f"{cal.reprojection_px:.2f} px, depth vs board plane "
+        + ("n/a" if cal.plane_mm is None else f"{cal.plane_mm:.1f} mm")
+    )
+    for warning in cal.warnings():
+        print(f"warning: {warning}", file=sys.stderr)
+
+
+@app.command()
+def board(
+    out: Annotated[Path, typer.Option(help="PNG to write")] = Path("charuco.png"),
+    squares: Annotated[str, typer.Option(help="board squares along x,y")] = "7,5",
+    square: Annotated[float, typer.Option(help="square side [m]")] = 0.04,
+    marker: Annotated[float, typer.Option(help="marker side [m]")] = 0.03,
+    dpi: Annotated[int, typer.Option(help="print resolution")] = 300,
+) -> None:
+    """Write the ChArUco board `twin calibrate` expects, to print at its true size."""
+    from perception.charuco import BoardSpec
+
+    nx, ny = (int(v) for v in _floats(squares, 2, "--squares"))
+    spec = BoardSpec(squares=(nx, ny), square=square, marker=marker)
+    px = round(square / 0.0254 * dpi)
+    tmp = out.with_name(f".{out.name}.tmp")
+    from PIL import Image
+
+    Image.fromarray(spec.image(px)).save(tmp, format="PNG", dpi=(dpi, dpi))
+    tmp.replace(out)
+    w, h = spec.size
+    print(
+        f"{out}: print at {dpi} dpi: {w * 1000:.0f} x {h * 1000:.0f} mm, "
+        f"squares {square * 1000:.0f} mm"
+    )
 
 
 @app.command()

@@ -1,0 +1,243 @@
+"""Camera-to-robot calibration against the twin's truth: a rendered ChArUco board."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import mujoco
+import numpy as np
+import pytest
+from PIL import Image
+from scipy.spatial.transform import Rotation
+
+from perception import CameraInfo, scene_from_dict
+from perception.calibration import Calibration, load_calibration
+from perception.charuco import (
+    BoardSpec,
+    CalibrationError,
+    board_on_table,
+    board_pose,
+    calibrate_eye_to_hand,
+    pose_error,
+)
+from twin.calibration import add_board, sensor_colour
+from twin.camera import MJ_TO_CV
+from twin.cell_camera import add_cell_camera, render
+from twin.rgbd_fixtures import look_at
+from twin.world import build_spec
+
+from .conftest import ROOT
+
+BOARD = BoardSpec()
+CAMERA = CameraInfo(width=1280, height=720, fx=910.0, fy=910.0, cx=645.3, cy=361.8)
+K = np.array([[CAMERA.fx, 0, CAMERA.cx], [0, CAMERA.fy, CAMERA.cy], [0, 0, 1.0]])
+TABLE_TOP = -0.12
+
+
+def _scene():
+    truth = json.loads((ROOT / "fixtures/rgbd/single_box/truth.json").read_text())
+    return scene_from_dict(truth["scene"])
+
+
+def _cv_pose(position: np.ndarray, look: np.ndarray) -> np.ndarray:
+    T = look_at(position, look)
+    T[:3, :3] = T[:3, :3] @ MJ_TO_CV
+    return T
+
+
+def _render(spec: mujoco.MjSpec, camera_pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    add_cell_camera(spec, CAMERA, camera_pose)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+    mujoco.mj_forward(model, data)
+    rgb, _ = render(model, data, CAMERA.width, CAMERA.height)
+    return sensor_colour(rgb, rng)
+
+
+def test_board_on_the_table_gives_the_camera_within_1mm_01deg() -> None:
+    """20 random camera poses, blur and noise: every one within 1 mm / 0.1 deg of truth."""
+    rng = np.random.default_rng(7)
+    errors = []
+    for _ in range(20):
+        board = board_on_table(
+            0.28 + rng.uniform(-0.03, 0.03),
+            0.20 + rng.uniform(-0.05, 0.05),
+            rng.uniform(-0.3, 0.3),
+            TABLE_TOP + 0.002,
+        )
+        spec = build_spec(_scene())
+        add_board(spec, BOARD, board)
+        truth = _cv_pose(
+            np.array([0.95, 0.10, 0.30]) + rng.uniform(-0.1, 0.1, 3),
+            np.array([0.38, 0.08, TABLE_TOP]) + rng.uniform(-0.04, 0.04, 3),
+        )
+        view = board_pose(_render(spec, truth, rng), K, None, BOARD, "render")
+        errors.append(pose_error(board @ np.linalg.inv(view.camera_T_board), truth))
+    errors = np.array(errors)
+    assert errors[:, 0].max() < 1.0, errors
+    assert errors[:, 1].max() < 0.1, errors
+
+
+def test_eye_to_hand_within_2mm_02deg() -> None:
+    """The board on a hand moved through 15 poses, 0.5 mm / 0.05 deg noise on each hand pose."""
+    rng = np.random.default_rng(3)
+    camera = _cv_pose(np.array([0.95, 0.10, 0.30]), np.array([0.38, 0.10, -0.05]))
+    hand_T_board = np.eye(4)
+    hand_T_board[:3, :3] = Rotation.from_euler("y", 90, degrees=True).as_matrix()
+    hand_T_board[:3, 3] = (-0.02, -0.14, -0.10)
+    view_dir = np.array([0.38, 0.10, -0.05]) - camera[:3, 3]
+    z = view_dir / np.linalg.norm(view_dir)  # the board's z points away from the camera
+    x = np.cross([0.0, 0.0, 1.0], z)
+    x /= np.linalg.norm(x)
+    facing = Rotation.from_matrix(np.column_stack([x, np.cross(z, x), z]))
+    w, h = BOARD.size
+    hands, views = [], []
+    for _ in range(15):
+        # the board's centre near (0.38, 0.1, 0.0), facing the camera, turned up to 20 deg
+        R = (facing * Rotation.from_rotvec(rng.uniform(-0.35, 0.35, 3))).as_matrix()
+        board = np.eye(4)
+        board[:3, :3] = R
+        centre = np.array([0.38, 0.10, 0.0]) + rng.uniform(-0.05, 0.05, 3)
+        board[:3, 3] = centre - R @ np.array([w / 2, h / 2, 0.0])
+        hand = board @ np.linalg.inv(hand_T_board)
+        spec = build_spec(_scene())
+        add_board(spec, BOARD, hand @ hand_T_board)
+        view = board_pose(_render(spec, camera, rng), K, None, BOARD, "render")
+        noisy = hand.copy()
+        noisy[:3, 3] += rng.normal(0, 0.0005 / np.sqrt(3), 3)
+        noisy[:3, :3] = (
+            Rotation.from_rotvec(rng.normal(0, np.radians(0.05) / np.sqrt(3), 3)).as_matrix()
+            @ hand[:3, :3]
+        )
+        hands.append(noisy)
+        views.append(view.camera_T_board)
+    result = calibrate_eye_to_hand(hands, views)
+    mm, deg = pose_error(result.world_T_camera, camera)
+    assert mm < 2.0 and deg < 0.2, (mm, deg)
+    assert max(r[0] for r in result.residuals) < 5.0
+
+
+def test_degenerate_motions_and_too_few_poses_are_refused() -> None:
+    """Pure translations do not determine the hand-eye rotation: refused, as are 9 poses."""
+    hands, views = [], []
+    for i in range(12):
+        T = np.eye(4)
+        T[:3, 3] = (0.3 + 0.01 * i, 0.1, 0.0)
+        hands.append(T)
+        views.append(T)
+    with pytest.raises(CalibrationError, match="degenerate motions"):
+        calibrate_eye_to_hand(hands, views)
+    with pytest.raises(CalibrationError, match="9 poses: eye-to-hand needs at least 10"):
+        calibrate_eye_to_hand(hands[:9], views[:9])
+
+
+def _folder_with_board(folder: Path, with_board: bool) -> None:
+    """An RGBD folder seen by the cell camera: the table, a box and (maybe) the board."""
+    rng = np.random.default_rng(0)
+    spec = build_spec(_scene())
+    if with_board:
+        add_board(spec, BOARD, board_on_table(0.28, 0.22, 0.1, TABLE_TOP + 0.002))
+    pose = _cv_pose(np.array([0.95, 0.12, 0.30]), np.array([0.38, 0.10, TABLE_TOP]))
+    add_cell_camera(spec, CAMERA, pose)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+    mujoco.mj_forward(model, data)
+    rgb, depth = render(model, data, CAMERA.width, CAMERA.height)
+    folder.mkdir(parents=True)
+    Image.fromarray(sensor_colour(rgb, rng)).save(folder / "color.png")
+    Image.fromarray(np.round(np.where(depth < 5, depth, 0) * 1000).astype(np.uint16)).save(
+        folder / "depth.png"
+    )
+    cam = CAMERA.model_dump(exclude_none=True) | {"depth_scale": 1000.0}
+    (folder / "camera.json").write_text(json.dumps(cam))
+    (folder / "truth.json").write_text(json.dumps({"T_world_camera": pose.tolist()}))
+
+
+def _twin(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "twin.cli", *args],
+        cwd=ROOT,
+        text=True,
+        capture_output=True,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+        timeout=300,
+    )
+
+
+def test_twin_calibrate_writes_a_calibration_capture_uses(tmp_path: Path) -> None:
+    """`twin calibrate` on a board frame: calibration.json within 1 mm / 0.1 deg; the board's
+    plane agrees with the depth; `twin perceive --calibration` takes it."""
+    _folder_with_board(tmp_path / "board", True)
+    out = tmp_path / "calibration.json"
+    proc = _twin(
+        "calibrate",
+        "--rgbd",
+        str(tmp_path / "board"),
+        "--board-origin",
+        "0.28,0.22,5.7296",
+        "--out",
+        str(out),
+    )
+    assert proc.returncode == 0, proc.stderr
+    cal = load_calibration(out)
+    truth = np.asarray(json.loads((tmp_path / "board/truth.json").read_text())["T_world_camera"])
+    mm, deg = pose_error(cal.world_T_camera, truth)
+    assert mm < 1.0 and deg < 0.1, (mm, deg)
+    assert cal.plane_mm is not None and cal.plane_mm < 1.0
+    assert cal.camera.width == 1280 and cal.method == "table" and cal.warnings() == []
+    proc = _twin(
+        "perceive",
+        "--rgbd",
+        str(tmp_path / "board"),
+        "--calibration",
+        str(out),
+        "--out",
+        str(tmp_path / "p"),
+    )
+    assert proc.returncode == 0, proc.stderr
+    scene = json.loads((tmp_path / "p/scene.json").read_text())
+    assert np.allclose(scene["camera"]["T_world_camera"], cal.world_T_camera)
+
+
+def test_no_board_is_one_line_exit_2(tmp_path: Path) -> None:
+    """A frame without the board: one line naming the frame, exit 2, no file."""
+    _folder_with_board(tmp_path / "empty", False)
+    out = tmp_path / "calibration.json"
+    proc = _twin(
+        "calibrate",
+        "--rgbd",
+        str(tmp_path / "empty"),
+        "--board-origin",
+        "0.28,0.22,0",
+        "--out",
+        str(out),
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "color.png: no ChArUco board (7, 5) found" in lines[0], lines
+    assert not out.exists()
+
+
+def test_calibration_warnings_for_poor_and_stale() -> None:
+    """A poor residual and a camera bump after the date are both said."""
+    import datetime as dt
+
+    cal = Calibration(
+        method="table",
+        camera=CAMERA.model_copy(update={"T_world_camera": np.eye(4).tolist()}),
+        residual_mm=3.0,
+        residual_deg=0.05,
+        reprojection_px=0.1,
+        frames=1,
+        date=dt.datetime(2026, 1, 1, tzinfo=dt.UTC),
+    )
+    bump = dt.datetime(2026, 2, 1, tzinfo=dt.UTC)
+    w = cal.warnings([bump])
+    assert len(w) == 2 and "3.00 mm" in w[0] and "predates the camera bump" in w[1]
+    assert cal.model_copy(update={"residual_mm": 0.5}).warnings([]) == []
