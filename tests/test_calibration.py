@@ -171,8 +171,10 @@ def _twin(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_twin_calibrate_writes_a_calibration_capture_uses(tmp_path: Path) -> None:
-    """`twin calibrate` on a board frame: calibration.json within 1 mm / 0.1 deg; the board's
-    plane agrees with the depth; `twin perceive --calibration` takes it."""
+    """`twin calibrate` on a board frame: within 1 mm / 0.1 deg, plane agrees with depth.
+
+    `twin perceive --calibration` then puts the scene's camera where the calibration says.
+    """
     _folder_with_board(tmp_path / "board", True)
     out = tmp_path / "calibration.json"
     proc = _twin(

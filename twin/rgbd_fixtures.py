@@ -25,6 +25,7 @@ from scipy.spatial.transform import Rotation
 from perception import Scene, scene_from_dict
 
 from .camera import MJ_TO_CV
+from .robot import ARM_JOINTS, joint_table
 from .world import build_spec
 
 WIDTH, HEIGHT, FOVY = 640, 480, 42.5
@@ -57,7 +58,13 @@ def look_at(position: np.ndarray, target: np.ndarray) -> np.ndarray:
     return T
 
 
-def _render(scene: Scene, world_T_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def render_view(
+    scene: Scene, world_T_cam: np.ndarray, arm_q: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Colour and true depth of the fixture camera at ``world_T_cam`` (MuJoCo axes).
+
+    The robot stands at home, its left arm at ``arm_q`` when given.
+    """
     spec = build_spec(scene)
     quat = np.zeros(4)
     mujoco.mju_mat2Quat(quat, world_T_cam[:3, :3].flatten())
@@ -67,6 +74,8 @@ def _render(scene: Scene, world_T_cam: np.ndarray) -> tuple[np.ndarray, np.ndarr
     model = spec.compile()
     data = mujoco.MjData(model)
     mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
+    if arm_q is not None:
+        data.qpos[joint_table().index(ARM_JOINTS)] = arm_q
     mujoco.mj_forward(model, data)
     with mujoco.Renderer(model, HEIGHT, WIDTH) as r:
         r.update_scene(data, camera="rgbd")
@@ -215,7 +224,7 @@ def make_fixture(spec: FixtureSpec, out: Path, seed: int) -> None:
     try:
         for i in range(spec.frames):
             pose = bumped if spec.bump_after is not None and i >= spec.bump_after else base
-            rgb, depth = _render(scene, pose)
+            rgb, depth = render_view(scene, pose)
             suffix = "" if spec.frames == 1 else f"_{i:03d}"
             _write_png(stage / f"color{suffix}.png", rgb)
             _write_png(stage / f"depth{suffix}.png", sensor_depth(depth, rgb, rng))

@@ -1,0 +1,143 @@
+"""Perception in a real cell: the robot's own points, and scenes the twin refuses."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+
+from perception import scene_from_dict
+from perception.pipeline import perceive_frames
+from perception.rgbd import load_folder
+from twin.capture import capture
+from twin.cell_camera import robot_mask
+from twin.rgbd_fixtures import (
+    CAMERA_LOOK_AT,
+    CAMERA_POSITION,
+    intrinsics,
+    look_at,
+    render_view,
+    sensor_depth,
+)
+from twin.robot import ARM_JOINTS
+
+from .conftest import ROOT
+
+FIXTURE = ROOT / "fixtures" / "rgbd" / "target_obstacles"
+
+
+def _frame_with_arm(q: np.ndarray, scene):
+    rgb, depth = render_view(scene, look_at(CAMERA_POSITION, CAMERA_LOOK_AT), q)
+    raw = sensor_depth(depth, rgb, np.random.default_rng(0))
+    frame = load_folder(FIXTURE)[0]
+    return frame._replace(color=rgb, depth=np.where(raw > 0, raw / 1000, np.nan).astype("f4"))
+
+
+def test_self_filter_removes_the_arm_reaching_over_the_table(tmp_path: Path) -> None:
+    """The arm at the pre-grasp pose over the target: unfiltered, its fingers become an
+    object; filtered, exactly the three true objects remain.
+
+    The obstacles are within 10 mm; the target, half hidden under the hand, is found with its
+    fitted centre inside its true footprint.
+    """
+    truth = json.loads((FIXTURE / "truth.json").read_text())
+    scene = scene_from_dict(truth["scene"])
+    q = capture(scene, tmp_path / "goal", 64, 48).goal_q
+    frame = _frame_with_arm(q, scene)
+    pose = np.asarray(truth["T_world_camera"])
+    mask = robot_mask(frame.depth, frame.camera, pose, dict(zip(ARM_JOINTS, q, strict=True)))
+    raw = perceive_frames([frame], None, "arm", pose)
+    assert len(raw.fits) == 4  # the fingers over the target are taken for a fourth object
+    filtered = perceive_frames([frame], None, "arm", pose, mask)
+    assert len(filtered.fits) == 3
+    for true in scene.objects:
+        near = min(filtered.fits, key=lambda f: np.linalg.norm(f.center[:2] - true.position[:2]))
+        if true.role == "obstacle":
+            assert np.linalg.norm(near.center[:2] - true.position[:2]) < 0.010, true.id
+        else:
+            c, s = np.cos(true.yaw), np.sin(true.yaw)
+            local = np.array([[c, s], [-s, c]]) @ (near.center[:2] - true.position[:2])
+            assert np.all(np.abs(local) < np.asarray(true.extents[:2]) / 2), local
+
+
+def _write_folder(folder: Path, scene) -> None:
+    rgb, depth = render_view(scene, look_at(CAMERA_POSITION, CAMERA_LOOK_AT))
+    folder.mkdir(parents=True)
+    Image.fromarray(rgb).save(folder / "color.png")
+    Image.fromarray(sensor_depth(depth, rgb, np.random.default_rng(1))).save(folder / "depth.png")
+    camera = {"width": 640, "height": 480, **intrinsics(), "depth_scale": 1000.0}
+    (folder / "camera.json").write_text(json.dumps(camera))
+
+
+def test_a_refused_scene_names_the_object_and_keeps_the_overlay(tmp_path: Path) -> None:
+    """A tall box standing where the arm hangs at home, beside the target: exit 2 naming the
+    object the twin refuses; overlay.png and perception.json are written, the twin's files are
+    not (nor left from an earlier run).
+
+    The hand hides the box's top, so perception fits a lower sliver that clears the hand, and
+    the twin then refuses the target: its pre-grasp pose collides with that obstacle.
+    """
+    truth = json.loads((FIXTURE / "truth.json").read_text())
+    data = truth["scene"]
+    tall = {
+        "id": "obstacle_9",
+        "kind": "box",
+        "role": "obstacle",
+        "size": [0.06, 0.06, 0.20],
+        "position": [0.33, 0.16, -0.02],
+    }
+    data["objects"] = [data["objects"][0], tall]
+    _write_folder(tmp_path / "scene", scene_from_dict(data))
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "goal.png").write_bytes(b"stale")
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "twin.cli",
+            "capture",
+            "--rgbd",
+            str(tmp_path / "scene"),
+            "--out",
+            str(out),
+            "--rerun",
+            "off",
+        ],
+        cwd=ROOT,
+        text=True,
+        capture_output=True,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+        timeout=300,
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, lines
+    assert "objects[0] (target)" in lines[0] and "rejected (collision)" in lines[0], lines[0]
+    assert str(tmp_path / "scene") in lines[0] and "overlay.png" in lines[0]
+    assert (out / "overlay.png").is_file() and (out / "perception.json").is_file()
+    assert not (out / "goal.png").exists() and not (out / "twin.xml").exists()
+
+
+def test_scene_capture_removes_an_earlier_rgbd_report(tmp_path: Path) -> None:
+    """`twin capture --scene` into a folder that held an RGBD capture leaves no stale report."""
+    out = tmp_path / "out"
+    out.mkdir()
+    for name in ("overlay.png", "perception.json"):
+        (out / name).write_bytes(b"old")
+    proc = subprocess.run(
+        [sys.executable, "-m", "twin.cli", "capture", "--out", str(out), "--rerun", "off"],
+        cwd=ROOT,
+        text=True,
+        capture_output=True,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+        timeout=300,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert (out / "goal.png").is_file()
+    assert not (out / "overlay.png").exists() and not (out / "perception.json").exists()

@@ -1,0 +1,94 @@
+"""The RealSense code path without a camera: recordings made by the SDK's software device."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from perception.pipeline import perceive_frames
+from perception.realsense import read_recording, record_frames
+from perception.rgbd import FrameError, load_folder
+
+from .conftest import ROOT
+
+FIXTURES = ROOT / "fixtures" / "rgbd"
+
+
+def _twin(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "twin.cli", *args],
+        cwd=ROOT,
+        text=True,
+        capture_output=True,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+        timeout=300,
+    )
+
+
+@pytest.mark.parametrize(
+    "name", ["single_box", "single_cylinder", "target_obstacles", "touching", "bump_sequence"]
+)
+def test_recording_plays_back_to_the_folders_scene(tmp_path: Path, name: str) -> None:
+    """Fixture -> .db3 -> SDK playback: every frame back, the same scene within 1 mm.
+
+    Box yaw agrees within 0.11 deg (the SDK stores intrinsics as float32, which moves points
+    by 1e-8 of their range: enough to move a few across a voxel boundary).
+    """
+    folder = FIXTURES / name
+    frames = load_folder(folder)
+    pose = np.asarray(json.loads((folder / "truth.json").read_text())["T_world_camera"])
+    played, serial = read_recording(record_frames(frames, tmp_path / f"{name}.db3", "fx1"))
+    assert serial == "fx1" and len(played) == len(frames)
+    assert all(np.array_equal(a.color, b.color) for a, b in zip(frames, played, strict=True))
+    a = {o.id: o for o in perceive_frames(frames, None, "folder", pose).scene.objects}
+    b = {o.id: o for o in perceive_frames(played, None, "recording", pose).scene.objects}
+    assert a.keys() == b.keys()
+    for k, o in a.items():
+        assert o.kind == b[k].kind
+        assert np.abs(np.subtract(o.position, b[k].position)).max() < 0.001
+        assert np.abs(np.subtract(o.extents, b[k].extents)).max() < 0.001
+        if o.kind == "box":
+            dyaw = (np.degrees(o.yaw - b[k].yaw) + 90) % 180 - 90
+            assert abs(dyaw) < 0.11, (k, dyaw)
+
+
+def test_capture_from_a_recording_end_to_end(tmp_path: Path) -> None:
+    """`twin record --rgbd` then `twin capture --recording`: the twin's files and the overlay."""
+    rec = tmp_path / "box.db3"
+    proc = _twin("record", "--rgbd", str(FIXTURES / "single_box"), "--out", str(rec))
+    assert proc.returncode == 0, proc.stderr
+    out = tmp_path / "cap"
+    proc = _twin("capture", "--recording", str(rec), "--out", str(out), "--rerun", "off")
+    assert proc.returncode == 0, proc.stderr
+    for name in ("scene.json", "goal.png", "overlay.png", "perception.json"):
+        assert (out / name).is_file(), name
+    assert json.loads((out / "perception.json").read_text())["serial"] == "software"
+
+
+def test_no_camera_connected_is_one_line_exit_2(tmp_path: Path) -> None:
+    """No RealSense here: `twin capture --realsense` says so in one line, exit 2."""
+    proc = _twin("capture", "--realsense", "--out", str(tmp_path / "live"))
+    assert proc.returncode == 2
+    assert proc.stderr.strip() == "error: no RealSense camera connected"
+    assert not (tmp_path / "live").exists()
+    proc = _twin("record", "--out", str(tmp_path / "x.db3"), "--seconds", "1")
+    assert proc.returncode == 2 and "no RealSense camera connected" in proc.stderr
+
+
+def test_bad_recordings_name_the_file(tmp_path: Path) -> None:
+    """A missing file, a wrong suffix and a file that is no recording each name the path."""
+    with pytest.raises(FrameError, match="missing"):
+        read_recording(tmp_path / "none.db3")
+    junk = tmp_path / "junk.db3"
+    junk.write_bytes(b"not a bag")
+    with pytest.raises(FrameError, match=str(junk)):
+        read_recording(junk)
+    (tmp_path / "x.mp4").write_bytes(b"")
+    with pytest.raises(FrameError, match=r"x\.mp4: a recording ends in \.db3 or \.bag"):
+        read_recording(tmp_path / "x.mp4")
