@@ -14,6 +14,7 @@ play back the same way. :func:`record_frames` writes any frames (a fixture folde
 
 from __future__ import annotations
 
+import gc
 import time
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -295,6 +296,14 @@ def record_frames(frames: Sequence[RGBDFrame], out: Path, serial: str = "softwar
     _check_out(out)
     tmp = out.with_name(f".{out.stem}.partial.db3")
     tmp.unlink(missing_ok=True)
+    _push(frames, tmp, serial)
+    gc.collect()  # the SDK finishes the file only when the last reference to its device goes
+    tmp.replace(out)
+    return out
+
+
+def _push(frames: Sequence[RGBDFrame], path: Path, serial: str) -> None:
+    """Record ``frames`` into ``path``; every SDK object is local, so all are released here."""
     device = rs.software_device()
     device.register_info(rs.camera_info.serial_number, serial)
     device.register_info(rs.camera_info.name, "twinservo software device")
@@ -305,7 +314,7 @@ def record_frames(frames: Sequence[RGBDFrame], out: Path, serial: str = "softwar
     identity = rs.extrinsics()
     identity.rotation, identity.translation = [1.0, 0, 0, 0, 1.0, 0, 0, 0, 1.0], [0.0, 0, 0]
     d_prof.register_extrinsics_to(c_prof, identity)  # the frames are registered already
-    recorder = rs.recorder(str(tmp), device)
+    recorder = rs.recorder(str(path), device)
     sync = rs.syncer()
     d_sensor.open(d_prof)
     c_sensor.open(c_prof)
@@ -327,6 +336,4 @@ def record_frames(frames: Sequence[RGBDFrame], out: Path, serial: str = "softwar
     for sensor in (d_sensor, c_sensor):
         sensor.stop()
         sensor.close()
-    del recorder, device  # the recorder writes the file when it is released
-    tmp.replace(out)
-    return out
+    del recorder

@@ -39,11 +39,10 @@ def _frame_with_arm(q: np.ndarray, scene):
 
 
 def test_self_filter_removes_the_arm_reaching_over_the_table(tmp_path: Path) -> None:
-    """The arm at the pre-grasp pose over the target: unfiltered, its fingers become an
-    object; filtered, exactly the three true objects remain.
+    """The arm over the target: unfiltered, its fingers become an object; filtered, not.
 
-    The obstacles are within 10 mm; the target, half hidden under the hand, is found with its
-    fitted centre inside its true footprint.
+    Exactly the three true objects remain: the obstacles within 10 mm, the target (half
+    hidden under the hand) with its fitted centre inside its true footprint.
     """
     truth = json.loads((FIXTURE / "truth.json").read_text())
     scene = scene_from_dict(truth["scene"])
@@ -75,9 +74,10 @@ def _write_folder(folder: Path, scene) -> None:
 
 
 def test_a_refused_scene_names_the_object_and_keeps_the_overlay(tmp_path: Path) -> None:
-    """A tall box standing where the arm hangs at home, beside the target: exit 2 naming the
-    object the twin refuses; overlay.png and perception.json are written, the twin's files are
-    not (nor left from an earlier run).
+    """A scene the twin refuses: exit 2 naming the object, the overlay kept.
+
+    A tall box stands where the arm hangs at home, beside the target. overlay.png and
+    perception.json are written, the twin's files are not (nor left from an earlier run).
 
     The hand hides the box's top, so perception fits a lower sliver that clears the hand, and
     the twin then refuses the target: its pre-grasp pose collides with that obstacle.
