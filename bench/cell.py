@@ -81,35 +81,28 @@ def playback() -> list[dict]:
 
 
 def calibration(n: int) -> dict:
-    from perception.charuco import board_on_table, board_pose, pose_error
-    from tests.test_calibration import BOARD, CAMERA, TABLE_TOP, K, _cv_pose, _render, _scene
-    from twin.calibration import add_board
-    from twin.world import build_spec
+    from perception import scene_from_dict
+    from perception.charuco import BoardSpec, board_pose, pose_error
+    from twin.calibration import random_table_view
 
+    truth = json.loads((ROOT / "fixtures/rgbd/single_box/truth.json").read_text())
+    scene, board_spec = scene_from_dict(truth["scene"]), BoardSpec()
+    camera = CameraJson(
+        width=1280, height=720, fx=910.0, fy=910.0, cx=645.3, cy=361.8, depth_scale=1000.0
+    )
+    K = np.array([[camera.fx, 0, camera.cx], [0, camera.fy, camera.cy], [0, 0, 1.0]])
     rng = np.random.default_rng(11)
     errors, times = [], []
     for _ in range(n):
-        board = board_on_table(
-            0.28 + rng.uniform(-0.03, 0.03),
-            0.20 + rng.uniform(-0.05, 0.05),
-            rng.uniform(-0.3, 0.3),
-            TABLE_TOP + 0.002,
-        )
-        spec = build_spec(_scene())
-        add_board(spec, BOARD, board)
-        truth = _cv_pose(
-            np.array([0.95, 0.10, 0.30]) + rng.uniform(-0.1, 0.1, 3),
-            np.array([0.38, 0.08, TABLE_TOP]) + rng.uniform(-0.04, 0.04, 3),
-        )
-        img = _render(spec, truth, rng)
+        board, truth_pose, img = random_table_view(rng, scene, board_spec, camera, -0.12)
         t0 = time.perf_counter()
-        view = board_pose(img, K, None, BOARD, "render")
+        view = board_pose(img, K, None, board_spec, "render")
         times.append((time.perf_counter() - t0) * 1000)
-        errors.append(pose_error(board @ np.linalg.inv(view.camera_T_board), truth))
+        errors.append(pose_error(board @ np.linalg.inv(view.camera_T_board), truth_pose))
     e = np.array(errors)
     return {
         "poses": n,
-        "resolution": f"{CAMERA.width}x{CAMERA.height}",
+        "resolution": f"{camera.width}x{camera.height}",
         "max_mm": float(e[:, 0].max()),
         "median_mm": float(np.median(e[:, 0])),
         "max_deg": float(e[:, 1].max()),

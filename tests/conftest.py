@@ -21,6 +21,18 @@ ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE_SCENE = ROOT / "fixtures" / "scenes" / "example" / "scene.json"
 
 
+def run_twin(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    """``twin ARGS...`` as a user types it, from the repository root, output captured."""
+    return subprocess.run(
+        [sys.executable, "-m", "twin.cli", *args],
+        cwd=ROOT,
+        text=True,
+        capture_output=True,
+        env={**os.environ, "MUJOCO_GL": "egl"},
+        timeout=timeout,
+    )
+
+
 @pytest.fixture(scope="session")
 def example_scene_dict() -> dict:
     return json.loads(EXAMPLE_SCENE.read_text())

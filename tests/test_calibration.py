@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import mujoco
@@ -24,13 +21,10 @@ from perception.charuco import (
     calibrate_eye_to_hand,
     pose_error,
 )
-from twin.calibration import add_board, sensor_colour
-from twin.camera import MJ_TO_CV
-from twin.cell_camera import add_cell_camera, render
-from twin.rgbd_fixtures import look_at
+from twin.calibration import add_board, cv_look_at, random_table_view, render_cell, sensor_colour
 from twin.world import build_spec
 
-from .conftest import ROOT
+from .conftest import ROOT, run_twin
 
 BOARD = BoardSpec()
 CAMERA = CameraInfo(width=1280, height=720, fx=910.0, fy=910.0, cx=645.3, cy=361.8)
@@ -43,19 +37,8 @@ def _scene():
     return scene_from_dict(truth["scene"])
 
 
-def _cv_pose(position: np.ndarray, look: np.ndarray) -> np.ndarray:
-    T = look_at(position, look)
-    T[:3, :3] = T[:3, :3] @ MJ_TO_CV
-    return T
-
-
 def _render(spec: mujoco.MjSpec, camera_pose: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    add_cell_camera(spec, CAMERA, camera_pose)
-    model = spec.compile()
-    data = mujoco.MjData(model)
-    mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
-    mujoco.mj_forward(model, data)
-    rgb, _ = render(model, data, CAMERA.width, CAMERA.height)
+    rgb, _ = render_cell(spec, CAMERA, camera_pose)
     return sensor_colour(rgb, rng)
 
 
@@ -64,19 +47,8 @@ def test_board_on_the_table_gives_the_camera_within_1mm_01deg() -> None:
     rng = np.random.default_rng(7)
     errors = []
     for _ in range(20):
-        board = board_on_table(
-            0.28 + rng.uniform(-0.03, 0.03),
-            0.20 + rng.uniform(-0.05, 0.05),
-            rng.uniform(-0.3, 0.3),
-            TABLE_TOP + 0.002,
-        )
-        spec = build_spec(_scene())
-        add_board(spec, BOARD, board)
-        truth = _cv_pose(
-            np.array([0.95, 0.10, 0.30]) + rng.uniform(-0.1, 0.1, 3),
-            np.array([0.38, 0.08, TABLE_TOP]) + rng.uniform(-0.04, 0.04, 3),
-        )
-        view = board_pose(_render(spec, truth, rng), K, None, BOARD, "render")
+        board, truth, image = random_table_view(rng, _scene(), BOARD, CAMERA, TABLE_TOP)
+        view = board_pose(image, K, None, BOARD, "render")
         errors.append(pose_error(board @ np.linalg.inv(view.camera_T_board), truth))
     errors = np.array(errors)
     assert errors[:, 0].max() < 1.0, errors
@@ -86,7 +58,7 @@ def test_board_on_the_table_gives_the_camera_within_1mm_01deg() -> None:
 def test_eye_to_hand_within_2mm_02deg() -> None:
     """The board on a hand moved through 15 poses, 0.5 mm / 0.05 deg noise on each hand pose."""
     rng = np.random.default_rng(3)
-    camera = _cv_pose(np.array([0.95, 0.10, 0.30]), np.array([0.38, 0.10, -0.05]))
+    camera = cv_look_at(np.array([0.95, 0.10, 0.30]), np.array([0.38, 0.10, -0.05]))
     hand_T_board = np.eye(4)
     hand_T_board[:3, :3] = Rotation.from_euler("y", 90, degrees=True).as_matrix()
     hand_T_board[:3, 3] = (-0.02, -0.14, -0.10)
@@ -142,13 +114,8 @@ def _folder_with_board(folder: Path, with_board: bool) -> None:
     spec = build_spec(_scene())
     if with_board:
         add_board(spec, BOARD, board_on_table(0.28, 0.22, 0.1, TABLE_TOP + 0.002))
-    pose = _cv_pose(np.array([0.95, 0.12, 0.30]), np.array([0.38, 0.10, TABLE_TOP]))
-    add_cell_camera(spec, CAMERA, pose)
-    model = spec.compile()
-    data = mujoco.MjData(model)
-    mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)
-    mujoco.mj_forward(model, data)
-    rgb, depth = render(model, data, CAMERA.width, CAMERA.height)
+    pose = cv_look_at(np.array([0.95, 0.12, 0.30]), np.array([0.38, 0.10, TABLE_TOP]))
+    rgb, depth = render_cell(spec, CAMERA, pose)
     folder.mkdir(parents=True)
     Image.fromarray(sensor_colour(rgb, rng)).save(folder / "color.png")
     Image.fromarray(np.round(np.where(depth < 5, depth, 0) * 1000).astype(np.uint16)).save(
@@ -159,17 +126,6 @@ def _folder_with_board(folder: Path, with_board: bool) -> None:
     (folder / "truth.json").write_text(json.dumps({"T_world_camera": pose.tolist()}))
 
 
-def _twin(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "twin.cli", *args],
-        cwd=ROOT,
-        text=True,
-        capture_output=True,
-        env={**os.environ, "MUJOCO_GL": "egl"},
-        timeout=300,
-    )
-
-
 def test_twin_calibrate_writes_a_calibration_capture_uses(tmp_path: Path) -> None:
     """`twin calibrate` on a board frame: within 1 mm / 0.1 deg, plane agrees with depth.
 
@@ -177,7 +133,7 @@ def test_twin_calibrate_writes_a_calibration_capture_uses(tmp_path: Path) -> Non
     """
     _folder_with_board(tmp_path / "board", True)
     out = tmp_path / "calibration.json"
-    proc = _twin(
+    proc = run_twin(
         "calibrate",
         "--rgbd",
         str(tmp_path / "board"),
@@ -193,7 +149,7 @@ def test_twin_calibrate_writes_a_calibration_capture_uses(tmp_path: Path) -> Non
     assert mm < 1.0 and deg < 0.1, (mm, deg)
     assert cal.plane_mm is not None and cal.plane_mm < 1.0
     assert cal.camera.width == 1280 and cal.method == "table" and cal.warnings() == []
-    proc = _twin(
+    proc = run_twin(
         "perceive",
         "--rgbd",
         str(tmp_path / "board"),
@@ -211,7 +167,7 @@ def test_no_board_is_one_line_exit_2(tmp_path: Path) -> None:
     """A frame without the board: one line naming the frame, exit 2, no file."""
     _folder_with_board(tmp_path / "empty", False)
     out = tmp_path / "calibration.json"
-    proc = _twin(
+    proc = run_twin(
         "calibrate",
         "--rgbd",
         str(tmp_path / "empty"),

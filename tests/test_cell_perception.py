@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -26,7 +23,7 @@ from twin.rgbd_fixtures import (
 )
 from twin.robot import ARM_JOINTS
 
-from .conftest import ROOT
+from .conftest import ROOT, run_twin
 
 FIXTURE = ROOT / "fixtures" / "rgbd" / "target_obstacles"
 
@@ -96,24 +93,8 @@ def test_a_refused_scene_names_the_object_and_keeps_the_overlay(tmp_path: Path) 
     out = tmp_path / "out"
     out.mkdir()
     (out / "goal.png").write_bytes(b"stale")
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "twin.cli",
-            "capture",
-            "--rgbd",
-            str(tmp_path / "scene"),
-            "--out",
-            str(out),
-            "--rerun",
-            "off",
-        ],
-        cwd=ROOT,
-        text=True,
-        capture_output=True,
-        env={**os.environ, "MUJOCO_GL": "egl"},
-        timeout=300,
+    proc = run_twin(
+        "capture", "--rgbd", str(tmp_path / "scene"), "--out", str(out), "--rerun", "off"
     )
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
@@ -130,14 +111,7 @@ def test_scene_capture_removes_an_earlier_rgbd_report(tmp_path: Path) -> None:
     out.mkdir()
     for name in ("overlay.png", "perception.json"):
         (out / name).write_bytes(b"old")
-    proc = subprocess.run(
-        [sys.executable, "-m", "twin.cli", "capture", "--out", str(out), "--rerun", "off"],
-        cwd=ROOT,
-        text=True,
-        capture_output=True,
-        env={**os.environ, "MUJOCO_GL": "egl"},
-        timeout=300,
-    )
+    proc = run_twin("capture", "--out", str(out), "--rerun", "off")
     assert proc.returncode == 0, proc.stderr
     assert (out / "goal.png").is_file()
     assert not (out / "overlay.png").exists() and not (out / "perception.json").exists()

@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
@@ -15,20 +12,9 @@ from perception.pipeline import perceive_frames
 from perception.realsense import read_recording, record_frames
 from perception.rgbd import FrameError, load_folder
 
-from .conftest import ROOT
+from .conftest import ROOT, run_twin
 
 FIXTURES = ROOT / "fixtures" / "rgbd"
-
-
-def _twin(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "twin.cli", *args],
-        cwd=ROOT,
-        text=True,
-        capture_output=True,
-        env={**os.environ, "MUJOCO_GL": "egl"},
-        timeout=300,
-    )
 
 
 @pytest.mark.parametrize(
@@ -61,10 +47,10 @@ def test_recording_plays_back_to_the_folders_scene(tmp_path: Path, name: str) ->
 def test_capture_from_a_recording_end_to_end(tmp_path: Path) -> None:
     """`twin record --rgbd` then `twin capture --recording`: the twin's files and the overlay."""
     rec = tmp_path / "box.db3"
-    proc = _twin("record", "--rgbd", str(FIXTURES / "single_box"), "--out", str(rec))
+    proc = run_twin("record", "--rgbd", str(FIXTURES / "single_box"), "--out", str(rec))
     assert proc.returncode == 0, proc.stderr
     out = tmp_path / "cap"
-    proc = _twin("capture", "--recording", str(rec), "--out", str(out), "--rerun", "off")
+    proc = run_twin("capture", "--recording", str(rec), "--out", str(out), "--rerun", "off")
     assert proc.returncode == 0, proc.stderr
     for name in ("scene.json", "goal.png", "overlay.png", "perception.json"):
         assert (out / name).is_file(), name
@@ -73,11 +59,11 @@ def test_capture_from_a_recording_end_to_end(tmp_path: Path) -> None:
 
 def test_no_camera_connected_is_one_line_exit_2(tmp_path: Path) -> None:
     """No RealSense here: `twin capture --realsense` says so in one line, exit 2."""
-    proc = _twin("capture", "--realsense", "--out", str(tmp_path / "live"))
+    proc = run_twin("capture", "--realsense", "--out", str(tmp_path / "live"))
     assert proc.returncode == 2
     assert proc.stderr.strip() == "error: no RealSense camera connected"
     assert not (tmp_path / "live").exists()
-    proc = _twin("record", "--out", str(tmp_path / "x.db3"), "--seconds", "1")
+    proc = run_twin("record", "--out", str(tmp_path / "x.db3"), "--seconds", "1")
     assert proc.returncode == 2 and "no RealSense camera connected" in proc.stderr
 
 

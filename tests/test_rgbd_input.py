@@ -3,30 +3,16 @@
 from __future__ import annotations
 
 import json
-import os
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
 from PIL import Image
 
-from .conftest import ROOT
+from .conftest import ROOT, run_twin
 
 SOURCE = ROOT / "fixtures" / "rgbd" / "single_box"
-
-
-def _twin(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "twin.cli", *args],
-        cwd=ROOT,
-        text=True,
-        capture_output=True,
-        env={**os.environ, "MUJOCO_GL": "egl"},
-        timeout=120,
-    )
 
 
 def _break(folder: Path, case: str) -> str:
@@ -90,7 +76,7 @@ def test_bad_folder_gives_one_line_and_exit_2(tmp_path: Path, case: str) -> None
     shutil.copytree(SOURCE, folder)
     pattern = _break(folder, case)
     out = tmp_path / "out"
-    proc = _twin("capture", "--rgbd", str(folder), "--out", str(out))
+    proc = run_twin("capture", "--rgbd", str(folder), "--out", str(out), timeout=120)
     assert proc.returncode == 2, proc.stdout + proc.stderr
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error: "), proc.stderr
@@ -100,14 +86,14 @@ def test_bad_folder_gives_one_line_and_exit_2(tmp_path: Path, case: str) -> None
 
 def test_a_folder_without_scenes_is_an_error(tmp_path: Path) -> None:
     """An empty folder: the error says no scene folder was found."""
-    proc = _twin("capture", "--rgbd", str(tmp_path))
+    proc = run_twin("capture", "--rgbd", str(tmp_path), timeout=120)
     assert proc.returncode == 2 and "no RGBD scene folder" in proc.stderr
 
 
 def test_capture_rgbd_fixtures_as_typed(tmp_path: Path) -> None:
     """`twin capture --rgbd fixtures/` virtualises every fixture, each with an overlay."""
     out = tmp_path / "runs"
-    proc = _twin("capture", "--rgbd", "fixtures/", "--out", str(out))
+    proc = run_twin("capture", "--rgbd", "fixtures/", "--out", str(out), timeout=120)
     assert proc.returncode == 0, proc.stderr
     for name in ("single_box", "single_cylinder", "target_obstacles", "touching", "bump_sequence"):
         for f in ("scene.json", "goal.png", "overlay.png", "perception.json", "twin.xml"):

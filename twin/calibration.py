@@ -12,7 +12,14 @@ import cv2
 import mujoco
 import numpy as np
 
-from perception.charuco import BoardSpec
+from perception import CameraInfo, Scene
+from perception.charuco import BoardSpec, board_on_table
+
+from .camera import MJ_TO_CV
+from .cell_camera import add_cell_camera, render
+from .rgbd_fixtures import look_at
+from .robot import HOME_KEY
+from .world import build_spec
 
 BOARD_THICKNESS = 0.002  # [m]
 
@@ -64,3 +71,51 @@ def sensor_colour(
     out = cv2.GaussianBlur(rgb.astype(np.float32), (0, 0), blur)
     out += rng.normal(0.0, noise, out.shape).astype(np.float32)
     return np.clip(np.round(out), 0, 255).astype(np.uint8)
+
+
+def cv_look_at(position: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """4x4 pose (OpenCV axes, as calibration reports it) of a camera looking at ``target``."""
+    T = look_at(position, target)
+    T[:3, :3] = T[:3, :3] @ MJ_TO_CV
+    return T
+
+
+def render_cell(
+    spec: mujoco.MjSpec, camera: CameraInfo, world_T_camera: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Colour and depth [m] of ``spec`` (robot at home) seen by a cell camera at a pose."""
+    add_cell_camera(spec, camera, world_T_camera)
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_resetDataKeyframe(model, data, model.key(HOME_KEY).id)
+    mujoco.mj_forward(model, data)
+    return render(model, data, camera.width, camera.height)
+
+
+def random_table_view(
+    rng: np.random.Generator,
+    scene: Scene,
+    board: BoardSpec,
+    camera: CameraInfo,
+    table_top: float,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A board lying near the table's near corner, seen from a camera across the table.
+
+    Both poses are drawn around the fixture camera's (position +-0.1 m, aim +-0.04 m; the
+    board +-3 cm, +-5 cm, yaw +-0.3 rad). Returns (world_T_board, world_T_camera, colour as
+    the sensor delivers it).
+    """
+    world_T_board = board_on_table(
+        0.28 + rng.uniform(-0.03, 0.03),
+        0.20 + rng.uniform(-0.05, 0.05),
+        rng.uniform(-0.3, 0.3),
+        table_top + BOARD_THICKNESS,
+    )
+    spec = build_spec(scene)
+    add_board(spec, board, world_T_board)
+    world_T_camera = cv_look_at(
+        np.array([0.95, 0.10, 0.30]) + rng.uniform(-0.1, 0.1, 3),
+        np.array([0.38, 0.08, table_top]) + rng.uniform(-0.04, 0.04, 3),
+    )
+    rgb, _ = render_cell(spec, camera, world_T_camera)
+    return world_T_board, world_T_camera, sensor_colour(rgb, rng)

@@ -90,6 +90,30 @@ def _sources(rgbd: Path | None, realsense: bool, serial: str | None, recording: 
     return choice, (scene_folders(rgbd) if rgbd is not None else [None])
 
 
+def _each_source(choice, folders: list, out_of, run, errors: tuple) -> None:
+    """Run ``run(source, dest)`` for every source; one bad source does not stop the others.
+
+    ``out_of(source, several)`` names the output folder; ``run`` returns (summary, notes).
+    Each failure is one line on stderr, and any makes the command exit 2.
+    """
+    from .sources import read
+
+    failed = 0
+    for folder in folders:
+        try:
+            source = read(choice, folder)
+            summary, notes = run(source, out_of(source, len(folders) > 1))
+        except errors as err:
+            print(f"error: {err}", file=sys.stderr)
+            failed += 1
+            continue
+        print(f"{source.origin}: {summary}")
+        for note in notes:
+            print(f"  note: {note}")
+    if failed:
+        raise typer.Exit(2)
+
+
 def _calibration(path: Path | None, live: bool):
     """The calibration to use: the one given, or a live camera's default one if present."""
     from perception.calibration import camera_bumps, default_path, load_calibration
@@ -138,7 +162,6 @@ def perceive(
     from .capture import load_joint_state
     from .capture_rgbd import perceive_source, scene_summary
     from .errors import TwinError
-    from .sources import read
 
     try:
         choice, folders = _sources(rgbd, realsense, serial, recording)
@@ -147,21 +170,18 @@ def perceive(
         cfg = _perception_config(target, workspace)
     except (PerceptionError, TwinError, ValueError) as err:
         _fail(str(err))
-    failed = 0
-    for folder in folders:
-        try:
-            source = read(choice, folder)
-            dest = out if len(folders) == 1 else out / source.name
-            p = perceive_source(source, dest, cfg, cal, state)
-        except (PerceptionError, TwinError, ValueError) as err:
-            print(f"error: {err}", file=sys.stderr)
-            failed += 1
-            continue
-        print(f"{source.origin}: {scene_summary(p.scene)} -> {dest}/scene.json, overlay.png")
-        for note in p.notes:
-            print(f"  note: {note}")
-    if failed:
-        raise typer.Exit(2)
+
+    def run(source, dest):
+        p = perceive_source(source, dest, cfg, cal, state)
+        return f"{scene_summary(p.scene)} -> {dest}/scene.json, overlay.png", p.notes
+
+    _each_source(
+        choice,
+        folders,
+        lambda source, several: out / source.name if several else out,
+        run,
+        (PerceptionError, TwinError, ValueError),
+    )
 
 
 @app.command()
@@ -210,7 +230,6 @@ def capture(
     from .capture import load_joint_state
     from .capture_rgbd import capture_source, clear_perception_outputs, scene_summary
     from .errors import TwinError
-    from .sources import read
     from .telemetry import TelemetryError, telemetry_session
 
     try:
@@ -230,26 +249,21 @@ def capture(
         cfg = _perception_config(target, workspace)
     except (PerceptionError, TwinError, TelemetryError, ValueError) as err:
         _fail(str(err))
-    failed = 0
-    for folder in folders:  # one bad folder does not stop the others
-        try:
-            source = read(choice, folder)
-            dest = (
-                out
-                if out is not None and len(folders) == 1
-                else ((out or Path("runs/capture")) / source.name)
-            )
-            with telemetry_session(rerun, dest, "capture") as tel:
-                res = capture_source(source, dest, width, height, state, cfg, cal, tel)
-        except (PerceptionError, TwinError, TelemetryError, ValueError) as err:
-            print(f"error: {err}", file=sys.stderr)
-            failed += 1
-            continue
-        print(f"{source.origin}: {scene_summary(res.scene)} -> {dest}/goal.png, {dest}/overlay.png")
-        for note in res.notes:
-            print(f"  note: {note}")
-    if failed:
-        raise typer.Exit(2)
+
+    def run(source, dest):
+        with telemetry_session(rerun, dest, "capture") as tel:
+            res = capture_source(source, dest, width, height, state, cfg, cal, tel)
+        return f"{scene_summary(res.scene)} -> {dest}/goal.png, {dest}/overlay.png", res.notes
+
+    _each_source(
+        choice,
+        folders,
+        lambda source, several: (
+            out if out is not None and not several else (out or Path("runs/capture")) / source.name
+        ),
+        run,
+        (PerceptionError, TwinError, TelemetryError, ValueError),
+    )
 
 
 @app.command()
