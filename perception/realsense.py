@@ -32,6 +32,7 @@ class NoCameraError(FrameError):
 
 RECORDING_SUFFIXES = (".db3", ".bag")
 MAX_RECORDING_FRAMES = 10_000  # a longer recording is read up to here
+PLAYBACK_ATTEMPTS = 3
 
 
 def camera_serials() -> list[str]:
@@ -95,14 +96,20 @@ class _Convert:
         self._filters = _Filters() if filtered else None
         self._camera = _camera(c_prof, scale)
         self._origin = origin
+        self._half_period_ms = 500.0 / max(c_prof.fps(), 1)
 
     def __call__(self, fs: rs.composite_frame, index: int) -> tuple[int, RGBDFrame] | None:
-        """(the depth frame's number, the frame), or None for a frameset missing a stream."""
+        """(the depth frame's number, the frame), or None for an unusable frameset.
+
+        Unusable: a stream is missing, or the two images lie more than half a frame apart.
+        """
         if self._align is not None:
             fs = self._align.process(fs)
         depth, color = fs.get_depth_frame(), fs.get_color_frame()
         if not depth or not color:
             return None
+        if abs(depth.get_timestamp() - color.get_timestamp()) > self._half_period_ms:
+            return None  # paired with a neighbour's image: the next frameset matches
         number = depth.get_frame_number()
         if self._filters is not None:
             depth = self._filters(depth)
@@ -152,6 +159,40 @@ def _serial(profile: rs.pipeline_profile) -> str | None:
     return None
 
 
+def _play(path: Path, filtered: bool) -> tuple[dict[int, RGBDFrame], str | None]:
+    """Every frame of a recording by its depth frame number, and the camera's serial."""
+    config = rs.config()
+    try:
+        # Played in a loop, and read until it wraps: at the end of a file the SDK stops the
+        # pipeline and may drop what it still holds, so the end is never waited for.
+        config.enable_device_from_file(str(path), repeat_playback=True)
+    except RuntimeError as err:
+        raise FrameError(f"{path}: not a RealSense recording ({err})") from None
+    got: dict[int, RGBDFrame] = {}
+    with _started(config, str(path)) as (pipeline, profile):
+        profile.get_device().as_playback().set_real_time(False)
+        convert = _Convert(profile, str(path), filtered)
+        last, passes, added = -1, 0, 0
+        for _ in range(MAX_RECORDING_FRAMES):
+            try:
+                fs = pipeline.wait_for_frames(5000)
+            except RuntimeError:
+                break
+            item = convert(fs, len(got))
+            if item is None:
+                continue
+            number, frame = item
+            if number <= last:  # wrapped: one pass over the file ended
+                if passes and not added:
+                    break  # a whole pass brought nothing new: every frame has been read
+                passes, added = passes + 1, 0
+            last = number
+            if number not in got:
+                got[number], added = frame, added + 1
+        serial = _serial(profile)
+    return got, serial
+
+
 def read_recording(
     path: Path, filtered: bool = False, limit: int | None = None
 ) -> tuple[list[RGBDFrame], str | None]:
@@ -166,32 +207,12 @@ def read_recording(
         raise FrameError(f"{path}: missing")
     if path.suffix not in RECORDING_SUFFIXES:
         raise FrameError(f"{path}: a recording ends in {' or '.join(RECORDING_SUFFIXES)}")
-    config = rs.config()
-    try:
-        # Played in a loop, and read until it wraps: at the end of a file the SDK stops the
-        # pipeline and may drop what it still holds, so the end is never waited for.
-        config.enable_device_from_file(str(path), repeat_playback=True)
-    except RuntimeError as err:
-        raise FrameError(f"{path}: not a RealSense recording ({err})") from None
-    got: dict[int, RGBDFrame] = {}
-    with _started(config, str(path)) as (pipeline, profile):
-        profile.get_device().as_playback().set_real_time(False)
-        convert = _Convert(profile, str(path), filtered)
-        last = -1
-        for _ in range(MAX_RECORDING_FRAMES):
-            try:
-                fs = pipeline.wait_for_frames(5000)
-            except RuntimeError:
-                break
-            item = convert(fs, len(got))
-            if item is None:
-                continue
-            number, frame = item
-            if number <= last and number in got:
-                break  # wrapped to a frame already read: the whole file has been seen
-            last = number
-            got.setdefault(number, frame)
-        serial = _serial(profile)
+    # A playback that starts and delivers nothing is retried (seen here under load, on
+    # recordings of a single frame).
+    for _ in range(PLAYBACK_ATTEMPTS):
+        got, serial = _play(path, filtered)
+        if got:
+            break
     if not got:
         raise FrameError(f"{path}: holds no frame with both depth and colour")
     frames = [got[n] for n in sorted(got)]
