@@ -3,7 +3,7 @@
 The servo loop and ``drivers serve`` only use these methods, so the in-process mock, the HIRO
 driver and the bus proxy are interchangeable. ``send_command`` returns what was actually
 applied after the safety clamp; each implementation applies :func:`drivers.safety.clamp_command`
-with its own limits.
+with its own limits, and :func:`drivers.hand.validate_hand` to every hand command.
 """
 
 from __future__ import annotations
@@ -14,6 +14,7 @@ from collections.abc import Sequence
 import numpy as np
 
 from .errors import NotConnectedError
+from .hand import HandCommand
 from .limits import LARM_LIMITS, JointLimit
 from .safety import Clamped
 
@@ -54,6 +55,18 @@ class Driver(ABC):
     @abstractmethod
     def send_command(self, names: Sequence[str], position: Sequence[float], dt: float) -> Clamped:
         """Execute a position target to be reached within ``dt`` [s]; returns what was applied."""
+
+    @abstractmethod
+    def send_hand(self, width: float, effort: float) -> HandCommand:
+        """Open or close the hand to a pad gap ``width`` [m] with ``effort`` [%]; refuses bad ones.
+
+        Raises:
+            CommandRejected: a width outside 0-115.8 mm, an effort outside 1-100 %, or NaN.
+        """
+
+    @abstractmethod
+    def read_hand(self) -> np.ndarray | None:
+        """Measured finger joints [rad] in ``drivers.hand.HAND_JOINTS`` order; None if unknown."""
 
     @abstractmethod
     def hold(self) -> None:

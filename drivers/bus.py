@@ -16,7 +16,15 @@ import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
 from .errors import DriverError, DriverLost
-from .protocol import COMMAND_TOPIC, JOINT_STATE, JOINT_TRAJECTORY, STATE_TOPIC, topic_key
+from .protocol import (
+    COMMAND_TOPIC,
+    GRIPPER_COMMAND,
+    HAND_TOPIC,
+    JOINT_STATE,
+    JOINT_TRAJECTORY,
+    STATE_TOPIC,
+    topic_key,
+)
 
 Role = Literal["driver", "controller", "observer"]
 
@@ -39,6 +47,11 @@ class BusConfig(BaseModel):
     def command_key(self) -> str:
         """Key of the position commands."""
         return topic_key(COMMAND_TOPIC, JOINT_TRAJECTORY, self.domain, self.namespace, self.distro)
+
+    @property
+    def hand_key(self) -> str:
+        """Key of the hand commands."""
+        return topic_key(HAND_TOPIC, GRIPPER_COMMAND, self.domain, self.namespace, self.distro)
 
     @property
     def state_key(self) -> str:

@@ -8,9 +8,6 @@ from typing import Annotated
 
 import typer
 
-#: HIRO's goInitial pose of the left arm [rad] (hiro.md §7), where the mock starts.
-HOME_LARM = (0.010472, 0.0, -1.745329, -0.265290, 0.164061, -0.055851)
-
 app = typer.Typer(
     help="Robot-side processes: the drivers that execute joint commands.",
     no_args_is_help=True,
@@ -79,6 +76,7 @@ def serve(
     from .bus import BusConfig
     from .errors import DriverError
     from .hiro import HiroConfig, HiroDriver
+    from .limits import LARM_HOME
     from .mock import MockDriver
     from .server import DriverServer
 
@@ -91,7 +89,7 @@ def serve(
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     arm = (
-        MockDriver(HOME_LARM, noise=noise)
+        MockDriver(LARM_HOME, noise=noise)
         if driver == "mock"
         else HiroDriver(HiroConfig(endpoint=robot, distro=robot_distro))
     )

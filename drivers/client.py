@@ -1,9 +1,9 @@
 """The controller's side of the bus: a driver that lives in another process.
 
 It has the same methods the servo loop uses on the in-process mock (``read_state``,
-``send_command``, ``advance``), so the loop does not know which one it drives. It holds the
-controller's liveliness token, and raises :class:`DriverLost` when the driver's token vanishes
-or its joint states stop for longer than ``timeout_s``.
+``send_command``, ``send_hand``, ``advance``), so the loop does not know which one it drives.
+It holds the controller's liveliness token, and raises :class:`DriverLost` when the driver's
+token vanishes or its joint states stop for longer than ``timeout_s``.
 """
 
 from __future__ import annotations
@@ -19,8 +19,9 @@ import zenoh
 from .base import Driver
 from .bus import BusConfig, open_session
 from .errors import DriverLost, MalformedMessage
+from .hand import HAND_JOINTS, HandCommand, validate_hand
 from .limits import LARM_LIMITS
-from .protocol import Attachment, JointStateMsg, decode_state, encode_command
+from .protocol import Attachment, JointStateMsg, decode_state, encode_command, encode_hand
 from .safety import Clamped
 
 
@@ -35,23 +36,33 @@ class BusDriver(Driver):
     def __init__(self, cfg: BusConfig, timeout_s: float = 1.0) -> None:
         super().__init__(LARM_LIMITS)
         self.cfg, self.timeout_s = cfg, timeout_s
-        self.gid = os.urandom(16)
+        self.gid, self.hand_gid = os.urandom(16), os.urandom(16)
         self._session: zenoh.Session | None = None
         self._entities: list = []
         self._state: JointStateMsg | None = None
         self._state_time = 0.0
         self._driver_alive = False
-        self._seq = 0
+        self._seq = self._hand_seq = 0
+        self._arm: np.ndarray | None = None
+        self._fingers: np.ndarray | None = None
         self._used_stamp = 0
         self._cond = threading.Condition()
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
             msg = decode_state(sample.payload.to_bytes(), self.cfg.distro)
-        except MalformedMessage:
+            index = {n: i for i, n in enumerate(msg.names)}
+            arm = msg.position[[index[n] for n in self.joint_names]]
+        except (MalformedMessage, KeyError):
             return
+        fingers = (
+            msg.position[[index[n] for n in HAND_JOINTS]]
+            if all(n in index for n in HAND_JOINTS)
+            else None
+        )
         with self._cond:
             self._state, self._state_time = msg, time.monotonic()
+            self._arm, self._fingers = arm, fingers
             self._cond.notify_all()
 
     def _on_driver(self, sample: zenoh.Sample) -> None:
@@ -78,6 +89,9 @@ class BusDriver(Driver):
         self._pub = s.declare_publisher(
             cfg.command_key, encoding=zenoh.Encoding.APPLICATION_CDR, express=True
         )
+        self._hand_pub = s.declare_publisher(
+            cfg.hand_key, encoding=zenoh.Encoding.APPLICATION_CDR, express=True
+        )
         with self._cond:
             if not self._cond.wait_for(
                 lambda: self._state is not None and self._driver_alive, self.timeout_s
@@ -92,7 +106,7 @@ class BusDriver(Driver):
         """Undeclare everything and close the session (the driver's watchdog then holds)."""
         if self._session is None:
             return
-        for e in [*self._entities, getattr(self, "_pub", None)]:
+        for e in [*self._entities, getattr(self, "_pub", None), getattr(self, "_hand_pub", None)]:
             if e is not None:
                 e.undeclare()
         self._session.close()
@@ -119,9 +133,26 @@ class BusDriver(Driver):
                     else (f"no joint state for {silent:.1f} s")
                 )
                 raise DriverLost(f"driver at {self.cfg.endpoint} lost: {why}")
-            assert self._state is not None
+            assert self._state is not None and self._arm is not None
             self._used_stamp = self._state.stamp_ns
-            return self._state.position.copy()
+            return self._arm.copy()
+
+    def read_hand(self) -> np.ndarray | None:
+        """The newest finger joints [rad], or None when the driver reports none."""
+        with self._cond:
+            return None if self._fingers is None else self._fingers.copy()
+
+    def send_hand(self, width: float, effort: float) -> HandCommand:
+        """Check and publish a hand command; the driver checks it again before applying it."""
+        self.require_connected()
+        cmd = validate_hand(width, effort)
+        payload = encode_hand(cmd.width, cmd.effort, self.cfg.distro)
+        stamp = time.time_ns()
+        self._hand_pub.put(
+            payload, attachment=Attachment(self._hand_seq, stamp, self.hand_gid).pack()
+        )
+        self._hand_seq += 1
+        return cmd
 
     def send_command(self, names: Sequence[str], position: Sequence[float], dt: float) -> Clamped:
         """Publish a position target, stamped with the state it was computed from.

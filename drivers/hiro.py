@@ -8,6 +8,14 @@ two topics as zenoh keys. This driver talks to that bridge: it sends the left-ar
 HIRO's order, in radians, with ``time_from_start`` set to the step's duration, serialised in the
 ROS 1 or ROS 2 form the bridge expects, and reads the left arm's joints out of the full state.
 
+The hand: hironx drives HIRO's fingers through hrpsys's ServoController (``setHandWidth(hand,
+mm)``, ``HandOpen``, ``HandClose(effort)``), which has no ROS topic. This driver publishes each
+checked hand command as a ``control_msgs/GripperCommand`` (pad gap in metres, effort in percent)
+on ``/lhand_controller/command``; on the robot PC a relay node subscribes to it and calls
+``setHandEffort('lhand', effort)`` then ``setHandWidth('lhand', width * 1000)`` (see
+docs/deployment.md). The finger joints are read from ``/joint_states`` when the bridge
+publishes them.
+
 Keys: the topic name without its leading slash under an optional prefix, which is how
 zenoh-bridge-ros2dds and the classic zenoh-bridge-ros1 name them; set ``key_prefix`` to the
 bridge's namespace.
@@ -25,8 +33,9 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from .base import Driver
 from .errors import DriverLost, MalformedMessage
+from .hand import HAND_JOINTS, HandCommand, validate_hand
 from .limits import LARM_LIMITS, JointLimit
-from .protocol import decode_state, encode_command
+from .protocol import decode_state, encode_command, encode_hand
 from .safety import Clamped, clamp_command
 
 
@@ -39,6 +48,7 @@ class HiroConfig(BaseModel):
     distro: str = Field("noetic", description="noetic (ROS 1 bytes) or a ROS 2 distro (CDR)")
     key_prefix: str = Field("", description="the bridge's namespace, prefixed to the keys")
     command_topic: str = "/larm_controller/command"
+    hand_topic: str = "/lhand_controller/command"
     state_topic: str = "/joint_states"
     state_timeout: float = Field(0.5, gt=0, description="silence that counts as lost [s]")
     hold_time: float = Field(0.05, gt=0, description="time_from_start of a hold command [s]")
@@ -61,6 +71,7 @@ class HiroDriver(Driver):
         self.cfg = cfg
         self._session: zenoh.Session | None = None
         self._q: np.ndarray | None = None
+        self._fingers: np.ndarray | None = None
         self._t = 0.0
         self._cond = threading.Condition()
         self.last_error: str | None = None
@@ -73,8 +84,13 @@ class HiroDriver(Driver):
         except (MalformedMessage, KeyError) as err:
             self.last_error = f"bad joint state from the robot: {err}"
             return
+        fingers = (
+            np.array([msg.position[index[n]] for n in HAND_JOINTS])
+            if all(n in index for n in HAND_JOINTS)
+            else None
+        )
         with self._cond:
-            self._q, self._t = q, time.monotonic()
+            self._q, self._t, self._fingers = q, time.monotonic(), fingers
             self._cond.notify_all()
 
     def connect(self) -> None:
@@ -95,6 +111,7 @@ class HiroDriver(Driver):
             self.cfg.key(self.cfg.state_topic), self._on_state
         )
         self._pub = self._session.declare_publisher(self.cfg.key(self.cfg.command_topic))
+        self._hand_pub = self._session.declare_publisher(self.cfg.key(self.cfg.hand_topic))
         with self._cond:
             if not self._cond.wait_for(lambda: self._q is not None, self.cfg.state_timeout):
                 self.disconnect()
@@ -108,6 +125,7 @@ class HiroDriver(Driver):
         if self._session is not None:
             self._sub.undeclare()
             self._pub.undeclare()
+            self._hand_pub.undeclare()
             self._session.close()
             self._session = None
 
@@ -140,6 +158,18 @@ class HiroDriver(Driver):
         applied = clamp_command(names, position, self.read_state(), self.limits, dt)
         self._publish(applied.position, dt)
         return applied
+
+    def send_hand(self, width: float, effort: float) -> HandCommand:
+        """Check a hand command and send it to the robot PC's hand relay."""
+        self.require_connected()
+        cmd = validate_hand(width, effort)
+        self._hand_pub.put(encode_hand(cmd.width, cmd.effort, self.cfg.distro))
+        return cmd
+
+    def read_hand(self) -> np.ndarray | None:
+        """The finger joints [rad] if the robot's joint states carry them."""
+        with self._cond:
+            return None if self._fingers is None else self._fingers.copy()
 
     def hold(self) -> None:
         """Command the measured position, reached within ``hold_time``."""

@@ -27,3 +27,7 @@ LARM_LIMITS: tuple[JointLimit, ...] = (
     JointLimit("LARM_JOINT4", -1.74533, 1.74533, 4.363),
     JointLimit("LARM_JOINT5", -2.84489, 2.84489, 5.236),
 )
+
+#: HIRO's goInitial pose of the left arm [rad], where the mock starts; a test checks that the
+#: twin's ``home`` keyframe agrees.
+LARM_HOME: tuple[float, ...] = (0.010472, 0.0, -1.745329, -0.265290, 0.164061, -0.055851)

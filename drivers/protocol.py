@@ -6,7 +6,10 @@ source timestamp [ns since the epoch], uint8 GID length 16, 16-byte GID), so a R
 rmw_zenoh reads the traffic as ordinary topics.
 
 - ``larm_controller/command``: trajectory_msgs/msg/JointTrajectory, one point, controller to driver;
-- ``joint_states``: sensor_msgs/msg/JointState, driver to controller.
+- ``lhand_controller/command``: control_msgs/msg/GripperCommand, controller to driver: the pad
+  gap in metres (``position``, ROS's unit) and the effort in percent of the hand servos' torque
+  (``max_effort``, HIRO's unit); the attachment's stamp and sequence make it stale-checkable;
+- ``joint_states``: sensor_msgs/msg/JointState, driver to controller (arm and finger joints).
 
 A command's header stamp is the stamp of the joint state it was computed from, which is what
 lets a recording be replayed against the controller deterministically.
@@ -20,13 +23,15 @@ from functools import cache
 from typing import NamedTuple
 
 import numpy as np
-from rosbags.typesys import Stores, get_typestore
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from .errors import MalformedMessage
 
 JOINT_STATE = "sensor_msgs/msg/JointState"
 JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
+GRIPPER_COMMAND = "control_msgs/msg/GripperCommand"
 COMMAND_TOPIC = "larm_controller/command"
+HAND_TOPIC = "lhand_controller/command"
 STATE_TOPIC = "joint_states"
 GID_LENGTH = 16
 _ATTACHMENT = struct.Struct("<qqB16s")
@@ -42,11 +47,17 @@ ROS1 = frozenset({"noetic"})
 
 @cache
 def typestore(distro: str = "jazzy"):
-    """The rosbags type store of a ROS 2 distribution (type hashes depend on it)."""
+    """The rosbags type store of a ROS 2 distribution (type hashes depend on it).
+
+    rosbags ships no control_msgs; GripperCommand's two fields are registered from their
+    definition, which gives the same type hash as ROS's own.
+    """
     try:
-        return get_typestore(DISTROS[distro])
+        store = get_typestore(DISTROS[distro])
     except KeyError:
         raise ValueError(f"unknown ROS 2 distro {distro!r}; known: {', '.join(DISTROS)}") from None
+    store.register(get_types_from_msg("float64 position\nfloat64 max_effort", GRIPPER_COMMAND))
+    return store
 
 
 def dds_type(msgtype: str) -> str:
@@ -207,3 +218,16 @@ def decode_command(raw: bytes, distro: str = "jazzy") -> CommandMsg:
     return CommandMsg(
         tuple(m.joint_names), np.asarray(p.positions, dtype=float), tfs, _stamp(m.header)
     )
+
+
+def encode_hand(width: float, effort: float, distro: str = "jazzy") -> bytes:
+    """Bytes of a control_msgs/msg/GripperCommand: pad gap [m] and effort [%]."""
+    ts = typestore(distro)
+    msg = ts.types[GRIPPER_COMMAND](position=float(width), max_effort=float(effort))
+    return _serialize(msg, GRIPPER_COMMAND, distro)
+
+
+def decode_hand(raw: bytes, distro: str = "jazzy") -> tuple[float, float]:
+    """(width [m], effort [%]) of a GripperCommand; raises MalformedMessage on bad bytes."""
+    m = _decode(raw, GRIPPER_COMMAND, distro)
+    return float(m.position), float(m.max_effort)

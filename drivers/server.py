@@ -3,8 +3,10 @@
 Each cycle (100 Hz by default: every other tick of HIRO's 200 Hz controller, ten times the
 servo loop's rate) it applies the newest admitted command through the driver's safety clamp,
 holds position when commands stop for longer than the watchdog (100 ms, 20 HIRO cycles) or the
-controller's liveliness token disappears, and publishes the joint state. A malformed or refused
-command is dropped and counted, never fatal.
+controller's liveliness token disappears, and publishes the joint state (the arm's joints and,
+when the driver knows them, the fingers'). Hand commands are checked the same way (malformed,
+out of range, stale, duplicate) and applied at once; silence does not open the hand, which
+may be holding an object. A malformed or refused command is dropped and counted, never fatal.
 """
 
 from __future__ import annotations
@@ -15,13 +17,15 @@ import threading
 import time
 from collections import Counter
 
+import numpy as np
 import zenoh
 
 from .base import Driver
 from .bus import BusConfig, open_session
 from .errors import CommandRejected, DriverError
 from .gate import CommandGate
-from .protocol import Attachment, CommandMsg, decode_command, encode_state
+from .hand import HAND_JOINTS, validate_hand
+from .protocol import Attachment, CommandMsg, decode_command, decode_hand, encode_state
 from .safety import validate_command
 
 log = logging.getLogger(__name__)
@@ -50,6 +54,7 @@ class DriverServer:
         self.period = 1.0 / rate_hz
         self.watchdog_s = watchdog_s
         self.gate = CommandGate(max_age_s)
+        self.hand_gate = CommandGate(max_age_s)
         self.stats: Counter[str] = Counter()
         self.applied: list[int] = []  # sequence numbers applied, for tests and logs
         self._lock = threading.Lock()
@@ -92,6 +97,38 @@ class DriverServer:
             self._last_command = time.monotonic()
         return None
 
+    def _on_hand(self, sample: zenoh.Sample) -> None:
+        att = sample.attachment.to_bytes() if sample.attachment is not None else None
+        self.receive_hand(sample.payload.to_bytes(), att)
+
+    def receive_hand(self, payload: bytes, attachment: bytes | None) -> str | None:
+        """Check one hand command from the wire and apply it; returns why it was dropped, or None.
+
+        Never raises: what is dropped is counted in :attr:`stats` under ``hand-<why>``.
+        """
+        try:
+            att = Attachment.unpack(attachment)
+            width, effort = decode_hand(payload, self.cfg.distro)
+            validate_hand(width, effort)
+        except DriverError as err:
+            why = "hand-rejected" if isinstance(err, CommandRejected) else "hand-malformed"
+            self.stats[why] += 1
+            log.warning("dropped a hand command: %s", err)
+            return why
+        with self._lock:
+            why = self.hand_gate.admit(att, time.time_ns())
+            if why is None:
+                try:
+                    self.driver.send_hand(width, effort)
+                except DriverError as err:
+                    why = "rejected"
+                    log.warning("hand command %d: %s", att.sequence, err)
+        if why is not None:
+            self.stats[f"hand-{why}"] += 1
+            return f"hand-{why}"
+        self.stats["hand-applied"] += 1
+        return None
+
     def _on_controller(self, sample: zenoh.Sample) -> None:
         self._controller_alive = sample.kind == zenoh.SampleKind.PUT
 
@@ -125,12 +162,20 @@ class DriverServer:
             self.stats["held"] += 1
             log.warning("holding: %s", "no command" if quiet else "controller gone")
 
+    def _measure(self, with_hand: bool) -> np.ndarray:
+        q = self.driver.read_state()
+        if not with_hand:
+            return q
+        fingers = self.driver.read_hand()
+        return np.concatenate([q, fingers if fingers is not None else np.full(4, np.nan)])
+
     def serve(self, stop: threading.Event, ready: threading.Event | None = None) -> None:
         """Run until ``stop`` is set."""
         cfg = self.cfg
         with open_session(cfg, listen=True) as session:
             token = session.liveliness().declare_token(cfg.alive_key("driver"))
             sub = session.declare_subscriber(cfg.command_key, self._on_command)
+            hand_sub = session.declare_subscriber(cfg.hand_key, self._on_hand)
             watch = session.liveliness().declare_subscriber(
                 cfg.alive_key("controller"), self._on_controller, history=True
             )
@@ -140,18 +185,19 @@ class DriverServer:
             if ready is not None:
                 ready.set()
             seq, next_tick = 0, time.monotonic()
-            names = self.driver.joint_names
-            previous = self.driver.read_state()
+            with_hand = self.driver.read_hand() is not None
+            names = self.driver.joint_names + (HAND_JOINTS if with_hand else ())
+            previous = self._measure(with_hand)
             while not stop.is_set():
                 self.apply_pending()
                 self._watchdog()
                 self.driver.advance(self.period)
-                q = self.driver.read_state()
+                q = self._measure(with_hand)
                 stamp = time.time_ns()
                 payload = encode_state(names, q, (q - previous) / self.period, stamp, cfg.distro)
                 pub.put(payload, attachment=Attachment(seq, stamp, self.gid).pack())
                 previous, seq = q, seq + 1
                 next_tick += self.period
                 time.sleep(max(0.0, next_tick - time.monotonic()))
-            for entity in (pub, watch, sub, token):
+            for entity in (pub, watch, hand_sub, sub, token):
                 entity.undeclare()
