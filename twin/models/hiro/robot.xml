@@ -150,8 +150,8 @@
                     <body name="LHAND_JOINT0_Link" pos="-0.0299 -0.033 0">
                       <inertial pos="-0.02 0 0" mass="0.01" diaginertia="1e-6 1e-6 1e-6"/>
                       <joint name="LHAND_JOINT0" class="finger"/>
-                      <geom name="lhand0_visual" class="visual" fromto="0 0 0 -0.0419 0 0" size="0.008"/>
-                      <geom name="lhand0_collision" class="collision" fromto="0 0 0 -0.0419 0 0" size="0.008"/>
+                      <geom name="lhand0_visual" class="visual" fromto="0 0 0 -0.0419 0 0" size="0.006"/>
+                      <geom name="lhand0_collision" class="collision" fromto="0 0 0 -0.0419 0 0" size="0.006"/>
                       <body name="LHAND_JOINT1_Link" pos="-0.0419 0 0">
                         <inertial pos="-0.01 0 0" mass="0.01" diaginertia="1e-6 1e-6 1e-6"/>
                         <joint name="LHAND_JOINT1" class="finger"/>
@@ -162,8 +162,8 @@
                     <body name="LHAND_JOINT2_Link" pos="-0.0299 0.033 0">
                       <inertial pos="-0.02 0 0" mass="0.01" diaginertia="1e-6 1e-6 1e-6"/>
                       <joint name="LHAND_JOINT2" class="finger"/>
-                      <geom name="lhand2_visual" class="visual" fromto="0 0 0 -0.0419 0 0" size="0.008"/>
-                      <geom name="lhand2_collision" class="collision" fromto="0 0 0 -0.0419 0 0" size="0.008"/>
+                      <geom name="lhand2_visual" class="visual" fromto="0 0 0 -0.0419 0 0" size="0.006"/>
+                      <geom name="lhand2_collision" class="collision" fromto="0 0 0 -0.0419 0 0" size="0.006"/>
                       <body name="LHAND_JOINT3_Link" pos="-0.0419 0 0">
                         <inertial pos="-0.01 0 0" mass="0.01" diaginertia="1e-6 1e-6 1e-6"/>
                         <joint name="LHAND_JOINT3" class="finger"/>

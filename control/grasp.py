@@ -1,0 +1,176 @@
+"""The grasp after the servo: final approach, close, lift and hold, planned in the twin.
+
+The servo ends at the paper's pre-grasp pose, the camera 80 mm above the target's centre: the
+open fingertips are then still above most targets' tops. The final approach lowers the hand
+straight down until the pads' centres are at the target's mid-height (the fingertips no lower
+than 8 mm above the table) or the palm is just above the target, whichever comes first; the
+hand closes with a set effort, lifts 50 mm and holds.
+
+:func:`plan_grasp` turns that into joint waypoints (inverse kinematics every 5 mm of the
+straight line, each checked collision-free in the twin). :func:`predict` runs the same
+waypoints and hand commands in the twin's physics copy (:class:`twin.grasp.GraspPhysics`):
+the object must rise with the hand by at least 45 mm and not slip in the fingers.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import mujoco
+import numpy as np
+
+from drivers.hand import HAND_CLOSE, HAND_OPEN, finger_angles
+from perception import Scene
+from twin.errors import TwinError, UnreachableError
+from twin.grasp import FINGER_GEOMS, PAD_LENGTH, GraspPhysics
+from twin.ik import solve_ik
+from twin.kinematics import ArmKinematics
+from twin.world import World
+
+#: Fingertips kept above the table, palm kept above the target's top at the bottom [m]. Pads
+#: that reach lower rub the table as they close and the pinch slips.
+TIP_CLEARANCE = 0.008
+PALM_CLEARANCE = 0.005
+#: Straight-line resolution and speed of the final approach and the lift.
+WAYPOINT_STEP = 0.005  # [m]
+SPEED = 0.05  # [m/s]
+LIFT = 0.05  # [m]
+#: Effort of the close [%], and the time given to the fingers to close and settle [s].
+GRASP_EFFORT = 60.0
+CLOSE_SECONDS = 0.8
+HOLD_SECONDS = 1.0
+#: Success: the object rose at least this much [m] and moved in the hand less than this [m].
+MIN_RISE = 0.045
+MAX_SLIP = 0.005
+
+
+class GraspError(TwinError):
+    """The final approach cannot be planned (blocked or out of reach)."""
+
+
+class GraspPlan(NamedTuple):
+    """Joint waypoints of the grasp and the hand commands between them."""
+
+    descend: list[np.ndarray]  # from the servo's end to the bottom [rad], first = start
+    lift: list[np.ndarray]  # from the bottom up by LIFT [rad]
+    depth: float  # how far the hand goes down [m]
+    open_width: float  # [m]
+    close_width: float  # [m]
+    effort: float  # [%]
+
+    @property
+    def step_seconds(self) -> float:
+        """Time between two waypoints [s]."""
+        return WAYPOINT_STEP / SPEED
+
+
+def _clearance(world: World, geoms: list[int], other: int) -> float:
+    m, d = world.model, world.data
+    return min(mujoco.mj_geomDistance(m, d, g, other, 1.0, None) for g in geoms)
+
+
+def _line(kin: ArmKinematics, q: np.ndarray, dz: float, check) -> list[np.ndarray]:
+    """Waypoints every WAYPOINT_STEP along the camera moving ``dz`` [m] vertically from ``q``."""
+    start = kin.pose(q)
+    n = max(1, int(np.ceil(abs(dz) / WAYPOINT_STEP)))
+    out, seed = [np.asarray(q, dtype=float)], np.asarray(q, dtype=float)
+    for k in range(1, n + 1):
+        pose = start.copy()
+        pose[2, 3] += dz * k / n
+        seed = solve_ik(kin, pose, seeds=[seed]).q
+        check(seed, k / n)
+        out.append(seed)
+    return out
+
+
+def plan_grasp(
+    world: World, kin: ArmKinematics, q: np.ndarray, effort: float = GRASP_EFFORT
+) -> GraspPlan:
+    """The grasp from the servo's end ``q`` [rad], in the twin's geometry.
+
+    Raises:
+        GraspError: the line down or up is out of reach or touches something.
+    """
+    home = world.arm_q
+    m = world.model
+    fingers = [m.geom(n).id for n in FINGER_GEOMS]
+    target = world.object_geoms[world.scene.target.id]
+    palm = [  # the robot's collision geoms, fingers aside (visual ones never touch)
+        g
+        for g in world.robot_geoms
+        if g not in fingers and (m.geom_contype[g] or m.geom_conaffinity[g])
+    ]
+    world.set_arm(q)
+    try:
+        tips = max(TIP_CLEARANCE, world.scene.target.extents[2] / 2 - PAD_LENGTH / 2)
+        depth = min(
+            _clearance(world, fingers, world.table_geom) - tips,
+            _clearance(world, palm, target) - PALM_CLEARANCE,
+        )
+        depth = max(0.0, depth)
+        target_id = world.scene.target.id
+
+        def free(q_k: np.ndarray, _: float) -> None:
+            world.set_arm(q_k)
+            if hit := world.robot_contacts():
+                robot, other, d = hit[0]
+                raise GraspError(
+                    f"final approach blocked: {robot} touches {other} ({d * 1000:.1f} mm deep)"
+                )
+
+        def clear_of_others(q_k: np.ndarray, _: float) -> None:
+            world.set_arm(q_k)
+            if hit := [c for c in world.robot_contacts() if c[1] != target_id]:
+                robot, other, d = hit[0]
+                raise GraspError(f"lift blocked: {robot} touches {other} ({d * 1000:.1f} mm deep)")
+
+        try:
+            descend = _line(kin, q, -depth, free)
+            lift = _line(kin, descend[-1], LIFT, clear_of_others)
+        except UnreachableError as err:
+            raise GraspError(f"the grasp's straight line is out of reach: {err}") from None
+    finally:
+        world.set_arm(home)
+    return GraspPlan(descend, lift, depth, HAND_OPEN, HAND_CLOSE, effort)
+
+
+class GraspVerdict(NamedTuple):
+    """What the twin's physics says of a grasp."""
+
+    grasped: bool
+    reason: str
+    rise_mm: float  # object's rise from closed to the end of the hold
+    slip_mm: float  # largest move of the object in the hand after closing
+    collisions: int  # physics steps with a robot contact other than the pinch
+    sim_seconds: float
+
+
+def _in_hand(ph: GraspPhysics) -> np.ndarray:
+    return np.linalg.inv(ph.hand_pose()) @ ph.object_pose()
+
+
+def predict(scene: Scene, plan: GraspPlan) -> GraspVerdict:
+    """Run ``plan`` in a physics copy of ``scene`` (the twin's, or a perturbed truth)."""
+    ph = GraspPhysics(scene, plan.descend[0], np.array(finger_angles(plan.open_width)))
+    for q in plan.descend[1:]:
+        ph.move(q, plan.step_seconds)
+    ph.set_fingers(np.array(finger_angles(plan.close_width)), plan.effort)
+    ph.wait(CLOSE_SECONDS)
+    z0, held = ph.object_pose()[2, 3], _in_hand(ph)
+    slip = 0.0
+    for q in [*plan.lift[1:], *[plan.lift[-1]] * round(HOLD_SECONDS / plan.step_seconds)]:
+        ph.move(q, plan.step_seconds)
+        slip = max(slip, float(np.linalg.norm(_in_hand(ph)[:3, 3] - held[:3, 3])))
+    rise = float(ph.object_pose()[2, 3] - z0)
+    touching = ph.finger_contacts()
+    if ph.collisions:
+        c = ph.collisions[0]
+        reason = f"collision: {c.robot} touches {c.other} ({c.depth * 1000:.1f} mm deep)"
+    elif touching < 2 or rise < MIN_RISE:
+        reason = f"dropped: the object rose {rise * 1000:.1f} mm (needs {MIN_RISE * 1000:.0f})"
+    elif slip > MAX_SLIP:
+        reason = f"slipped {slip * 1000:.1f} mm in the hand (limit {MAX_SLIP * 1000:.0f})"
+    else:
+        reason = f"grasped: rose {rise * 1000:.1f} mm, slipped {slip * 1000:.1f} mm"
+    ok = reason.startswith("grasped")
+    return GraspVerdict(ok, reason, rise * 1000, slip * 1000, len(ph.collisions), ph.time)

@@ -1,0 +1,106 @@
+"""Grasp physics: close at the goal, lift 50 mm and hold, in the twin's physics copy."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from control.grasp import GraspError, plan_grasp, predict
+from perception import Scene, scene_from_dict
+from twin.goal import goal_pose
+from twin.ik import solve_ik
+from twin.kinematics import ArmKinematics
+from twin.world import World
+
+from .conftest import ROOT
+
+BASE = json.loads((ROOT / "fixtures/scenes/target_only/scene.json").read_text())
+
+
+def target_scene(kind: str, short: float, long_: float, height: float, yaw: float = 0.3) -> Scene:
+    """The target-only fixture with a target of the paper's §6.2 sizes [m]."""
+    d = json.loads(json.dumps(BASE))
+    t = d["objects"][0]
+    for k in ("size", "radius", "height"):
+        t.pop(k, None)
+    t["kind"] = kind
+    if kind == "box":
+        t["size"] = [short, long_, height]
+    else:
+        t["radius"], t["height"] = short / 2, height
+    t["position"][2] = d["table"]["height"] + height / 2
+    t["quaternion"] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+    return scene_from_dict(d)
+
+
+def at_goal(scene: Scene, offset: float = 0.0):
+    """World, kinematics and the joint angles of the goal shifted ``offset`` across the fingers."""
+    world = World(scene)
+    kin = ArmKinematics(locked=world.data.qpos.copy())
+    goal = goal_pose(world, kin)
+    pose = goal.camera_pose.copy()
+    pose[:3, 3] += offset * pose[:3, 0]  # the camera's x axis is the fingers' closing direction
+    return world, kin, solve_ik(kin, pose, seeds=[goal.q]).q
+
+
+@pytest.mark.parametrize(
+    "shape",
+    [
+        ("box", 0.03, 0.04, 0.02),
+        ("box", 0.06, 0.15, 0.06),
+        ("cylinder", 0.03, 0.0, 0.02),
+        ("cylinder", 0.06, 0.0, 0.06),
+    ],
+)
+def test_closing_at_the_goal_lifts_and_holds(shape) -> None:
+    """The smallest and largest box and cylinder rise >= 45 mm with the hand, slip < 5 mm."""
+    scene = target_scene(*shape)
+    world, kin, q = at_goal(scene)
+    plan = plan_grasp(world, kin, q)
+    assert plan.depth > 0.02  # the pre-grasp pose alone leaves the pads above the target
+    v = predict(scene, plan)
+    assert v.grasped, v.reason
+    assert v.rise_mm >= 45 and v.slip_mm < 5 and v.collisions == 0
+
+
+@pytest.mark.parametrize("kind", ["box", "cylinder"])
+def test_closing_15mm_off_centre_still_holds(kind) -> None:
+    """One finger meets the object first and pushes it to the other: the pinch still holds."""
+    scene = target_scene(kind, 0.045, 0.1, 0.04)
+    world, kin, q = at_goal(scene, offset=0.015)
+    v = predict(scene, plan_grasp(world, kin, q))
+    assert v.grasped, v.reason
+    assert v.rise_mm >= 45 and v.slip_mm < 5
+
+
+def test_a_weak_close_is_reported_as_a_drop() -> None:
+    """The same grasp at 2 % effort does not hold (the positive control of the verdict)."""
+    scene = target_scene("cylinder", 0.06, 0.0, 0.06)
+    world, kin, q = at_goal(scene)
+    v = predict(scene, plan_grasp(world, kin, q, effort=2.0))
+    assert not v.grasped
+    assert v.rise_mm < 45 or v.slip_mm > 5
+    assert v.reason.startswith(("dropped", "slipped"))
+
+
+def test_an_approach_that_would_push_the_target_is_refused() -> None:
+    """A 60 mm box 15 mm off-centre: the open finger would land on it; the plan says which."""
+    scene = target_scene("box", 0.06, 0.15, 0.06)
+    world, kin, q = at_goal(scene, offset=0.015)
+    with pytest.raises(GraspError, match="final approach blocked: lhand.*touches target"):
+        plan_grasp(world, kin, q)
+
+
+def test_waypoints_are_a_straight_vertical_line_5mm_apart() -> None:
+    scene = target_scene("box", 0.045, 0.1, 0.04)
+    world, kin, q = at_goal(scene)
+    plan = plan_grasp(world, kin, q)
+    xyz = np.array([kin.pose(p)[:3, 3] for p in plan.descend + plan.lift])
+    np.testing.assert_allclose(xyz[:, :2], xyz[:1, :2].repeat(len(xyz), 0), atol=1e-4)
+    steps = np.abs(np.diff(xyz[:, 2]))
+    assert steps.max() <= 0.005 + 1e-6
+    assert xyz[len(plan.descend) - 1, 2] == pytest.approx(xyz[0, 2] - plan.depth, abs=1e-4)
+    assert xyz[-1, 2] == pytest.approx(xyz[0, 2] - plan.depth + 0.05, abs=1e-4)
