@@ -10,7 +10,7 @@ setup:
 ## Run the main job end to end on the bundled defaults.
 demo: setup
 	$(VENV)/twin capture --rgbd fixtures/ --out runs/demo/capture
-	$(VENV)/control servo --driver mock --scene runs/demo/capture/target_obstacles/scene.json --out runs/demo/servo
+	$(VENV)/control pick --driver mock --scene runs/demo/capture/target_obstacles/scene.json --out runs/demo/pick
 
 ## Lint and run the fast test suite (what CI runs).
 test: setup

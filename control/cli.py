@@ -200,6 +200,129 @@ def servo(
 
 
 @app.command()
+def pick(
+    driver: Annotated[
+        str, typer.Option(help="mock (embedded, or --connect) or hiro (with --connect)")
+    ] = "mock",
+    scene: Annotated[Path, typer.Option(help="scene.json to pick in")] = Path(
+        "fixtures/scenes/target_only/scene.json"
+    ),
+    policy: Annotated[
+        str, typer.Option(help="where v_g and G come from: learned (the networks), oracle or ibvs")
+    ] = "learned",
+    model: Annotated[
+        Path | None, typer.Option(help="learned: folder of approach/avoid networks")
+    ] = None,
+    connect: Annotated[
+        str | None,
+        typer.Option(help="endpoint of a running `drivers serve` (default: start one embedded)"),
+    ] = None,
+    out: Annotated[Path, typer.Option(help="run folder")] = Path("runs/pick"),
+    effort: Annotated[
+        float, typer.Option(min=1, max=100, help="hand effort of the close [%]")
+    ] = 60.0,  # control.grasp.GRASP_EFFORT
+    user: Annotated[
+        str | None,
+        typer.Option(help="zenoh login (password from $TWINSERVO_ZENOH_PASSWORD)"),
+    ] = None,
+    rerun: Annotated[
+        str, typer.Option(help="telemetry: save (OUT/pick.rrd), FILE.rrd, serve, spawn or off")
+    ] = "save",
+) -> None:
+    """Pick the target: approach from the arm's pose, servo, descend, close, lift 50 mm, hold.
+
+    Without --connect a mock driver runs embedded on a free loopback port, its arm at HIRO's
+    home pose (goInitial); with --connect, the pick starts from the connected arm's joint
+    state. The twin's physics copy predicts the grasp before the hand closes; that prediction
+    is the verdict. Exits 0 on a predicted grasp, 1 when the pick stopped (approach blocked,
+    servo stopped, grasp slipped, driver lost), 2 on bad input.
+
+    Examples:
+        control pick --driver mock
+        control pick --driver mock --scene fixtures/scenes/example/scene.json --out runs/p1
+        drivers serve --driver mock & control pick --driver mock --connect tcp/127.0.0.1:7447
+    """
+    import contextlib
+    import os
+
+    import numpy as np
+
+    from drivers.bus import BusConfig
+    from drivers.client import BusDriver
+    from drivers.errors import DriverError
+    from drivers.limits import LARM_HOME
+    from perception import PerceptionError, load_scene
+    from twin.errors import TwinError
+    from twin.kinematics import ArmKinematics
+    from twin.telemetry import TelemetryError, telemetry_session
+    from twin.world import World
+
+    from .embedded import embedded_mock, free_loopback_endpoint
+    from .pick import run_pick
+    from .run_folder import write_json, write_run
+    from .session import prepare_session
+
+    if driver not in ("mock", "hiro"):
+        _fail(f"--driver {driver!r}: choose mock or hiro")
+    if driver == "hiro" and connect is None:
+        _fail("--driver hiro: run `drivers serve --driver hiro` and pass --connect ENDPOINT")
+    config, make_policy = _policy(policy, model)
+    bus = BusConfig(
+        endpoint=connect or free_loopback_endpoint(),
+        user=user,
+        password=os.environ.get("TWINSERVO_ZENOH_PASSWORD") if user else None,
+    )
+
+    def progress(t) -> None:
+        print(
+            f"servo {t.iteration:3d}  error {np.linalg.norm(t.error_mm):8.3f} mm "
+            f"{np.linalg.norm(t.error_deg):6.3f} deg",
+            flush=True,
+        )
+
+    try:
+        with telemetry_session(rerun, out, "pick") as telemetry:
+            world = World(load_scene(scene))
+            kin = ArmKinematics(locked=world.data.qpos.copy())
+            q_start, loop = prepare_session(world, kin, make_policy, config, None, telemetry)
+            server = embedded_mock(LARM_HOME, bus) if connect is None else contextlib.nullcontext()
+            try:
+                with server, BusDriver(bus) as arm:
+                    result = run_pick(
+                        world, kin, loop, q_start, arm, config, effort, print, progress
+                    )
+            finally:
+                loop.close()
+            extra = {
+                "scene": str(scene),
+                "policy": policy,
+                "driver": driver,
+                "connect": connect,
+                "effort": effort,
+                "bus": bus.model_dump(mode="json", exclude={"password"}),
+            }
+            if result.servo is not None:
+                write_run(out, config, extra, result.servo, loop.goal_image, result.phases)
+            verdict = result.verdict._asdict() if result.verdict else None
+            write_json(
+                out / "pick.json",
+                {
+                    "status": result.status,
+                    "reason": result.reason,
+                    "robot_seconds": result.robot_seconds,
+                    "verdict": verdict,
+                },
+            )
+    except (PerceptionError, TwinError, TelemetryError, DriverError, ValueError) as err:
+        _fail(str(err))
+    print(f"{result.status}: {result.reason}; robot time {result.robot_seconds:.1f} s")
+    print(f"run folder: {out}")
+    if result.status != "grasped":
+        print(f"error: {result.reason}", file=sys.stderr)
+        raise typer.Exit(1)
+
+
+@app.command()
 def evaluate(
     sessions: Annotated[int, typer.Option(min=1, help="number of servo sessions")] = 40,
     seed: Annotated[int, typer.Option(help="seed of the scenes and starts")] = 0,

@@ -6,7 +6,7 @@ straight down until the pads' centres are at the target's mid-height (the finger
 than 8 mm above the table) or the palm is just above the target, whichever comes first; the
 hand closes with a set effort, lifts 50 mm and holds.
 
-:func:`plan_grasp` turns that into joint waypoints (inverse kinematics every 5 mm of the
+:func:`plan_grasp` turns that into joint waypoints (inverse kinematics every 4 mm of the
 straight line, each checked collision-free in the twin). :func:`predict` runs the same
 waypoints and hand commands in the twin's physics copy (:class:`twin.grasp.GraspPhysics`):
 the object must rise with the hand by at least 45 mm and not slip in the fingers.
@@ -32,7 +32,7 @@ from twin.world import World
 TIP_CLEARANCE = 0.008
 PALM_CLEARANCE = 0.005
 #: Straight-line resolution and speed of the final approach and the lift.
-WAYPOINT_STEP = 0.005  # [m]
+WAYPOINT_STEP = 0.004  # [m]: one servo period (80 ms) at SPEED
 SPEED = 0.05  # [m/s]
 LIFT = 0.05  # [m]
 #: Effort of the close [%], and the time given to the fingers to close and settle [s].
@@ -171,6 +171,6 @@ def predict(scene: Scene, plan: GraspPlan) -> GraspVerdict:
     elif slip > MAX_SLIP:
         reason = f"slipped {slip * 1000:.1f} mm in the hand (limit {MAX_SLIP * 1000:.0f})"
     else:
-        reason = f"grasped: rose {rise * 1000:.1f} mm, slipped {slip * 1000:.1f} mm"
-    ok = reason.startswith("grasped")
+        reason = f"held: rose {rise * 1000:.1f} mm with the hand, slipped {slip * 1000:.1f} mm"
+    ok = reason.startswith("held")
     return GraspVerdict(ok, reason, rise * 1000, slip * 1000, len(ph.collisions), ph.time)

@@ -1,4 +1,9 @@
-"""A servo run's folder: effective config, per-iteration CSV, images and the Fig. 8-style plot."""
+"""A run's folder: effective config, per-step CSV, images and the Fig. 8-style plot.
+
+A servo run's ``ticks.csv`` has one row per iteration; a pick's has a leading ``phase`` column
+and a row per streamed step of every phase (approach, servo, descend, close, lift, hold), with
+the hand's commanded width in the last column.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +11,7 @@ import csv
 import json
 import tempfile
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from PIL import Image
@@ -14,6 +20,16 @@ from twin.robot import ARM_JOINTS
 
 from .config import ServoConfig
 from .servo import ServoResult, Tick
+
+
+class PhaseRow(NamedTuple):
+    """One streamed step of a pick phase outside the servo loop."""
+
+    step: int
+    q: tuple[float, ...]  # measured [rad]
+    command: tuple[float, ...]  # commanded [rad]
+    hand_mm: float  # commanded pad gap [mm]
+
 
 COLUMNS = (
     [
@@ -56,6 +72,22 @@ def _row(t: Tick) -> list:
     ]
 
 
+def write_json(path: Path, data: dict) -> None:
+    """Write ``data`` as JSON through a temporary file renamed into place."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as f:
+        json.dump(data, f, indent=2)
+        f.write("\n")
+    Path(f.name).replace(path)
+
+
+def _phase_row(phase: str, r: Tick | PhaseRow, hand_mm: float) -> list:
+    if isinstance(r, Tick):
+        return [phase, *_row(r), hand_mm]
+    blank = [""] * 11
+    return [phase, r.step, *blank, *r.q, *r.command, *[""] * 5, r.hand_mm]
+
+
 def _plot(ticks: list[Tick], path: Path) -> None:
     import matplotlib
 
@@ -80,9 +112,24 @@ def _plot(ticks: list[Tick], path: Path) -> None:
 
 
 def write_run(
-    out: Path, config: ServoConfig, extra: dict, result: ServoResult, goal_image: np.ndarray
+    out: Path,
+    config: ServoConfig,
+    extra: dict,
+    result: ServoResult,
+    goal_image: np.ndarray,
+    phases: list[tuple[str, Tick | PhaseRow]] | None = None,
 ) -> None:
-    """Write the run folder; staged, then renamed into place file by file."""
+    """Write the run folder; staged, then renamed into place file by file.
+
+    Args:
+        out: the folder (replaced file by file).
+        config: the servo's configuration, written to config.json.
+        extra: more of config.json (scene, policy, driver, ...).
+        result: the servo's result (its images, iterations and status).
+        goal_image: the goal image the servo matched.
+        phases: a pick's steps in order, each with its phase name (servo rows are its Ticks);
+            None for a servo run.
+    """
     out.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.staging-") as tmp:
         stage = Path(tmp)
@@ -96,8 +143,15 @@ def write_run(
         )
         with (stage / "ticks.csv").open("w", newline="") as f:
             w = csv.writer(f)
-            w.writerow(COLUMNS)
-            w.writerows(_row(t) for t in result.ticks)
+            if phases is None:
+                w.writerow(COLUMNS)
+                w.writerows(_row(t) for t in result.ticks)
+            else:
+                w.writerow(["phase", *COLUMNS, "hand_mm"])
+                hand = float("nan")
+                for phase, r in phases:
+                    hand = r.hand_mm if isinstance(r, PhaseRow) else hand
+                    w.writerow(_phase_row(phase, r, hand))
         for name, img in (
             ("first.png", result.first_image),
             ("goal.png", goal_image),

@@ -15,8 +15,11 @@ play back the same way. :func:`record_frames` writes any frames (a fixture folde
 from __future__ import annotations
 
 import gc
+import multiprocessing
 import time
 from collections.abc import Iterator, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -208,11 +211,20 @@ def read_recording(
     if path.suffix not in RECORDING_SUFFIXES:
         raise FrameError(f"{path}: a recording ends in {' or '.join(RECORDING_SUFFIXES)}")
     # A playback that starts and delivers nothing is retried (seen here under load, on
-    # recordings of a single frame).
+    # recordings of a single frame). The SDK's playback has also crashed its process under
+    # load: it runs in a child process, so a crash is one failed attempt, not the caller's end.
+    got, serial, crashed = {}, None, 0
     for _ in range(PLAYBACK_ATTEMPTS):
-        got, serial = _play(path, filtered)
+        try:
+            with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork")) as pool:
+                got, serial = pool.submit(_play, path, filtered).result()
+        except BrokenProcessPool:
+            crashed += 1
+            continue
         if got:
             break
+    if not got and crashed:
+        raise FrameError(f"{path}: the RealSense SDK crashed reading it ({crashed} attempts)")
     if not got:
         raise FrameError(f"{path}: holds no frame with both depth and colour")
     frames = [got[n] for n in sorted(got)]

@@ -94,13 +94,13 @@ def test_an_approach_that_would_push_the_target_is_refused() -> None:
         plan_grasp(world, kin, q)
 
 
-def test_waypoints_are_a_straight_vertical_line_5mm_apart() -> None:
+def test_waypoints_are_a_straight_vertical_line_4mm_apart() -> None:
     scene = target_scene("box", 0.045, 0.1, 0.04)
     world, kin, q = at_goal(scene)
     plan = plan_grasp(world, kin, q)
     xyz = np.array([kin.pose(p)[:3, 3] for p in plan.descend + plan.lift])
     np.testing.assert_allclose(xyz[:, :2], xyz[:1, :2].repeat(len(xyz), 0), atol=1e-4)
     steps = np.abs(np.diff(xyz[:, 2]))
-    assert steps.max() <= 0.005 + 1e-6
+    assert steps.max() <= 0.004 + 1e-6
     assert xyz[len(plan.descend) - 1, 2] == pytest.approx(xyz[0, 2] - plan.depth, abs=1e-4)
     assert xyz[-1, 2] == pytest.approx(xyz[0, 2] - plan.depth + 0.05, abs=1e-4)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 from pathlib import Path
 
 import numpy as np
@@ -78,3 +79,21 @@ def test_bad_recordings_name_the_file(tmp_path: Path) -> None:
     (tmp_path / "x.mp4").write_bytes(b"")
     with pytest.raises(FrameError, match=r"x\.mp4: a recording ends in \.db3 or \.bag"):
         read_recording(tmp_path / "x.mp4")
+
+
+def _crash(path: Path, filtered: bool) -> None:
+    """Stands in for an SDK playback that takes its process down (leaves a mark first)."""
+    (path.parent / f"attempt-{os.getpid()}").touch()
+    os.abort()
+
+
+def test_an_sdk_crash_in_playback_is_one_line_not_the_callers_end(tmp_path, monkeypatch) -> None:
+    """Playback runs in a child process: a crashing SDK is retried, then named, never fatal."""
+    from perception import realsense
+
+    monkeypatch.setattr(realsense, "_play", _crash)
+    rec = tmp_path / "x.db3"
+    rec.write_bytes(b"\0" * 64)
+    with pytest.raises(FrameError, match=r"x\.db3: the RealSense SDK crashed reading it \(3"):
+        realsense.read_recording(rec)
+    assert len(list(tmp_path.glob("attempt-*"))) == realsense.PLAYBACK_ATTEMPTS

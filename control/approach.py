@@ -1,0 +1,152 @@
+"""The approach: from where the arm is (HIRO's home pose) to the servo's start above the target.
+
+The networks were trained on starts in the paper's Range 1 (150 mm above the target, ±100 mm),
+so a pick from the home pose first moves there. The path is the straight line in joint space
+when the twin finds it collision-free; otherwise OMPL's RRTConnect plans one around the table
+and the obstacles, then shortens it. Either way it is streamed through the servo's own QP
+filter (joint limits with their margin, the per-step velocity bound) and the driver's safety
+clamp, one step per servo period, checking the twin for contact at every measured state.
+"""
+
+from __future__ import annotations
+
+import itertools
+from typing import NamedTuple
+
+import numpy as np
+
+from drivers.base import Driver
+from twin.errors import TwinError
+from twin.kinematics import ArmKinematics
+from twin.robot import ARM_JOINTS
+from twin.world import World
+
+from .config import ServoConfig
+from .qp import JointLimits, QPFilter, StepLimit, build_filter_qp
+
+#: Largest joint change between two collision checks along a path [rad].
+CHECK_STEP = 0.01
+#: Planning time allowed to RRTConnect [s].
+PLAN_SECONDS = 5.0
+#: Arrived when every joint is this close to the start [rad].
+ARRIVED = 1e-3
+
+
+class ApproachError(TwinError):
+    """No collision-free approach, or contact while moving."""
+
+
+def _segment_free(world: World, a: np.ndarray, b: np.ndarray) -> bool:
+    n = max(1, int(np.ceil(np.abs(b - a).max() / CHECK_STEP)))
+    for k in range(n + 1):
+        world.set_arm(a + (b - a) * k / n)
+        if world.robot_contacts():
+            return False
+    return True
+
+
+def _rrt(world: World, kin: ArmKinematics, a: np.ndarray, b: np.ndarray, seed: int) -> list:
+    from ompl import base as ob
+    from ompl import geometric as og
+    from ompl import util as ou
+
+    ou.RNG.setSeed(seed)
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)
+    space = ob.RealVectorStateSpace(len(a))
+    bounds = ob.RealVectorBounds(len(a))
+    for i, (lo, hi) in enumerate(zip(kin.lower, kin.upper, strict=True)):
+        bounds.setLow(i, float(lo))
+        bounds.setHigh(i, float(hi))
+    space.setBounds(bounds)
+    setup = og.SimpleSetup(space)
+
+    def valid(s) -> bool:
+        world.set_arm(np.array([s[i] for i in range(len(a))]))
+        return not world.robot_contacts()
+
+    setup.setStateValidityChecker(valid)
+    setup.getSpaceInformation().setStateValidityCheckingResolution(0.005)
+    start, goal = space.allocState(), space.allocState()
+    for i in range(len(a)):
+        start[i], goal[i] = float(a[i]), float(b[i])
+    setup.setStartAndGoalStates(start, goal)
+    setup.setPlanner(og.RRTConnect(setup.getSpaceInformation()))
+    if not setup.solve(PLAN_SECONDS) or not setup.haveExactSolutionPath():
+        return []
+    setup.simplifySolution()
+    return [np.array([s[i] for i in range(len(a))]) for s in setup.getSolutionPath().getStates()]
+
+
+def plan_approach(
+    world: World, kin: ArmKinematics, q_from: np.ndarray, q_to: np.ndarray, seed: int = 0
+) -> list[np.ndarray]:
+    """Joint waypoints from ``q_from`` to ``q_to``, every segment collision-free in the twin.
+
+    Raises:
+        ApproachError: the start or the end touches something, or no path was found.
+    """
+    home = world.arm_q
+    try:
+        for name, q in (("the arm's pose", q_from), ("the servo's start", q_to)):
+            world.set_arm(q)
+            if hit := world.robot_contacts():
+                robot, other, d = hit[0]
+                raise ApproachError(f"{name} touches: {robot} on {other} ({d * 1000:.1f} mm)")
+        if _segment_free(world, q_from, q_to):
+            return [np.asarray(q_from, float), np.asarray(q_to, float)]
+        path = _rrt(world, kin, np.asarray(q_from, float), np.asarray(q_to, float), seed)
+        if not path or not all(_segment_free(world, a, b) for a, b in itertools.pairwise(path)):
+            raise ApproachError(
+                f"no collision-free approach to the servo's start found in {PLAN_SECONDS:.0f} s"
+            )
+        return path
+    finally:
+        world.set_arm(home)
+
+
+class ApproachTick(NamedTuple):
+    """One streamed step of the approach."""
+
+    q: tuple[float, ...]  # measured [rad]
+    command: tuple[float, ...]  # commanded [rad]
+
+
+def stream_approach(
+    driver: Driver,
+    world: World,
+    kin: ArmKinematics,
+    path: list[np.ndarray],
+    config: ServoConfig,
+    max_steps: int = 400,
+) -> list[ApproachTick]:
+    """Follow ``path`` on ``driver``, one QP-filtered step per ``config.period``.
+
+    Raises:
+        ApproachError: the twin sees a contact at a measured state, or the steps run out.
+        DriverLost: the driver stopped answering.
+    """
+    limits = JointLimits(kin.lower, kin.upper, config.joint_margin)
+    step = StepLimit(kin.velocity, config.period, config.velocity_scale)
+    qp, eye = QPFilter(), np.eye(len(ARM_JOINTS))
+    ticks: list[ApproachTick] = []
+    index = 1
+    for _ in range(max_steps):
+        q = driver.read_state()
+        world.set_arm(q)
+        if hit := world.robot_contacts():
+            robot, other, d = hit[0]
+            raise ApproachError(f"approach: {robot} touches {other} ({d * 1000:.1f} mm deep)")
+        while index < len(path) - 1 and np.abs(path[index] - q).max() < step.max_step.min():
+            index += 1
+        if index == len(path) - 1 and np.abs(path[-1] - q).max() < ARRIVED:
+            return ticks
+        want = path[index] - q  # shrunk as a whole, so the step stays on the checked segment
+        want = want / max(1.0, float(np.max(np.abs(want) / step.max_step)))
+        res = qp.solve(build_filter_qp(want, eye, limits.bounds(q), step.bounds(), None))
+        if not res.ok:
+            raise ApproachError(f"approach: {res.reason}")
+        command = q + res.dq
+        driver.send_command(ARM_JOINTS, command, config.period)
+        ticks.append(ApproachTick(tuple(q), tuple(command)))
+        driver.advance(config.period)
+    raise ApproachError(f"approach: not at the servo's start after {max_steps} steps")

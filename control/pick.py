@@ -1,0 +1,131 @@
+"""The whole pick: approach from where the arm is, servo, final approach, close, lift, hold.
+
+Every motion goes to the driver as position commands, one per servo period, through the
+driver's safety clamp; the hand through ``send_hand``. The twin's physics copy predicts whether
+the grasp holds before the hand closes (:func:`control.grasp.predict`); on a real robot that
+prediction is what is reported, since no sensor here sees the object in the hand.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from typing import NamedTuple
+
+import numpy as np
+
+from drivers.base import Driver
+from drivers.errors import DriverError
+from drivers.hand import HAND_OPEN
+from twin.errors import TwinError
+from twin.kinematics import ArmKinematics
+from twin.robot import ARM_JOINTS
+from twin.world import World
+
+from .approach import plan_approach, stream_approach
+from .config import ServoConfig
+from .grasp import (
+    CLOSE_SECONDS,
+    GRASP_EFFORT,
+    HOLD_SECONDS,
+    LIFT,
+    GraspVerdict,
+    plan_grasp,
+    predict,
+)
+from .run_folder import PhaseRow
+from .servo import ServoLoop, ServoResult, Tick
+
+
+class PickResult(NamedTuple):
+    """How a pick ended."""
+
+    status: str  # grasped | approach-blocked | servo-stopped | grasp-blocked | slipped
+    reason: str
+    servo: ServoResult | None
+    verdict: GraspVerdict | None
+    phases: list[tuple[str, Tick | PhaseRow]]
+    robot_seconds: float  # commanded motion time, all phases
+
+
+def _hold_steps(seconds: float, period: float) -> int:
+    return max(1, math.ceil(seconds / period - 1e-9))
+
+
+def run_pick(
+    world: World,
+    kin: ArmKinematics,
+    loop: ServoLoop,
+    q_start: np.ndarray,
+    driver: Driver,
+    config: ServoConfig,
+    effort: float = GRASP_EFFORT,
+    say: Callable[[str], None] = lambda _: None,
+    on_tick: Callable[[Tick], None] | None = None,
+) -> PickResult:
+    """Pick the scene's target with ``driver``, from wherever the arm is now.
+
+    Args:
+        world: the twin (its target is the object to pick).
+        kin: the camera's kinematics.
+        loop: the servo loop, built for the goal seen from ``q_start``.
+        q_start: the servo's start [rad] (inside the networks' range).
+        driver: a connected driver (in process, or over the bus).
+        config: the servo's configuration (its period paces every phase).
+        effort: the hand's effort when it closes [%].
+        say: receives one line per phase.
+        on_tick: receives each servo iteration.
+    """
+    phases: list[tuple[str, Tick | PhaseRow]] = []
+    period, motion = config.period, 0.0
+
+    def stream(phase: str, targets: list[np.ndarray], hand_mm: float) -> None:
+        nonlocal motion
+        for k, target in enumerate(targets):
+            q = driver.read_state()
+            applied = driver.send_command(ARM_JOINTS, target, period)
+            phases.append((phase, PhaseRow(k, tuple(q), tuple(applied.position), hand_mm)))
+            driver.advance(period)
+            motion += period
+
+    try:
+        q_now = driver.read_state()
+        driver.send_hand(HAND_OPEN, 100.0)
+        try:
+            path = plan_approach(world, kin, q_now, q_start)
+            ticks = stream_approach(driver, world, kin, path, config)
+        except TwinError as err:
+            return PickResult("approach-blocked", str(err), None, None, phases, motion)
+        hand_mm = HAND_OPEN * 1000
+        phases += [("approach", PhaseRow(k, t.q, t.command, hand_mm)) for k, t in enumerate(ticks)]
+        motion += len(ticks) * period
+        say(
+            f"approach: {len(path) - 1} segment(s), {len(ticks)} steps, {len(ticks) * period:.2f} s"
+        )
+        servo = loop.run(driver, on_tick=on_tick)
+        phases += [("servo", t) for t in servo.ticks]
+        motion += len(servo.ticks) * period
+        say(f"servo: {servo.status}, {servo.reason}")
+        if servo.status != "converged":
+            return PickResult("servo-stopped", servo.reason, servo, None, phases, motion)
+        q_end = driver.read_state()
+        try:
+            plan = plan_grasp(world, kin, q_end, effort)
+        except TwinError as err:
+            return PickResult("grasp-blocked", str(err), servo, None, phases, motion)
+        verdict = predict(world.scene, plan)
+        say(f"twin physics predicts: {verdict.reason}")
+        stream("descend", plan.descend[1:], hand_mm)
+        say(f"descend: {plan.depth * 1000:.1f} mm in {len(plan.descend) - 1} steps")
+        driver.send_hand(plan.close_width, plan.effort)
+        hand_mm = plan.close_width * 1000
+        stream("close", [plan.descend[-1]] * _hold_steps(CLOSE_SECONDS, period), hand_mm)
+        say(f"close: width {hand_mm:.0f} mm at {plan.effort:.0f} % effort")
+        stream("lift", plan.lift[1:], hand_mm)
+        say(f"lift: {LIFT * 1000:.0f} mm in {len(plan.lift) - 1} steps")
+        stream("hold", [plan.lift[-1]] * _hold_steps(HOLD_SECONDS, period), hand_mm)
+        say(f"hold: {HOLD_SECONDS:.1f} s")
+    except DriverError as err:
+        return PickResult("driver-lost", str(err), None, None, phases, motion)
+    status = "grasped" if verdict.grasped else "slipped"
+    return PickResult(status, verdict.reason, servo, verdict, phases, motion)
