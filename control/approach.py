@@ -50,7 +50,7 @@ def _rrt(world: World, kin: ArmKinematics, a: np.ndarray, b: np.ndarray, seed: i
     from ompl import geometric as og
     from ompl import util as ou
 
-    ou.RNG.setSeed(seed)
+    ou.RNG.setSeed(seed + 1)  # OMPL refuses a seed of 0
     ou.setLogLevel(ou.LogLevel.LOG_WARN)
     space = ob.RealVectorStateSpace(len(a))
     bounds = ob.RealVectorBounds(len(a))

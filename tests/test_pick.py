@@ -1,0 +1,153 @@
+"""The whole pick: the approach from home, and ``control pick`` end to end over zenoh."""
+
+from __future__ import annotations
+
+import csv
+import itertools
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from control.approach import _segment_free, plan_approach, stream_approach
+from control.config import ServoConfig
+from control.embedded import free_loopback_endpoint
+from control.policy import OraclePolicy
+from control.session import prepare_session
+from drivers.limits import LARM_HOME
+from drivers.mock import MockDriver
+from perception import scene_from_dict
+from twin.goal import look_down_pose
+from twin.ik import solve_ik
+from twin.kinematics import ArmKinematics
+from twin.random_scene import random_scene
+from twin.world import World
+
+from .conftest import driver_process
+from .test_grasp import BASE
+from .test_servo_cli import run_control
+
+CONFIG = ServoConfig.for_policy("oracle")
+
+
+def _within_limits(kin: ArmKinematics, q) -> bool:
+    return bool(np.all(np.asarray(q) >= kin.lower) and np.all(np.asarray(q) <= kin.upper))
+
+
+def test_approach_from_home_reaches_the_servo_start_without_contact() -> None:
+    """20 scenes of the evaluation protocol, from HIRO's home pose to the centre of Range 1.
+
+    0 contacts, every joint within its limits at every measured state and command.
+    """
+    done = 0
+    for i in itertools.count():
+        if done == 20:
+            break
+        assert i < 40, "too few usable scenes"
+        rng = np.random.default_rng([0, i])
+        world = World(random_scene(rng))
+        kin = ArmKinematics(locked=world.data.qpos.copy())
+        try:
+            q_start, loop = prepare_session(world, kin, OraclePolicy, CONFIG, None)
+        except Exception:  # the protocol redraws scenes without a usable start
+            continue
+        loop.close()
+        path = plan_approach(world, kin, np.array(LARM_HOME), q_start)
+        with MockDriver(LARM_HOME) as arm:
+            ticks = stream_approach(arm, world, kin, path, CONFIG)  # raises on any contact
+            assert np.abs(arm.read_state() - q_start).max() < 1e-3
+        for t in ticks:
+            assert _within_limits(kin, t.q) and _within_limits(kin, t.command)
+            world.set_arm(np.array(t.q))
+            assert not world.robot_contacts()
+        done += 1
+
+
+def test_a_blocked_straight_line_is_planned_around() -> None:
+    """A wall beside the hand at home: the straight joint line hits it, RRTConnect goes round."""
+    d = json.loads(json.dumps(BASE))
+    d["objects"][0]["position"][:2] = [0.45, 0.30]
+    d["objects"].append(
+        {
+            "id": "wall",
+            "kind": "box",
+            "role": "obstacle",
+            "size": [0.10, 0.01, 0.10],
+            "position": [0.33, 0.105, -0.07],
+            "quaternion": [1, 0, 0, 0],
+        }
+    )
+    world = World(scene_from_dict(d))
+    kin = ArmKinematics(locked=world.data.qpos.copy())
+    home = np.array(LARM_HOME)
+    q_to = solve_ik(kin, look_down_pose(np.array([0.33, 0.05, 0.0]), 0.0), seeds=[home]).q
+    assert not _segment_free(world, home, q_to)
+    path = plan_approach(world, kin, home, q_to)
+    assert len(path) > 2
+    assert all(_segment_free(world, a, b) for a, b in itertools.pairwise(path))
+    with MockDriver(LARM_HOME) as arm:
+        stream_approach(arm, world, kin, path, CONFIG)
+        assert np.abs(arm.read_state() - q_to).max() < 1e-3
+
+
+def _cylinder_scene(tmp_path: Path) -> Path:
+    d = json.loads(json.dumps(BASE))
+    t = d["objects"][0]
+    del t["size"]
+    t.update(kind="cylinder", radius=0.025, height=0.05)
+    t["position"][2] = d["table"]["height"] + 0.025
+    path = tmp_path / "cylinder.json"
+    path.write_text(json.dumps(d))
+    return path
+
+
+def _check_pick(proc, out: Path) -> None:
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    result = json.loads((out / "pick.json").read_text())
+    assert result["status"] == "grasped"
+    assert result["verdict"]["rise_mm"] >= 45 and result["verdict"]["slip_mm"] < 5
+    assert result["robot_seconds"] < 15
+    rows = list(csv.DictReader((out / "ticks.csv").open()))
+    order = [p for p, _ in itertools.groupby(r["phase"] for r in rows)]
+    assert order == ["approach", "servo", "descend", "close", "lift", "hold"]
+    for line in ("approach:", "servo: converged", "descend:", "close:", "lift:", "hold:"):
+        assert line in proc.stdout
+    first = [float(rows[0][f"q_LARM_JOINT{i}"]) for i in range(6)]
+    np.testing.assert_allclose(first, LARM_HOME, atol=1e-6)  # it starts at HIRO's home pose
+
+
+def test_pick_with_the_embedded_mock_lifts_the_box(tmp_path: Path) -> None:
+    out = tmp_path / "pick"
+    _check_pick(run_control("pick", "--driver", "mock", "--out", str(out), "--rerun", "off"), out)
+
+
+def test_pick_connected_to_a_separate_driver_lifts_the_box(tmp_path: Path) -> None:
+    endpoint = free_loopback_endpoint()
+    out = tmp_path / "pick"
+    with driver_process(endpoint):
+        proc = run_control(
+            "pick", "--driver", "mock", "--connect", endpoint, "--out", str(out), "--rerun", "off"
+        )
+    _check_pick(proc, out)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("connect", [False, True])
+def test_pick_lifts_a_cylinder(tmp_path: Path, connect: bool) -> None:
+    scene, out = _cylinder_scene(tmp_path), tmp_path / "pick"
+    args = ["pick", "--driver", "mock", "--scene", str(scene), "--out", str(out), "--rerun", "off"]
+    if not connect:
+        _check_pick(run_control(*args), out)
+        return
+    endpoint = free_loopback_endpoint()
+    with driver_process(endpoint):
+        _check_pick(run_control(*args, "--connect", endpoint), out)
+
+
+def test_pick_with_a_bad_scene_exits_2(tmp_path: Path) -> None:
+    bad = tmp_path / "scene.json"
+    bad.write_text("{}")
+    proc = run_control("pick", "--driver", "mock", "--scene", str(bad), "--rerun", "off")
+    assert proc.returncode == 2
+    assert proc.stderr.startswith("error:") and "scene.json" in proc.stderr
