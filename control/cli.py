@@ -336,15 +336,27 @@ def evaluate(
     over_zenoh: Annotated[
         bool, typer.Option(help="serve each session's mock arm on loopback and drive it over zenoh")
     ] = False,
+    task: Annotated[
+        str, typer.Option(help="servo (from Range 1 starts) or pick (from home, grasp in physics)")
+    ] = "servo",
+    perception_error: Annotated[
+        str,
+        typer.Option(
+            help="pick: MM,DEG the physics world's objects are off the twin's (default: the "
+            "perception benchmark's worst fixture error, 2.7 mm / 1.2 deg, rounded up)"
+        ),
+    ] = "3,1.2",
 ) -> None:
-    """Run the evaluation protocol (DESIGN.md §5) and print the paper's Table 1 beside ours.
+    """Run the evaluation protocol and print the paper's Table 1 beside ours.
 
     Examples:
         control evaluate --sessions 40 --seed 0
         control evaluate --sessions 10 --json runs/eval.json
         control evaluate --sessions 40 --policy oracle --over-zenoh
+        control evaluate --task pick --sessions 40 --seed 0 --perception-error 0,0
     """
     import json
+    import math
     import tempfile
 
     from twin.errors import TwinError
@@ -353,20 +365,39 @@ def evaluate(
     from .evaluate import evaluate as run_evaluation
     from .evaluate import table
 
+    if task not in ("servo", "pick"):
+        _fail(f"--task {task!r}: choose servo or pick")
+    try:
+        error = tuple(float(v) for v in perception_error.split(","))
+        if len(error) != 2 or min(error) < 0 or not all(math.isfinite(v) for v in error):
+            raise ValueError
+    except ValueError:
+        _fail(f"--perception-error {perception_error!r}: expected MM,DEG, both >= 0")
     config, make_policy = _policy(policy, model)
 
     def progress(r: dict) -> None:
-        print(
+        line = (
             f"session {r['session']:3d}: {r['status']:<10} {r['obstacles']} obstacles, "
-            f"{r['iterations']:3d} iterations, {r['ms_per_iteration']:.1f} ms/iteration",
-            flush=True,
+            f"{r['iterations']:3d} iterations, {r['ms_per_iteration']:.1f} ms/iteration"
         )
+        if task == "pick":
+            line += f", pick {r['pick_status']}: {r['reason']}"
+        print(line, flush=True)
 
     try:
-        result = run_evaluation(sessions, seed, config, progress, make_policy, over_zenoh)
+        result = run_evaluation(
+            sessions, seed, config, progress, make_policy, over_zenoh, task, error
+        )
     except TwinError as err:
         _fail(str(err))
     print(table(result["summary"], policy))
+    if task == "pick":
+        s = result["summary"]
+        print(
+            f"pick from home at perception error {error[0]:g} mm / {error[1]:g} deg: grasped "
+            f"{s['grasped']}/{s['sessions']} (paper, real robot: 20/20), approach collisions "
+            f"{s['approach_collisions']}, robot time median {s['pick_seconds_median']:.1f} s"
+        )
     if json_out is not None:
         json_out.parent.mkdir(parents=True, exist_ok=True)
         with tempfile.NamedTemporaryFile(
@@ -378,6 +409,7 @@ def evaluate(
                     "model": str(model or SHIPPED) if policy == "learned" else None,
                     "seed": seed,
                     "over_zenoh": over_zenoh,
+                    "task": task,
                     "config": config.model_dump(),
                     **result,
                 },

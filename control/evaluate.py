@@ -1,10 +1,16 @@
-"""``control evaluate``: the protocol of DESIGN.md §5, reported like the paper's Table 1.
+"""``control evaluate``: the evaluation protocol, reported like the paper's Table 1.
 
 Each session draws a random scene (§6.2 target, 0–3 obstacles as in §6.3) and a reachable,
 collision-free Range 1 start that sees the target, then servos the mock driver's joint-level
 arm in process until convergence or the step limit. Errors are the final camera pose against
 the goal: Δx, Δy, Δz [mm] and Δφ, Δθ, Δψ [deg] in WAIST axes; like Table 1, the norms are
 taken of the per-axis mean absolute errors.
+
+``--task pick`` runs the whole pick of each session's scene from HIRO's home pose (approach,
+servo, grasp) and judges the grasp in a physics world whose objects differ from the twin's
+by a perception error: each object moved ``mm`` in a random horizontal direction, turned by
+``deg`` either way, and each extent off by up to ``mm``. The servo sees only the twin, so the
+grasp meets the world as a real cell's would.
 """
 
 from __future__ import annotations
@@ -17,7 +23,9 @@ import numpy as np
 from drivers.base import Driver
 from drivers.bus import BusConfig
 from drivers.client import BusDriver
+from drivers.limits import LARM_HOME
 from drivers.mock import MockDriver
+from perception import Scene, SceneObject
 from twin.camera import project
 from twin.errors import TwinError
 from twin.goal import target_reference
@@ -27,6 +35,7 @@ from twin.world import World
 
 from .config import ServoConfig
 from .embedded import embedded_mock, free_loopback_endpoint
+from .pick import run_pick
 from .policy import OraclePolicy, Policy
 from .servo import ServoLoop
 from .session import prepare_session
@@ -111,6 +120,101 @@ def run_session(
     raise TwinError(f"session {index}: no usable scene and start in 20 draws")
 
 
+def _perturb_object(o: SceneObject, rng: np.random.Generator, mm: float, deg: float) -> dict:
+    d = o.model_dump(exclude_none=True)
+    a = rng.uniform(-np.pi, np.pi)
+    d["position"] = [o.position[0] + mm / 1000 * np.cos(a), o.position[1] + mm / 1000 * np.sin(a)]
+    turn = np.radians(deg) * rng.choice((-1.0, 1.0))
+    w, _, _, z = o.quaternion
+    d["quaternion"] = [  # a turn about the vertical, composed with the object's own yaw
+        w * np.cos(turn / 2) - z * np.sin(turn / 2),
+        0.0,
+        0.0,
+        z * np.cos(turn / 2) + w * np.sin(turn / 2),
+    ]
+    grow = lambda v: max(0.005, v + rng.uniform(-mm, mm) / 1000)  # noqa: E731
+    if o.kind == "box":
+        d["size"] = [grow(v) for v in o.size]
+        height = d["size"][2]
+    else:
+        d["radius"], d["height"] = grow(2 * o.radius) / 2, grow(o.height)
+        height = d["height"]
+    d["position"].append(o.position[2] - o.extents[2] / 2 + height / 2)  # still on the table
+    return d
+
+
+def perturbed(scene: Scene, rng: np.random.Generator, mm: float, deg: float) -> Scene:
+    """A physically valid scene whose objects differ from ``scene``'s by a perception error.
+
+    Raises:
+        TwinError: no valid perturbation in 20 draws (objects too close to move that far).
+    """
+    if mm == 0 and deg == 0:
+        return scene
+    for _ in range(20):
+        objects = [_perturb_object(o, rng, mm, deg) for o in scene.objects]
+        truth = scene.model_copy(update={"objects": [SceneObject(**o) for o in objects]})
+        try:
+            World(truth)
+        except TwinError:
+            continue
+        return truth
+    raise TwinError(f"no valid scene within {mm} mm / {deg} deg of the twin's in 20 draws")
+
+
+def run_pick_session(
+    index: int,
+    seed: int,
+    config: ServoConfig,
+    make_policy: Callable[[np.ndarray], Policy],
+    error: tuple[float, float] = (0.0, 0.0),
+) -> dict:
+    """One pick from HIRO's home pose, judged in a world off by ``error`` (mm, deg)."""
+    rng = np.random.default_rng([seed, index])
+    for _ in range(20):
+        world = World(random_scene(rng))
+        kin = ArmKinematics(locked=world.data.qpos.copy())
+        try:
+            q0, loop = prepare_session(world, kin, make_policy, config, None)
+            truth = perturbed(world.scene, np.random.default_rng([seed, index, 1]), *error)
+        except TwinError:
+            continue
+        try:
+            with MockDriver(LARM_HOME) as arm:
+                pick = run_pick(world, kin, loop, q0, arm, config, truth=truth)
+        finally:
+            loop.close()
+        servo = pick.servo
+        last = servo.ticks[-1] if servo is not None and servo.ticks else None
+        errors = [*last.error_mm, *last.error_deg] if last else [float("nan")] * 6
+        qs = [t.q for t in servo.ticks] if servo is not None else []
+        fov, limits = _violations(world, loop, qs)
+        return {
+            "session": index,
+            "status": servo.status if servo is not None else pick.status,
+            "pick_status": pick.status,
+            "reason": pick.reason,
+            "obstacles": len(world.scene.objects) - 1,
+            "target": world.scene.target.kind,
+            **dict(zip(AXES, errors, strict=True)),
+            "iterations": len(qs),
+            "ms_per_iteration": float(
+                np.median([t.render_ms + t.policy_ms + t.qp_ms + t.io_ms for t in servo.ticks])
+            )
+            if qs
+            else float("nan"),
+            "motion_ms": len(qs) * config.period * 1000,
+            "collision": (servo is not None and servo.status == "contact")
+            or bool(pick.verdict and pick.verdict.collisions),
+            "approach_collision": pick.status == "approach-blocked" and "touches" in pick.reason,
+            "grasped": pick.status == "grasped",
+            "pick_seconds": pick.robot_seconds,
+            "fov_violations": fov,
+            "joint_limit_violations": limits,
+        }
+    raise TwinError(f"session {index}: no usable scene and start in 20 draws")
+
+
 def summarise(rows: list[dict]) -> dict:
     """Table 1's statistics and the counts."""
     err = np.abs(np.array([[r[a] for a in AXES] for r in rows]))
@@ -138,17 +242,31 @@ def evaluate(
     on_session: Callable[[dict], None] | None = None,
     make_policy: Callable[[np.ndarray], Policy] = OraclePolicy,
     over_zenoh: bool = False,
+    task: str = "servo",
+    error: tuple[float, float] = (0.0, 0.0),
 ) -> dict:
     """Run the protocol; returns ``{"per_session": [...], "summary": {...}}``.
 
     Sessions draw the same scenes and starts whatever the policy, so policies compare alike.
+    ``task`` "pick" runs :func:`run_pick_session` with the perception ``error`` (mm, deg).
     """
     rows = []
     for i in range(sessions):
-        rows.append(run_session(i, seed, config, make_policy, over_zenoh))
+        if task == "pick":
+            rows.append(run_pick_session(i, seed, config, make_policy, error))
+        else:
+            rows.append(run_session(i, seed, config, make_policy, over_zenoh))
         if on_session is not None:
             on_session(rows[-1])
-    return {"per_session": rows, "summary": summarise(rows)}
+    summary = summarise(rows)
+    if task == "pick":
+        summary |= {
+            "grasped": sum(r["grasped"] for r in rows),
+            "approach_collisions": sum(r["approach_collision"] for r in rows),
+            "pick_seconds_median": float(np.median([r["pick_seconds"] for r in rows])),
+            "perception_error": list(error),
+        }
+    return {"per_session": rows, "summary": summary}
 
 
 def table(summary: dict, policy: str) -> str:

@@ -17,6 +17,7 @@ import numpy as np
 from drivers.base import Driver
 from drivers.errors import DriverError
 from drivers.hand import HAND_OPEN
+from perception import Scene
 from twin.errors import TwinError
 from twin.kinematics import ArmKinematics
 from twin.robot import ARM_JOINTS
@@ -60,6 +61,7 @@ def run_pick(
     driver: Driver,
     config: ServoConfig,
     effort: float = GRASP_EFFORT,
+    truth: Scene | None = None,
     say: Callable[[str], None] = lambda _: None,
     on_tick: Callable[[Tick], None] | None = None,
 ) -> PickResult:
@@ -73,6 +75,8 @@ def run_pick(
         driver: a connected driver (in process, or over the bus).
         config: the servo's configuration (its period paces every phase).
         effort: the hand's effort when it closes [%].
+        truth: the scene the physics check runs in (default: the twin's own); the error study
+            passes a scene perturbed like perception's errors.
         say: receives one line per phase.
         on_tick: receives each servo iteration.
     """
@@ -113,7 +117,7 @@ def run_pick(
             plan = plan_grasp(world, kin, q_end, effort)
         except TwinError as err:
             return PickResult("grasp-blocked", str(err), servo, None, phases, motion)
-        verdict = predict(world.scene, plan)
+        verdict = predict(truth or world.scene, plan)
         say(f"twin physics predicts: {verdict.reason}")
         stream("descend", plan.descend[1:], hand_mm)
         say(f"descend: {plan.depth * 1000:.1f} mm in {len(plan.descend) - 1} steps")

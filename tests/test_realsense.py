@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -84,7 +85,7 @@ def test_bad_recordings_name_the_file(tmp_path: Path) -> None:
 def _crash(path: Path, filtered: bool) -> None:
     """Stands in for an SDK playback that takes its process down (leaves a mark first)."""
     (path.parent / f"attempt-{os.getpid()}").touch()
-    os.abort()
+    os.kill(os.getpid(), signal.SIGKILL)  # no handler runs, as in a segfault of the SDK
 
 
 def test_an_sdk_crash_in_playback_is_one_line_not_the_callers_end(tmp_path, monkeypatch) -> None:
