@@ -138,6 +138,11 @@ def read_recording(path: Path) -> Iterator[Recorded]:
             raise DriverError(f"{path}: not a readable MCAP recording: {err}") from None
 
 
+#: How long a replay holds its token after the last sample [s]: longer than a command's
+#: duration, so a driver that interpolates it is not held short of its target.
+TAIL_S = 0.5
+
+
 def replay(
     path: Path,
     cfg: BusConfig,
@@ -179,7 +184,7 @@ def replay(
                 a = Attachment.unpack(s.attachment)
                 att = Attachment(a.sequence, time.time_ns(), a.gid).pack()
             pubs[s.key].put(s.payload, attachment=att)
-        time.sleep(0.1)
+        time.sleep(TAIL_S)  # the driver finishes the last command before the token goes
         if token is not None:
             token.undeclare()
     return len(samples)

@@ -1,12 +1,16 @@
 """``drivers serve``: the robot-side process between the bus and a driver.
 
-Each cycle (100 Hz by default: every other tick of HIRO's 200 Hz controller, ten times the
-servo loop's rate) it applies the newest admitted command through the driver's safety clamp,
-holds position when commands stop for longer than the watchdog (100 ms, 20 HIRO cycles) or the
-controller's liveliness token disappears, and publishes the joint state (the arm's joints and,
-when the driver knows them, the fingers'). Hand commands are checked the same way (malformed,
-out of range, stale, duplicate) and applied at once; silence does not open the hand, which
-may be holding an object. A malformed or refused command is dropped and counted, never fatal.
+Each cycle (100 Hz by default: every other tick of HIRO's 200 Hz controller, eight times the
+servo loop's rate) it moves the driver one step along the newest admitted command: from where
+the last one left the arm to its target, linearly over the command's ``time_from_start``, each
+step through the driver's safety clamp. The arm therefore moves smoothly whatever the
+controller's timing. The watchdog is a fault detector, not a pace: it holds the arm when no
+command came for the last command's duration plus ``watchdog_s`` (100 ms, 20 HIRO cycles), or
+when the controller's liveliness token disappears. Each cycle it publishes the joint state
+(the arm's joints and, when the driver knows them, the fingers'). Hand commands are checked
+the same way (malformed, out of range, stale, duplicate) and applied at once; silence does
+not open the hand, which may be holding an object. A malformed or refused command is dropped
+and counted, never fatal.
 """
 
 from __future__ import annotations
@@ -16,6 +20,7 @@ import os
 import threading
 import time
 from collections import Counter
+from typing import NamedTuple
 
 import numpy as np
 import zenoh
@@ -29,6 +34,16 @@ from .protocol import Attachment, CommandMsg, decode_command, decode_hand, encod
 from .safety import validate_command
 
 log = logging.getLogger(__name__)
+
+
+class _Segment(NamedTuple):
+    """The motion one command asks for: ``start`` to ``target`` [rad] in ``duration`` [s]."""
+
+    names: tuple[str, ...]
+    start: np.ndarray
+    target: np.ndarray
+    t0: float  # monotonic [s]
+    duration: float
 
 
 class DriverServer:
@@ -59,6 +74,8 @@ class DriverServer:
         self.applied: list[int] = []  # sequence numbers applied, for tests and logs
         self._lock = threading.Lock()
         self._pending: tuple[CommandMsg, Attachment] | None = None
+        self._segment: _Segment | None = None
+        self._setpoint: np.ndarray | None = None
         self._last_command = 0.0
         self._controller_alive = False
         self._held = True
@@ -133,32 +150,54 @@ class DriverServer:
         self._controller_alive = sample.kind == zenoh.SampleKind.PUT
 
     def apply_pending(self) -> None:
-        """Send the newest admitted command to the driver through its safety clamp."""
+        """Start the newest admitted command: a segment from the last setpoint to its target.
+
+        The target is clipped to the driver's position limits here (counted once per command);
+        :meth:`step` then clamps every point of the way to the velocity caps.
+        """
         with self._lock:
             pending, self._pending = self._pending, None
         if pending is None:
             return
         cmd, att = pending
-        try:
-            applied = self.driver.send_command(
-                cmd.names, cmd.position, max(cmd.time_from_start, self.period)
-            )
-        except DriverError as err:
-            self.stats["rejected"] += 1
-            log.warning("rejected command %d: %s", att.sequence, err)
-            return
+        lower = np.array([j.lower for j in self.driver.limits])
+        upper = np.array([j.upper for j in self.driver.limits])
+        target = np.clip(cmd.position, lower, upper)
+        if np.any(target != cmd.position):
+            self.stats["clipped"] += 1
+            clipped = [n for n, a, b in zip(cmd.names, target, cmd.position, strict=True) if a != b]
+            log.warning("command %d clipped on %s", att.sequence, ", ".join(clipped))
+        start = self._setpoint if self._setpoint is not None else self.driver.read_state()
+        duration = max(cmd.time_from_start, self.period)
+        self._segment = _Segment(cmd.names, start, target, time.monotonic(), duration)
         self.applied.append(att.sequence)
         self.stats["applied"] += 1
         self._held = False
-        if applied.clipped:
-            self.stats["clipped"] += 1
-            log.warning("command %d clipped on %s", att.sequence, ", ".join(applied.clipped))
+
+    def step(self) -> None:
+        """Send the driver this cycle's point of the current segment."""
+        seg = self._segment
+        if seg is None or self._held:
+            return
+        alpha = min(1.0, (time.monotonic() - seg.t0) / seg.duration)
+        try:
+            applied = self.driver.send_command(
+                seg.names, seg.start + (seg.target - seg.start) * alpha, self.period
+            )
+        except DriverError as err:
+            self.stats["rejected"] += 1
+            log.warning("rejected a setpoint: %s", err)
+            self._segment = None
+            return
+        self._setpoint = np.array(applied.position)
 
     def _watchdog(self) -> None:
-        quiet = time.monotonic() - self._last_command > self.watchdog_s
+        due = self._segment.duration if self._segment is not None else 0.0
+        quiet = time.monotonic() - self._last_command > due + self.watchdog_s
         if (quiet or not self._controller_alive) and not self._held:
             self.driver.hold()
             self._held = True
+            self._segment = self._setpoint = None
             self.stats["held"] += 1
             log.warning("holding: %s", "no command" if quiet else "controller gone")
 
@@ -191,6 +230,7 @@ class DriverServer:
             while not stop.is_set():
                 self.apply_pending()
                 self._watchdog()
+                self.step()
                 self.driver.advance(self.period)
                 q = self._measure(with_hand)
                 stamp = time.time_ns()

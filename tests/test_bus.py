@@ -114,14 +114,41 @@ def test_non_finite_command_is_rejected_and_the_arm_stays(bus) -> None:
         np.testing.assert_allclose(client.read_state(), before, atol=1e-12)
 
 
-def test_watchdog_holds_within_100ms_plus_a_period(bus) -> None:
-    """When commands stop the arm is held within the watchdog time plus one state period."""
+def test_watchdog_holds_100ms_after_the_last_command_was_due(bus) -> None:
+    """When commands stop, the arm is held after the last one's 80 ms plus the watchdog's 100 ms.
+
+    Within one state period, and not before.
+    """
     _, server, ctl = bus
     ctl.put(1, HOME - 0.3)  # far: the arm is still moving when commands stop
     wait_for(lambda: server.applied == [1])
     sent = time.monotonic()
     wait_for(lambda: server.stats["held"] == 1)
-    assert time.monotonic() - sent <= server.watchdog_s + server.period + 0.02
+    waited = time.monotonic() - sent
+    assert 0.08 + server.watchdog_s - server.period <= waited
+    assert waited <= 0.08 + server.watchdog_s + server.period + 0.02
+
+
+def test_late_commands_of_a_normal_run_never_trip_the_watchdog(bus) -> None:
+    """Commands every 80-150 ms (a servo step and its compute, on a busy machine): no hold.
+
+    The arm moves by interpolated steps, never one jump per command.
+    """
+    cfg, server, ctl = bus
+    rng = np.random.default_rng(0)
+    with BusDriver(cfg) as client:
+        q, seen = HOME.copy(), []
+        for seq in range(1, 31):
+            q = q - 0.004
+            ctl.put(seq, q)
+            end = time.monotonic() + rng.uniform(0.08, 0.15)
+            while time.monotonic() < end:
+                seen.append(client.read_state())
+                time.sleep(0.005)
+        assert server.stats["held"] == 0 and server.stats["applied"] == 30
+        steps = np.abs(np.diff(np.array(seen), axis=0)).max(axis=1)
+        assert steps.max() < 0.004 * 0.6  # a command's 4 mrad arrive in several state steps
+        wait_for(lambda: np.abs(client.read_state() - q).max() < 1e-4)
 
 
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -144,7 +171,9 @@ def test_fuzzed_payloads_never_crash_or_leave_the_limits(payload, attachment, po
             Attachment(2, time.time_ns(), b"\x00" * 16).pack(),
         )
     server.apply_pending()
-    arm.advance(0.1)
+    for _ in range(10):
+        server.step()
+        arm.advance(0.01)
     q = arm.read_state()
     assert np.all(q >= LOWER) and np.all(q <= UPPER)
 
