@@ -289,7 +289,7 @@ def pick(
             try:
                 with server, BusDriver(bus) as arm:
                     result = run_pick(
-                        world, kin, loop, q_start, arm, config, effort, print, progress
+                        world, kin, loop, q_start, arm, config, effort, say=print, on_tick=progress
                     )
             finally:
                 loop.close()

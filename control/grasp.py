@@ -31,6 +31,12 @@ from twin.world import World
 #: that reach lower rub the table as they close and the pinch slips.
 TIP_CLEARANCE = 0.008
 PALM_CLEARANCE = 0.005
+#: Gap left each side of the target by the fingers as they go down [m]: the hand opens only
+#: this much wider than the target, so the fingers pass between it and its neighbours.
+SIDE_CLEARANCE = 0.012
+#: Least distance from a finger to an obstacle or the table on the way down and up [m]: the
+#: physics copy's flat pads reach up to 2.9 mm beyond the twin's capsules at their corners.
+FINGER_MARGIN = 0.003
 #: Straight-line resolution and speed of the final approach and the lift.
 WAYPOINT_STEP = 0.004  # [m]: one servo period (80 ms) at SPEED
 SPEED = 0.05  # [m/s]
@@ -38,6 +44,8 @@ LIFT = 0.05  # [m]
 #: Effort of the close [%], and the time given to the fingers to close and settle [s].
 GRASP_EFFORT = 60.0
 CLOSE_SECONDS = 0.8
+#: Time given to the fingers to narrow to the pre-grasp width before going down [s].
+PRESHAPE_SECONDS = 0.4
 HOLD_SECONDS = 1.0
 #: Success: the object rose at least this much [m] and moved in the hand less than this [m].
 MIN_RISE = 0.045
@@ -54,7 +62,7 @@ class GraspPlan(NamedTuple):
     descend: list[np.ndarray]  # from the servo's end to the bottom [rad], first = start
     lift: list[np.ndarray]  # from the bottom up by LIFT [rad]
     depth: float  # how far the hand goes down [m]
-    open_width: float  # [m]
+    open_width: float  # [m]: the pre-grasp width the fingers go down at
     close_width: float  # [m]
     effort: float  # [%]
 
@@ -88,50 +96,85 @@ def plan_grasp(
 ) -> GraspPlan:
     """The grasp from the servo's end ``q`` [rad], in the twin's geometry.
 
+    The fingers go down fully open (HandOpen), which forgives the most misalignment; when that
+    passes too near a neighbour, opened just SIDE_CLEARANCE wider than the target each side.
+
     Raises:
-        GraspError: the line down or up is out of reach or touches something.
+        GraspError: at every width, the line down or up is out of reach or touches something.
     """
-    home = world.arm_q
+    t = world.scene.target
+    across = min(t.extents[:2])  # the goal closes across a box's short side
+    home, fingers_now = world.arm_q, world.fingers
+    failures = []
+    try:
+        for width in sorted({HAND_OPEN, min(HAND_OPEN, across + 2 * SIDE_CLEARANCE)}, reverse=True):
+            world.set_fingers(np.array(finger_angles(width)))
+            try:
+                descend, lift, depth = _lines(world, kin, q)
+            except GraspError as err:
+                failures.append(f"at {width * 1000:.0f} mm: {err}")
+                continue
+            return GraspPlan(descend, lift, depth, width, HAND_CLOSE, effort)
+    finally:
+        world.set_fingers(fingers_now)
+        world.set_arm(home)
+    raise GraspError("; ".join(failures))
+
+
+def _lines(
+    world: World, kin: ArmKinematics, q: np.ndarray
+) -> tuple[list[np.ndarray], list[np.ndarray], float]:
+    """The descent and the lift with the fingers where they are in ``world``, and the depth."""
     m = world.model
     fingers = [m.geom(n).id for n in FINGER_GEOMS]
-    target = world.object_geoms[world.scene.target.id]
+    t = world.scene.target
+    target = world.object_geoms[t.id]
     palm = [  # the robot's collision geoms, fingers aside (visual ones never touch)
         g
         for g in world.robot_geoms
         if g not in fingers and (m.geom_contype[g] or m.geom_conaffinity[g])
     ]
+    others = [g for oid, g in world.object_geoms.items() if oid != t.id]
     world.set_arm(q)
-    try:
-        tips = max(TIP_CLEARANCE, world.scene.target.extents[2] / 2 - PAD_LENGTH / 2)
-        depth = min(
+    tips = max(TIP_CLEARANCE, t.extents[2] / 2 - PAD_LENGTH / 2)
+    depth = max(
+        0.0,
+        min(
             _clearance(world, fingers, world.table_geom) - tips,
             _clearance(world, palm, target) - PALM_CLEARANCE,
-        )
-        depth = max(0.0, depth)
-        target_id = world.scene.target.id
+        ),
+    )
 
-        def free(q_k: np.ndarray, _: float) -> None:
-            world.set_arm(q_k)
-            if hit := world.robot_contacts():
-                robot, other, d = hit[0]
+    def near(phase: str) -> None:
+        for g in others:
+            if (gap := _clearance(world, fingers, g)) < FINGER_MARGIN:
                 raise GraspError(
-                    f"final approach blocked: {robot} touches {other} ({d * 1000:.1f} mm deep)"
+                    f"{phase} blocked: a finger passes {gap * 1000:.1f} mm from "
+                    f"{m.geom(g).name} (needs {FINGER_MARGIN * 1000:.0f})"
                 )
 
-        def clear_of_others(q_k: np.ndarray, _: float) -> None:
-            world.set_arm(q_k)
-            if hit := [c for c in world.robot_contacts() if c[1] != target_id]:
-                robot, other, d = hit[0]
-                raise GraspError(f"lift blocked: {robot} touches {other} ({d * 1000:.1f} mm deep)")
+    def free(q_k: np.ndarray, _: float) -> None:
+        world.set_arm(q_k)
+        if hit := world.robot_contacts():
+            robot, other, d = hit[0]
+            raise GraspError(
+                f"final approach blocked: {robot} touches {other} ({d * 1000:.1f} mm deep)"
+            )
+        near("final approach")
 
-        try:
-            descend = _line(kin, q, -depth, free)
-            lift = _line(kin, descend[-1], LIFT, clear_of_others)
-        except UnreachableError as err:
-            raise GraspError(f"the grasp's straight line is out of reach: {err}") from None
-    finally:
-        world.set_arm(home)
-    return GraspPlan(descend, lift, depth, HAND_OPEN, HAND_CLOSE, effort)
+    def clear_of_others(q_k: np.ndarray, _: float) -> None:
+        world.set_arm(q_k)
+        if hit := [c for c in world.robot_contacts() if c[1] != t.id]:
+            robot, other, d = hit[0]
+            raise GraspError(f"lift blocked: {robot} touches {other} ({d * 1000:.1f} mm deep)")
+        near("lift")
+
+    try:
+        descend = _line(kin, q, -depth, free)
+        lift = _line(kin, descend[-1], LIFT, clear_of_others)
+    except UnreachableError as err:
+        raise GraspError(f"the grasp's straight line is out of reach: {err}") from None
+    return descend, lift, depth
 
 
 class GraspVerdict(NamedTuple):
@@ -151,7 +194,9 @@ def _in_hand(ph: GraspPhysics) -> np.ndarray:
 
 def predict(scene: Scene, plan: GraspPlan) -> GraspVerdict:
     """Run ``plan`` in a physics copy of ``scene`` (the twin's, or a perturbed truth)."""
-    ph = GraspPhysics(scene, plan.descend[0], np.array(finger_angles(plan.open_width)))
+    ph = GraspPhysics(scene, plan.descend[0], np.array(finger_angles(HAND_OPEN)))
+    ph.set_fingers(np.array(finger_angles(plan.open_width)), 100.0)
+    ph.wait(PRESHAPE_SECONDS)
     for q in plan.descend[1:]:
         ph.move(q, plan.step_seconds)
     ph.set_fingers(np.array(finger_angles(plan.close_width)), plan.effort)

@@ -30,6 +30,7 @@ from .grasp import (
     GRASP_EFFORT,
     HOLD_SECONDS,
     LIFT,
+    PRESHAPE_SECONDS,
     GraspVerdict,
     plan_grasp,
     predict,
@@ -119,6 +120,10 @@ def run_pick(
             return PickResult("grasp-blocked", str(err), servo, None, phases, motion)
         verdict = predict(truth or world.scene, plan)
         say(f"twin physics predicts: {verdict.reason}")
+        driver.send_hand(plan.open_width, 100.0)
+        hand_mm = plan.open_width * 1000
+        stream("preshape", [q_end] * _hold_steps(PRESHAPE_SECONDS, period), hand_mm)
+        say(f"preshape: hand to {hand_mm:.0f} mm")
         stream("descend", plan.descend[1:], hand_mm)
         say(f"descend: {plan.depth * 1000:.1f} mm in {len(plan.descend) - 1} steps")
         driver.send_hand(plan.close_width, plan.effort)

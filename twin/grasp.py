@@ -25,10 +25,9 @@ import numpy as np
 
 from perception import Scene
 
-from .robot import ARM_JOINTS, CAMERA_NAME, HOME_KEY
+from .robot import ARM_JOINTS, CAMERA_NAME, FINGER_JOINTS, HOME_KEY
 from .world import build_spec
 
-FINGER_JOINTS = ("LHAND_JOINT0", "LHAND_JOINT1", "LHAND_JOINT2", "LHAND_JOINT3")
 FINGER_GEOMS = tuple(f"lhand{i}_collision" for i in range(4))
 #: Finger joint torque at 100 % effort [N m] (not published for HIRO; about 20 N at the pads).
 FINGER_TORQUE = 1.0
@@ -41,8 +40,8 @@ FRICTION = (1.0, 0.005, 0.0001)
 #: sink centimetres into the pads under a few newtons; 2 ms keeps it under a millimetre.
 CONTACT_SOLREF = (0.002, 1.0)
 #: The pads in the physics copy: boxes as long and thick as the distal capsules (with their
-#: rounded tip), 20 mm wide, so a pinch is a face on a face, not a line on a corner.
-PAD_LENGTH, PAD_THICKNESS, PAD_WIDTH = 0.026, 0.007, 0.020  # [m]
+#: rounded tip) and as wide, so a pinch is a face on a face, not a line on a corner.
+PAD_LENGTH, PAD_THICKNESS, PAD_WIDTH = 0.026, 0.007, 0.014  # [m]
 #: Armature of every joint that follows the path [kg m^2]: immovable by any contact.
 ARM_ARMATURE = 1e4
 #: Contacts shallower than this are resting touch, not a collision [m].

@@ -18,6 +18,8 @@ SCENE_XML = MODEL_DIR / "scene.xml"
 
 #: The joints the servo loop moves (the paper uses the left arm only).
 ARM_JOINTS: tuple[str, ...] = tuple(f"LARM_JOINT{i}" for i in range(6))
+#: HIRO's left-hand finger joints: proximal and distal of one finger, then of the other.
+FINGER_JOINTS: tuple[str, ...] = tuple(f"LHAND_JOINT{i}" for i in range(4))
 #: Names of the wrist camera and of the site Pinocchio sees in its place.
 CAMERA_NAME = "wrist_cam"
 HOME_KEY = "home"

@@ -16,7 +16,7 @@ import numpy as np
 from perception import Scene, SceneObject
 
 from .errors import JointStateError, SceneRejected
-from .robot import ARM_JOINTS, CAMERA_NAME, SCENE_XML, joint_table
+from .robot import ARM_JOINTS, CAMERA_NAME, FINGER_JOINTS, SCENE_XML, joint_table
 
 TARGET_RGBA = (0.95, 0.95, 0.95, 1.0)
 CROSS_RGBA = (0.85, 0.05, 0.05, 1.0)
@@ -127,6 +127,7 @@ class World:
         table = joint_table()
         self.joint_names = table.names
         self.arm_qpos = table.index(ARM_JOINTS)
+        self.finger_qpos = table.index(FINGER_JOINTS)
         self.camera_id = self.model.camera(CAMERA_NAME).id
         self.object_geoms = {o.id: self.model.geom(o.id).id for o in scene.objects}
         self.table_geom = self.model.geom("table").id
@@ -164,6 +165,16 @@ class World:
     def set_arm(self, q: np.ndarray) -> None:
         """Place the left arm kinematically (the twin follows measured joint states)."""
         self.data.qpos[self.arm_qpos] = q
+        mujoco.mj_forward(self.model, self.data)
+
+    @property
+    def fingers(self) -> np.ndarray:
+        """Finger joint angles [rad], FINGER_JOINTS order."""
+        return self.data.qpos[self.finger_qpos].copy()
+
+    def set_fingers(self, angles: np.ndarray) -> None:
+        """Place the fingers kinematically [rad] (the hand's measured or planned state)."""
+        self.data.qpos[self.finger_qpos] = angles
         mujoco.mj_forward(self.model, self.data)
 
     def set_joint_state(self, state: dict[str, float]) -> None:
