@@ -28,7 +28,7 @@ sys.path.insert(0, str(ROOT))
 
 from bench.results_io import write_json  # noqa: E402
 from drivers.bus import BusConfig, open_session  # noqa: E402
-from drivers.limits import LARM_LIMITS  # noqa: E402
+from drivers.limits import LARM_HOME, LARM_LIMITS  # noqa: E402
 from drivers.protocol import (  # noqa: E402
     Attachment,
     decode_command,
@@ -39,7 +39,7 @@ from drivers.protocol import (  # noqa: E402
 from drivers.safety import clamp_command  # noqa: E402
 
 NAMES = tuple(j.name for j in LARM_LIMITS)
-HOME = np.array([0.010472, 0.0, -1.745329, -0.265290, 0.164061, -0.055851])
+HOME = np.array(LARM_HOME)
 
 
 def echo(endpoint: str) -> None:

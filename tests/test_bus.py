@@ -19,7 +19,7 @@ from control.embedded import embedded_mock, free_loopback_endpoint
 from drivers.bus import BusConfig, open_session
 from drivers.client import BusDriver
 from drivers.errors import DriverLost
-from drivers.limits import LARM_LIMITS
+from drivers.limits import LARM_HOME, LARM_LIMITS
 from drivers.mock import MockDriver
 from drivers.protocol import Attachment, encode_command
 from drivers.server import DriverServer
@@ -29,7 +29,7 @@ from .conftest import ROOT, driver_process
 NAMES = tuple(j.name for j in LARM_LIMITS)
 LOWER = np.array([j.lower for j in LARM_LIMITS])
 UPPER = np.array([j.upper for j in LARM_LIMITS])
-HOME = np.array([0.010472, 0.0, -1.745329, -0.265290, 0.164061, -0.055851])
+HOME = np.array(LARM_HOME)
 
 
 def wait_for(predicate, timeout: float = 2.0) -> float:

@@ -90,7 +90,11 @@ def test_an_approach_that_would_push_the_target_is_refused() -> None:
     """A 60 mm box 15 mm off-centre: the open finger would land on it; the plan says which."""
     scene = target_scene("box", 0.06, 0.15, 0.06)
     world, kin, q = at_goal(scene, offset=0.015)
-    with pytest.raises(GraspError, match="at 100 mm: final approach blocked: lhand.*touches target.*; at 84 mm: final approach blocked"):
+    with pytest.raises(
+        GraspError,
+        match="at 100 mm: final approach blocked: lhand.*touches target.*; "
+        "at 84 mm: final approach blocked",
+    ):
         plan_grasp(world, kin, q)
 
 

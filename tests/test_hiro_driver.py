@@ -13,15 +13,16 @@ from mcap_ros2._dynamic import generate_dynamic
 from control.embedded import free_loopback_endpoint
 from drivers.bus import BusConfig
 from drivers.client import BusDriver
+from drivers.errors import CommandRejected
 from drivers.hiro import HiroConfig, HiroDriver
-from drivers.limits import LARM_LIMITS
-from drivers.protocol import JOINT_TRAJECTORY, decode_command, encode_state, typestore
+from drivers.limits import LARM_HOME, LARM_LIMITS
+from drivers.protocol import JOINT_TRAJECTORY, decode_command, decode_hand, encode_state, typestore
 from drivers.server import DriverServer
 
 BODY = ["CHEST_JOINT0", "HEAD_JOINT0", "HEAD_JOINT1"] + [
     f"{arm}_JOINT{i}" for arm in ("RARM", "LARM") for i in range(6)
 ]
-HOME = np.array([0.010472, 0.0, -1.745329, -0.265290, 0.164061, -0.055851])
+HOME = np.array(LARM_HOME)
 UPPER = np.array([j.upper for j in LARM_LIMITS])
 
 
@@ -39,6 +40,10 @@ class FakeRobot:
         self.q = np.zeros(15)
         self.q[9:] = HOME
         self.received: list = []
+        self.hand: list[bytes] = []
+        self.hand_sub = self.session.declare_subscriber(
+            "lhand_controller/command", lambda s: self.hand.append(s.payload.to_bytes())
+        )
         msgdef = typestore("jazzy").generate_msgdef(JOINT_TRAJECTORY, ros_version=2)[0]
         self._decode = generate_dynamic(JOINT_TRAJECTORY, msgdef)[JOINT_TRAJECTORY]
         self.sub = self.session.declare_subscriber("larm_controller/command", self._on_command)
@@ -93,6 +98,23 @@ def test_commands_reach_the_robot_in_hiro_order_and_units(robot) -> None:
     np.testing.assert_allclose(pos, applied.position)
     np.testing.assert_allclose(pos, target)
     assert tfs == pytest.approx(0.08)
+
+
+def test_hand_commands_reach_the_relay_as_gripper_commands_and_bad_ones_never_leave(
+    robot,
+) -> None:
+    """Width in metres and effort in percent, in the bridge's serialisation; refused ones stay."""
+    with HiroDriver(HiroConfig(endpoint=robot.endpoint, distro=robot.distro)) as arm:
+        for width, effort in ((0.2, 50), (0.05, float("nan")), (-0.01, 50)):
+            with pytest.raises(CommandRejected):
+                arm.send_hand(width, effort)
+        arm.send_hand(0.042, 60)
+        deadline = time.monotonic() + 1.0
+        while not robot.hand and time.monotonic() < deadline:
+            time.sleep(0.005)
+        time.sleep(0.1)
+    assert len(robot.hand) == 1
+    assert decode_hand(robot.hand[0], robot.distro) == pytest.approx((0.042, 60.0))
 
 
 def test_the_driver_clamps_before_anything_leaves(robot) -> None:

@@ -111,7 +111,15 @@ def _check_pick(proc, out: Path) -> None:
     rows = list(csv.DictReader((out / "ticks.csv").open()))
     order = [p for p, _ in itertools.groupby(r["phase"] for r in rows)]
     assert order == ["approach", "servo", "preshape", "descend", "close", "lift", "hold"]
-    for line in ("approach:", "servo: converged", "preshape:", "descend:", "close:", "lift:", "hold:"):
+    for line in (
+        "approach:",
+        "servo: converged",
+        "preshape:",
+        "descend:",
+        "close:",
+        "lift:",
+        "hold:",
+    ):
         assert line in proc.stdout
     first = [float(rows[0][f"q_LARM_JOINT{i}"]) for i in range(6)]
     np.testing.assert_allclose(first, LARM_HOME, atol=1e-6)  # it starts at HIRO's home pose

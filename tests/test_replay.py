@@ -12,6 +12,7 @@ from control.embedded import embedded_mock, free_loopback_endpoint
 from control.policy import OraclePolicy
 from control.servo import ServoLoop
 from drivers.bus import BusConfig
+from drivers.limits import LARM_HOME
 from drivers.protocol import Attachment, decode_command, decode_state
 from drivers.recording import read_recording, replay
 from drivers.safety import Clamped
@@ -24,7 +25,7 @@ from .conftest import ROOT
 
 RECORDING = ROOT / "fixtures" / "bus" / "mock_servo.mcap"
 SCENE = ROOT / "fixtures" / "scenes" / "target_only" / "scene.json"
-HOME = np.array([0.010472, 0.0, -1.745329, -0.265290, 0.164061, -0.055851])
+HOME = np.array(LARM_HOME)
 
 
 def _split(path: Path):

@@ -13,11 +13,12 @@ from control.embedded import embedded_mock, free_loopback_endpoint
 from drivers.bus import BusConfig, open_session
 from drivers.client import BusDriver
 from drivers.errors import DriverLost
+from drivers.limits import LARM_HOME
 from drivers.protocol import Attachment, encode_command
 
 from .conftest import ROOT
 
-HOME = np.array([0.010472, 0.0, -1.745329, -0.265290, 0.164061, -0.055851])
+HOME = np.array(LARM_HOME)
 NAMES = tuple(f"LARM_JOINT{i}" for i in range(6))
 
 
