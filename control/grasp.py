@@ -14,12 +14,14 @@ the object must rise with the hand by at least 45 mm and not slip in the fingers
 
 from __future__ import annotations
 
+import itertools
 from typing import NamedTuple
 
 import mujoco
 import numpy as np
+from scipy.spatial.transform import Rotation
 
-from drivers.hand import HAND_CLOSE, HAND_OPEN, finger_angles
+from drivers.hand import HAND_CLOSE, HAND_OPEN, finger_angles, width_of
 from perception import Scene
 from twin.errors import TwinError, UnreachableError
 from twin.grasp import FINGER_GEOMS, PAD_LENGTH, GraspPhysics
@@ -37,6 +39,9 @@ SIDE_CLEARANCE = 0.012
 #: Least distance from a finger to an obstacle or the table on the way down and up [m]: the
 #: physics copy's flat pads reach up to 2.9 mm beyond the twin's capsules at their corners.
 FINGER_MARGIN = 0.003
+#: Turns tried for a cylinder, whose pinch can come from any side [rad]; turn resolution [rad].
+CYLINDER_TURNS = (0.0, np.pi / 4, -np.pi / 4, np.pi / 2)
+TURN_STEP = 0.1
 #: Straight-line resolution and speed of the final approach and the lift.
 WAYPOINT_STEP = 0.004  # [m]: one servo period (80 ms) at SPEED
 SPEED = 0.05  # [m/s]
@@ -91,6 +96,32 @@ def _line(kin: ArmKinematics, q: np.ndarray, dz: float, check) -> list[np.ndarra
     return out
 
 
+def _turn(kin: ArmKinematics, q: np.ndarray, angle: float, check) -> list[np.ndarray]:
+    """Waypoints turning the hand ``angle`` [rad] about the camera's (vertical) optical axis."""
+    start = kin.pose(q)
+    n = int(np.ceil(abs(angle) / TURN_STEP))
+    out, seed = [], np.asarray(q, dtype=float)
+    for k in range(1, n + 1):
+        pose = start.copy()
+        pose[:3, :3] = Rotation.from_rotvec([0.0, 0.0, angle * k / n]).as_matrix() @ start[:3, :3]
+        seed = solve_ik(kin, pose, seeds=[seed]).q
+        check(seed, k / n)
+        out.append(seed)
+    return out
+
+
+def _sweep(world: World, q: np.ndarray, across: float, near) -> None:
+    """Check the pads' path as they close from their width now to the target's ``across``."""
+    open_now = world.fingers
+    world.set_arm(q)
+    try:
+        for width in np.linspace(width_of(open_now[0]), across, 6):
+            world.set_fingers(np.array(finger_angles(width)))
+            near("close")
+    finally:
+        world.set_fingers(open_now)
+
+
 def plan_grasp(
     world: World, kin: ArmKinematics, q: np.ndarray, effort: float = GRASP_EFFORT
 ) -> GraspPlan:
@@ -98,6 +129,8 @@ def plan_grasp(
 
     The fingers go down fully open (HandOpen), which forgives the most misalignment; when that
     passes too near a neighbour, opened just SIDE_CLEARANCE wider than the target each side.
+    A cylinder can be closed on from any side: if neither width passes at the servo's yaw, the
+    hand first turns about its vertical axis (45°, then 90°) to close away from the neighbour.
 
     Raises:
         GraspError: at every width, the line down or up is out of reach or touches something.
@@ -105,14 +138,17 @@ def plan_grasp(
     t = world.scene.target
     across = min(t.extents[:2])  # the goal closes across a box's short side
     home, fingers_now = world.arm_q, world.fingers
+    widths = sorted({HAND_OPEN, min(HAND_OPEN, across + 2 * SIDE_CLEARANCE)}, reverse=True)
+    turns = CYLINDER_TURNS if t.kind == "cylinder" else (0.0,)
     failures = []
     try:
-        for width in sorted({HAND_OPEN, min(HAND_OPEN, across + 2 * SIDE_CLEARANCE)}, reverse=True):
+        for turn, width in itertools.product(turns, widths):
             world.set_fingers(np.array(finger_angles(width)))
             try:
-                descend, lift, depth = _lines(world, kin, q)
+                descend, lift, depth = _lines(world, kin, q, turn)
             except GraspError as err:
-                failures.append(f"at {width * 1000:.0f} mm: {err}")
+                at = f" turned {np.degrees(turn):+.0f} deg" if turn else ""
+                failures.append(f"at {width * 1000:.0f} mm{at}: {err}")
                 continue
             return GraspPlan(descend, lift, depth, width, HAND_CLOSE, effort)
     finally:
@@ -122,9 +158,9 @@ def plan_grasp(
 
 
 def _lines(
-    world: World, kin: ArmKinematics, q: np.ndarray
+    world: World, kin: ArmKinematics, q: np.ndarray, turn: float
 ) -> tuple[list[np.ndarray], list[np.ndarray], float]:
-    """The descent and the lift with the fingers where they are in ``world``, and the depth."""
+    """The turn and descent, the lift, and the depth; the fingers as they are in ``world``."""
     m = world.model
     fingers = [m.geom(n).id for n in FINGER_GEOMS]
     t = world.scene.target
@@ -135,15 +171,7 @@ def _lines(
         if g not in fingers and (m.geom_contype[g] or m.geom_conaffinity[g])
     ]
     others = [g for oid, g in world.object_geoms.items() if oid != t.id]
-    world.set_arm(q)
     tips = max(TIP_CLEARANCE, t.extents[2] / 2 - PAD_LENGTH / 2)
-    depth = max(
-        0.0,
-        min(
-            _clearance(world, fingers, world.table_geom) - tips,
-            _clearance(world, palm, target) - PALM_CLEARANCE,
-        ),
-    )
 
     def near(phase: str) -> None:
         for g in others:
@@ -170,7 +198,17 @@ def _lines(
         near("lift")
 
     try:
-        descend = _line(kin, q, -depth, free)
+        turned = [np.asarray(q, dtype=float), *_turn(kin, q, turn, free)]
+        world.set_arm(turned[-1])
+        depth = max(
+            0.0,
+            min(
+                _clearance(world, fingers, world.table_geom) - tips,
+                _clearance(world, palm, target) - PALM_CLEARANCE,
+            ),
+        )
+        descend = turned[:-1] + _line(kin, turned[-1], -depth, free)
+        _sweep(world, descend[-1], min(t.extents[:2]), near)
         lift = _line(kin, descend[-1], LIFT, clear_of_others)
     except UnreachableError as err:
         raise GraspError(f"the grasp's straight line is out of reach: {err}") from None
