@@ -91,8 +91,8 @@ def servo(
     Without --connect a mock driver runs embedded on a free loopback port, its arm starting at
     the centre of the paper's Range 1 (150 mm above the target) or, with --seed, at a random
     Range 1 pose; with --connect, the loop drives whatever `drivers serve` listens there,
-    starting from its current joint state (bring the hand above the target first: the
-    networks were trained on Range 1 starts).
+    starting from its current joint state (the networks were trained on Range 1 starts: from
+    elsewhere, use `control pick`, which approaches first).
     Exits 0 on convergence, 1 when the run stopped (contact, infeasible QP, step limit, driver
     lost), 2 on bad input.
 
@@ -112,7 +112,6 @@ def servo(
     from drivers.recording import Recorder
     from perception import PerceptionError, load_scene
     from twin.errors import TwinError
-    from twin.goal import goal_pose
     from twin.kinematics import ArmKinematics
     from twin.telemetry import TelemetryError, telemetry_session
     from twin.world import World
@@ -120,8 +119,7 @@ def servo(
     from .checkpoint import SHIPPED
     from .embedded import embedded_mock, free_loopback_endpoint
     from .run_folder import write_run
-    from .servo import ServoLoop
-    from .session import prepare_session
+    from .session import match_robot, outside_range_1, prepare_session, servo_from
 
     if driver not in ("mock", "hiro"):
         _fail(f"--driver {driver!r}: choose mock or hiro")
@@ -150,29 +148,32 @@ def servo(
     try:
         with telemetry_session(rerun, out, "servo") as telemetry:
             world = World(load_scene(scene))
-            kin = ArmKinematics(locked=world.data.qpos.copy())
+            loop = None
             if connect is None:
+                kin = ArmKinematics(locked=world.data.qpos.copy())
                 rng = None if seed is None else np.random.default_rng(seed)
                 q0, loop = prepare_session(world, kin, make_policy, config, rng, telemetry)
                 server = embedded_mock(q0, bus)
             else:  # the robot starts where it is
-                goal = goal_pose(world, kin)
-                loop = ServoLoop(
-                    world,
-                    kin,
-                    make_policy(goal.camera_pose),
-                    goal.q,
-                    goal.camera_pose,
-                    config,
-                    telemetry,
-                )
                 server = contextlib.nullcontext()
             try:
                 recorder = Recorder(bus, record) if record else contextlib.nullcontext()
                 with server, recorder, BusDriver(bus) as arm:
+                    if loop is None:
+                        _check_kind(driver, arm)
+                        kin = match_robot(world, arm)
+                        q0 = arm.read_state()
+                        loop = servo_from(world, kin, make_policy, config, q0, telemetry)
+                        if why := outside_range_1(world, kin, q0, loop.goal_pose):
+                            print(
+                                f"warning: the hand is outside the networks' start range "
+                                f"(Range 1): {why}; `control pick` approaches from anywhere",
+                                file=sys.stderr,
+                            )
                     result = loop.run(arm, on_tick=progress)
             finally:
-                loop.close()
+                if loop is not None:
+                    loop.close()
             extra = {
                 "scene": str(scene),
                 "policy": policy,
@@ -253,14 +254,13 @@ def pick(
     from drivers.limits import LARM_HOME
     from perception import PerceptionError, load_scene
     from twin.errors import TwinError
-    from twin.kinematics import ArmKinematics
     from twin.telemetry import TelemetryError, telemetry_session
     from twin.world import World
 
     from .embedded import embedded_mock, free_loopback_endpoint
     from .pick import run_pick
     from .run_folder import write_json, write_run
-    from .session import prepare_session
+    from .session import match_robot, prepare_session
 
     if driver not in ("mock", "hiro"):
         _fail(f"--driver {driver!r}: choose mock or hiro")
@@ -283,16 +283,21 @@ def pick(
     try:
         with telemetry_session(rerun, out, "pick") as telemetry:
             world = World(load_scene(scene))
-            kin = ArmKinematics(locked=world.data.qpos.copy())
-            q_start, loop = prepare_session(world, kin, make_policy, config, None, telemetry)
             server = embedded_mock(LARM_HOME, bus) if connect is None else contextlib.nullcontext()
+            loop = None
             try:
                 with server, BusDriver(bus) as arm:
+                    _check_kind(driver, arm)
+                    kin = match_robot(world, arm)
+                    q_start, loop = prepare_session(
+                        world, kin, make_policy, config, None, telemetry
+                    )
                     result = run_pick(
                         world, kin, loop, q_start, arm, config, effort, say=print, on_tick=progress
                     )
             finally:
-                loop.close()
+                if loop is not None:
+                    loop.close()
             extra = {
                 "scene": str(scene),
                 "policy": policy,
@@ -569,6 +574,16 @@ def _policy(name: str, model: Path | None, **overrides):
         return config, policy_factory(name, model or SHIPPED, (config.width, config.height))
     except (ValueError, CheckpointError) as err:
         _fail(str(err))
+
+
+def _check_kind(expected: str, arm) -> None:
+    """Refuse to run when ``--driver`` is not what the connected driver drives."""
+    from drivers.errors import DriverError
+
+    if arm.kind != expected:
+        raise DriverError(
+            f"--driver {expected}, but the driver at {arm.cfg.endpoint} drives a {arm.kind} arm"
+        )
 
 
 def _fail(message: str) -> NoReturn:

@@ -5,7 +5,9 @@ from __future__ import annotations
 from collections.abc import Callable
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
+from drivers.base import Driver
 from drivers.mock import MockDriver
 from twin.camera import project
 from twin.errors import UnreachableError
@@ -88,6 +90,56 @@ def goal_from(world: World, kin: ArmKinematics, q: np.ndarray, goal: Goal) -> Go
         world.set_arm(home)
 
 
+def match_robot(world: World, driver: Driver) -> ArmKinematics:
+    """Set the twin's robot to the real one's other joints; the arm's kinematics from there.
+
+    A robot whose chest is turned or whose right arm is raised is modelled as it stands: the
+    goal, the collision checks and the Jacobians all see it.
+
+    Raises:
+        twin.errors.JointStateError: the driver reports an unknown joint or one off its limits.
+    """
+    world.set_joint_state(driver.read_body())
+    return ArmKinematics(locked=world.data.qpos.copy())
+
+
+def servo_from(
+    world: World,
+    kin: ArmKinematics,
+    make_policy: Callable[[np.ndarray], Policy],
+    config: ServoConfig,
+    q: np.ndarray,
+    telemetry: NullTelemetry | None = None,
+) -> ServoLoop:
+    """The servo loop for a run that starts at joint angles ``q`` (the goal as seen from there).
+
+    Raises:
+        twin.errors.TwinError: no goal.
+    """
+    goal = goal_from(world, kin, q, goal_pose(world, kin))
+    return ServoLoop(
+        world, kin, make_policy(goal.camera_pose), goal.q, goal.camera_pose, config, telemetry
+    )
+
+
+def outside_range_1(world: World, kin: ArmKinematics, q: np.ndarray, goal: np.ndarray) -> str:
+    """Why the camera at ``q`` is outside Range 1 around the target and ``goal`` (4x4), or "".
+
+    The networks were trained on starts inside it (±100 mm around 150 mm above the target,
+    ±5° tilt, ±30° yaw from the goal's).
+    """
+    pose = kin.pose(q)
+    offset = pose[:3, 3] - np.asarray(world.scene.target.position)
+    offset[2] -= RANGE_1.height
+    away = float(np.linalg.norm(np.maximum(np.abs(offset) - RANGE_1.xyz, 0.0)))
+    rpy = np.degrees(Rotation.from_matrix(pose[:3, :3] @ goal[:3, :3].T).as_euler("xyz"))
+    over = np.abs(rpy) - RANGE_1.rpy_deg
+    why = [f"{away * 1000:.0f} mm away"] if away > 0 else []
+    names = ("roll", "pitch", "yaw")
+    why += [f"{n} {a:+.0f} deg" for n, a, o in zip(names, rpy, over, strict=True) if o > 0]
+    return ", ".join(why)
+
+
 def prepare_session(
     world: World,
     kin: ArmKinematics,
@@ -104,21 +156,12 @@ def prepare_session(
         twin.errors.TwinError: no goal or no usable start.
     """
     goal = goal_pose(world, kin)
-
-    def make_loop(goal: Goal) -> ServoLoop:
-        policy = make_policy(goal.camera_pose)
-        return ServoLoop(world, kin, policy, goal.q, goal.camera_pose, config, telemetry)
-
-    loop = make_loop(goal)
+    loop = ServoLoop(world, kin, make_policy(goal.camera_pose), goal.q, goal.camera_pose, config)
     try:
         q0 = random_start(world, kin, goal.camera_pose, rng, loop)
-        if (start_goal := goal_from(world, kin, q0, goal)) is not goal:
-            loop.close()
-            loop = make_loop(start_goal)
-    except BaseException:
+    finally:
         loop.close()
-        raise
-    return q0, loop
+    return q0, servo_from(world, kin, make_policy, config, q0, telemetry)
 
 
 def oracle_session(world: World, config: ServoConfig, seed: int) -> ServoResult:

@@ -26,6 +26,9 @@ class Driver(ABC):
         limits: the limits this driver enforces (its own copy by default).
     """
 
+    #: What drives the arm: "mock" or "hiro" (a bus proxy reports its remote driver's).
+    kind = "unknown"
+
     def __init__(self, limits: Sequence[JointLimit] = LARM_LIMITS) -> None:
         self.limits = tuple(limits)
         self.joint_names = tuple(j.name for j in self.limits)
@@ -67,6 +70,14 @@ class Driver(ABC):
     @abstractmethod
     def read_hand(self) -> np.ndarray | None:
         """Measured finger joints [rad] in ``drivers.hand.HAND_JOINTS`` order; None if unknown."""
+
+    def read_body(self) -> dict[str, float]:
+        """The robot's other measured joints [rad] (torso, head, right arm), where known.
+
+        The twin sets its robot to them, so a turned chest or a raised right arm is where the
+        real one is. The mock reports none: its twin stays at the home pose.
+        """
+        return {}
 
     @abstractmethod
     def hold(self) -> None:

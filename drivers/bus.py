@@ -62,6 +62,10 @@ class BusConfig(BaseModel):
         """Liveliness token of a role."""
         return "/".join(p for p in (str(self.domain), self.namespace, "alive", role) if p)
 
+    def kind_key(self, kind: str) -> str:
+        """Liveliness token naming what the driver drives (``*`` matches any)."""
+        return f"{self.alive_key('driver')}-kind/{kind}"
+
     def root_key(self) -> str:
         """Everything of this robot, for recorders."""
         return "/".join(p for p in (str(self.domain), self.namespace, "**") if p)

@@ -45,6 +45,8 @@ class BusDriver(Driver):
         self._seq = self._hand_seq = 0
         self._arm: np.ndarray | None = None
         self._fingers: np.ndarray | None = None
+        self._body: dict[str, float] = {}
+        self.kind = "unknown"
         self._used_stamp = 0
         self._cond = threading.Condition()
 
@@ -60,9 +62,11 @@ class BusDriver(Driver):
             if all(n in index for n in HAND_JOINTS)
             else None
         )
+        mine = set(self.joint_names) | set(HAND_JOINTS)
+        body = {n: float(v) for n, v in zip(msg.names, msg.position, strict=True) if n not in mine}
         with self._cond:
             self._state, self._state_time = msg, time.monotonic()
-            self._arm, self._fingers = arm, fingers
+            self._arm, self._fingers, self._body = arm, fingers, body
             self._cond.notify_all()
 
     def _on_driver(self, sample: zenoh.Sample) -> None:
@@ -101,6 +105,10 @@ class BusDriver(Driver):
                     f"no joint state from a driver at {cfg.endpoint} within "
                     f"{self.timeout_s:.1f} s (is `drivers serve` running?)"
                 )
+        prefix = cfg.kind_key("")
+        for reply in s.liveliness().get(cfg.kind_key("*"), timeout=self.timeout_s):
+            if reply.ok is not None and str(reply.ok.key_expr).startswith(prefix):
+                self.kind = str(reply.ok.key_expr)[len(prefix) :]
 
     def disconnect(self) -> None:
         """Undeclare everything and close the session (the driver's watchdog then holds)."""
@@ -136,6 +144,11 @@ class BusDriver(Driver):
             assert self._state is not None and self._arm is not None
             self._used_stamp = self._state.stamp_ns
             return self._arm.copy()
+
+    def read_body(self) -> dict[str, float]:
+        """The robot's other joints from the newest state (torso, head, right arm)."""
+        with self._cond:
+            return dict(self._body)
 
     def read_hand(self) -> np.ndarray | None:
         """The newest finger joints [rad], or None when the driver reports none."""

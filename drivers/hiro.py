@@ -66,12 +66,15 @@ class HiroDriver(Driver):
         limits: the driver's own limits (the last line of defence).
     """
 
+    kind = "hiro"
+
     def __init__(self, cfg: HiroConfig, limits: Sequence[JointLimit] = LARM_LIMITS) -> None:
         super().__init__(limits)
         self.cfg = cfg
         self._session: zenoh.Session | None = None
         self._q: np.ndarray | None = None
         self._fingers: np.ndarray | None = None
+        self._body: dict[str, float] = {}
         self._t = 0.0
         self._cond = threading.Condition()
         self.last_error: str | None = None
@@ -89,8 +92,10 @@ class HiroDriver(Driver):
             if all(n in index for n in HAND_JOINTS)
             else None
         )
+        mine = set(self.joint_names) | set(HAND_JOINTS)
+        body = {n: float(v) for n, v in zip(msg.names, msg.position, strict=True) if n not in mine}
         with self._cond:
-            self._q, self._t, self._fingers = q, time.monotonic(), fingers
+            self._q, self._t, self._fingers, self._body = q, time.monotonic(), fingers, body
             self._cond.notify_all()
 
     def connect(self) -> None:
@@ -170,6 +175,11 @@ class HiroDriver(Driver):
         """The finger joints [rad] if the robot's joint states carry them."""
         with self._cond:
             return None if self._fingers is None else self._fingers.copy()
+
+    def read_body(self) -> dict[str, float]:
+        """The robot's other joints from its last state (CHEST_JOINT0, HEAD_*, RARM_*)."""
+        with self._cond:
+            return dict(self._body)
 
     def hold(self) -> None:
         """Command the measured position, reached within ``hold_time``."""

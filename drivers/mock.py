@@ -33,6 +33,8 @@ class MockDriver(Driver):
         seed: seed of the noise.
     """
 
+    kind = "mock"
+
     def __init__(
         self,
         initial: Sequence[float],

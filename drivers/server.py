@@ -198,21 +198,28 @@ class DriverServer:
             self.driver.hold()
             self._held = True
             self._segment = self._setpoint = None
+            why = "no command" if quiet else "controller gone"
             self.stats["held"] += 1
-            log.warning("holding: %s", "no command" if quiet else "controller gone")
+            self.stats[f"held: {why}"] += 1
+            log.warning("holding: %s", why)
 
-    def _measure(self, with_hand: bool) -> np.ndarray:
-        q = self.driver.read_state()
-        if not with_hand:
-            return q
-        fingers = self.driver.read_hand()
-        return np.concatenate([q, fingers if fingers is not None else np.full(4, np.nan)])
+    def _measure(self, with_hand: bool, body: tuple[str, ...]) -> np.ndarray:
+        """Arm, then fingers (when the driver has them), then the other joints, in ``names``."""
+        parts = [self.driver.read_state()]
+        if with_hand:
+            fingers = self.driver.read_hand()
+            parts.append(fingers if fingers is not None else np.full(4, np.nan))
+        if body:
+            now = self.driver.read_body()
+            parts.append(np.array([now.get(n, np.nan) for n in body]))
+        return np.concatenate(parts)
 
     def serve(self, stop: threading.Event, ready: threading.Event | None = None) -> None:
         """Run until ``stop`` is set."""
         cfg = self.cfg
         with open_session(cfg, listen=True) as session:
             token = session.liveliness().declare_token(cfg.alive_key("driver"))
+            kind = session.liveliness().declare_token(cfg.kind_key(self.driver.kind))
             sub = session.declare_subscriber(cfg.command_key, self._on_command)
             hand_sub = session.declare_subscriber(cfg.hand_key, self._on_hand)
             watch = session.liveliness().declare_subscriber(
@@ -225,19 +232,20 @@ class DriverServer:
                 ready.set()
             seq, next_tick = 0, time.monotonic()
             with_hand = self.driver.read_hand() is not None
-            names = self.driver.joint_names + (HAND_JOINTS if with_hand else ())
-            previous = self._measure(with_hand)
+            body = tuple(self.driver.read_body())
+            names = self.driver.joint_names + (HAND_JOINTS if with_hand else ()) + body
+            previous = self._measure(with_hand, body)
             while not stop.is_set():
                 self.apply_pending()
                 self._watchdog()
                 self.step()
                 self.driver.advance(self.period)
-                q = self._measure(with_hand)
+                q = self._measure(with_hand, body)
                 stamp = time.time_ns()
                 payload = encode_state(names, q, (q - previous) / self.period, stamp, cfg.distro)
                 pub.put(payload, attachment=Attachment(seq, stamp, self.gid).pack())
                 previous, seq = q, seq + 1
                 next_tick += self.period
                 time.sleep(max(0.0, next_tick - time.monotonic()))
-            for entity in (pub, watch, hand_sub, sub, token):
+            for entity in (pub, watch, hand_sub, sub, kind, token):
                 entity.undeclare()
