@@ -31,3 +31,4 @@ bench: setup
 	$(VENV)/python bench/servo.py --policy oracle
 	$(VENV)/python bench/qp.py
 	$(VENV)/python bench/networks.py
+	$(VENV)/python bench/pick.py
