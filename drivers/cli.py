@@ -60,6 +60,13 @@ def serve(
     zenoh_config: Annotated[
         Path | None, typer.Option(help="JSON5 zenoh config merged first (auth, ACL, TLS)")
     ] = None,
+    robot_zenoh_config: Annotated[
+        Path | None, typer.Option(help="hiro: JSON5 zenoh config of the bridge link (auth, TLS)")
+    ] = None,
+    robot_user: Annotated[
+        str | None,
+        typer.Option(help="hiro: login to the bridge (password from $TWINSERVO_ROBOT_PASSWORD)"),
+    ] = None,
 ) -> None:
     """Run a driver: apply commands from the bus through the safety layer, publish joint states.
 
@@ -70,6 +77,7 @@ def serve(
         drivers serve --driver mock --endpoint tcp/127.0.0.1:7450 --noise 0.0005
     """
     import logging
+    import os
     import signal
     import threading
 
@@ -91,7 +99,15 @@ def serve(
     arm = (
         MockDriver(LARM_HOME, noise=noise)
         if driver == "mock"
-        else HiroDriver(HiroConfig(endpoint=robot, distro=robot_distro))
+        else HiroDriver(
+            HiroConfig(
+                endpoint=robot,
+                distro=robot_distro,
+                zenoh_config=robot_zenoh_config,
+                user=robot_user,
+                password=os.environ.get("TWINSERVO_ROBOT_PASSWORD") if robot_user else None,
+            )
+        )
     )
     try:
         with arm:

@@ -26,12 +26,14 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
 from .base import Driver
+from .bus import BusConfig, session_config
 from .errors import DriverLost, MalformedMessage
 from .hand import HAND_JOINTS, HandCommand, validate_hand
 from .limits import LARM_LIMITS, JointLimit
@@ -51,6 +53,10 @@ class HiroConfig(BaseModel):
     hand_topic: str = "/lhand_controller/command"
     state_topic: str = "/joint_states"
     state_timeout: float = Field(0.5, gt=0, description="silence that counts as lost [s]")
+    lease_ms: int = Field(1000, gt=0, description="transport lease: a hung bridge is dropped [ms]")
+    zenoh_config: Path | None = Field(None, description="JSON5 file merged first (auth, TLS)")
+    user: str | None = Field(None, description="user/password authentication to the bridge")
+    password: str | None = Field(None, description="its password")
     hold_time: float = Field(0.05, gt=0, description="time_from_start of a hold command [s]")
 
     def key(self, topic: str) -> str:
@@ -104,12 +110,16 @@ class HiroDriver(Driver):
         Raises:
             DriverLost: no state with all left-arm joints within ``state_timeout``.
         """
-        conf = zenoh.Config()
-        conf.insert_json5("mode", '"client"')
-        conf.insert_json5("scouting/multicast/enabled", "false")
-        conf.insert_json5("connect/endpoints", f'["{self.cfg.endpoint}"]')
+        c = self.cfg
+        link = BusConfig(  # the same client settings as the controller's link: lease, login
+            endpoint=c.endpoint,
+            lease_ms=c.lease_ms,
+            zenoh_config=c.zenoh_config,
+            user=c.user,
+            password=c.password,
+        )
         try:
-            self._session = zenoh.open(conf)
+            self._session = zenoh.open(session_config(link, listen=False))
         except zenoh.ZError as err:
             raise DriverLost(f"no robot bridge at {self.cfg.endpoint}: {err}") from None
         self._sub = self._session.declare_subscriber(

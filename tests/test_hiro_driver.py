@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import json
 import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,7 +15,7 @@ from mcap_ros2._dynamic import generate_dynamic
 from control.embedded import free_loopback_endpoint
 from drivers.bus import BusConfig
 from drivers.client import BusDriver
-from drivers.errors import CommandRejected
+from drivers.errors import CommandRejected, DriverLost
 from drivers.hiro import HiroConfig, HiroDriver
 from drivers.limits import LARM_HOME, LARM_LIMITS
 from drivers.protocol import JOINT_TRAJECTORY, decode_command, decode_hand, encode_state, typestore
@@ -29,10 +31,15 @@ UPPER = np.array([j.upper for j in LARM_LIMITS])
 class FakeRobot:
     """hironx_ros_bridge behind a zenoh bridge: 15-joint states out, trajectories in."""
 
-    def __init__(self, distro: str) -> None:
+    def __init__(self, distro: str, users: Path | None = None) -> None:
         self.distro = distro
         self.endpoint = free_loopback_endpoint()
         conf = zenoh.Config()
+        if users is not None:  # the bridge asks every link to log in
+            conf.insert_json5(
+                "transport/auth/usrpwd",
+                json.dumps({"user": "bridge", "password": "b", "dictionary_file": str(users)}),
+            )
         conf.insert_json5("mode", '"router"')
         conf.insert_json5("scouting/multicast/enabled", "false")
         conf.insert_json5("listen/endpoints", f'["{self.endpoint}"]')
@@ -162,3 +169,19 @@ def test_no_bridge_is_a_clear_error() -> None:
 
     with pytest.raises(DriverLost, match="127.0.0.1"):
         HiroDriver(HiroConfig(endpoint=free_loopback_endpoint())).connect()
+
+
+def test_the_bridge_link_logs_in_and_a_wrong_password_is_refused(tmp_path: Path) -> None:
+    """The robot link has the controller link's lease and login: credentials from the config."""
+    users = tmp_path / "users.txt"
+    users.write_text("hiro:h-secret\nbridge:b\n")
+    robot = FakeRobot("noetic", users)
+    try:
+        good = HiroConfig(endpoint=robot.endpoint, user="hiro", password="h-secret")
+        with HiroDriver(good) as arm:
+            np.testing.assert_allclose(arm.read_state(), HOME)
+        bad = good.model_copy(update={"password": "wrong"})
+        with pytest.raises(DriverLost, match="no robot bridge"):
+            HiroDriver(bad).connect()
+    finally:
+        robot.close()

@@ -59,10 +59,16 @@ def test_no_credentials_get_no_session(production) -> None:
 
 
 def test_driver_credentials_cannot_command(production) -> None:
-    """Logged in as the driver, a put on the command key is dropped by the access list."""
+    """Logged in as the driver, a put on the command key is dropped by the access list.
+
+    The same put with the controller's credentials applies: the drop is the access list's.
+    """
     endpoint, server = production
     _raw_put(BusConfig(endpoint=endpoint, user="driver", password="d-secret"), 1)
+    time.sleep(0.1)
     assert server.applied == []
+    _raw_put(BusConfig(endpoint=endpoint, user="controller", password="c-secret"), 2)
+    assert server.applied == [2]
 
 
 def test_controller_credentials_command_and_read_states(production) -> None:
