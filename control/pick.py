@@ -50,6 +50,13 @@ class PickResult(NamedTuple):
     robot_seconds: float  # commanded motion time, all phases
 
 
+def _follow(world: World, driver: Driver, q: np.ndarray) -> None:
+    """The twin's arm and fingers at their measured state."""
+    world.set_arm(q)
+    if (fingers := driver.read_hand()) is not None:
+        world.set_fingers(fingers)
+
+
 def _hold_steps(seconds: float, period: float) -> int:
     return max(1, math.ceil(seconds / period - 1e-9))
 
@@ -88,6 +95,8 @@ def run_pick(
         nonlocal motion
         for k, target in enumerate(targets):
             q = driver.read_state()
+            _follow(world, driver, q)
+            loop.telemetry.phase_step(len(phases), world, phase)
             applied = driver.send_command(ARM_JOINTS, target, period)
             phases.append((phase, PhaseRow(k, tuple(q), tuple(applied.position), hand_mm)))
             driver.advance(period)
@@ -102,7 +111,10 @@ def run_pick(
         except TwinError as err:
             return PickResult("approach-blocked", str(err), None, None, phases, motion)
         hand_mm = HAND_OPEN * 1000
-        phases += [("approach", PhaseRow(k, t.q, t.command, hand_mm)) for k, t in enumerate(ticks)]
+        for k, t in enumerate(ticks):
+            phases.append(("approach", PhaseRow(k, t.q, t.command, hand_mm)))
+            world.set_arm(np.array(t.q))
+            loop.telemetry.phase_step(len(phases), world, "approach")
         motion += len(ticks) * period
         say(
             f"approach: {len(path) - 1} segment(s), {len(ticks)} steps, {len(ticks) * period:.2f} s"

@@ -75,10 +75,9 @@ def _row(t: Tick) -> list:
 def write_json(path: Path, data: dict) -> None:
     """Write ``data`` as JSON through a temporary file renamed into place."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False, suffix=".tmp") as f:
-        json.dump(data, f, indent=2)
-        f.write("\n")
-    Path(f.name).replace(path)
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(data, indent=2) + "\n")
+    tmp.replace(path)
 
 
 def _phase_row(phase: str, r: Tick | PhaseRow, hand_mm: float) -> list:

@@ -27,6 +27,7 @@ from twin.world import World
 from .conftest import driver_process
 from .test_grasp import BASE
 from .test_servo_cli import run_control
+from .test_telemetry import _chunks
 
 CONFIG = ServoConfig.for_policy("oracle")
 
@@ -126,8 +127,14 @@ def _check_pick(proc, out: Path) -> None:
 
 
 def test_pick_with_the_embedded_mock_lifts_the_box(tmp_path: Path) -> None:
+    """And pick.rrd holds every phase: a phase entry and the fingers' pose per streamed step."""
     out = tmp_path / "pick"
-    _check_pick(run_control("pick", "--driver", "mock", "--out", str(out), "--rerun", "off"), out)
+    _check_pick(run_control("pick", "--driver", "mock", "--out", str(out)), out)
+    rows = list(csv.DictReader((out / "ticks.csv").open()))
+    chunks = _chunks(out / "pick.rrd")
+    logged = sum(c.num_rows for c in chunks["/control/phase"])
+    assert logged == sum(r["phase"] != "servo" for r in rows)
+    assert any(path.endswith("LHAND_JOINT0_Link") for path in chunks)
 
 
 def test_pick_connected_to_a_separate_driver_lifts_the_box(tmp_path: Path) -> None:

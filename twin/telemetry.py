@@ -38,7 +38,7 @@ import cv2
 import mujoco
 import numpy as np
 
-from .robot import ARM_JOINTS
+from .robot import ARM_JOINTS, FINGER_JOINTS
 from .world import World
 
 MOVING = tuple(f"LARM_JOINT{i}_Link" for i in range(6))  # re-posed every tick
@@ -93,6 +93,9 @@ class NullTelemetry:
         g_max: np.ndarray | None,
     ) -> None:
         """Log one servo iteration."""
+
+    def phase_step(self, i: int, world: World, phase: str) -> None:
+        """Log the robot at one streamed step of a pick phase outside the servo."""
 
     def close(self) -> None:
         """Flush and close the sink."""
@@ -191,6 +194,7 @@ class RerunTelemetry(NullTelemetry):
                 self._relative(m, d, b, static=True)
         self.cam_path = f"{self.paths[m.body('LARM_JOINT5_Link').id]}/wrist_cam"
         self._moving = [m.body(name).id for name in MOVING]
+        self._fingers = [m.body(f"{name}_Link").id for name in FINGER_JOINTS]
         # the safety map lives in the camera frame: its points are static, only colours change
         self.rec.log(
             f"{self.cam_path}/avoid/points",
@@ -298,6 +302,17 @@ class RerunTelemetry(NullTelemetry):
         poses = SimpleNamespace(xpos=world.data.xpos.copy(), xmat=world.data.xmat.copy())
         snapshot = (i, world.model, poses, image.copy(), tick, np.array(v_g), np.array(safety))
         self._queue.put((*snapshot, None if g_max is None else np.array(g_max)))
+
+    def phase_step(self, i: int, world: World, phase: str) -> None:
+        """Log the arm and fingers at step ``i`` of the pick on the ``pick_step`` timeline.
+
+        Logged from the caller's thread: the pick's phases wait a servo period per step.
+        """
+        rr, rec = self.rr, self.rec
+        rec.set_time("pick_step", sequence=i)
+        for b in (*self._moving, *self._fingers):
+            self._relative(world.model, world.data, b)
+        rec.log("control/phase", rr.TextLog(phase))
 
     def _drain(self) -> None:
         """The worker: log queued ticks until the sentinel; keep the first failure for close."""
