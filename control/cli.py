@@ -327,6 +327,88 @@ def pick(
         raise typer.Exit(1)
 
 
+@app.command(name="calibrate-hand")
+def calibrate_hand_command(
+    connect: Annotated[str, typer.Option(help="endpoint of the running `drivers serve`")],
+    out: Annotated[Path, typer.Option(help="calibration.json to write")],
+    driver: Annotated[str, typer.Option(help="what the driver drives: mock or hiro")] = "hiro",
+    serial: Annotated[str | None, typer.Option(help="the RealSense (default: the first)")] = None,
+    scene: Annotated[
+        Path, typer.Option(help="scene.json of what is on the table (for collision-free moves)")
+    ] = Path("fixtures/scenes/target_only/scene.json"),
+    poses: Annotated[int, typer.Option(min=10, help="joint states to visit")] = 15,
+    squares: Annotated[str, typer.Option(help="board squares along x,y")] = "5,4",
+    square: Annotated[float, typer.Option(help="square side [m]")] = 0.03,
+    marker: Annotated[float, typer.Option(help="marker side [m]")] = 0.022,
+    user: Annotated[
+        str | None,
+        typer.Option(help="zenoh login (password from $TWINSERVO_ZENOH_PASSWORD)"),
+    ] = None,
+) -> None:
+    """Calibrate the cell camera eye-to-hand: the ChArUco board on HIRO's left hand.
+
+    Fix the board (`twin board --squares 5,4 --square 0.03 --marker 0.022` prints it) to the
+    hand facing the camera, jog the arm so the camera sees all of it, then run this: the arm
+    visits POSES joint states near there (collision-free in the twin, through the safety
+    layer), the camera's board pose and the measured joint state are paired at each, and the
+    camera's pose in WAIST is solved with a residual per pose. Writes calibration.json for
+    `twin capture --calibration`.
+
+    Examples:
+        control calibrate-hand --connect tcp/127.0.0.1:7447 --out calibration.json
+    """
+    import os
+
+    from drivers.bus import BusConfig
+    from drivers.client import BusDriver
+    from drivers.errors import DriverError
+    from perception import PerceptionError, load_scene
+    from perception.calibration import save_calibration
+    from perception.charuco import BoardSpec
+    from perception.realsense import read_live
+    from twin.errors import TwinError
+    from twin.world import World
+
+    from .calibrate_hand import calibrate_hand, hand_calibration_record
+    from .session import match_robot
+
+    try:
+        nx, ny = (int(v) for v in squares.split(","))
+        board = BoardSpec(squares=(nx, ny), square=square, marker=marker)
+    except ValueError as err:
+        _fail(f"--squares {squares!r} / board: {err}")
+    bus = BusConfig(
+        endpoint=connect,
+        user=user,
+        password=os.environ.get("TWINSERVO_ZENOH_PASSWORD") if user else None,
+    )
+    serials: list[str | None] = []
+
+    def grab():
+        frame, sn = read_live(serial)
+        serials.append(sn)
+        return frame
+
+    try:
+        world = World(load_scene(scene))
+        with BusDriver(bus) as arm:
+            _check_kind(driver, arm)
+            kin = match_robot(world, arm)
+            result, records, frame = calibrate_hand(arm, world, kin, grab, board, poses, say=print)
+        cal = hand_calibration_record(result, records, frame, serials[-1] if serials else None)
+        save_calibration(cal, out)
+    except (PerceptionError, TwinError, DriverError, ValueError) as err:
+        _fail(str(err))
+    t = cal.world_T_camera[:3, 3]
+    print(
+        f"{out}: camera at ({t[0]:.4f}, {t[1]:.4f}, {t[2]:.4f}) m in WAIST from {cal.frames} poses"
+    )
+    for i, (mm, deg) in enumerate(cal.per_pose, start=1):
+        print(f"  pose {i:2d}: {mm:.2f} mm / {deg:.3f} deg")
+    for warning in cal.warnings():
+        print(f"warning: {warning}", file=sys.stderr)
+
+
 @app.command()
 def evaluate(
     sessions: Annotated[int, typer.Option(min=1, help="number of servo sessions")] = 40,

@@ -24,10 +24,16 @@ def free_loopback_endpoint() -> str:
 
 
 @contextmanager
-def embedded_mock(initial: Sequence[float], cfg: BusConfig) -> Iterator[DriverServer]:
-    """Serve a mock arm starting at ``initial`` on ``cfg.endpoint`` until the block ends."""
+def embedded_mock(
+    initial: Sequence[float], cfg: BusConfig, noise: float = 0.0
+) -> Iterator[DriverServer]:
+    """Serve a mock arm starting at ``initial`` on ``cfg.endpoint`` until the block ends.
+
+    ``noise`` is the mock's measurement noise [rad] (encoder-level: 5e-4 rad moves the hand
+    about 0.3 mm).
+    """
     stop, ready = threading.Event(), threading.Event()
-    with MockDriver(initial) as arm:
+    with MockDriver(initial, noise=noise) as arm:
         server = DriverServer(arm, cfg)
         thread = threading.Thread(target=server.serve, args=(stop, ready), daemon=True)
         thread.start()

@@ -71,6 +71,11 @@ class MockDriver(Driver):
         """Whether commands are accepted."""
         return self._connected
 
+    @property
+    def position(self) -> np.ndarray:
+        """Where the simulated arm truly is [rad] (what a camera sees; no measurement noise)."""
+        return self._q.copy()
+
     def read_state(self) -> np.ndarray:
         """Measured joint positions [rad]."""
         self.require_connected()

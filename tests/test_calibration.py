@@ -11,6 +11,10 @@ import pytest
 from PIL import Image
 from scipy.spatial.transform import Rotation
 
+from control.calibrate_hand import calibrate_hand, hand_calibration_record
+from control.embedded import embedded_mock, free_loopback_endpoint
+from drivers.bus import BusConfig
+from drivers.client import BusDriver
 from perception import CameraInfo, scene_from_dict
 from perception.calibration import Calibration, load_calibration
 from perception.charuco import (
@@ -21,8 +25,12 @@ from perception.charuco import (
     calibrate_eye_to_hand,
     pose_error,
 )
+from perception.rgbd import CameraJson, RGBDFrame
 from twin.calibration import add_board, cv_look_at, random_table_view, render_cell, sensor_colour
-from twin.world import build_spec
+from twin.goal import goal_pose
+from twin.kinematics import ArmKinematics
+from twin.robot import ARM_JOINTS
+from twin.world import World, build_spec
 
 from .conftest import ROOT, run_twin
 
@@ -199,3 +207,55 @@ def test_calibration_warnings_for_poor_and_stale() -> None:
     w = cal.warnings([bump])
     assert len(w) == 2 and "3.00 mm" in w[0] and "predates the camera bump" in w[1]
     assert cal.model_copy(update={"residual_mm": 0.5}).warnings([]) == []
+
+
+def test_eye_to_hand_with_the_robot_over_the_bus_within_2mm_02deg() -> None:
+    """A board on HIRO's hand, 15 joint states visited by the mock over zenoh.
+
+    The mock's joint states carry encoder-level noise; the board is rendered where the arm
+    truly is. The camera comes out within 2 mm / 0.2 deg of truth, every pose's residual named.
+    """
+    scene = scene_from_dict(
+        json.loads((ROOT / "fixtures/scenes/target_only/scene.json").read_text())
+    )
+    world = World(scene)
+    kin = ArmKinematics(locked=world.data.qpos.copy())
+    q0 = goal_pose(world, kin).q
+    world.set_arm(q0)
+    link = world.model.body("LARM_JOINT5_Link").id
+    world_T_link = np.eye(4)
+    world_T_link[:3, :3] = world.data.xmat[link].reshape(3, 3)
+    world_T_link[:3, 3] = world.data.xpos[link]
+    world.reset()
+    board = BoardSpec(squares=(5, 4), square=0.03, marker=0.022)
+    camera = cv_look_at(np.array([0.95, 0.10, 0.30]), world_T_link[:3, 3])
+    z = world_T_link[:3, 3] - camera[:3, 3]
+    z /= np.linalg.norm(z)  # the board faces the camera: its z points away from it
+    x = np.cross([0.0, 0.0, 1.0], z)
+    x /= np.linalg.norm(x)
+    world_T_board = np.eye(4)
+    world_T_board[:3, :3] = np.column_stack([x, np.cross(z, x), z])
+    w, h = board.size
+    centre = world_T_link[:3, 3] + np.array([0.07, 0.0, 0.02])
+    world_T_board[:3, 3] = centre - world_T_board[:3, :3] @ np.array([w / 2, h / 2, 0.0])
+    link_T_board = np.linalg.inv(world_T_link) @ world_T_board
+    rng = np.random.default_rng(5)
+    cfg = BusConfig(endpoint=free_loopback_endpoint())
+    cam = CameraJson(**CAMERA.model_dump(exclude={"T_world_camera"}), depth_scale=1000.0)
+    with embedded_mock(q0, cfg, noise=5e-4) as server, BusDriver(cfg) as arm:
+
+        def grab() -> RGBDFrame:
+            spec = build_spec(scene)
+            add_board(spec, board, link_T_board, body=spec.body("LARM_JOINT5_Link"))
+            state = dict(zip(ARM_JOINTS, server.driver.position, strict=True))
+            rgb, depth = render_cell(spec, CAMERA, camera, state)
+            return RGBDFrame(sensor_colour(rgb, rng), depth, cam, "render")
+
+        lines: list[str] = []
+        result, records, frame = calibrate_hand(arm, world, kin, grab, board, 15, say=lines.append)
+    mm, deg = pose_error(result.world_T_camera, camera)
+    assert mm < 2.0 and deg < 0.2, (mm, deg)
+    assert len(records) == 15 and len(lines) == 15
+    cal = hand_calibration_record(result, records, frame, "sim")
+    assert cal.method == "eye-to-hand" and len(cal.per_pose) == 15
+    assert cal.residual_mm == max(r[0] for r in cal.per_pose) < 5.0

@@ -119,3 +119,15 @@ def test_the_robots_chest_and_right_arm_reach_the_twin() -> None:
     cam = kin.pose(world.arm_q)
     yaw = math.atan2(cam[1, 0], cam[0, 0]) - math.atan2(home[1, 0], home[0, 0])
     assert math.isclose(yaw, 0.2, abs_tol=1e-6)
+
+
+def test_calibrate_hand_without_a_camera_is_one_line_and_writes_nothing(tmp_path: Path) -> None:
+    endpoint = free_loopback_endpoint()
+    out = tmp_path / "calibration.json"
+    with driver_process(endpoint):
+        proc = run_control(
+            "calibrate-hand", "--connect", endpoint, "--driver", "mock", "--out", str(out)
+        )
+    assert proc.returncode == 2
+    assert proc.stderr == "error: no RealSense camera connected\n"
+    assert not out.exists()

@@ -81,13 +81,21 @@ def cv_look_at(position: np.ndarray, target: np.ndarray) -> np.ndarray:
 
 
 def render_cell(
-    spec: mujoco.MjSpec, camera: CameraInfo, world_T_camera: np.ndarray
+    spec: mujoco.MjSpec,
+    camera: CameraInfo,
+    world_T_camera: np.ndarray,
+    joint_state: dict[str, float] | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Colour and depth [m] of ``spec`` (robot at home) seen by a cell camera at a pose."""
+    """Colour and depth [m] of ``spec`` seen by a cell camera at a pose.
+
+    The robot stands at home, with the joints of ``joint_state`` [rad] where it says.
+    """
     add_cell_camera(spec, camera, world_T_camera)
     model = spec.compile()
     data = mujoco.MjData(model)
     mujoco.mj_resetDataKeyframe(model, data, model.key(HOME_KEY).id)
+    for name, value in (joint_state or {}).items():
+        data.qpos[model.joint(name).qposadr[0]] = value
     mujoco.mj_forward(model, data)
     return render(model, data, camera.width, camera.height)
 
