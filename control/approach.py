@@ -10,6 +10,7 @@ clamp, one step per servo period, checking the twin for contact at every measure
 
 from __future__ import annotations
 
+import functools
 import itertools
 from typing import NamedTuple
 
@@ -45,13 +46,20 @@ def _segment_free(world: World, a: np.ndarray, b: np.ndarray) -> bool:
     return True
 
 
+@functools.cache
+def _seed_once(seed: int) -> None:
+    """Seed OMPL's generator: possible once per process, before its first draw."""
+    from ompl import util as ou
+
+    ou.setLogLevel(ou.LogLevel.LOG_WARN)
+    ou.RNG.setSeed(seed + 1)  # OMPL refuses a seed of 0
+
+
 def _rrt(world: World, kin: ArmKinematics, a: np.ndarray, b: np.ndarray, seed: int) -> list:
     from ompl import base as ob
     from ompl import geometric as og
-    from ompl import util as ou
 
-    ou.RNG.setSeed(seed + 1)  # OMPL refuses a seed of 0
-    ou.setLogLevel(ou.LogLevel.LOG_WARN)
+    _seed_once(seed)
     space = ob.RealVectorStateSpace(len(a))
     bounds = ob.RealVectorBounds(len(a))
     for i, (lo, hi) in enumerate(zip(kin.lower, kin.upper, strict=True)):

@@ -2,7 +2,7 @@
 
 The cell engineer fixes the ChArUco board to the left hand and jogs the arm so the camera sees
 it; from there the arm visits ``poses`` joint states around that one (the wrist turned up to
-±17° about its three axes, the shoulder and elbow a few degrees), each reached by a
+±26° about its three axes, the shoulder and elbow up to 6°), each reached by a
 collision-free move in the twin through the servo's QP and the driver's safety clamp. At each,
 once the arm has settled, the measured joint state gives the hand's pose (the twin's
 kinematics) and the camera gives the board's; ``cv2.calibrateRobotWorldHandEye`` solves both
@@ -38,9 +38,12 @@ from .config import ServoConfig
 
 #: Half-ranges of the joint offsets around the engineer's pose [rad]: J0-J2 move the wrist a
 #: few cm, J3-J5 turn it (rotations about several axes make the solution unique).
-SPREAD = np.array([0.06, 0.06, 0.06, 0.3, 0.3, 0.3])
-#: Time the arm is left to settle before a pose is measured [s].
+SPREAD = np.array([0.1, 0.1, 0.1, 0.45, 0.45, 0.45])
+#: Time the arm is left to settle before a pose is measured [s]; then the joint state is the
+#: mean of STATE_SAMPLES readings STATE_GAP apart (the encoders' noise averages out).
 SETTLE_SECONDS = 0.5
+STATE_SAMPLES = 20
+STATE_GAP = 0.01  # [s]
 
 
 class HandPoseRecord(NamedTuple):
@@ -77,6 +80,15 @@ def hand_poses(
     raise TwinError(f"only {len(out)} collision-free poses near the start (need {n})")
 
 
+def _still_state(driver: Driver) -> np.ndarray:
+    """The mean of STATE_SAMPLES joint states of an arm at rest [rad]."""
+    samples = []
+    for _ in range(STATE_SAMPLES):
+        samples.append(driver.read_state())
+        driver.advance(STATE_GAP)
+    return np.mean(samples, axis=0)
+
+
 def calibrate_hand(
     driver: Driver,
     world: World,
@@ -110,7 +122,7 @@ def calibrate_hand(
         q = driver.read_state()
         stream_approach(driver, world, kin, plan_approach(world, kin, q, target), config)
         driver.advance(SETTLE_SECONDS)
-        q = driver.read_state()
+        q = _still_state(driver)
         frame = grab()
         try:
             view = board_pose(frame.color, frame.K, frame.camera.distortion, board, frame.source)

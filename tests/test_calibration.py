@@ -227,7 +227,7 @@ def test_eye_to_hand_with_the_robot_over_the_bus_within_2mm_02deg() -> None:
     world_T_link[:3, :3] = world.data.xmat[link].reshape(3, 3)
     world_T_link[:3, 3] = world.data.xpos[link]
     world.reset()
-    board = BoardSpec(squares=(5, 4), square=0.03, marker=0.022)
+    board = BoardSpec(squares=(6, 4), square=0.035, marker=0.026)
     camera = cv_look_at(np.array([0.95, 0.10, 0.30]), world_T_link[:3, 3])
     z = world_T_link[:3, 3] - camera[:3, 3]
     z /= np.linalg.norm(z)  # the board faces the camera: its z points away from it
