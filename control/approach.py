@@ -25,8 +25,8 @@ from twin.world import World
 from .config import ServoConfig
 from .qp import JointLimits, QPFilter, StepLimit, build_filter_qp
 
-#: Largest joint change between two collision checks along a path [rad].
-CHECK_STEP = 0.01
+#: Largest joint change between two collision checks along a path [rad]: about 1 mm at the hand.
+CHECK_STEP = 0.002
 #: Planning time allowed to RRTConnect [s].
 PLAN_SECONDS = 5.0
 #: Arrived when every joint is this close to the start [rad].
@@ -73,7 +73,7 @@ def _rrt(world: World, kin: ArmKinematics, a: np.ndarray, b: np.ndarray, seed: i
         return not world.robot_contacts()
 
     setup.setStateValidityChecker(valid)
-    setup.getSpaceInformation().setStateValidityCheckingResolution(0.005)
+    setup.getSpaceInformation().setStateValidityCheckingResolution(0.0005)  # of the extent
     start, goal = space.allocState(), space.allocState()
     for i in range(len(a)):
         start[i], goal[i] = float(a[i]), float(b[i])
