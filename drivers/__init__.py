@@ -1,6 +1,6 @@
 """Drivers: the wire protocol, mock and HIRO drivers, the safety layer, record and replay.
 
-Imports none of the other packages (DESIGN.md §2): the joint limits here are the driver's own
+Imports none of the other packages (the import rule): the joint limits here are the driver's own
 copy on purpose, the last line of defence that does not trust the planner.
 """
 

@@ -1,4 +1,4 @@
-"""The driver interface every robot backend implements (STYLE.md rule 8).
+"""The driver interface every robot backend implements.
 
 The servo loop and ``drivers serve`` only use these methods, so the in-process mock, the HIRO
 driver and the bus proxy are interchangeable. ``send_command`` returns what was actually

@@ -1,7 +1,7 @@
 """The driver's own copy of the left arm's joint limits.
 
 Deliberately not read from the twin's model: the driver is the last line of defence and must
-not trust the planner. Values from the HIRO COLLADA model (../shared/research/hiro.md §2);
+not trust the planner. Values from the HIRO COLLADA model (sources: twin/models/hiro/README.md);
 a test checks that the twin's robot.xml agrees.
 """
 

@@ -1,4 +1,4 @@
-"""Converters from public RGBD recordings to our scene-folder layout (DESIGN.md §3).
+"""Converters from public RGBD recordings to our scene-folder layout (fixtures/rgbd/README.md).
 
 Any sensor's recording converts in a few lines; these are the ones our benchmarks read.
 """

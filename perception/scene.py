@@ -1,6 +1,6 @@
 """The scene description (``scene.json``): the contract between perception and the twin.
 
-Frames and units follow DESIGN.md §3: metres, the robot's WAIST frame (x forward, y left,
+Frames and units: metres, the robot's WAIST frame (x forward, y left,
 z up), quaternions as [w, x, y, z]. Objects stand upright on the table, so each orientation
 is a rotation about z; perception emits nothing else and the twin relies on it.
 """

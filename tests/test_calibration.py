@@ -28,6 +28,7 @@ from perception.charuco import (
 from perception.rgbd import CameraJson, RGBDFrame
 from twin.calibration import add_board, cv_look_at, random_table_view, render_cell, sensor_colour
 from twin.goal import goal_pose
+from twin.ik import solve_ik
 from twin.kinematics import ArmKinematics
 from twin.robot import ARM_JOINTS
 from twin.world import World, build_spec
@@ -220,7 +221,10 @@ def test_eye_to_hand_with_the_robot_over_the_bus_within_2mm_02deg() -> None:
     )
     world = World(scene)
     kin = ArmKinematics(locked=world.data.qpos.copy())
-    q0 = goal_pose(world, kin).q
+    goal = goal_pose(world, kin)
+    above = goal.camera_pose.copy()
+    above[2, 3] += 0.12  # the engineer's pose: the hand well above the table, board in view
+    q0 = solve_ik(kin, above, seeds=[goal.q]).q
     world.set_arm(q0)
     link = world.model.body("LARM_JOINT5_Link").id
     world_T_link = np.eye(4)

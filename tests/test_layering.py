@@ -46,3 +46,25 @@ def test_checker_catches_a_forbidden_import(tmp_path: Path) -> None:
     f = tmp_path / "m.py"
     f.write_text("import twin.world\nfrom control.cli import app\nfrom . import sibling\n")
     assert imported_packages(f) == {"twin", "control"}
+
+
+def test_the_product_refers_to_nothing_outside_the_repository() -> None:
+    """A clone has no ../shared: no product file (code, model, docs, config) may point there."""
+    outside = ("../shared", "DESIGN.md", "STYLE.md", "hiro.md", "real_cell.md", "apis.md")
+    product = [
+        p
+        for p in ROOT.rglob("*")
+        if p.is_file()
+        and p.suffix in {".py", ".md", ".xml", ".json5", ".toml", ".sh", ""}
+        and not {".venv", ".git", "tests", "bench", "runs", "twinservo.egg-info"} & set(
+            p.relative_to(ROOT).parts
+        )
+    ]
+    found = [
+        f"{p.relative_to(ROOT)}: {word}"
+        for p in product
+        for word in outside
+        if word in p.read_text(errors="ignore")
+    ]
+    assert len(product) > 50
+    assert found == []

@@ -74,6 +74,7 @@ def test_learning_rate_warms_up_then_decays():
     assert lrs[-1] < 1e-6
 
 
+@pytest.mark.slow  # 45 s of training: `make test-all`
 @pytest.mark.parametrize("task", ["approach", "avoid"])
 def test_overfits_64_samples(data, tmp_path, task):
     """Training on 64 samples drives the loss down at least tenfold."""

@@ -1,6 +1,6 @@
 """The virtualised twin: HIRO in MuJoCo, the table scene, the wrist camera and goal poses.
 
-Imports ``perception`` only (DESIGN.md §2).
+Imports ``perception`` only (the import rule: README, "Layout"; tests/test_layering.py).
 """
 
 import os

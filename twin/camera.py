@@ -1,7 +1,7 @@
 """The virtual wrist camera: fast offscreen renders and the pinhole model that matches them.
 
 Rendering runs on Mesa's llvmpipe through EGL; shadows and multisampling are off, which makes
-a VGA frame about ten times cheaper (../shared/research/apis.md §9) and changes nothing the
+a VGA frame about ten times cheaper on llvmpipe and changes nothing the
 networks need.
 """
 

@@ -1,6 +1,6 @@
 """Telemetry: every stage shown live in rerun, or nothing, chosen once at start-up.
 
-One entity tree (STYLE.md rule 12), what never changes logged once as static:
+One entity tree, what never changes logged once as static:
 
 - ``world/table``, ``world/scene/objects/<id>``: the table and the primitives;
 - ``world/rgbd_camera/image/{rgb,depth}``: the RGBD frame with its pinhole (perception);
