@@ -1,6 +1,6 @@
 """Perception: from RGBD frames to the scene description the twin spawns.
 
-This package imports none of the others (the import rule: README, "Layout").
+This package imports none of the others (the import rule: docs/architecture.md).
 """
 
 from .errors import PerceptionError, SceneError

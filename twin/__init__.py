@@ -1,6 +1,6 @@
 """The virtualised twin: HIRO in MuJoCo, the table scene, the wrist camera and goal poses.
 
-Imports ``perception`` only (the import rule: README, "Layout"; tests/test_layering.py).
+Imports ``perception`` only (the import rule: docs/architecture.md; tests/test_layering.py).
 """
 
 import os
