@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import datetime as dt
 import json
 from pathlib import Path
 
@@ -263,3 +264,45 @@ def test_eye_to_hand_with_the_robot_over_the_bus_within_2mm_02deg() -> None:
     cal = hand_calibration_record(result, records, frame, "sim")
     assert cal.method == "eye-to-hand" and len(cal.per_pose) == 15
     assert cal.residual_mm == max(r[0] for r in cal.per_pose) < 5.0
+
+
+@pytest.mark.parametrize("turn_deg", [0.0, 3.0])
+def test_a_bumped_camera_is_noticed_and_recorded_beside_the_calibration(tmp_path, turn_deg) -> None:
+    """A camera calibrated 3 deg off where it now is: noticed, recorded, the calibration stale.
+
+    The same frames through the right calibration: no bump. Through one 3 deg off (the camera
+    turned since) the table is not level in WAIST; the run says so and camera-bumps.json makes
+    the calibration stale.
+    """
+    folder = ROOT / "fixtures/rgbd/single_box"
+    cam = json.loads((folder / "camera.json").read_text())
+    T = np.array(cam["T_world_camera"])
+    T[:3, :3] = Rotation.from_euler("x", turn_deg, degrees=True).as_matrix() @ T[:3, :3]
+    cal = Calibration(
+        method="table",
+        camera=CameraInfo(**{k: cam[k] for k in ("width", "height", "fx", "fy", "cx", "cy")},
+                          T_world_camera=T.tolist()),
+        residual_mm=0.3,
+        residual_deg=0.03,
+        reprojection_px=0.2,
+        frames=3,
+        date="2026-12-01T00:00:00+00:00",
+    )  # fmt: skip
+    path = tmp_path / "calibration.json"
+    path.write_text(cal.model_dump_json())
+    proc = run_twin(
+        "perceive", "--rgbd", str(folder), "--calibration", str(path), "--out", str(tmp_path / "p")
+    )
+    bumps = tmp_path / "camera-bumps.json"
+    if turn_deg == 0:
+        assert proc.returncode == 0, proc.stderr
+        assert "camera bump" not in proc.stdout and "was bumped" not in proc.stderr
+        assert not bumps.exists()
+        return
+    assert "note: camera bump: the table is tilted 3.0 deg in WAIST" in proc.stdout
+    assert "the camera was bumped (recorded in camera-bumps.json)" in proc.stderr
+    assert len(json.loads(bumps.read_text())["bumps"]) == 1
+    later = load_calibration(path).warnings(
+        [dt.datetime.fromisoformat(b) for b in json.loads(bumps.read_text())["bumps"]]
+    )
+    assert any("bump" in w for w in later)

@@ -64,6 +64,34 @@ def _write_png(path: Path, rgb: np.ndarray) -> None:
     tmp.replace(path)
 
 
+#: Through a calibration, a table tilted more than this in WAIST means the camera has moved.
+BUMP_TILT_DEG = 1.5
+BUMP = "camera bump"
+
+
+def bump_evidence(p: Perceived, world_T_camera: np.ndarray) -> list[str]:
+    """Notes (starting with BUMP) for what says the calibrated camera is no longer where it was.
+
+    Every table is level in WAIST: seen tilted through the calibration, the camera has turned
+    since; and a camera that moved between the frames of one capture has moved.
+    """
+    up = world_T_camera[:3, :3] @ p.table.normal_cam
+    tilt = float(np.degrees(np.arccos(np.clip(up[2], -1.0, 1.0))))
+    out = []
+    if tilt > BUMP_TILT_DEG:
+        out.append(
+            f"{BUMP}: the table is tilted {tilt:.1f} deg in WAIST through the calibration "
+            f"(level within {BUMP_TILT_DEG} deg when it holds): recalibrate"
+        )
+    out += [
+        f"{BUMP}: the camera moved {m.translation_mm:.1f} mm / {m.rotation_deg:.2f} deg during "
+        f"the capture (frame {m.frame}): recalibrate"
+        for m in p.motions
+        if m.moved
+    ]
+    return out
+
+
 def perceive_source(
     source: Source,
     out: Path,
@@ -90,6 +118,8 @@ def perceive_source(
         if exclude.any():
             notes.append(f"self-filter: {int(exclude.sum())} pixels of the robot left out")
     p = perceive_frames(source.frames, cfg, source.origin, pose, exclude)
+    if calibration is not None:
+        notes.extend(bump_evidence(p, pose))
     p.notes.extend(notes)
     out.mkdir(parents=True, exist_ok=True)
     _write_png(out / "overlay.png", draw_overlay(p))

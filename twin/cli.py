@@ -115,17 +115,34 @@ def _each_source(choice, folders: list, out_of, run, errors: tuple) -> None:
 
 
 def _calibration(path: Path | None, live: bool):
-    """The calibration to use: the one given, or a live camera's default one if present."""
+    """The calibration to use and its file: the one given, or a live camera's default one."""
     from perception.calibration import camera_bumps, default_path, load_calibration
 
     if path is None and live and default_path().is_file():
         path = default_path()
     if path is None:
-        return None
+        return None, None
     cal = load_calibration(path)
     for warning in cal.warnings(camera_bumps(path)):
         print(f"warning: {path}: {warning}", file=sys.stderr)
-    return cal
+    return cal, path
+
+
+def _report_bumps(notes: list[str], calibration: Path | None) -> None:
+    """A capture that saw the camera bumped records it beside the calibration and says so."""
+    import datetime as dt
+
+    from perception.calibration import BUMPS_FILE, report_bump
+
+    from .capture_rgbd import BUMP
+
+    if calibration is not None and any(n.startswith(BUMP) for n in notes):
+        report_bump(calibration, dt.datetime.now(dt.UTC))
+        print(
+            f"warning: {calibration}: the camera was bumped (recorded in {BUMPS_FILE}); "
+            "recalibrate before the next pick",
+            file=sys.stderr,
+        )
 
 
 def _perception_config(target: str, workspace: str | None):
@@ -165,7 +182,7 @@ def perceive(
 
     try:
         choice, folders = _sources(rgbd, realsense, serial, recording)
-        cal = _calibration(calibration, realsense)
+        cal, cal_path = _calibration(calibration, realsense)
         state = load_joint_state(joint_state) if joint_state else None
         cfg = _perception_config(target, workspace)
     except (PerceptionError, TwinError, ValueError) as err:
@@ -173,6 +190,7 @@ def perceive(
 
     def run(source, dest):
         p = perceive_source(source, dest, cfg, cal, state)
+        _report_bumps(p.notes, cal_path)
         return f"{scene_summary(p.scene)} -> {dest}/scene.json, overlay.png", p.notes
 
     _each_source(
@@ -245,7 +263,7 @@ def capture(
             print(f"twin, scene and meta: {result.out_dir}/{{twin.xml,scene.json,meta.json}}")
             return
         choice, folders = _sources(rgbd, realsense, serial, recording)
-        cal = _calibration(calibration, realsense)
+        cal, cal_path = _calibration(calibration, realsense)
         cfg = _perception_config(target, workspace)
     except (PerceptionError, TwinError, TelemetryError, ValueError) as err:
         _fail(str(err))
@@ -253,6 +271,7 @@ def capture(
     def run(source, dest):
         with telemetry_session(rerun, dest, "capture") as tel:
             res = capture_source(source, dest, width, height, state, cfg, cal, tel)
+        _report_bumps(res.notes, cal_path)
         return f"{scene_summary(res.scene)} -> {dest}/goal.png, {dest}/overlay.png", res.notes
 
     _each_source(
