@@ -29,6 +29,8 @@ TOP_NORMAL_Z = 0.9  # |n_z| above which a point belongs to an upward face
 MIN_HEIGHT = 0.008  # tops lower than this above the table are not objects [m]
 MAX_HEIGHT = 0.35  # [m]
 TOUCH_TOLERANCE = 0.012  # an object's lowest points lie within this of the table [m]
+#: Largest ICP template: a larger primitive is sampled more coarsely (see :func:`template`).
+MAX_TEMPLATE_POINTS = 2000
 
 
 class Fit(NamedTuple):
@@ -58,8 +60,15 @@ def _rot(yaw: float) -> np.ndarray:
 def template(
     kind: str, size: tuple[float, float, float], step: float = 0.003
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Surface points and outward normals of a primitive centred at the origin."""
+    """Surface points and outward normals of a primitive centred at the origin.
+
+    The spacing ``step`` [m] widens for large primitives so that no template has more than
+    about MAX_TEMPLATE_POINTS points: ICP's cost grows with them, its accuracy on a 30 cm
+    object does not need 5 mm spacing.
+    """
     ex, ey, ez = size
+    area = 2 * (ex * ey + ey * ez + ex * ez) if kind == "box" else np.pi * ex * (ez + ex / 2)
+    step = max(step, float(np.sqrt(area / MAX_TEMPLATE_POINTS)))
     pts, nrm = [], []
     if kind == "box":
         for axis in range(3):

@@ -45,6 +45,32 @@ def _rectangle(xy: np.ndarray) -> tuple[np.ndarray, tuple[float, float], float]:
     return np.array([cx, cy]), (float(w), float(h)), yaw
 
 
+#: Least-squares refinements of the RANSAC plane at most (each re-selects the inliers).
+REFINE_ROUNDS = 8
+
+
+def _least_squares(p: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, float]:
+    """The least-squares plane of ``p``, its normal on the side of ``n``."""
+    centroid = p.mean(axis=0)
+    _, _, vt = np.linalg.svd(p - centroid, full_matrices=False)
+    m = vt[2] if vt[2] @ n > 0 else -vt[2]
+    return m, float(-m @ centroid)
+
+
+def _refined(p: np.ndarray, n: np.ndarray, d: float, distance: float) -> tuple[np.ndarray, float]:
+    """Refit the plane to its inliers among ``p`` until they stop changing."""
+    inliers = np.flatnonzero(np.abs(p @ n + d) < distance)
+    for _ in range(REFINE_ROUNDS):
+        if len(inliers) < 3:
+            break
+        n, d = _least_squares(p[inliers], n)
+        again = np.flatnonzero(np.abs(p @ n + d) < distance)
+        if np.array_equal(again, inliers):
+            break
+        inliers = again
+    return n, d
+
+
 def find_table(
     points_cam: np.ndarray,
     world_T_camera: np.ndarray | None,
@@ -66,23 +92,28 @@ def find_table(
     plane, _ = coarse.segment_plane(
         distance_threshold=distance, ransac_n=3, num_iterations=300, probability=0.9999
     )
-    inliers = np.flatnonzero(np.abs(points_cam @ np.asarray(plane[:3]) + plane[3]) < distance)
-    if len(inliers) < min_fraction * len(points_cam):
-        raise NoTableError(
-            f"no table found: the largest plane holds {len(inliers)} of {len(points_cam)} points"
-        )
     n = np.asarray(plane[:3], dtype=float)
     d = float(plane[3])
     if d < 0:  # the camera (origin) must be on the positive side: n . 0 + d > 0
         n, d = -n, -d
     norm = np.linalg.norm(n)
     n, d = n / norm, d / norm
-    # refine with the inliers' least-squares plane
+    # Refine with the inliers' least-squares plane until they stop changing, on the coarse
+    # cloud (cheap), then once on all points: open3d's RANSAC runs in parallel and, seeded or
+    # not, can return a slightly different plane each run; the refinement's fixed point is the
+    # same one.
+    sample = np.asarray(coarse.points)
+    n, d = _refined(sample, n, d, distance)
+    inliers = np.flatnonzero(np.abs(points_cam @ n + d) < distance)
+    if len(inliers) >= 3:
+        n, d = _least_squares(points_cam[inliers], n)
+        inliers = np.flatnonzero(np.abs(points_cam @ n + d) < distance)
+    if len(inliers) < min_fraction * len(points_cam):
+        raise NoTableError(
+            f"no table found: the largest plane holds {len(inliers)} of {len(points_cam)} points"
+        )
     p = points_cam[inliers]
     centroid = p.mean(axis=0)
-    _, _, vt = np.linalg.svd(p - centroid, full_matrices=False)
-    n2 = vt[2] if vt[2] @ n > 0 else -vt[2]
-    n, d = n2, float(-n2 @ centroid)
     derived = world_T_camera is None
     if derived:
         z = n
