@@ -19,6 +19,7 @@ from drivers.errors import DriverError
 from drivers.hand import HAND_OPEN
 from perception import Scene
 from twin.errors import TwinError
+from twin.grasp import FINGER_GEOMS
 from twin.kinematics import ArmKinematics
 from twin.robot import ARM_JOINTS
 from twin.world import World
@@ -42,7 +43,8 @@ from .servo import ServoLoop, ServoResult, Tick
 class PickResult(NamedTuple):
     """How a pick ended."""
 
-    status: str  # grasped | approach-blocked | servo-stopped | grasp-blocked | slipped
+    status: str  # grasped | approach-blocked | servo-stopped | grasp-blocked | contact | slipped
+    #            | driver-lost
     reason: str
     servo: ServoResult | None
     verdict: GraspVerdict | None
@@ -55,6 +57,19 @@ def _follow(world: World, driver: Driver, q: np.ndarray) -> None:
     world.set_arm(q)
     if (fingers := driver.read_hand()) is not None:
         world.set_fingers(fingers)
+
+
+class _Stopped(Exception):
+    """A measured state the twin sees touching something it must not."""
+
+
+def _unexpected_contact(world: World) -> str:
+    """The first contact of the robot other than the fingers on the target, or ""."""
+    target = world.scene.target.id
+    for robot, other, depth in world.robot_contacts():
+        if not (other == target and robot in FINGER_GEOMS):
+            return f"{robot} touches {other} ({depth * 1000:.1f} mm deep)"
+    return ""
 
 
 def _hold_steps(seconds: float, period: float) -> int:
@@ -96,6 +111,8 @@ def run_pick(
         for k, target in enumerate(targets):
             q = driver.read_state()
             _follow(world, driver, q)
+            if hit := _unexpected_contact(world):
+                raise _Stopped(f"{phase}: {hit}")
             loop.telemetry.phase_step(len(phases), world, phase)
             applied = driver.send_command(ARM_JOINTS, target, period)
             phases.append((phase, PhaseRow(k, tuple(q), tuple(applied.position), hand_mm)))
@@ -132,6 +149,8 @@ def run_pick(
             return PickResult("grasp-blocked", str(err), servo, None, phases, motion)
         verdict = predict(truth or world.scene, plan)
         say(f"twin physics predicts: {verdict.reason}")
+        if verdict.collisions:  # never command a motion the twin sees hit something
+            return PickResult("grasp-blocked", verdict.reason, servo, verdict, phases, motion)
         driver.send_hand(plan.open_width, 100.0)
         hand_mm = plan.open_width * 1000
         stream("preshape", [q_end] * _hold_steps(PRESHAPE_SECONDS, period), hand_mm)
@@ -146,6 +165,8 @@ def run_pick(
         say(f"lift: {LIFT * 1000:.0f} mm in {len(plan.lift) - 1} steps")
         stream("hold", [plan.lift[-1]] * _hold_steps(HOLD_SECONDS, period), hand_mm)
         say(f"hold: {HOLD_SECONDS:.1f} s")
+    except _Stopped as err:
+        return PickResult("contact", str(err), servo, verdict, phases, motion)
     except DriverError as err:
         return PickResult("driver-lost", str(err), None, None, phases, motion)
     status = "grasped" if verdict.grasped else "slipped"

@@ -166,3 +166,22 @@ def test_pick_with_a_bad_scene_exits_2(tmp_path: Path) -> None:
     proc = run_control("pick", "--driver", "mock", "--scene", str(bad), "--rerun", "off")
     assert proc.returncode == 2
     assert proc.stderr.startswith("error:") and "scene.json" in proc.stderr
+
+
+def test_only_the_fingers_on_the_target_are_an_expected_contact() -> None:
+    """The pick stops on any other contact than the pinch.
+
+    At the goal there is none; the hand lowered into the target touches it with its palm.
+    """
+    from control.pick import _unexpected_contact
+
+    from .test_grasp import at_goal, target_scene
+
+    world, kin, q = at_goal(target_scene("box", 0.045, 0.1, 0.04))
+    world.set_arm(q)
+    assert _unexpected_contact(world) == ""
+    low = kin.pose(q)
+    low[2, 3] -= 0.075
+    world.set_arm(solve_ik(kin, low, seeds=[q]).q)
+    assert "touches target" in _unexpected_contact(world)
+    assert not _unexpected_contact(world).startswith("lhand")
