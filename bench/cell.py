@@ -16,7 +16,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import pickle
 import platform
 import sys
 import tempfile
@@ -30,9 +29,10 @@ sys.path.insert(0, str(ROOT))
 
 from bench.results_io import write_json  # noqa: E402
 from perception import PerceptionError  # noqa: E402
+from perception.external import m2t2_frame  # noqa: E402
 from perception.pipeline import PerceptionConfig, perceive_frames, project  # noqa: E402
 from perception.realsense import read_recording, record_frames  # noqa: E402
-from perception.rgbd import CameraJson, load_folder, validate_frame  # noqa: E402
+from perception.rgbd import CameraJson, load_folder  # noqa: E402
 
 M2T2 = ROOT.parent / "shared" / "rgbd" / "m2t2_real_world"
 
@@ -109,32 +109,6 @@ def calibration(n: int) -> dict:
         "median_deg": float(np.median(e[:, 1])),
         "ms_per_frame": float(np.median(times)),
     }
-
-
-def m2t2_frame(folder: Path):
-    meta = pickle.loads((folder / "meta_data.pkl").read_bytes())
-    from PIL import Image
-
-    rgb = np.asarray(Image.open(folder / "rgb.png"))[..., :3].copy()
-    depth = np.load(folder / "depth.npy")
-    K = np.asarray(meta["intrinsics"])
-    cam = CameraJson(
-        width=rgb.shape[1],
-        height=rgb.shape[0],
-        fx=K[0, 0],
-        fy=K[1, 1],
-        cx=K[0, 2],
-        cy=K[1, 2],
-        depth_scale=1000.0,
-    )
-    raw = np.round(np.where(np.isfinite(depth), depth, 0) * 1000).astype(np.uint16)
-    seg = np.asarray(Image.open(folder / "seg.png"))
-    return (
-        validate_frame(rgb, raw, cam, str(folder)),
-        np.asarray(meta["camera_pose"]),
-        tuple(float(v) for v in meta["scene_bounds"]),
-        seg,
-    )
 
 
 def real_cell(repeats: int) -> list[dict]:

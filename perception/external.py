@@ -6,11 +6,15 @@ Any sensor's recording converts in a few lines; these are the ones our benchmark
 from __future__ import annotations
 
 import json
+import pickle
 import warnings
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 from PIL import Image
+
+from .rgbd import CameraJson, RGBDFrame, validate_frame
 
 
 def graspnet_demo_to_folder(npy: Path, out: Path) -> np.ndarray:
@@ -61,3 +65,41 @@ def osd_to_folder(color: Path, depth: Path, out: Path) -> None:
     h, w = rgb.shape[:2]
     camera = {"width": w, "height": h, **KINECT_V1, "depth_scale": 1000.0}
     (out / "camera.json").write_text(json.dumps(camera, indent=2) + "\n")
+
+
+class CellFrame(NamedTuple):
+    """A robot-cell frame of M2T2's real-world set, with what it ships beside the images."""
+
+    frame: RGBDFrame
+    world_T_camera: np.ndarray  # 4x4, the set's robot base frame
+    workspace: tuple[float, float, float, float, float, float]  # its scene_bounds [m]
+    labels: np.ndarray  # (H, W) instance ids, 0 where no object
+
+
+def m2t2_frame(folder: Path) -> CellFrame:
+    """One frame folder of M2T2's real-world set, as a frame and what ships beside it.
+
+    The folder holds ``rgb.png``, ``depth.npy`` [m], ``meta_data.pkl`` (intrinsics, camera pose,
+    scene bounds) and ``seg.png``. The pickle is the set's own format: read only folders you
+    trust.
+    """
+    meta = pickle.loads((folder / "meta_data.pkl").read_bytes())
+    rgb = np.asarray(Image.open(folder / "rgb.png"))[..., :3].copy()
+    depth = np.load(folder / "depth.npy")
+    K = np.asarray(meta["intrinsics"])
+    cam = CameraJson(
+        width=rgb.shape[1],
+        height=rgb.shape[0],
+        fx=K[0, 0],
+        fy=K[1, 1],
+        cx=K[0, 2],
+        cy=K[1, 2],
+        depth_scale=1000.0,
+    )
+    raw = np.round(np.where(np.isfinite(depth), depth, 0) * 1000).astype(np.uint16)
+    return CellFrame(
+        validate_frame(rgb, raw, cam, str(folder)),
+        np.asarray(meta["camera_pose"]),
+        tuple(float(v) for v in meta["scene_bounds"]),
+        np.asarray(Image.open(folder / "seg.png")),
+    )

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+import open3d as o3d
 from pydantic import BaseModel, ConfigDict, Field
 
 from .cloud import back_project, transform
@@ -198,7 +199,24 @@ def perceive_frames(
     Raises:
         perception.PerceptionError: unusable input, no table, or no object.
     """
-    cfg = cfg or PerceptionConfig()
+    # open3d's parallel RANSAC, normals, clustering and ICP sum in a varying order, and on
+    # a wide cluttered frame that alone flipped a fit between box and cylinder from run to run:
+    # one thread makes the same frame give the same scene (the timing targets are per core).
+    threads = o3d.utility.get_max_threads()
+    o3d.utility.set_max_threads(1)
+    try:
+        return _perceive(frames, cfg or PerceptionConfig(), origin, world_T_camera, exclude)
+    finally:
+        o3d.utility.set_max_threads(threads)
+
+
+def _perceive(
+    frames: list[RGBDFrame],
+    cfg: PerceptionConfig,
+    origin: str,
+    world_T_camera: np.ndarray | None,
+    exclude: np.ndarray | None,
+) -> Perceived:
     t0 = time.perf_counter()
     t_load = t0
     given = frames[0].camera.T_world_camera if world_T_camera is None else world_T_camera

@@ -56,9 +56,8 @@ def test_the_product_refers_to_nothing_outside_the_repository() -> None:
         for p in ROOT.rglob("*")
         if p.is_file()
         and p.suffix in {".py", ".md", ".xml", ".json5", ".toml", ".sh", ""}
-        and not {".venv", ".git", "tests", "bench", "runs", "twinservo.egg-info"} & set(
-            p.relative_to(ROOT).parts
-        )
+        and not {".venv", ".git", "tests", "bench", "runs", "twinservo.egg-info"}
+        & set(p.relative_to(ROOT).parts)
     ]
     found = [
         f"{p.relative_to(ROOT)}: {word}"

@@ -4,11 +4,12 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 
-from perception.external import graspnet_demo_to_folder, osd_to_folder
+from perception.external import graspnet_demo_to_folder, m2t2_frame, osd_to_folder
 from perception.overlay import silhouette
-from perception.pipeline import perceive
+from perception.pipeline import PerceptionConfig, perceive, perceive_frames
 
 from .conftest import ROOT
 
@@ -52,10 +53,39 @@ def test_sugar_box_height(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("name", ["learn6", "test42", "test50", "test63", "test64"])
-def test_clutter_gives_a_valid_scene(tmp_path: Path, name: str) -> None:
-    """Stacked and cluttered OSD frames give a valid scene (learn6: its two boxes)."""
+def test_clutter_gives_a_valid_scene_and_the_same_one_every_run(tmp_path: Path, name: str) -> None:
+    """Stacked and cluttered OSD frames give a valid scene, the same fits on 5 runs.
+
+    learn6 gives its two boxes.
+    """
     osd_to_folder(OSD / "image_color" / f"{name}.png", OSD / "disparity" / f"{name}.png", tmp_path)
-    p = perceive(tmp_path)
+    runs = [perceive(tmp_path) for _ in range(5)]
+    p = runs[0]
     assert p.scene.objects and all(min(f.size) > 0.005 for f in p.fits)
+    for other in runs[1:]:
+        assert len(other.fits) == len(p.fits)
+        for a, b in zip(p.fits, other.fits, strict=True):
+            assert a.kind == b.kind and np.allclose(a.center, b.center, atol=1e-9)
     if name == "learn6":
         assert [f.kind for f in p.fits] == ["box", "box"]
+
+
+M2T2 = ROOT.parent / "shared" / "rgbd" / "m2t2_real_world"
+
+
+@pytest.mark.skipif(not M2T2.is_dir(), reason="the M2T2 frames are not present")
+@pytest.mark.parametrize("name", ["00", "01"])
+def test_a_wide_hd_cell_frame_gives_the_same_scene_every_run(name: str) -> None:
+    """1280x720, a robot and a room behind the table: 3 runs, the same fits to the nanometre.
+
+    open3d's RANSAC is parallel; the table's refinement makes its plane a fixed point.
+    """
+    cell = m2t2_frame(M2T2 / name)
+    cfg = PerceptionConfig(workspace=cell.workspace)
+    runs = [perceive_frames([cell.frame], cfg, name, cell.world_T_camera) for _ in range(3)]
+    labelled = len([v for v in np.unique(cell.labels) if v != 0])
+    assert 0 < len(runs[0].fits) <= labelled + 1
+    for other in runs[1:]:
+        assert [f.kind for f in other.fits] == [f.kind for f in runs[0].fits]
+        for a, b in zip(runs[0].fits, other.fits, strict=True):
+            assert np.allclose(a.center, b.center, atol=1e-9) and np.allclose(a.size, b.size)
