@@ -29,7 +29,7 @@ from bench.results_io import write_json  # noqa: E402
 from control.checkpoint import SHIPPED  # noqa: E402
 from control.config import ServoConfig  # noqa: E402
 from control.evaluate import evaluate  # noqa: E402
-from control.policy import policy_factory  # noqa: E402
+from control.policies import policy_factory  # noqa: E402
 
 
 def _cpu() -> str:

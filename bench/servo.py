@@ -29,7 +29,8 @@ from bench.results_io import write_json  # noqa: E402
 from control.checkpoint import SHIPPED  # noqa: E402
 from control.config import ServoConfig  # noqa: E402
 from control.networks import build_network, network_config  # noqa: E402
-from control.policy import POLICIES, LearnedPolicy, policy_factory  # noqa: E402
+from control.policies import POLICIES, policy_factory  # noqa: E402
+from control.policy import LearnedPolicy  # noqa: E402
 from control.servo import ServoLoop  # noqa: E402
 from control.session import random_start  # noqa: E402
 from drivers.mock import MockDriver  # noqa: E402

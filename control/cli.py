@@ -649,7 +649,7 @@ def _policy(name: str, model: Path | None, **overrides):
     """The policy's servo config and its factory (networks loaded once); bad input exits 2."""
     from .checkpoint import SHIPPED, CheckpointError
     from .config import ServoConfig
-    from .policy import policy_factory
+    from .policies import policy_factory
 
     config = ServoConfig.for_policy(name, **overrides)
     try:

@@ -36,7 +36,8 @@ from twin.world import World
 from .config import ServoConfig
 from .embedded import embedded_mock, free_loopback_endpoint
 from .pick import run_pick
-from .policy import OraclePolicy, Policy
+from .policy import OraclePolicy
+from .policy_types import Policy
 from .servo import ServoLoop
 from .session import prepare_session
 

@@ -36,7 +36,7 @@ PALM_CLEARANCE = 0.005
 #: Gap left each side of the target by the fingers as they go down [m]: the hand opens only
 #: this much wider than the target, so the fingers pass between it and its neighbours.
 SIDE_CLEARANCE = 0.012
-#: Least distance from a finger to an obstacle or the table on the way down and up [m]: the
+#: Least distance from a finger to an obstacle on the way down, the close and the lift [m]: the
 #: physics copy's flat pads reach up to 2.9 mm beyond the twin's capsules at their corners.
 FINGER_MARGIN = 0.003
 #: Turns tried for a cylinder, whose pinch can come from any side [rad]; turn resolution [rad].

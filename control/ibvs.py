@@ -25,7 +25,7 @@ from twin.camera import MJ_TO_CV, intrinsics
 from twin.goal import GOAL_STANDOFF
 from twin.world import World
 
-from .policy import PolicyOutput
+from .policy_types import PolicyOutput
 from .qp import point_interaction_matrix
 
 #: Fewest red pixels that make a cross.

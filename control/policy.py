@@ -7,9 +7,7 @@ Every policy returns v_g in the current camera frame (MuJoCo camera axes: the ca
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
-from typing import NamedTuple, Protocol
 
 import numpy as np
 import torch
@@ -20,23 +18,7 @@ from twin.world import World
 
 from .checkpoint import SHIPPED, has_network, load_network, to_batch
 from .networks import ApproachNet, AvoidNet, SessionApproach, frozen
-
-
-class PolicyOutput(NamedTuple):
-    """What a policy proposes for one step."""
-
-    v_g: np.ndarray  # (6,) [m, rad], current camera frame
-    safety: np.ndarray  # (N,) G_n in [0, 1]
-
-
-class Policy(Protocol):
-    """Anything that maps images (and the twin's state) to a motion and a safety map."""
-
-    name: str
-
-    def act(self, current: np.ndarray, goal: np.ndarray, world: World) -> PolicyOutput:
-        """Propose v_g and G for the current step."""
-        ...
+from .policy_types import PolicyOutput
 
 
 class OraclePolicy:
@@ -184,38 +166,3 @@ class LearnedPolicy:
         if not yaw:
             v_g[5] = 0.0
         return PolicyOutput(v_g, safety)
-
-
-POLICIES = ("learned", "oracle", "ibvs")
-
-
-def policy_factory(
-    name: str, model: Path = SHIPPED, image_size: tuple[int, int] | None = None
-) -> Callable[[np.ndarray], Policy]:
-    """A function from the goal camera pose to a ready policy; networks load once.
-
-    Args:
-        name: one of :data:`POLICIES`.
-        model: folder of the learned policy's networks.
-        image_size: (width, height) the loop renders [px]; checked against the networks.
-
-    Raises:
-        ValueError: an unknown name, or networks trained on another image size.
-        control.checkpoint.CheckpointError: the model folder cannot be read.
-    """
-    if name == "oracle":
-        return OraclePolicy
-    if name == "ibvs":
-        from .ibvs import IBVSPolicy
-
-        return IBVSPolicy
-    if name != "learned":
-        raise ValueError(f"--policy {name!r}: choose one of {', '.join(POLICIES)}")
-    learned = LearnedPolicy.load(model)
-    if image_size is not None and learned.image_size != tuple(image_size):
-        w, h = learned.image_size
-        raise ValueError(
-            f"{model}: networks take {w}x{h} images, the loop renders "
-            f"{image_size[0]}x{image_size[1]}"
-        )
-    return lambda goal_pose: learned

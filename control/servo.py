@@ -26,7 +26,7 @@ from twin.world import World
 
 from .config import ServoConfig
 from .mediation import mediate
-from .policy import Policy
+from .policy_types import Policy
 from .qp import FieldOfView, JointLimits, QPFilter, StepLimit, build_filter_qp
 
 CV_TWIST = np.kron(np.eye(2), MJ_TO_CV)  # MuJoCo-camera twist -> OpenCV-camera twist

@@ -19,7 +19,8 @@ from twin.telemetry import NullTelemetry
 from twin.world import World
 
 from .config import ServoConfig
-from .policy import OraclePolicy, Policy
+from .policy import OraclePolicy
+from .policy_types import Policy
 from .servo import ServoLoop, ServoResult
 
 

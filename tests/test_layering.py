@@ -1,4 +1,4 @@
-"""The import rule of DESIGN.md §2, enforced by parsing every module's imports."""
+"""The import rule (docs/architecture.md), enforced by parsing every module's imports."""
 
 from __future__ import annotations
 
@@ -30,7 +30,7 @@ def imported_packages(path: Path) -> set[str]:
 
 @pytest.mark.parametrize("package", PACKAGES)
 def test_package_imports_only_what_design_allows(package: str) -> None:
-    """No module of a package imports a package DESIGN.md §2 forbids it."""
+    """No module of a package imports a package the import rule forbids it."""
     bad = {}
     files = sorted((ROOT / package).rglob("*.py"))
     assert files, f"{package} has no modules"
@@ -67,3 +67,58 @@ def test_the_product_refers_to_nothing_outside_the_repository() -> None:
     ]
     assert len(product) > 50
     assert found == []
+
+
+def module_imports(path: Path) -> set[str]:
+    """Our modules (``pkg.mod``) that a module imports, relative and deferred imports included."""
+    package = path.parent.name
+    found = set()
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            found |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ""
+            if node.level == 1:
+                base = f"{package}.{base}" if base else package
+            found |= {base} if base else set()
+            found |= {f"{base}.{a.name}" for a in node.names}
+    return {m for m in found if m.split(".")[0] in PACKAGES and m.count(".") == 1}
+
+
+def _cycle(graph: dict[str, set[str]]) -> list[str]:
+    """One import cycle of ``graph`` (module -> modules it imports), or []."""
+    state: dict[str, int] = {}
+    stack: list[str] = []
+
+    def visit(m: str) -> list[str]:
+        state[m], _ = 1, stack.append(m)
+        for n in sorted(graph.get(m, ())):
+            if state.get(n) == 1:
+                return stack[stack.index(n) :] + [n]
+            if n not in state and (found := visit(n)):
+                return found
+        state[m], _ = 2, stack.pop()
+        return []
+
+    for m in sorted(graph):
+        if m not in state and (found := visit(m)):
+            return found
+    return []
+
+
+def test_no_module_imports_in_a_circle() -> None:
+    """Not even through an import deferred into a function (ibvs and policy once did)."""
+    graph = {
+        f"{f.parent.name}.{f.stem}": module_imports(f)
+        for pkg in PACKAGES
+        for f in (ROOT / pkg).glob("*.py")
+        if f.stem != "__init__"
+    }
+    graph = {m: {n for n in deps if n in graph and n != m} for m, deps in graph.items()}
+    assert len(graph) > 60
+    assert _cycle(graph) == []
+    assert _cycle({"control.a": {"control.b"}, "control.b": {"control.a"}}) == [
+        "control.a",
+        "control.b",
+        "control.a",
+    ]

@@ -12,7 +12,8 @@ from control.checkpoint import SHIPPED, CheckpointError, load_network, to_batch
 from control.config import ServoConfig
 from control.ibvs import IBVSPolicy, cross_corners
 from control.networks import ApproachNet, SessionApproach, build_network, frozen, network_config
-from control.policy import LearnedPolicy, OraclePolicy, policy_factory
+from control.policies import policy_factory
+from control.policy import LearnedPolicy, OraclePolicy
 from control.servo import ServoLoop
 from control.session import random_start
 from drivers.mock import MockDriver
