@@ -147,9 +147,9 @@ def test_pick_connected_to_a_separate_driver_lifts_the_box(tmp_path: Path) -> No
     _check_pick(proc, out)
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("connect", [False, True])
+@pytest.mark.parametrize("connect", [pytest.param(False, marks=pytest.mark.slow), True])
 def test_pick_lifts_a_cylinder(tmp_path: Path, connect: bool) -> None:
+    """A cylinder target against a separate driver (embedded as well in `make test-all`)."""
     scene, out = _cylinder_scene(tmp_path), tmp_path / "pick"
     args = ["pick", "--driver", "mock", "--scene", str(scene), "--out", str(out), "--rerun", "off"]
     if not connect:
