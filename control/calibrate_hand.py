@@ -26,9 +26,9 @@ from perception.charuco import (
     HandEyeCalibration,
     board_pose,
     calibrate_eye_to_hand,
+    calibrated_camera,
 )
 from perception.rgbd import RGBDFrame
-from perception.scene import CameraInfo
 from twin.errors import TwinError
 from twin.kinematics import ArmKinematics
 from twin.world import World
@@ -149,18 +149,9 @@ def hand_calibration_record(
     serial: str | None,
 ) -> Calibration:
     """The calibration file's content for an eye-to-hand result."""
-    c = frame.camera
     return Calibration(
         method="eye-to-hand",
-        camera=CameraInfo(
-            width=c.width,
-            height=c.height,
-            fx=c.fx,
-            fy=c.fy,
-            cx=c.cx,
-            cy=c.cy,
-            T_world_camera=result.world_T_camera.tolist(),
-        ),
+        camera=calibrated_camera(frame, result.world_T_camera),
         serial=serial,
         residual_mm=max(r[0] for r in result.residuals),
         residual_deg=max(r[1] for r in result.residuals),

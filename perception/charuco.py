@@ -239,22 +239,27 @@ def calibrate_eye_to_hand(
     return HandEyeCalibration(world_T_camera, hand_T_board, residuals)
 
 
+def calibrated_camera(frame: RGBDFrame, world_T_camera: np.ndarray) -> CameraInfo:
+    """The pinhole of ``frame`` at the calibrated pose, as calibration.json holds it."""
+    c = frame.camera
+    return CameraInfo(
+        width=c.width,
+        height=c.height,
+        fx=c.fx,
+        fy=c.fy,
+        cx=c.cx,
+        cy=c.cy,
+        T_world_camera=world_T_camera.tolist(),
+    )
+
+
 def table_calibration_record(
     result: TableCalibration, frame: RGBDFrame, serial: str | None
 ) -> Calibration:
     """The calibration file's content for a board-on-the-table result."""
-    c = frame.camera
     return Calibration(
         method="table",
-        camera=CameraInfo(
-            width=c.width,
-            height=c.height,
-            fx=c.fx,
-            fy=c.fy,
-            cx=c.cx,
-            cy=c.cy,
-            T_world_camera=result.world_T_camera.tolist(),
-        ),
+        camera=calibrated_camera(frame, result.world_T_camera),
         serial=serial,
         residual_mm=result.spread_mm,
         residual_deg=result.spread_deg,
