@@ -21,16 +21,27 @@ ROOT = Path(__file__).resolve().parents[1]
 EXAMPLE_SCENE = ROOT / "fixtures" / "scenes" / "example" / "scene.json"
 
 
-def run_twin(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
-    """``twin ARGS...`` as a user types it, from the repository root, output captured."""
+def _cli(module: str, args: tuple[str, ...], timeout: float, env: dict | None):
     return subprocess.run(
-        [sys.executable, "-m", "twin.cli", *args],
+        [sys.executable, "-m", module, *args],
         cwd=ROOT,
         text=True,
         capture_output=True,
-        env={**os.environ, "MUJOCO_GL": "egl"},
+        env={**os.environ, "MUJOCO_GL": "egl", **(env or {})},
         timeout=timeout,
     )
+
+
+def run_twin(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
+    """``twin ARGS...`` as a user types it, from the repository root, output captured."""
+    return _cli("twin.cli", args, timeout, None)
+
+
+def run_control(
+    *args: str, timeout: float = 180, env: dict | None = None
+) -> subprocess.CompletedProcess:
+    """``control ARGS...`` as a user types it (``env`` added to the environment)."""
+    return _cli("control.cli", args, timeout, env)
 
 
 @pytest.fixture(scope="session")

@@ -16,24 +16,13 @@ from drivers.bus import BusConfig
 from drivers.client import BusDriver
 from drivers.hiro import HiroConfig, HiroDriver
 from drivers.server import DriverServer
-from perception import scene_from_dict
+from perception import load_scene, scene_from_dict
 from twin.world import World
 
-from .conftest import driver_process
+from .conftest import driver_process, run_control
 from .test_grasp import BASE
 from .test_hiro_driver import BODY, FakeRobot
-from .test_servo_cli import run_control
-
-
-def _cylinder(tmp_path: Path) -> tuple[Path, World]:
-    d = json.loads(json.dumps(BASE))
-    t = d["objects"][0]
-    del t["size"]
-    t.update(kind="cylinder", radius=0.025, height=0.05)
-    t["position"][2] = d["table"]["height"] + 0.025
-    path = tmp_path / "cylinder.json"
-    path.write_text(json.dumps(d))
-    return path, World(scene_from_dict(d))
+from .test_pick import _cylinder_scene
 
 
 def test_connected_servo_on_a_cylinder_keeps_the_start_yaw_and_converges(tmp_path: Path) -> None:
@@ -42,7 +31,8 @@ def test_connected_servo_on_a_cylinder_keeps_the_start_yaw_and_converges(tmp_pat
     The goal is re-aimed at the start's yaw (as embedded): the learned policy, which leaves a
     cylinder's yaw alone, converges.
     """
-    scene, world = _cylinder(tmp_path)
+    scene = _cylinder_scene(tmp_path)
+    world = World(load_scene(scene))
     kin = match_robot(world, _NoBody())
     rng = np.random.default_rng(7)
     q0, loop = prepare_session(world, kin, OraclePolicy, ServoConfig.for_policy("oracle"), rng)

@@ -24,9 +24,8 @@ from twin.kinematics import ArmKinematics
 from twin.random_scene import random_scene
 from twin.world import World
 
-from .conftest import driver_process
+from .conftest import driver_process, run_control
 from .test_grasp import BASE
-from .test_servo_cli import run_control
 from .test_telemetry import _chunks
 
 CONFIG = ServoConfig.for_policy("oracle")

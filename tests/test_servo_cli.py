@@ -4,25 +4,11 @@ from __future__ import annotations
 
 import csv
 import json
-import os
-import subprocess
-import sys
 from pathlib import Path
 
 import numpy as np
 
-from .conftest import ROOT, driver_process
-
-
-def run_control(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "control.cli", *args],
-        cwd=ROOT,
-        capture_output=True,
-        text=True,
-        env={**os.environ, "MUJOCO_GL": "egl"},
-        timeout=180,
-    )
+from .conftest import driver_process, run_control
 
 
 def test_servo_with_defaults_converges_and_writes_the_run(tmp_path: Path) -> None:

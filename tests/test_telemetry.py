@@ -15,24 +15,13 @@ from rerun.chunk import RrdReader
 from twin.robot import ARM_JOINTS
 from twin.telemetry import WRIST_IMAGE
 
-from .conftest import ROOT
-
-
-def _run(*args: str, env: dict | None = None) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "control.cli", *args],
-        cwd=ROOT,
-        text=True,
-        capture_output=True,
-        timeout=180,
-        env={**os.environ, "MUJOCO_GL": "egl", **(env or {})},
-    )
+from .conftest import ROOT, run_control
 
 
 @pytest.fixture(scope="module")
 def servo_run(tmp_path_factory) -> Path:
     out = tmp_path_factory.mktemp("servo") / "run"
-    proc = _run("servo", "--driver", "mock", "--policy", "oracle", "--out", str(out))
+    proc = run_control("servo", "--driver", "mock", "--policy", "oracle", "--out", str(out))
     assert proc.returncode == 0, proc.stderr
     return out
 
@@ -98,10 +87,10 @@ def test_rerun_rrd_verify_passes(servo_run: Path) -> None:
 def test_off_writes_no_rrd_and_spawn_without_a_display_refuses(tmp_path: Path) -> None:
     """--rerun off leaves no .rrd; --rerun spawn on a headless machine fails at once."""
     out = tmp_path / "off"
-    assert _run("servo", "--out", str(out), "--rerun", "off").returncode == 0
+    assert run_control("servo", "--out", str(out), "--rerun", "off").returncode == 0
     assert not list(out.glob("*.rrd"))
     env = {k: "" for k in ("DISPLAY", "WAYLAND_DISPLAY")}
-    proc = _run("servo", "--out", str(tmp_path / "spawn"), "--rerun", "spawn", env=env)
+    proc = run_control("servo", "--out", str(tmp_path / "spawn"), "--rerun", "spawn", env=env)
     assert proc.returncode == 2 and "needs a display" in proc.stderr
     assert not (tmp_path / "spawn").exists()
 
