@@ -15,6 +15,22 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
+#: Options the servo, pick, evaluation and calibration commands share.
+DriverOpt = Annotated[
+    str, typer.Option(help="mock (embedded, or --connect) or hiro (with --connect)")
+]
+PolicyOpt = Annotated[
+    str, typer.Option(help="where v_g and G come from: learned (the networks), oracle or ibvs")
+]
+ModelOpt = Annotated[Path | None, typer.Option(help="learned: folder of approach/avoid networks")]
+ConnectOpt = Annotated[
+    str | None,
+    typer.Option(help="endpoint of a running `drivers serve` (default: start one embedded)"),
+]
+UserOpt = Annotated[
+    str | None, typer.Option(help="zenoh login (password from $TWINSERVO_ZENOH_PASSWORD)")
+]
+
 
 @app.callback()
 def main() -> None:
@@ -53,22 +69,13 @@ def goal(
 
 @app.command()
 def servo(
-    driver: Annotated[
-        str, typer.Option(help="mock (embedded, or --connect) or hiro (with --connect)")
-    ] = "mock",
+    driver: DriverOpt = "mock",
     scene: Annotated[Path, typer.Option(help="scene.json to servo in")] = Path(
         "fixtures/scenes/target_only/scene.json"
     ),
-    policy: Annotated[
-        str, typer.Option(help="where v_g and G come from: learned (the networks), oracle or ibvs")
-    ] = "learned",
-    model: Annotated[
-        Path | None, typer.Option(help="learned: folder of approach/avoid networks")
-    ] = None,
-    connect: Annotated[
-        str | None,
-        typer.Option(help="endpoint of a running `drivers serve` (default: start one embedded)"),
-    ] = None,
+    policy: PolicyOpt = "learned",
+    model: ModelOpt = None,
+    connect: ConnectOpt = None,
     seed: Annotated[
         int | None,
         typer.Option(help="embedded mock: start at a random Range 1 pose (default: its centre)"),
@@ -78,10 +85,7 @@ def servo(
     record: Annotated[
         Path | None, typer.Option(help="also record the bus traffic to this .mcap file")
     ] = None,
-    user: Annotated[
-        str | None,
-        typer.Option(help="zenoh login (password from $TWINSERVO_ZENOH_PASSWORD)"),
-    ] = None,
+    user: UserOpt = None,
     rerun: Annotated[
         str, typer.Option(help="telemetry: save (OUT/servo.rrd), FILE.rrd, serve, spawn or off")
     ] = "save",
@@ -102,11 +106,9 @@ def servo(
         drivers serve --driver mock & control servo --driver mock --connect tcp/127.0.0.1:7447
     """
     import contextlib
-    import os
 
     import numpy as np
 
-    from drivers.bus import BusConfig
     from drivers.client import BusDriver
     from drivers.errors import DriverError
     from drivers.recording import Recorder
@@ -121,21 +123,11 @@ def servo(
     from .run_folder import write_run
     from .session import match_robot, outside_range_1, prepare_session, servo_from
 
-    if driver not in ("mock", "hiro"):
-        _fail(f"--driver {driver!r}: choose mock or hiro")
-    if driver == "hiro" and connect is None:
-        _fail(
-            "--driver hiro: only the mock is embedded; for the robot run "
-            "`drivers serve --driver hiro` and pass --connect ENDPOINT"
-        )
+    _check_driver_option(driver, connect)
     if connect is not None and seed is not None:
         _fail("--seed picks the embedded mock's start; a connected driver starts where it is")
     config, make_policy = _policy(policy, model, max_iterations=max_iterations)
-    bus = BusConfig(
-        endpoint=connect or free_loopback_endpoint(),
-        user=user,
-        password=os.environ.get("TWINSERVO_ZENOH_PASSWORD") if user else None,
-    )
+    bus = _bus(connect or free_loopback_endpoint(), user)
 
     def progress(t) -> None:
         ms = t.render_ms + t.policy_ms + t.qp_ms + t.io_ms
@@ -202,30 +194,18 @@ def servo(
 
 @app.command()
 def pick(
-    driver: Annotated[
-        str, typer.Option(help="mock (embedded, or --connect) or hiro (with --connect)")
-    ] = "mock",
+    driver: DriverOpt = "mock",
     scene: Annotated[Path, typer.Option(help="scene.json to pick in")] = Path(
         "fixtures/scenes/target_only/scene.json"
     ),
-    policy: Annotated[
-        str, typer.Option(help="where v_g and G come from: learned (the networks), oracle or ibvs")
-    ] = "learned",
-    model: Annotated[
-        Path | None, typer.Option(help="learned: folder of approach/avoid networks")
-    ] = None,
-    connect: Annotated[
-        str | None,
-        typer.Option(help="endpoint of a running `drivers serve` (default: start one embedded)"),
-    ] = None,
+    policy: PolicyOpt = "learned",
+    model: ModelOpt = None,
+    connect: ConnectOpt = None,
     out: Annotated[Path, typer.Option(help="run folder")] = Path("runs/pick"),
     effort: Annotated[
         float, typer.Option(min=1, max=100, help="hand effort of the close [%]")
     ] = 60.0,  # control.grasp.GRASP_EFFORT
-    user: Annotated[
-        str | None,
-        typer.Option(help="zenoh login (password from $TWINSERVO_ZENOH_PASSWORD)"),
-    ] = None,
+    user: UserOpt = None,
     rerun: Annotated[
         str, typer.Option(help="telemetry: save (OUT/pick.rrd), FILE.rrd, serve, spawn or off")
     ] = "save",
@@ -244,11 +224,9 @@ def pick(
         drivers serve --driver mock & control pick --driver mock --connect tcp/127.0.0.1:7447
     """
     import contextlib
-    import os
 
     import numpy as np
 
-    from drivers.bus import BusConfig
     from drivers.client import BusDriver
     from drivers.errors import DriverError
     from drivers.limits import LARM_HOME
@@ -262,16 +240,9 @@ def pick(
     from .run_folder import write_json, write_run
     from .session import match_robot, prepare_session
 
-    if driver not in ("mock", "hiro"):
-        _fail(f"--driver {driver!r}: choose mock or hiro")
-    if driver == "hiro" and connect is None:
-        _fail("--driver hiro: run `drivers serve --driver hiro` and pass --connect ENDPOINT")
+    _check_driver_option(driver, connect)
     config, make_policy = _policy(policy, model)
-    bus = BusConfig(
-        endpoint=connect or free_loopback_endpoint(),
-        user=user,
-        password=os.environ.get("TWINSERVO_ZENOH_PASSWORD") if user else None,
-    )
+    bus = _bus(connect or free_loopback_endpoint(), user)
 
     def progress(t) -> None:
         print(
@@ -340,10 +311,7 @@ def calibrate_hand_command(
     squares: Annotated[str, typer.Option(help="board squares along x,y")] = "5,4",
     square: Annotated[float, typer.Option(help="square side [m]")] = 0.03,
     marker: Annotated[float, typer.Option(help="marker side [m]")] = 0.022,
-    user: Annotated[
-        str | None,
-        typer.Option(help="zenoh login (password from $TWINSERVO_ZENOH_PASSWORD)"),
-    ] = None,
+    user: UserOpt = None,
 ) -> None:
     """Calibrate the cell camera eye-to-hand: the ChArUco board on HIRO's left hand.
 
@@ -357,9 +325,6 @@ def calibrate_hand_command(
     Examples:
         control calibrate-hand --connect tcp/127.0.0.1:7447 --out calibration.json
     """
-    import os
-
-    from drivers.bus import BusConfig
     from drivers.client import BusDriver
     from drivers.errors import DriverError
     from perception import PerceptionError, load_scene
@@ -377,11 +342,7 @@ def calibrate_hand_command(
         board = BoardSpec(squares=(nx, ny), square=square, marker=marker)
     except ValueError as err:
         _fail(f"--squares {squares!r} / board: {err}")
-    bus = BusConfig(
-        endpoint=connect,
-        user=user,
-        password=os.environ.get("TWINSERVO_ZENOH_PASSWORD") if user else None,
-    )
+    bus = _bus(connect, user)
     serials: list[str | None] = []
 
     def grab():
@@ -413,12 +374,8 @@ def calibrate_hand_command(
 def evaluate(
     sessions: Annotated[int, typer.Option(min=1, help="number of servo sessions")] = 40,
     seed: Annotated[int, typer.Option(help="seed of the scenes and starts")] = 0,
-    policy: Annotated[
-        str, typer.Option(help="where v_g and G come from: learned, oracle or ibvs")
-    ] = "learned",
-    model: Annotated[
-        Path | None, typer.Option(help="learned: folder of approach/avoid networks")
-    ] = None,
+    policy: PolicyOpt = "learned",
+    model: ModelOpt = None,
     json_out: Annotated[Path | None, typer.Option("--json", help="write the results here")] = None,
     over_zenoh: Annotated[
         bool, typer.Option(help="serve each session's mock arm on loopback and drive it over zenoh")
@@ -656,6 +613,27 @@ def _policy(name: str, model: Path | None, **overrides):
         return config, policy_factory(name, model or SHIPPED, (config.width, config.height))
     except (ValueError, CheckpointError) as err:
         _fail(str(err))
+
+
+def _check_driver_option(driver: str, connect: str | None) -> None:
+    """--driver names mock or hiro, and only the mock runs embedded; bad input exits 2."""
+    if driver not in ("mock", "hiro"):
+        _fail(f"--driver {driver!r}: choose mock or hiro")
+    if driver == "hiro" and connect is None:
+        _fail(
+            "--driver hiro: only the mock is embedded; for the robot run "
+            "`drivers serve --driver hiro` and pass --connect ENDPOINT"
+        )
+
+
+def _bus(endpoint: str, user: str | None):
+    """The bus to a driver at ``endpoint``, logged in as ``user`` when given."""
+    import os
+
+    from drivers.bus import BusConfig
+
+    password = os.environ.get("TWINSERVO_ZENOH_PASSWORD") if user else None
+    return BusConfig(endpoint=endpoint, user=user, password=password)
 
 
 def _check_kind(expected: str, arm) -> None:
