@@ -78,6 +78,44 @@ def _arm(q0: np.ndarray, over_zenoh: bool) -> Iterator[Driver]:
         yield arm
 
 
+def _draw(
+    rng: np.random.Generator,
+    config: ServoConfig,
+    make_policy: Callable[[np.ndarray], Policy],
+    start: np.random.Generator | None,
+) -> tuple[World, ArmKinematics, np.ndarray, ServoLoop] | None:
+    """A protocol scene and its session (a start drawn from ``start``, None: Range 1's centre)."""
+    world = World(random_scene(rng))
+    kin = ArmKinematics(locked=world.data.qpos.copy())
+    try:
+        q0, loop = prepare_session(world, kin, make_policy, config, start)
+    except TwinError:
+        return None
+    return world, kin, q0, loop
+
+
+def _servo_row(index: int, world: World, loop: ServoLoop, result, config: ServoConfig) -> dict:
+    """The Table 1 fields of a session: the servo's end against its goal (NaN if it never ran)."""
+    ticks = result.ticks if result is not None else []
+    errors = [*ticks[-1].error_mm, *ticks[-1].error_deg] if ticks else [float("nan")] * 6
+    compute = [t.render_ms + t.policy_ms + t.qp_ms + t.io_ms for t in ticks]
+    fov, limits = _violations(world, loop, [t.q for t in ticks])
+    return {
+        "session": index,
+        "status": result.status if result is not None else "not-run",
+        "reason": result.reason if result is not None else "",
+        "obstacles": len(world.scene.objects) - 1,
+        "target": world.scene.target.kind,
+        **dict(zip(AXES, errors, strict=True)),
+        "iterations": len(ticks),
+        "ms_per_iteration": float(np.median(compute)) if compute else float("nan"),
+        "motion_ms": len(ticks) * config.period * 1000,
+        "collision": result is not None and result.status == "contact",
+        "fov_violations": fov,
+        "joint_limit_violations": limits,
+    }
+
+
 def run_session(
     index: int,
     seed: int,
@@ -88,36 +126,17 @@ def run_session(
     """One session; scenes and starts that cannot be used are redrawn from the same stream."""
     rng = np.random.default_rng([seed, index])
     for _ in range(20):
-        world = World(random_scene(rng))
-        kin = ArmKinematics(locked=world.data.qpos.copy())
-        try:
-            q0, loop = prepare_session(world, kin, make_policy, config, rng)
-        except TwinError:
+        if (drawn := _draw(rng, config, make_policy, rng)) is None:
             continue
+        world, _, q0, loop = drawn
         try:
             with _arm(q0, over_zenoh) as arm:
                 result = loop.run(arm)
-            fov, limits = _violations(world, loop, [t.q for t in result.ticks])
+            return _servo_row(index, world, loop, result, config)
         except TwinError:
             continue
         finally:
             loop.close()
-        last = result.ticks[-1]
-        compute = [t.render_ms + t.policy_ms + t.qp_ms + t.io_ms for t in result.ticks]
-        return {
-            "session": index,
-            "status": result.status,
-            "reason": result.reason,
-            "obstacles": len(world.scene.objects) - 1,
-            "target": world.scene.target.kind,
-            **dict(zip(AXES, [*last.error_mm, *last.error_deg], strict=True)),
-            "iterations": len(result.ticks),
-            "ms_per_iteration": float(np.median(compute)),
-            "motion_ms": len(result.ticks) * config.period * 1000,
-            "collision": result.status == "contact",
-            "fov_violations": fov,
-            "joint_limit_violations": limits,
-        }
     raise TwinError(f"session {index}: no usable scene and start in 20 draws")
 
 
@@ -173,45 +192,26 @@ def run_pick_session(
     """One pick from HIRO's home pose, judged in a world off by ``error`` (mm, deg)."""
     rng = np.random.default_rng([seed, index])
     for _ in range(20):
-        world = World(random_scene(rng))
-        kin = ArmKinematics(locked=world.data.qpos.copy())
-        try:
-            q0, loop = prepare_session(world, kin, make_policy, config, None)
-            truth = perturbed(world.scene, np.random.default_rng([seed, index, 1]), *error)
-        except TwinError:
+        if (drawn := _draw(rng, config, make_policy, None)) is None:
             continue
+        world, kin, q0, loop = drawn
         try:
+            truth = perturbed(world.scene, np.random.default_rng([seed, index, 1]), *error)
             with MockDriver(LARM_HOME) as arm:
                 pick = run_pick(world, kin, loop, q0, arm, config, truth=truth)
+        except TwinError:
+            continue
         finally:
             loop.close()
-        servo = pick.servo
-        last = servo.ticks[-1] if servo is not None and servo.ticks else None
-        errors = [*last.error_mm, *last.error_deg] if last else [float("nan")] * 6
-        qs = [t.q for t in servo.ticks] if servo is not None else []
-        fov, limits = _violations(world, loop, qs)
-        return {
-            "session": index,
-            "status": servo.status if servo is not None else pick.status,
+        row = _servo_row(index, world, loop, pick.servo, config)
+        return row | {
+            "status": row["status"] if pick.servo is not None else pick.status,
             "pick_status": pick.status,
             "reason": pick.reason,
-            "obstacles": len(world.scene.objects) - 1,
-            "target": world.scene.target.kind,
-            **dict(zip(AXES, errors, strict=True)),
-            "iterations": len(qs),
-            "ms_per_iteration": float(
-                np.median([t.render_ms + t.policy_ms + t.qp_ms + t.io_ms for t in servo.ticks])
-            )
-            if qs
-            else float("nan"),
-            "motion_ms": len(qs) * config.period * 1000,
-            "collision": (servo is not None and servo.status == "contact")
-            or bool(pick.verdict and pick.verdict.collisions),
+            "collision": row["collision"] or bool(pick.verdict and pick.verdict.collisions),
             "approach_collision": pick.status == "approach-blocked" and "touches" in pick.reason,
             "grasped": pick.status == "grasped",
             "pick_seconds": pick.robot_seconds,
-            "fov_violations": fov,
-            "joint_limit_violations": limits,
         }
     raise TwinError(f"session {index}: no usable scene and start in 20 draws")
 
