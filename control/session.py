@@ -118,6 +118,17 @@ def servo_from(
         twin.errors.TwinError: no goal.
     """
     goal = goal_from(world, kin, q, goal_pose(world, kin))
+    return _loop(world, kin, make_policy, config, goal, telemetry)
+
+
+def _loop(
+    world: World,
+    kin: ArmKinematics,
+    make_policy: Callable[[np.ndarray], Policy],
+    config: ServoConfig,
+    goal: Goal,
+    telemetry: NullTelemetry | None,
+) -> ServoLoop:
     return ServoLoop(
         world, kin, make_policy(goal.camera_pose), goal.q, goal.camera_pose, config, telemetry
     )
@@ -157,12 +168,16 @@ def prepare_session(
         twin.errors.TwinError: no goal or no usable start.
     """
     goal = goal_pose(world, kin)
-    loop = ServoLoop(world, kin, make_policy(goal.camera_pose), goal.q, goal.camera_pose, config)
+    loop = _loop(world, kin, make_policy, config, goal, telemetry)
     try:
         q0 = random_start(world, kin, goal.camera_pose, rng, loop)
-    finally:
+        if (start_goal := goal_from(world, kin, q0, goal)) is not goal:  # a cylinder
+            loop.close()
+            loop = _loop(world, kin, make_policy, config, start_goal, telemetry)
+    except BaseException:
         loop.close()
-    return q0, servo_from(world, kin, make_policy, config, q0, telemetry)
+        raise
+    return q0, loop
 
 
 def oracle_session(world: World, config: ServoConfig, seed: int) -> ServoResult:
