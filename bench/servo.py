@@ -33,6 +33,7 @@ from control.policies import POLICIES, policy_factory  # noqa: E402
 from control.policy import LearnedPolicy  # noqa: E402
 from control.servo import ServoLoop  # noqa: E402
 from control.session import random_start  # noqa: E402
+from control.telemetry import servo_blueprint  # noqa: E402
 from drivers.mock import MockDriver  # noqa: E402
 from perception import load_scene  # noqa: E402
 from twin.goal import goal_pose  # noqa: E402
@@ -57,7 +58,7 @@ def session(seed: int, tmp: Path, make_policy, config: ServoConfig) -> dict:
     kin = ArmKinematics(locked=world.data.qpos.copy())
     goal = goal_pose(world, kin)
     run = tmp / f"s{seed}"
-    with telemetry_session("save", run, "servo") as tel:
+    with telemetry_session("save", run, "servo", servo_blueprint) as tel:
         loop = ServoLoop(
             world, kin, make_policy(goal.camera_pose), goal.q, goal.camera_pose, config, tel
         )

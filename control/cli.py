@@ -122,6 +122,7 @@ def servo(
     from .embedded import embedded_mock, free_loopback_endpoint
     from .run_folder import write_run
     from .session import match_robot, outside_range_1, prepare_session, servo_from
+    from .telemetry import servo_blueprint
 
     _check_driver_option(driver, connect)
     if connect is not None and seed is not None:
@@ -138,7 +139,7 @@ def servo(
         )
 
     try:
-        with telemetry_session(rerun, out, "servo") as telemetry:
+        with telemetry_session(rerun, out, "servo", servo_blueprint) as telemetry:
             world = World(load_scene(scene))
             loop = None
             if connect is None:
@@ -239,6 +240,7 @@ def pick(
     from .pick import run_pick
     from .run_folder import write_json, write_run
     from .session import match_robot, prepare_session
+    from .telemetry import servo_blueprint
 
     _check_driver_option(driver, connect)
     config, make_policy = _policy(policy, model)
@@ -252,7 +254,7 @@ def pick(
         )
 
     try:
-        with telemetry_session(rerun, out, "pick") as telemetry:
+        with telemetry_session(rerun, out, "pick", servo_blueprint) as telemetry:
             world = World(load_scene(scene))
             server = embedded_mock(LARM_HOME, bus) if connect is None else contextlib.nullcontext()
             loop = None

@@ -6,7 +6,6 @@ process or the robot, so the one-command demo exercises the real bus.
 
 from __future__ import annotations
 
-import socket
 import threading
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
@@ -14,13 +13,12 @@ from contextlib import contextmanager
 from drivers.bus import BusConfig
 from drivers.mock import MockDriver
 from drivers.server import DriverServer
+from twin.rerun_sink import free_port
 
 
 def free_loopback_endpoint() -> str:
     """A TCP endpoint on 127.0.0.1 whose port was free a moment ago."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return f"tcp/127.0.0.1:{s.getsockname()[1]}"
+    return f"tcp/127.0.0.1:{free_port()}"
 
 
 @contextmanager

@@ -37,7 +37,8 @@ from .grasp import (
     predict,
 )
 from .run_folder import PhaseRow
-from .servo import ServoLoop, ServoResult, Tick
+from .servo import ServoLoop, ServoResult
+from .tick import Tick
 
 
 class PickResult(NamedTuple):

@@ -19,7 +19,8 @@ from PIL import Image
 from twin.robot import ARM_JOINTS
 
 from .config import ServoConfig
-from .servo import ServoResult, Tick
+from .servo import ServoResult
+from .tick import Tick
 
 
 class PhaseRow(NamedTuple):

@@ -28,28 +28,10 @@ from .config import ServoConfig
 from .mediation import mediate
 from .policy_types import Policy
 from .qp import FieldOfView, JointLimits, QPFilter, StepLimit, build_filter_qp
+from .telemetry import ServoTelemetry
+from .tick import Tick
 
 CV_TWIST = np.kron(np.eye(2), MJ_TO_CV)  # MuJoCo-camera twist -> OpenCV-camera twist
-
-
-class Tick(NamedTuple):
-    """One iteration of the loop, as written to the run's CSV."""
-
-    iteration: int
-    error_mm: tuple[float, float, float]  # camera position - goal, WAIST axes
-    error_deg: tuple[float, float, float]  # rotation vector of R_goal^T R, WAIST axes
-    step_mm: float
-    step_deg: float
-    image_diff: float
-    threshold: float
-    qp: str
-    q: tuple[float, ...]
-    command: tuple[float, ...]
-    render_ms: float
-    policy_ms: float
-    qp_ms: float
-    io_ms: float
-    telemetry_ms: float = 0.0
 
 
 class ServoResult(NamedTuple):
@@ -104,7 +86,7 @@ class ServoLoop:
         telemetry: NullTelemetry | None = None,
     ) -> None:
         self.world, self.kin, self.policy, self.config = world, kin, policy, config
-        self.telemetry = telemetry or NullTelemetry()
+        self.telemetry = ServoTelemetry(telemetry)
         self.goal_pose = goal_pose
         self.camera = CameraRenderer(world.model, CAMERA_NAME, config.width, config.height)
         q_now = world.arm_q
@@ -116,9 +98,7 @@ class ServoLoop:
         self.fov = FieldOfView(self.camera.intrinsics, config.fov_margin)
         self.qp = QPFilter()
         self.reference = target_reference(world)
-        self.telemetry.scene(world)
-        self.telemetry.goal(self.goal_image)
-        self.telemetry.wrist_pinhole(self.camera.intrinsics)
+        self.telemetry.start(world, self.goal_image, self.camera.intrinsics)
 
     def scaled(self, v_g: np.ndarray) -> np.ndarray:
         """The gain applied to v_g, then shrunk uniformly to the per-step caps."""
