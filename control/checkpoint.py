@@ -11,7 +11,6 @@ computes in float32 after loading.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 from pathlib import Path
 
@@ -19,6 +18,8 @@ import numpy as np
 import torch
 from pydantic import ValidationError
 from safetensors.torch import load_file, save_file
+
+from perception.files import staged_folder
 
 from .networks import ApproachNet, AvoidNet, NetworkConfig, build_network
 
@@ -101,26 +102,12 @@ def export(runs: dict[str, Path], out: Path) -> None:
     Raises:
         CheckpointError: an unknown stem or an unreadable run, named.
     """
-    staging = out.with_name(out.name + ".partial")
-    shutil.rmtree(staging, ignore_errors=True)
-    staging.mkdir(parents=True)
-    try:
+    with staged_folder(out, whole=True) as staging:
         for keep in out.glob("*") if out.is_dir() else []:
             if keep.suffix not in (".json", ".safetensors"):  # the model card
                 shutil.copy2(keep, staging / keep.name)
         for stem, run in runs.items():
             _export_network(stem, run, staging)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
-    if out.exists():
-        old = out.with_name(out.name + ".old")
-        shutil.rmtree(old, ignore_errors=True)
-        os.replace(out, old)
-        os.replace(staging, out)
-        shutil.rmtree(old)
-    else:
-        os.replace(staging, out)
 
 
 def model_summary(folder: Path, task: str) -> dict:

@@ -8,19 +8,26 @@ from typing import Annotated, NoReturn
 
 import typer
 
+from drivers.base import DriverKind
+from twin.choices import Network, Preset
+
+from .choices import PolicyName, Task
+
 app = typer.Typer(
     help="Visual servoing in the twin: goal pose, kinematics and (later) the servo loop.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain click errors: one "Error: ..." line naming the option
 )
 
 #: Options the servo, pick, evaluation and calibration commands share.
 DriverOpt = Annotated[
-    str, typer.Option(help="mock (embedded, or --connect) or hiro (with --connect)")
+    DriverKind, typer.Option(help="mock (embedded, or --connect) or hiro (with --connect)")
 ]
 PolicyOpt = Annotated[
-    str, typer.Option(help="where v_g and G come from: learned (the networks), oracle or ibvs")
+    PolicyName,
+    typer.Option(help="where v_g and G come from: learned (the networks), oracle or ibvs"),
 ]
 ModelOpt = Annotated[Path | None, typer.Option(help="learned: folder of approach/avoid networks")]
 ConnectOpt = Annotated[
@@ -69,11 +76,11 @@ def goal(
 
 @app.command()
 def servo(
-    driver: DriverOpt = "mock",
+    driver: DriverOpt = DriverKind.mock,
     scene: Annotated[Path, typer.Option(help="scene.json to servo in")] = Path(
         "fixtures/scenes/target_only/scene.json"
     ),
-    policy: PolicyOpt = "learned",
+    policy: PolicyOpt = PolicyName.learned,
     model: ModelOpt = None,
     connect: ConnectOpt = None,
     seed: Annotated[
@@ -195,11 +202,11 @@ def servo(
 
 @app.command()
 def pick(
-    driver: DriverOpt = "mock",
+    driver: DriverOpt = DriverKind.mock,
     scene: Annotated[Path, typer.Option(help="scene.json to pick in")] = Path(
         "fixtures/scenes/target_only/scene.json"
     ),
-    policy: PolicyOpt = "learned",
+    policy: PolicyOpt = PolicyName.learned,
     model: ModelOpt = None,
     connect: ConnectOpt = None,
     out: Annotated[Path, typer.Option(help="run folder")] = Path("runs/pick"),
@@ -232,13 +239,14 @@ def pick(
     from drivers.errors import DriverError
     from drivers.limits import LARM_HOME
     from perception import PerceptionError, load_scene
+    from perception.files import write_json
     from twin.errors import TwinError
     from twin.telemetry import TelemetryError, telemetry_session
     from twin.world import World
 
     from .embedded import embedded_mock, free_loopback_endpoint
     from .pick import run_pick
-    from .run_folder import write_json, write_run
+    from .run_folder import write_run
     from .session import match_robot, prepare_session
     from .telemetry import servo_blueprint
 
@@ -376,15 +384,15 @@ def calibrate_hand_command(
 def evaluate(
     sessions: Annotated[int, typer.Option(min=1, help="number of servo sessions")] = 40,
     seed: Annotated[int, typer.Option(help="seed of the scenes and starts")] = 0,
-    policy: PolicyOpt = "learned",
+    policy: PolicyOpt = PolicyName.learned,
     model: ModelOpt = None,
     json_out: Annotated[Path | None, typer.Option("--json", help="write the results here")] = None,
     over_zenoh: Annotated[
         bool, typer.Option(help="serve each session's mock arm on loopback and drive it over zenoh")
     ] = False,
     task: Annotated[
-        str, typer.Option(help="servo (from Range 1 starts) or pick (from home, grasp in physics)")
-    ] = "servo",
+        Task, typer.Option(help="servo (from Range 1 starts) or pick (from home, grasp in physics)")
+    ] = Task.servo,
     perception_error: Annotated[
         str,
         typer.Option(
@@ -401,18 +409,15 @@ def evaluate(
         control evaluate --sessions 40 --policy oracle --over-zenoh
         control evaluate --task pick --sessions 40 --seed 0 --perception-error 0,0
     """
-    import json
     import math
-    import tempfile
 
+    from perception.files import write_json
     from twin.errors import TwinError
 
     from .checkpoint import SHIPPED
     from .evaluate import evaluate as run_evaluation
     from .evaluate import table
 
-    if task not in ("servo", "pick"):
-        _fail(f"--task {task!r}: choose servo or pick")
     try:
         error = tuple(float(v) for v in perception_error.split(","))
         if len(error) != 2 or min(error) < 0 or not all(math.isfinite(v) for v in error):
@@ -445,33 +450,27 @@ def evaluate(
             f"{s['approach_collisions']}, robot time median {s['pick_seconds_median']:.1f} s"
         )
     if json_out is not None:
-        json_out.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(
-            "w", dir=json_out.parent, delete=False, suffix=".tmp"
-        ) as f:
-            json.dump(
-                {
-                    "policy": policy,
-                    "model": str(model or SHIPPED) if policy == "learned" else None,
-                    "seed": seed,
-                    "over_zenoh": over_zenoh,
-                    "task": task,
-                    "config": config.model_dump(),
-                    **result,
-                },
-                f,
-                indent=2,
-            )
-        Path(f.name).replace(json_out)
+        write_json(
+            json_out,
+            {
+                "policy": policy,
+                "model": str(model or SHIPPED) if policy == "learned" else None,
+                "seed": seed,
+                "over_zenoh": over_zenoh,
+                "task": task,
+                "config": config.model_dump(),
+                **result,
+            },
+        )
         print(f"wrote {json_out}")
 
 
 @app.command()
 def train(
-    network: Annotated[str, typer.Argument(help="approach (CNN_approach) or avoid (CNN_avoid)")],
+    network: Annotated[Network, typer.Argument(help="CNN_approach or CNN_avoid")],
     data: Annotated[list[Path], typer.Option(help="data set folder; repeat for several")],
     out: Annotated[Path | None, typer.Option(help="output folder")] = None,
-    preset: Annotated[str, typer.Option(help="network size: cpu or paper")] = "cpu",
+    preset: Annotated[Preset, typer.Option(help="network size")] = Preset.cpu,
     epochs: Annotated[int, typer.Option(help="passes over the training data")] = 20,
     batch_size: Annotated[int, typer.Option(help="samples per step")] = 64,
     lr: Annotated[float, typer.Option(help="peak learning rate (warm-up, then cosine)")] = 1e-3,
@@ -516,8 +515,6 @@ def train(
     from .training import TrainConfig, TrainingError
     from .training import train as run_training
 
-    if network not in ("approach", "avoid"):
-        _fail(f"network {network!r}: choose approach or avoid")
     try:
         config = TrainConfig(
             task=network,
@@ -619,8 +616,6 @@ def _policy(name: str, model: Path | None, **overrides):
 
 def _check_driver_option(driver: str, connect: str | None) -> None:
     """--driver names mock or hiro, and only the mock runs embedded; bad input exits 2."""
-    if driver not in ("mock", "hiro"):
-        _fail(f"--driver {driver!r}: choose mock or hiro")
     if driver == "hiro" and connect is None:
         _fail(
             "--driver hiro: only the mock is embedded; for the robot run "

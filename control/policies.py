@@ -8,11 +8,12 @@ from pathlib import Path
 import numpy as np
 
 from .checkpoint import SHIPPED
+from .choices import PolicyName
 from .ibvs import IBVSPolicy
 from .policy import LearnedPolicy, OraclePolicy
 from .policy_types import Policy
 
-POLICIES = ("learned", "oracle", "ibvs")
+POLICIES = tuple(PolicyName)
 
 
 def policy_factory(

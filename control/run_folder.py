@@ -9,13 +9,13 @@ from __future__ import annotations
 
 import csv
 import json
-import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 from PIL import Image
 
+from perception.files import staged_folder
 from twin.robot import ARM_JOINTS
 
 from .config import ServoConfig
@@ -73,14 +73,6 @@ def _row(t: Tick) -> list:
     ]
 
 
-def write_json(path: Path, data: dict) -> None:
-    """Write ``data`` as JSON through a temporary file renamed into place."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    tmp.replace(path)
-
-
 def _phase_row(phase: str, r: Tick | PhaseRow, hand_mm: float) -> list:
     if isinstance(r, Tick):
         return [phase, *_row(r), hand_mm]
@@ -130,9 +122,7 @@ def write_run(
         phases: a pick's steps in order, each with its phase name (servo rows are its Ticks);
             None for a servo run.
     """
-    out.parent.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryDirectory(dir=out.parent, prefix=f".{out.name}.staging-") as tmp:
-        stage = Path(tmp)
+    with staged_folder(out) as stage:
         summary = {
             "status": result.status,
             "reason": result.reason,
@@ -161,6 +151,3 @@ def write_run(
                 Image.fromarray(img).save(stage / name)
         if result.ticks:
             _plot(result.ticks, stage / "pose_error.png")
-        out.mkdir(exist_ok=True)
-        for f in stage.iterdir():
-            f.replace(out / f.name)

@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -30,6 +29,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from safetensors.torch import load_file, save_file
 
+from perception.files import replacing, write_json
 from twin.pose import invert_difference
 from twin.shards import Shards, open_shards
 
@@ -229,16 +229,9 @@ def _restore_optimiser(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tens
             opt.state[p] = keys
 
 
-def _write_json(path: Path, data: dict) -> None:
-    tmp = path.with_name(path.name + ".partial")
-    tmp.write_text(json.dumps(data, indent=2) + "\n")
-    os.replace(tmp, path)
-
-
 def _save_weights(path: Path, tensors: dict[str, torch.Tensor]) -> None:
-    tmp = path.with_name(path.name + ".partial")
-    save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp))
-    os.replace(tmp, path)
+    with replacing(path) as tmp:
+        save_file({k: v.contiguous() for k, v in tensors.items()}, str(tmp))
 
 
 def plot_curve(history: list[dict], path: Path) -> None:
@@ -266,10 +259,9 @@ def plot_curve(history: list[dict], path: Path) -> None:
     for ax in (a, b):
         ax.grid(alpha=0.3)
     fig.tight_layout()
-    tmp = path.with_name(path.name + ".partial.png")
-    fig.savefig(tmp, dpi=100)
+    with replacing(path) as tmp:
+        fig.savefig(tmp, dpi=100)
     plt.close(fig)
-    os.replace(tmp, path)
 
 
 def train(
@@ -364,7 +356,7 @@ def train(
         if state["best"] is None or _score(metrics) <= _score(state["best"]["val"]):
             state["best"] = record
             _save_weights(out / f"{config.task}.safetensors", dict(net.state_dict()))
-            _write_json(
+            write_json(
                 out / f"{config.task}.json",
                 {
                     "network": net_config.model_dump(),
@@ -378,7 +370,7 @@ def train(
                 },
             )
         _save_weights(ckpt_weights, weights | _optimiser_state(opt))
-        _write_json(
+        write_json(
             ckpt_json,
             {"train": config.model_dump(), "network": net_config.model_dump(), "state": state},
         )

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Sequence
+from enum import StrEnum
 
 import numpy as np
 
@@ -17,6 +18,13 @@ from .errors import NotConnectedError
 from .hand import HandCommand
 from .limits import LARM_LIMITS, JointLimit
 from .safety import Clamped
+
+
+class DriverKind(StrEnum):
+    """What drives the arm: ``--driver`` of ``drivers serve`` and of the control commands."""
+
+    mock = "mock"
+    hiro = "hiro"
 
 
 class Driver(ABC):

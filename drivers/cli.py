@@ -3,16 +3,28 @@
 from __future__ import annotations
 
 import sys
+from enum import StrEnum
 from pathlib import Path
 from typing import Annotated
 
 import typer
+
+from .base import DriverKind
+
+
+class ReplayRole(StrEnum):
+    """The liveliness token a replay may hold."""
+
+    controller = "controller"
+    driver = "driver"
+
 
 app = typer.Typer(
     help="Robot-side processes: the drivers that execute joint commands.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain click errors: one "Error: ..." line naming the option
 )
 
 
@@ -41,7 +53,9 @@ def limits() -> None:
 
 @app.command()
 def serve(
-    driver: Annotated[str, typer.Option(help="mock (simulated arm) or hiro")] = "mock",
+    driver: Annotated[
+        DriverKind, typer.Option(help="simulated arm or the robot")
+    ] = DriverKind.mock,
     endpoint: Annotated[str, typer.Option(help="zenoh endpoint to listen on")] = (
         "tcp/127.0.0.1:7447"
     ),
@@ -89,9 +103,6 @@ def serve(
     from .server import DriverServer
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
-    if driver not in ("mock", "hiro"):
-        print(f"error: --driver {driver!r}: choose mock or hiro", file=sys.stderr)
-        raise typer.Exit(2)
     cfg = BusConfig(endpoint=endpoint, namespace=namespace, zenoh_config=zenoh_config)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -164,9 +175,7 @@ def replay(
     endpoint: Annotated[str, typer.Option(help="zenoh endpoint")] = "tcp/127.0.0.1:7447",
     namespace: Annotated[str, typer.Option(help="ROS namespace of the keys")] = "hiro",
     keys: Annotated[str | None, typer.Option(help="only keys containing this text")] = None,
-    role: Annotated[
-        str | None, typer.Option(help="hold this liveliness token: controller or driver")
-    ] = None,
+    role: Annotated[ReplayRole | None, typer.Option(help="hold this liveliness token")] = None,
     listen: Annotated[bool, typer.Option(help="listen on the endpoint (stand in for a driver)")] = (
         False
     ),
@@ -181,9 +190,6 @@ def replay(
     from .errors import DriverError
     from .recording import replay as run_replay
 
-    if role not in (None, "controller", "driver"):
-        print(f"error: --role {role!r}: choose controller or driver", file=sys.stderr)
-        raise typer.Exit(2)
     if speed <= 0:
         print(f"error: --speed {speed}: must be > 0", file=sys.stderr)
         raise typer.Exit(2)

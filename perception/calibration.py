@@ -12,7 +12,6 @@ from __future__ import annotations
 import datetime as dt
 import json
 import os
-import tempfile
 from pathlib import Path
 from typing import Literal
 
@@ -20,6 +19,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from .errors import PerceptionError
+from .files import write_json
 from .scene import CameraInfo, format_error
 
 #: Above these a calibration is reported as poor (a pick needs a few mm at the target).
@@ -132,15 +132,6 @@ def load_calibration(path: Path) -> Calibration:
     if cal.camera.T_world_camera is None:
         raise CalibrationFileError(f"{path}: camera.T_world_camera: missing")
     return cal
-
-
-def write_json(path: Path, data: dict) -> None:
-    """Write JSON beside ``path`` and rename it into place (never half a file)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    with os.fdopen(fd, "w") as f:
-        f.write(json.dumps(data, indent=2, default=str) + "\n")
-    os.replace(tmp, path)
 
 
 def save_calibration(cal: Calibration, path: Path) -> None:

@@ -5,7 +5,6 @@ Any sensor's recording converts in a few lines; these are the ones our benchmark
 
 from __future__ import annotations
 
-import json
 import pickle
 import warnings
 from pathlib import Path
@@ -14,6 +13,7 @@ from typing import NamedTuple
 import numpy as np
 from PIL import Image
 
+from .files import staged_folder, write_json
 from .rgbd import CameraJson, RGBDFrame, validate_frame
 
 
@@ -26,13 +26,7 @@ def graspnet_demo_to_folder(npy: Path, out: Path) -> np.ndarray:
     with warnings.catch_warnings():  # Python 2 pickles name numpy.core, now numpy._core
         warnings.simplefilter("ignore", DeprecationWarning)
         d = np.load(npy, allow_pickle=True, encoding="latin1").item()
-    out.mkdir(parents=True, exist_ok=True)
-    Image.fromarray(d["image"]).save(out / "color.png")
-    z = d["depth"]
-    Image.fromarray(np.where(np.isfinite(z), np.round(z * 1000), 0).astype(np.uint16)).save(
-        out / "depth.png"
-    )
-    K = d["intrinsics_matrix"]
+    z, K = d["depth"], d["intrinsics_matrix"]
     h, w = z.shape
     camera = {
         "width": w,
@@ -43,7 +37,11 @@ def graspnet_demo_to_folder(npy: Path, out: Path) -> np.ndarray:
         "cy": K[1, 2],
         "depth_scale": 1000.0,
     }
-    (out / "camera.json").write_text(json.dumps(camera, indent=2) + "\n")
+    mm = np.where(np.isfinite(z), np.round(z * 1000), 0).astype(np.uint16)
+    with staged_folder(out, whole=True) as stage:
+        Image.fromarray(d["image"]).save(stage / "color.png")
+        Image.fromarray(mm).save(stage / "depth.png")
+        write_json(stage / "camera.json", camera)
     uvw = d["smoothed_object_pc"] @ K.T
     uv = np.round(uvw[:, :2] / uvw[:, 2:3]).astype(int)
     mask = np.zeros((h, w), dtype=bool)
@@ -58,13 +56,14 @@ KINECT_V1 = {"fx": 525.0, "fy": 525.0, "cx": 319.5, "cy": 239.5}
 
 def osd_to_folder(color: Path, depth: Path, out: Path) -> None:
     """Write an OSD frame (8-bit colour, 16-bit depth in mm) as a scene folder."""
-    out.mkdir(parents=True, exist_ok=True)
     rgb = np.asarray(Image.open(color).convert("RGB"))
-    Image.fromarray(rgb).save(out / "color.png")
-    Image.open(depth).save(out / "depth.png")
     h, w = rgb.shape[:2]
-    camera = {"width": w, "height": h, **KINECT_V1, "depth_scale": 1000.0}
-    (out / "camera.json").write_text(json.dumps(camera, indent=2) + "\n")
+    with staged_folder(out, whole=True) as stage:
+        Image.fromarray(rgb).save(stage / "color.png")
+        Image.open(depth).save(stage / "depth.png")
+        write_json(
+            stage / "camera.json", {"width": w, "height": h, **KINECT_V1, "depth_scale": 1000.0}
+        )
 
 
 class CellFrame(NamedTuple):

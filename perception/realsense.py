@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 import pyrealsense2 as rs
 
+from .files import replacing
 from .rgbd import CameraJson, FrameError, RGBDFrame, validate_frame
 
 
@@ -291,11 +292,10 @@ def record_live(
     """
     _check_out(out)
     config = _live_config(serial, width, height, 30)
-    tmp = out.with_name(f".{out.stem}.partial.db3")
-    config.enable_record_to_file(str(tmp))
-    with _started(config, f"realsense:{serial or 'first'}"):
-        time.sleep(seconds)
-    tmp.replace(out)
+    with replacing(out) as tmp:
+        config.enable_record_to_file(str(tmp))
+        with _started(config, f"realsense:{serial or 'first'}"):
+            time.sleep(seconds)
     return out
 
 
@@ -327,11 +327,9 @@ def record_frames(frames: Sequence[RGBDFrame], out: Path, serial: str = "softwar
     downstream of :func:`read_recording` is the live path. Depth goes in as millimetres.
     """
     _check_out(out)
-    tmp = out.with_name(f".{out.stem}.partial.db3")
-    tmp.unlink(missing_ok=True)
-    _push(frames, tmp, serial)
-    gc.collect()  # the SDK finishes the file only when the last reference to its device goes
-    tmp.replace(out)
+    with replacing(out) as tmp:
+        _push(frames, tmp, serial)
+        gc.collect()  # the SDK finishes the file only when the last reference to its device goes
     return out
 
 

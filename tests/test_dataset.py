@@ -195,4 +195,4 @@ def test_cli_errors(tmp_path):
     r = _twin("dataset", "approach", "--set", "avoid", "--out", str(tmp_path / "x"))
     assert r.returncode == 2 and "approach data has sets A, B, C, heldout" in r.stderr
     r = _twin("dataset", "walk", "--out", str(tmp_path / "x"))
-    assert r.returncode == 2 and "network 'walk'" in r.stderr
+    assert r.returncode == 2 and "'walk' is not one of 'approach', 'avoid'" in r.stderr

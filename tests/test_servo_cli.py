@@ -37,10 +37,10 @@ def test_servo_with_defaults_converges_and_writes_the_run(tmp_path: Path) -> Non
 
 
 def test_servo_refuses_what_is_not_there(tmp_path: Path) -> None:
-    """An unknown driver or policy, or a bad scene: one line and exit 2, no run folder."""
+    """A driver that is not embedded, a missing model or scene: one line and exit 2, no run
+    folder; a policy that does not exist: typer's choice error naming the option."""
     for args in (
         ["--driver", "hiro"],
-        ["--policy", "magic"],
         ["--policy", "learned", "--model", str(tmp_path / "no_model")],
         ["--scene", str(tmp_path / "missing.json")],
     ):
@@ -49,6 +49,10 @@ def test_servo_refuses_what_is_not_there(tmp_path: Path) -> None:
         assert proc.returncode == 2, args
         assert len(proc.stderr.strip().splitlines()) == 1 and proc.stderr.startswith("error: ")
         assert not out.exists()
+    proc = run_control("servo", "--policy", "magic", "--out", str(out))
+    last = proc.stderr.strip().splitlines()[-1]
+    assert proc.returncode == 2 and not out.exists()
+    assert last.startswith("Error: Invalid value for '--policy'") and "'learned', 'oracle'" in last
 
 
 def test_servo_that_cannot_converge_exits_1_with_the_reason(tmp_path: Path) -> None:

@@ -12,11 +12,13 @@ from typing import NamedTuple
 import mujoco
 import numpy as np
 
+from .choices import Preset
+
 #: MuJoCo cameras look along -z with y up; OpenCV's look along +z with y down.
 MJ_TO_CV = np.diag([1.0, -1.0, -1.0])
 
 #: Image sizes (width, height) of the named presets.
-PRESETS: dict[str, tuple[int, int]] = {"cpu": (128, 96), "paper": (640, 480)}
+PRESETS: dict[str, tuple[int, int]] = {Preset.cpu: (128, 96), Preset.paper: (640, 480)}
 
 
 class Intrinsics(NamedTuple):

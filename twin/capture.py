@@ -7,7 +7,6 @@ atomic renames, so an error leaves the output folder as it was.
 from __future__ import annotations
 
 import json
-import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
@@ -15,6 +14,7 @@ import numpy as np
 from PIL import Image
 
 from perception import Scene
+from perception.files import staged_folder
 
 from .camera import CameraRenderer
 from .errors import JointStateError, TwinError
@@ -118,12 +118,10 @@ def capture(
     except TwinError as err:
         raise type(err)(f"{origin}: {err}") from None
     current_q = world.arm_q
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
     with (
         CameraRenderer(world.model, CAMERA_NAME, width, height) as cam,
-        tempfile.TemporaryDirectory(dir=out_dir.parent, prefix=f".{out_dir.name}.staging-") as tmp,
+        staged_folder(out_dir) as stage,
     ):
-        stage = Path(tmp)
         current = cam.rgb(world.data)
         _write_png(stage / "current.png", current)
         meta = _meta(world, cam, goal.q, goal.camera_pose)
@@ -139,7 +137,4 @@ def capture(
         tel.wrist_pinhole(cam.intrinsics)
         tel.goal(goal_image)
         tel.current(current)
-        out_dir.mkdir(exist_ok=True)
-        for name in OUTPUTS:
-            (stage / name).replace(out_dir / name)
     return CaptureResult(out_dir, goal.q, goal.camera_pose)

@@ -16,7 +16,8 @@ import numpy as np
 from PIL import Image
 
 from perception import Scene
-from perception.calibration import Calibration, write_json
+from perception.calibration import Calibration
+from perception.files import replacing, write_json, write_text
 from perception.overlay import draw_overlay
 from perception.pipeline import Perceived, PerceptionConfig, perceive_frames
 from perception.roles import TargetChoice
@@ -59,9 +60,8 @@ def parse_target(text: str) -> TargetChoice:
 
 
 def _write_png(path: Path, rgb: np.ndarray) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    Image.fromarray(rgb).save(tmp, format="PNG")
-    tmp.replace(path)
+    with replacing(path) as tmp:
+        Image.fromarray(rgb).save(tmp, format="PNG")
 
 
 #: Through a calibration, a table tilted more than this in WAIST means the camera has moved.
@@ -148,9 +148,7 @@ def perceive_source(
         "date": dt.datetime.now(dt.UTC).isoformat(),
     }
     write_json(out / "perception.json", report)
-    tmp = out / ".scene.json.tmp"
-    tmp.write_text(p.scene.to_json())
-    tmp.replace(out / "scene.json")
+    write_text(out / "scene.json", p.scene.to_json())
     return p
 
 

@@ -9,11 +9,14 @@ from typing import Annotated, NoReturn
 
 import typer
 
+from .choices import Network, Preset
+
 app = typer.Typer(
     help="The HIRO twin in MuJoCo: spawn a scene, solve the pre-grasp goal, render wrist views.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
+    rich_markup_mode=None,  # plain click errors: one "Error: ..." line naming the option
 )
 
 EXAMPLE_SCENE = Path("fixtures/scenes/example/scene.json")
@@ -37,8 +40,6 @@ def _size(preset: str, size: str | None) -> tuple[int, int]:
         if not (0 < w <= 640 and 0 < h <= 480):
             raise typer.BadParameter(f"--size {size}: must lie within 1x1 .. 640x480")
         return w, h
-    if preset not in PRESETS:
-        raise typer.BadParameter(f"--preset {preset!r}: choose one of {', '.join(PRESETS)}")
     return PRESETS[preset]
 
 
@@ -214,8 +215,8 @@ def capture(
     ] = None,
     calibration: CalibrationOpt = None,
     preset: Annotated[
-        str, typer.Option(help="image size preset: paper (640x480) or cpu")
-    ] = "paper",
+        Preset, typer.Option(help="image size preset: paper (640x480) or cpu (128x96)")
+    ] = Preset.paper,
     size: Annotated[
         str | None, typer.Option(help="image size WIDTHxHEIGHT, overrides --preset")
     ] = None,
@@ -400,11 +401,12 @@ def board(
     nx, ny = (int(v) for v in _floats(squares, 2, "--squares"))
     spec = BoardSpec(squares=(nx, ny), square=square, marker=marker)
     px = round(square / 0.0254 * dpi)
-    tmp = out.with_name(f".{out.name}.tmp")
     from PIL import Image
 
-    Image.fromarray(spec.image(px)).save(tmp, format="PNG", dpi=(dpi, dpi))
-    tmp.replace(out)
+    from perception.files import replacing
+
+    with replacing(out) as tmp:
+        Image.fromarray(spec.image(px)).save(tmp, format="PNG", dpi=(dpi, dpi))
     w, h = spec.size
     print(
         f"{out}: print at {dpi} dpi: {w * 1000:.0f} x {h * 1000:.0f} mm, "
@@ -429,7 +431,7 @@ def fixtures(
 
 @app.command()
 def dataset(
-    network: Annotated[str, typer.Argument(help="approach (image pairs) or avoid (safety maps)")],
+    network: Annotated[Network, typer.Argument(help="image pairs or safety maps")],
     out: Annotated[Path, typer.Option(help="data set folder (created; a rerun resumes it)")],
     set_name: Annotated[
         str | None,
@@ -441,7 +443,9 @@ def dataset(
     ] = None,
     seed: Annotated[int, typer.Option(help="seed of every shard's generator")] = 0,
     workers: Annotated[int, typer.Option(help="worker processes (one EGL context each)")] = 0,
-    preset: Annotated[str, typer.Option(help="image size preset: cpu (128x96) or paper")] = "cpu",
+    preset: Annotated[Preset, typer.Option(help="image size preset: cpu (128x96) or paper")] = (
+        Preset.cpu
+    ),
     shard_size: Annotated[int, typer.Option(help="samples per shard")] = 500,
 ) -> None:
     """Generate training data in the twin into resumable NumPy shards (see twin/dataset.py).
@@ -462,8 +466,6 @@ def dataset(
     from .dataset import DEFAULT_SIZES, generate, plan
     from .errors import TwinError
 
-    if network not in ("approach", "avoid"):
-        _fail(f"network {network!r}: choose approach or avoid")
     chosen = set_name or ("avoid" if network == "avoid" else "A")
     if (network == "avoid") != (chosen == "avoid"):
         _fail(

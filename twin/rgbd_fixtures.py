@@ -11,9 +11,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import shutil
-import tempfile
 from pathlib import Path
 from typing import NamedTuple
 
@@ -23,6 +20,7 @@ from PIL import Image
 from scipy.spatial.transform import Rotation
 
 from perception import Scene, scene_from_dict
+from perception.files import staged_folder
 
 from .camera import MJ_TO_CV
 from .robot import ARM_JOINTS, joint_table
@@ -219,9 +217,7 @@ def make_fixture(spec: FixtureSpec, out: Path, seed: int) -> None:
     bump_R = Rotation.from_rotvec(np.radians(BUMP_ROTATION_DEG) * base[:3, 1]).as_matrix()
     bumped[:3, :3] = bump_R @ base[:3, :3]
     bumped[:3, 3] = base[:3, 3] + base[:3, :3] @ BUMP_TRANSLATION
-    out.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))
-    try:
+    with staged_folder(out, whole=True) as stage:
         for i in range(spec.frames):
             pose = bumped if spec.bump_after is not None and i >= spec.bump_after else base
             rgb, depth = render_view(scene, pose)
@@ -246,11 +242,6 @@ def make_fixture(spec: FixtureSpec, out: Path, seed: int) -> None:
                 "rotation_deg": BUMP_ROTATION_DEG,
             }
         (stage / "truth.json").write_text(json.dumps(truth, indent=2) + "\n")
-        if out.exists():
-            shutil.rmtree(out)
-        os.replace(stage, out)
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
 
 
 def make_fixtures(root: Path) -> list[Path]:

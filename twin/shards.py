@@ -19,12 +19,12 @@ complete: an interrupted run leaves no half shard, and a rerun regenerates only 
 from __future__ import annotations
 
 import json
-import os
-import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
+from perception.files import staged_folder, write_json
 
 from .errors import TwinError
 
@@ -48,15 +48,10 @@ def write_shard(
     lengths = {len(arrays[k]) for k in ARRAYS}
     if len(lengths) != 1:
         raise ValueError(f"shard {index}: arrays of different lengths {sorted(lengths)}")
-    final = shard_dir(folder, index)
-    tmp = final.with_name(final.name + ".partial")
-    shutil.rmtree(tmp, ignore_errors=True)
-    tmp.mkdir(parents=True)
-    for key in ARRAYS:
-        np.save(tmp / f"{key}.npy", arrays[key])
-    (tmp / "scenes.json").write_text(json.dumps(scenes) + "\n")
-    shutil.rmtree(final, ignore_errors=True)
-    os.replace(tmp, final)
+    with staged_folder(shard_dir(folder, index), whole=True) as tmp:
+        for key in ARRAYS:
+            np.save(tmp / f"{key}.npy", arrays[key])
+        (tmp / "scenes.json").write_text(json.dumps(scenes) + "\n")
 
 
 def shard_length(folder: Path, index: int) -> int | None:
@@ -80,10 +75,7 @@ def read_manifest(folder: Path) -> dict:
 
 def write_manifest(folder: Path, manifest: dict) -> None:
     """Write ``dataset.json`` atomically."""
-    folder.mkdir(parents=True, exist_ok=True)
-    tmp = folder / (MANIFEST + ".partial")
-    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
-    os.replace(tmp, folder / MANIFEST)
+    write_json(folder / MANIFEST, manifest)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,20 @@
+"""The choices the control commands offer, as Enums typer validates (no heavy imports here)."""
+
+from __future__ import annotations
+
+from enum import StrEnum
+
+
+class PolicyName(StrEnum):
+    """Where v_g and G come from."""
+
+    learned = "learned"  # the networks
+    oracle = "oracle"  # the twin's ground truth
+    ibvs = "ibvs"  # image-based visual servoing on the cross's corners
+
+
+class Task(StrEnum):
+    """What an evaluation session does: servo to the pre-grasp pose, or the whole pick."""
+
+    servo = "servo"
+    pick = "pick"
