@@ -26,6 +26,7 @@ from drivers.client import BusDriver
 from drivers.limits import LARM_HOME
 from drivers.mock import MockDriver
 from perception import Scene, SceneObject
+from perception.geometry import yaw_quaternion
 from twin.camera import project
 from twin.errors import TwinError
 from twin.goal import target_reference
@@ -145,13 +146,7 @@ def _perturb_object(o: SceneObject, rng: np.random.Generator, mm: float, deg: fl
     a = rng.uniform(-np.pi, np.pi)
     d["position"] = [o.position[0] + mm / 1000 * np.cos(a), o.position[1] + mm / 1000 * np.sin(a)]
     turn = np.radians(deg) * rng.choice((-1.0, 1.0))
-    w, _, _, z = o.quaternion
-    d["quaternion"] = [  # a turn about the vertical, composed with the object's own yaw
-        w * np.cos(turn / 2) - z * np.sin(turn / 2),
-        0.0,
-        0.0,
-        z * np.cos(turn / 2) + w * np.sin(turn / 2),
-    ]
+    d["quaternion"] = yaw_quaternion(o.yaw + turn)  # a turn about the vertical
     grow = lambda v: max(0.005, v + rng.uniform(-mm, mm) / 1000)  # noqa: E731
     if o.kind == "box":
         d["size"] = [grow(v) for v in o.size]

@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-import pinocchio as pin
+from scipy.spatial.transform import Rotation
 
+from perception.geometry import rotvec
 from twin.camera import MJ_TO_CV, intrinsics
 from twin.goal import GOAL_STANDOFF
 from twin.world import World
@@ -74,11 +75,7 @@ def cross_corners(image: np.ndarray) -> np.ndarray | None:
 
 def _align(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """The smallest rotation taking unit vector ``a`` to ``b``."""
-    axis = np.cross(a, b)
-    sin, cos = np.linalg.norm(axis), float(a @ b)
-    if sin < 1e-12:
-        return np.eye(3)
-    return pin.exp3(axis / sin * np.arctan2(sin, cos))
+    return Rotation.align_vectors(b[None], a[None])[0].as_matrix()
 
 
 def match(tips: np.ndarray, goal: np.ndarray) -> np.ndarray:
@@ -133,7 +130,7 @@ class IBVSPolicy:
         # goal camera looks straight down; the image then gives x, y, z and ψ, which a small
         # square of corners determines well (the tilt it confuses with sideways motion).
         cam = world.camera_pose()
-        level = pin.log3(_align(cam[:3, 2], np.array([0.0, 0.0, 1.0])))
+        level = rotvec(_align(cam[:3, 2], np.array([0.0, 0.0, 1.0])))
         w_cv = MJ_TO_CV @ (cam[:3, :3].T @ level)
         tilt = np.array([w_cv[0], w_cv[1]])
         rhs = -(s - s_star).reshape(-1) - L[:, 3:5] @ tilt

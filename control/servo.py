@@ -12,10 +12,10 @@ import time
 from typing import NamedTuple
 
 import numpy as np
-import pinocchio as pin
 
 from drivers.base import Driver
 from drivers.errors import DriverLost
+from perception.geometry import rotvec
 from twin.camera import MJ_TO_CV, CameraRenderer, project
 from twin.goal import target_reference
 from twin.kinematics import ArmKinematics
@@ -59,7 +59,7 @@ def stalled(remaining: list[float], window: int, progress: float) -> bool:
 
 def pose_error(current: np.ndarray, goal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Position error [m] and rotation-vector error [rad], both in WAIST axes."""
-    rot = pin.log3(current[:3, :3] @ goal[:3, :3].T)
+    rot = rotvec(current[:3, :3] @ goal[:3, :3].T)
     return current[:3, 3] - goal[:3, 3], rot
 
 

@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import math
 import time
+import warnings
 from collections.abc import Callable
 from pathlib import Path
 from typing import Literal
@@ -182,12 +183,25 @@ def _score(metrics: dict) -> float:
     return metrics["position_mm"] + metrics["orientation_deg"]  # 1 mm weighs as 1 degree
 
 
-def learning_rate(step: int, steps_per_epoch: int, total: int, peak: float) -> float:
-    """Linear warm-up over the first epoch, then a cosine to zero at ``total`` steps."""
+def schedule(
+    opt: torch.optim.Optimizer, steps_per_epoch: int, total: int, start: int = 0
+) -> torch.optim.lr_scheduler.LRScheduler:
+    """Linear warm-up over the first epoch, then a cosine to zero at ``total`` steps.
+
+    Built anew on resume and stepped to ``start``, so a run given more epochs stretches its
+    cosine from where it stands (the scheduler's saved state would keep the old length).
+    """
+    from torch.optim.lr_scheduler import CosineAnnealingLR, LinearLR, SequentialLR
+
     warm = max(1, steps_per_epoch)
-    if step < warm:
-        return peak * (step + 1) / warm
-    return 0.5 * peak * (1 + math.cos(math.pi * min(1.0, (step - warm) / max(1, total - warm))))
+    up = LinearLR(opt, start_factor=1 / warm, end_factor=1.0, total_iters=max(1, warm - 1))
+    down = CosineAnnealingLR(opt, T_max=max(1, total - warm))
+    sched = SequentialLR(opt, [up, down], milestones=[warm])
+    with warnings.catch_warnings():  # stepping before any optimiser step is the point here
+        warnings.simplefilter("ignore", UserWarning)
+        for _ in range(start):
+            sched.step()
+    return sched
 
 
 def _warm_start(net: ApproachNet | AvoidNet, folder: Path, task: str) -> None:
@@ -214,19 +228,23 @@ def _warm_start(net: ApproachNet | AvoidNet, folder: Path, task: str) -> None:
             net.scale.copy_(scale)
 
 
-def _optimiser_state(opt: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
-    state = {}
-    for i, p in enumerate(opt.param_groups[0]["params"]):
-        for key, value in opt.state.get(p, {}).items():
-            state[f"optim.{i}.{key}"] = torch.as_tensor(value).clone()
-    return state
+def _optimiser_tensors(opt: torch.optim.Optimizer) -> dict[str, torch.Tensor]:
+    """The optimiser's ``state_dict()`` state as flat safetensors keys ``optim.<i>.<name>``."""
+    return {
+        f"optim.{i}.{key}": torch.as_tensor(value).clone()
+        for i, per_param in opt.state_dict()["state"].items()
+        for key, value in per_param.items()
+    }
 
 
-def _restore_optimiser(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor]) -> None:
-    for i, p in enumerate(opt.param_groups[0]["params"]):
-        keys = {k.split(".", 2)[2]: v for k, v in tensors.items() if k.startswith(f"optim.{i}.")}
-        if keys:
-            opt.state[p] = keys
+def _load_optimiser(opt: torch.optim.Optimizer, tensors: dict[str, torch.Tensor]) -> None:
+    """Give ``opt`` the state :func:`_optimiser_tensors` saved, through ``load_state_dict``."""
+    state: dict[int, dict[str, torch.Tensor]] = {}
+    for key, value in tensors.items():
+        if key.startswith("optim."):
+            _, i, name = key.split(".", 2)
+            state.setdefault(int(i), {})[name] = value
+    opt.load_state_dict({"state": state, "param_groups": opt.state_dict()["param_groups"]})
 
 
 def _save_weights(path: Path, tensors: dict[str, torch.Tensor]) -> None:
@@ -314,11 +332,12 @@ def train(
             )
         tensors = load_file(str(ckpt_weights))
         net.load_state_dict({k[6:]: v for k, v in tensors.items() if k.startswith("model.")})
-        _restore_optimiser(opt, tensors)
+        _load_optimiser(opt, tensors)
         state = saved["state"]
         net_config = NetworkConfig(**saved["network"])
     steps_per_epoch = math.ceil(len(split.train) / config.batch_size)
     total = steps_per_epoch * config.epochs
+    sched = schedule(opt, steps_per_epoch, total, state["epoch"] * steps_per_epoch)
     for epoch in range(state["epoch"], config.epochs):
         started = time.perf_counter()
         net.train()
@@ -328,8 +347,6 @@ def train(
         losses = []
         for k in range(steps_per_epoch):
             step = epoch * steps_per_epoch + k
-            for group in opt.param_groups:
-                group["lr"] = learning_rate(step, steps_per_epoch, total, config.lr)
             index = np.sort(order[k * config.batch_size : (k + 1) * config.batch_size])
             images, labels = split.batch(index)
             if flip is not None:
@@ -338,6 +355,7 @@ def train(
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+            sched.step()
             losses.append(loss.item())
             on_step(step + 1, total, float(np.mean(losses[-20:])))
         metrics = evaluate(
@@ -369,7 +387,7 @@ def train(
                     "best": record,
                 },
             )
-        _save_weights(ckpt_weights, weights | _optimiser_state(opt))
+        _save_weights(ckpt_weights, weights | _optimiser_tensors(opt))
         write_json(
             ckpt_json,
             {"train": config.model_dump(), "network": net_config.model_dump(), "state": state},

@@ -25,6 +25,8 @@ import numpy as np
 import open3d as o3d
 from matplotlib.path import Path
 
+from .geometry import rectangle, yaw_matrix
+
 TOP_NORMAL_Z = 0.9  # |n_z| above which a point belongs to an upward face
 MIN_HEIGHT = 0.008  # tops lower than this above the table are not objects [m]
 MAX_HEIGHT = 0.35  # [m]
@@ -50,11 +52,6 @@ def _pcd(points: np.ndarray, normals: np.ndarray | None = None) -> o3d.geometry.
     if normals is not None:
         p.normals = o3d.utility.Vector3dVector(normals)
     return p
-
-
-def _rot(yaw: float) -> np.ndarray:
-    c, s = np.cos(yaw), np.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def template(
@@ -120,9 +117,8 @@ def _moments(
     if kind == "cylinder":
         r = float(np.sqrt(2.0 * np.mean(np.sum(d * d, axis=1)))) + rim
         return mean, 0.0, (2 * r, 2 * r)
-    (_, _), (w, h), angle = cv2.minAreaRect(top_xy.astype(np.float32))
-    yaw = float(np.radians(angle)) + (np.pi / 2 if w < h else 0.0)
-    local = d @ _rot(yaw)[:2, :2]
+    _, _, yaw = rectangle(top_xy)
+    local = d @ yaw_matrix(yaw)[:2, :2]
     lengths = np.sqrt(12.0 * local.var(axis=0)) + 2 * rim
     return mean, yaw, (float(lengths[0]), float(lengths[1]))
 
@@ -183,7 +179,7 @@ def _fit_kind(
     size = (lx, ly, height)
     pts, nrm = template(kind, size, step=0.005)
     T = np.eye(4)
-    T[:3, :3] = _rot(yaw)
+    T[:3, :3] = yaw_matrix(yaw)
     T[:3, 3] = (*centre_xy, table_z + height / 2)
     world_pts = pts @ T[:3, :3].T + T[:3, 3]
     world_nrm = nrm @ T[:3, :3].T
@@ -272,7 +268,7 @@ def fit_objects(
     half = np.asarray(table_size) / 2
 
     def on_table(xy: np.ndarray, margin: float = -0.01) -> np.ndarray:
-        local = (np.asarray(xy) - table_center) @ _rot(table_yaw)[:2, :2]
+        local = (np.asarray(xy) - table_center) @ yaw_matrix(table_yaw)[:2, :2]
         return np.all(np.abs(local) <= half + margin, axis=-1)
 
     h = points[:, 2] - table_z
@@ -336,7 +332,7 @@ def _inside(
     p: np.ndarray, centre: np.ndarray, yaw: float, extents: tuple[float, float], margin: float
 ) -> np.ndarray:
     """Which points lie inside a footprint grown by ``margin`` (any height)."""
-    u = (p[:, :2] - centre) @ _rot(yaw)[:2, :2]
+    u = (p[:, :2] - centre) @ yaw_matrix(yaw)[:2, :2]
     return np.all(np.abs(u) <= np.asarray(extents) / 2 + margin, axis=1)
 
 
@@ -348,11 +344,10 @@ def _open_footprints(points: np.ndarray, top_z: float) -> dict:
     """
     rim = points[points[:, 2] > top_z - 0.005, :2]
     centre, r = _circle(rim if len(rim) >= 20 else points[:, :2])
-    (cx, cy), (w, h), angle = cv2.minAreaRect(points[:, :2].astype(np.float32))
-    yaw = float(np.radians(angle)) + (np.pi / 2 if w < h else 0.0)
+    box_centre, box_size, box_yaw = rectangle(points[:, :2])
     return {
         "cylinder": (centre, 0.0, (2 * r, 2 * r)),
-        "box": (np.array([cx, cy]), yaw, (max(w, h), min(w, h))),
+        "box": (box_centre, box_yaw, box_size),
     }
 
 
@@ -386,16 +381,16 @@ def _support(f: Fit, d: np.ndarray) -> float:
     """How far the footprint of ``f`` reaches from its centre along unit direction ``d``."""
     if f.kind == "cylinder":
         return f.size[0] / 2
-    c, s = np.cos(f.yaw), np.sin(f.yaw)
-    return f.size[0] / 2 * abs(d @ (c, s)) + f.size[1] / 2 * abs(d @ (-s, c))
+    R = yaw_matrix(f.yaw)[:2, :2]
+    return f.size[0] / 2 * abs(d @ R[:, 0]) + f.size[1] / 2 * abs(d @ R[:, 1])
 
 
 def _shrink(f: Fit, d: np.ndarray, amount: float) -> Fit:
     if f.kind == "cylinder":
         r = f.size[0] / 2 - amount
         return f._replace(size=(2 * r, 2 * r, f.size[2]))
-    c, s = np.cos(f.yaw), np.sin(f.yaw)
-    axis = 0 if abs(d @ (c, s)) >= abs(d @ (-s, c)) else 1
+    R = yaw_matrix(f.yaw)[:2, :2]
+    axis = 0 if abs(d @ R[:, 0]) >= abs(d @ R[:, 1]) else 1
     size = list(f.size)
     size[axis] -= 2 * amount
     return f._replace(size=tuple(size))
@@ -407,7 +402,7 @@ def _outline_xy(f: Fit) -> np.ndarray:
         a = np.linspace(0, 2 * np.pi, 32, endpoint=False)
         return f.center[:2] + f.size[0] / 2 * np.column_stack([np.cos(a), np.sin(a)])
     corners = np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * np.asarray(f.size[:2]) / 2
-    return f.center[:2] + corners @ _rot(f.yaw)[:2, :2].T
+    return f.center[:2] + corners @ yaw_matrix(f.yaw)[:2, :2].T
 
 
 def _merge(a: Fit, b: Fit) -> Fit:
@@ -417,16 +412,14 @@ def _merge(a: Fit, b: Fit) -> Fit:
     footprints, from the lower base to the higher top. It was not fitted to points, so its
     confidence is 0.
     """
-    (cx, cy), (w, h), angle = cv2.minAreaRect(
-        np.vstack([_outline_xy(a), _outline_xy(b)]).astype(np.float32)
-    )
+    (cx, cy), (w, h), yaw = rectangle(np.vstack([_outline_xy(a), _outline_xy(b)]))
     base = min(a.center[2] - a.size[2] / 2, b.center[2] - b.size[2] / 2)
     top = max(a.center[2] + a.size[2] / 2, b.center[2] + b.size[2] / 2)
     return Fit(
         "box",
         np.array([cx, cy, (base + top) / 2]),
-        float(np.radians(angle)) + (np.pi / 2 if w < h else 0.0),
-        (max(w, h), min(w, h), top - base),
+        yaw,
+        (w, h, top - base),
         float("nan"),
         0.0,
         a.points + b.points,

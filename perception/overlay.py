@@ -5,6 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from .geometry import yaw_matrix
 from .pipeline import Perceived, project
 
 TARGET_BGR = (0, 0, 255)
@@ -15,8 +16,7 @@ def _outline(
     kind: str, center: np.ndarray, yaw: float, size: tuple[float, float, float]
 ) -> list[np.ndarray]:
     """Polylines of the primitive's edges in WAIST."""
-    c, s = np.cos(yaw), np.sin(yaw)
-    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+    R = yaw_matrix(yaw)
     ex, ey, ez = size
     lines = []
     if kind == "box":
@@ -65,9 +65,7 @@ def silhouette(p: Perceived, index: int) -> np.ndarray:
 
     f = p.fits[index]
     pts, _ = template(f.kind, f.size, 0.004)
-    c, s = np.cos(f.yaw), np.sin(f.yaw)
-    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
-    uv = project(pts @ R.T + f.center, p.frame, p.table.world_T_camera)
+    uv = project(pts @ yaw_matrix(f.yaw).T + f.center, p.frame, p.table.world_T_camera)
     mask = np.zeros(p.frame.color.shape[:2], np.uint8)
     cv2.fillConvexPoly(mask, cv2.convexHull(np.round(uv).astype(np.int32)), 1)
     return mask.astype(bool)

@@ -20,11 +20,12 @@ import open3d as o3d
 from pydantic import BaseModel, ConfigDict, Field
 
 from .cloud import back_project, transform
+from .geometry import yaw_matrix, yaw_quaternion
 from .motion import CameraMotion, fuse, register_sequence
 from .objects import Fit, fit_objects, separate
 from .rgbd import FrameError, RGBDFrame, load_folder
 from .roles import TargetChoice, choose_target
-from .scene import Scene, scene_from_dict
+from .scene import NOMINAL_TABLE, Scene, scene_from_dict
 from .table import TablePlane, find_table
 
 
@@ -34,9 +35,12 @@ class PerceptionConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     nominal_table_center: tuple[float, float] = Field(
-        (0.40, 0.10), description="table centre x, y in WAIST when the camera pose is unknown [m]"
+        NOMINAL_TABLE.center,
+        description="table centre x, y in WAIST when the camera pose is unknown [m]",
     )
-    nominal_table_height: float = Field(-0.12, description="its top's z in WAIST [m]")
+    nominal_table_height: float = Field(
+        NOMINAL_TABLE.height, description="its top's z in WAIST [m]"
+    )
     max_range: float = Field(1.6, gt=0, description="depth beyond this is ignored [m]")
     stride: int = Field(2, ge=1, le=8, description="use every n-th pixel row and column")
     max_points: int = Field(
@@ -74,8 +78,7 @@ def _top_colour(f: Fit, frame: RGBDFrame, world_T_camera: np.ndarray) -> np.ndar
     """Mean RGB over a 7x7 grid on the fit's top face (its inner 70 %)."""
     g = np.linspace(-0.35, 0.35, 7)
     gx, gy = np.meshgrid(g * f.size[0], g * f.size[1])
-    c, s = np.cos(f.yaw), np.sin(f.yaw)
-    xy = np.column_stack([gx.ravel(), gy.ravel()]) @ np.array([[c, s], [-s, c]])
+    xy = np.column_stack([gx.ravel(), gy.ravel()]) @ yaw_matrix(f.yaw)[:2, :2].T
     top = np.column_stack([xy + f.center[:2], np.full(len(xy), f.center[2] + f.size[2] / 2)])
     uv = np.round(project(top, frame, world_T_camera)).astype(int)
     h, w = frame.color.shape[:2]
@@ -101,7 +104,7 @@ def _scene_dict(
             "kind": f.kind,
             "role": role,
             "position": f.center.tolist(),
-            "quaternion": [math.cos(f.yaw / 2), 0.0, 0.0, math.sin(f.yaw / 2)],
+            "quaternion": yaw_quaternion(f.yaw),
             "confidence": round(f.confidence, 4),
         }
         if math.isfinite(f.residual):

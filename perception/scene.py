@@ -16,6 +16,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator, model_validator
 
 from .errors import SceneError
+from .geometry import yaw_of
 
 Finite = Annotated[float, Field(allow_inf_nan=False)]
 PositiveLength = Annotated[float, Field(gt=0.0, le=2.0)]
@@ -39,6 +40,11 @@ class Table(_Strict):
     center: tuple[Finite, Finite] = Field(description="x, y of the top's centre [m]")
     size: tuple[PositiveLength, PositiveLength] = Field(description="x, y full extents [m]")
     yaw: Finite = Field(default=0.0, description="rotation of the top about z [rad]")
+
+
+#: The cell's table where nothing says otherwise: perception's placement without a camera
+#: pose, the random scenes of the data sets and the evaluation, the RGBD fixtures.
+NOMINAL_TABLE = Table(height=-0.12, center=(0.40, 0.10), size=(0.5, 0.8))
 
 
 class SceneObject(_Strict):
@@ -90,8 +96,7 @@ class SceneObject(_Strict):
     @property
     def yaw(self) -> float:
         """Rotation about the world z axis [rad]."""
-        w, _, _, z = self.quaternion
-        return 2.0 * math.atan2(z, w)
+        return yaw_of(self.quaternion)
 
     @property
     def extents(self) -> Vec3:

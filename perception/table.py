@@ -10,11 +10,11 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
-import cv2
 import numpy as np
 import open3d as o3d
 
 from .errors import PerceptionError
+from .geometry import rectangle
 
 
 class NoTableError(PerceptionError):
@@ -33,16 +33,6 @@ class TablePlane(NamedTuple):
     center: tuple[float, float]  # x, y of the top's centre in WAIST [m]
     size: tuple[float, float]  # x, y extents in WAIST [m]
     yaw: float  # rotation of the top's rectangle about z [rad]
-
-
-def _rectangle(xy: np.ndarray) -> tuple[np.ndarray, tuple[float, float], float]:
-    """Centre, extents and yaw of the minimum-area rectangle around the points (OpenCV)."""
-    (cx, cy), (w, h), angle = cv2.minAreaRect(xy.astype(np.float32))
-    yaw = float(np.radians(angle))
-    if w < h:
-        w, h, yaw = h, w, yaw + np.pi / 2
-    yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2
-    return np.array([cx, cy]), (float(w), float(h)), yaw
 
 
 #: Least-squares refinements of the RANSAC plane at most (each re-selects the inliers).
@@ -128,7 +118,7 @@ def find_table(
         T[:3, 3] = np.array([nominal_center[0], nominal_center[1], nominal_height]) - t_centroid
         world_T_camera = T
     world = p @ world_T_camera[:3, :3].T + world_T_camera[:3, 3]
-    centre, size, yaw = _rectangle(world[:, :2])
+    centre, size, yaw = rectangle(world[:, :2])
     if derived:  # move the table's rectangle centre, not the visible inliers' mean, to nominal
         shift = np.array([*nominal_center]) - centre
         world_T_camera[:2, 3] += shift

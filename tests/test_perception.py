@@ -94,6 +94,33 @@ def test_frame_without_a_camera_pose_says_so() -> None:
     assert p.table.center == pytest.approx((0.40, 0.10), abs=1e-6)
 
 
+def test_frame_without_a_camera_pose_is_placed_on_the_nominal_table() -> None:
+    """Without T_world_camera the derived camera still looks at the table as the real one did.
+
+    single_cylinder's camera stands across the table from the robot and looks back at it: the
+    derived pose must turn the same way (within 1 deg), put the object where the camera sees it
+    (3 mm in the camera frame) and on the table top (2 mm); in WAIST it is off only by where the
+    visible part of the table centres on the nominal one (25 mm).
+    """
+    folder = FIXTURES / "single_cylinder"
+    p = perceive(folder)
+    truth = json.loads((folder / "truth.json").read_text())
+    true_T, derived_T = np.array(truth["T_world_camera"]), p.table.world_T_camera
+    turn = derived_T[:3, :3].T @ true_T[:3, :3]
+    assert math.degrees(math.acos(min(1.0, (np.trace(turn) - 1) / 2))) < 1.0
+    (obj,), (want,) = p.scene.objects, truth["scene"]["objects"]
+
+    def in_camera(T: np.ndarray, xyz) -> np.ndarray:
+        return T[:3, :3].T @ (np.asarray(xyz) - T[:3, 3])
+
+    seen, true_seen = in_camera(derived_T, obj.position), in_camera(true_T, want["position"])
+    assert np.linalg.norm(seen - true_seen) < 0.003
+    above = obj.position[2] - p.table.height
+    true_above = want["position"][2] - truth["scene"]["table"]["height"]
+    assert abs(above - true_above) < 0.002
+    assert np.linalg.norm(np.subtract(obj.position, want["position"])) < 0.025
+
+
 def test_camera_bump_is_detected_and_estimated() -> None:
     """The 1 cm / 1 deg bump is reported from frame 2 on, within 2 mm and 0.2 deg."""
     folder = FIXTURES / "bump_sequence"

@@ -214,17 +214,25 @@ def test_fine_network_takes_over_near_the_goal_and_hands_back(twin):
     assert handing.stage == "fine"
     np.testing.assert_allclose(handing.act(image, goal_image, world).v_g, fine_step, atol=1e-6)
     assert handing.stage == "fine"
-    other_goal = goal_image.copy()
-    handing.act(image, other_goal, world)  # a new goal: the coarse net hands over again
+    # The coarse net now reads the hand as far off: for the same goal the fine net keeps the
+    # hand; a new goal starts over with the coarse net, which then keeps it.
+    handing._approach = coarse_far._approach
+    handing.act(image, goal_image, world)
     assert handing.stage == "fine"
+    v_g = handing.act(image, goal_image.copy(), world).v_g
+    assert handing.stage == "coarse"
+    np.testing.assert_allclose(v_g, far, atol=1e-6)
 
     refused = LearnedPolicy(_constant_net(near), avoid, _constant_net(fine_large))
     assert refused.act(image, goal_image, world).v_g[0] == pytest.approx(0.004, abs=1e-6)
     assert refused.stage == "coarse"  # the fine net sees 20 mm: out of its range
 
-    handing._fine = refused._fine  # the fine net had the hand and now sees 20 mm
-    assert handing.act(image, other_goal, world).v_g[0] == pytest.approx(0.004, abs=1e-6)
-    assert handing.stage == "coarse"
+    back = LearnedPolicy(_constant_net(near), avoid, _constant_net(fine_small))
+    back.act(image, goal_image, world)
+    assert back.stage == "fine"
+    back._fine = refused._fine  # the fine net had the hand and now sees 20 mm
+    assert back.act(image, goal_image, world).v_g[0] == pytest.approx(0.004, abs=1e-6)
+    assert back.stage == "coarse"
 
 
 def test_exported_model_is_half_size_and_predicts_as_the_runs(tmp_path: Path):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import shutil
 from pathlib import Path
 
@@ -12,7 +13,7 @@ import torch
 
 from control.checkpoint import CheckpointError, load_network
 from control.networks import build_network, correlation, network_config
-from control.training import TrainConfig, TrainingError, evaluate, learning_rate, train
+from control.training import TrainConfig, TrainingError, evaluate, schedule, train
 from twin.dataset import generate, plan
 
 
@@ -68,10 +69,20 @@ def test_cpu_preset_fits_the_shipping_budget():
 
 def test_learning_rate_warms_up_then_decays():
     """The schedule rises over the first epoch, peaks, then falls to zero at the end."""
-    lrs = [learning_rate(s, 10, 100, 1e-3) for s in range(100)]
+    opt = torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=1e-3)
+    sched, lrs = schedule(opt, 10, 100), []
+    for _ in range(100):
+        lrs.append(opt.param_groups[0]["lr"])
+        opt.step()
+        sched.step()
     assert lrs[0] == pytest.approx(1e-4) and lrs[9] == pytest.approx(1e-3)
+    assert lrs[5] == pytest.approx(6e-4)  # linear: (step + 1) / 10 of the peak
+    assert lrs[55] == pytest.approx(0.5e-3 * (1 + math.cos(math.pi * 45 / 90)))
     assert all(a >= b for a, b in zip(lrs[9:], lrs[10:], strict=False))
     assert lrs[-1] < 1e-6
+    resumed = torch.optim.SGD([torch.zeros(1, requires_grad=True)], lr=1e-3)
+    schedule(resumed, 10, 100, start=55)
+    assert resumed.param_groups[0]["lr"] == pytest.approx(lrs[55], rel=1e-9)
 
 
 @pytest.mark.slow  # 45 s of training: `make test-all`

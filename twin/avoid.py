@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from perception import SceneObject
+from perception.geometry import yaw_matrix
 
 from .sphere import sphere_points
 from .world import World
@@ -29,11 +30,7 @@ def obstacle_elements(obj: SceneObject, size: float = ELEMENT_SIZE) -> np.ndarra
     if obj.kind == "cylinder":
         assert obj.radius is not None
         local = local[np.hypot(local[:, 0], local[:, 1]) <= obj.radius]
-    w, _, _, z = obj.quaternion
-    yaw = 2 * np.arctan2(z, w)
-    c, s = np.cos(yaw), np.sin(yaw)
-    R = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
-    return local @ R.T + obj.position
+    return local @ yaw_matrix(obj.yaw).T + obj.position
 
 
 def safety_values(

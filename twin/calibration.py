@@ -14,6 +14,7 @@ import numpy as np
 
 from perception import CameraInfo, Scene
 from perception.charuco import BoardSpec, board_on_table
+from perception.geometry import quaternion
 
 from .camera import MJ_TO_CV
 from .cell_camera import add_cell_camera, render
@@ -50,14 +51,13 @@ def add_board(
     # The printed face is the geom's +z face; the board's z points into the print.
     R = world_T_board[:3, :3] @ np.diag([1.0, -1.0, -1.0])
     centre = world_T_board[:3, 3] + world_T_board[:3, :3] @ np.array([w / 2, h / 2, 0.0])
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, R.flatten())
+    quat = quaternion(R)
     (body or spec.worldbody).add_geom(
         name="charuco",
         type=mujoco.mjtGeom.mjGEOM_BOX,
         size=[w / 2, h / 2, BOARD_THICKNESS / 2],
         pos=(centre - R[:, 2] * BOARD_THICKNESS / 2).tolist(),
-        quat=quat.tolist(),
+        quat=quat,
         material="charuco",
         contype=0,
         conaffinity=0,

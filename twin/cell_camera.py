@@ -17,6 +17,7 @@ import numpy as np
 from scipy.ndimage import grey_dilation, grey_erosion
 
 from perception import CameraInfo
+from perception.geometry import quaternion
 
 from .camera import MJ_TO_CV
 from .errors import JointStateError
@@ -30,10 +31,9 @@ def add_cell_camera(spec: mujoco.MjSpec, camera: CameraInfo, world_T_camera: np.
     w, h = camera.width, camera.height
     g = spec.visual.global_
     g.offwidth, g.offheight = max(g.offwidth, w), max(g.offheight, h)
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, (world_T_camera[:3, :3] @ MJ_TO_CV).flatten())
+    quat = quaternion(world_T_camera[:3, :3] @ MJ_TO_CV)
     cam = spec.worldbody.add_camera(
-        name=CELL_CAMERA, pos=world_T_camera[:3, 3].tolist(), quat=quat.tolist()
+        name=CELL_CAMERA, pos=world_T_camera[:3, 3].tolist(), quat=quat
     )
     cam.resolution = [w, h]
     cam.sensor_size = [w * 1e-3, h * 1e-3]  # only the ratio to the focal length matters

@@ -9,6 +9,8 @@ from typing import Annotated, NoReturn
 
 import typer
 
+from perception.scene import NOMINAL_TABLE
+
 from .choices import Network, Preset
 
 app = typer.Typer(
@@ -329,7 +331,7 @@ def calibrate(
     ],
     table_height: Annotated[
         float, typer.Option(help="z of the table top in WAIST [m] (the board lies on it)")
-    ] = -0.12,
+    ] = NOMINAL_TABLE.height,
     board_thickness: Annotated[float, typer.Option(help="[m]")] = 0.002,
     squares: Annotated[str, typer.Option(help="board squares along x,y")] = "7,5",
     square: Annotated[float, typer.Option(help="square side [m]")] = 0.04,

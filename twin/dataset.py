@@ -35,6 +35,7 @@ from typing import NamedTuple
 import numpy as np
 
 from perception import Scene, scene_from_dict
+from perception.geometry import yaw_quaternion
 
 from .avoid import hand_safety, world_elements
 from .camera import CameraRenderer, intrinsics, project
@@ -115,7 +116,7 @@ def fig5_scene(rng: np.random.Generator) -> Scene:
         "role": "target",
         "size": list(FIG5_CUBOID),
         "position": [x, y, TABLE["height"] + FIG5_CUBOID[2] / 2],
-        "quaternion": [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)],
+        "quaternion": yaw_quaternion(yaw),
     }
     return scene_from_dict({"table": TABLE, "objects": [target], "source": "dataset A"})
 

@@ -14,6 +14,7 @@ from typing import NamedTuple
 import numpy as np
 
 from perception import SceneObject
+from perception.geometry import yaw_matrix
 
 from .errors import UnreachableError
 from .ik import solve_ik
@@ -31,11 +32,8 @@ def look_down_pose(position: np.ndarray, yaw: float) -> np.ndarray:
         position: optical centre in WAIST [m].
         yaw: angle of the camera's x axis from world x, about world z [rad].
     """
-    c, s = math.cos(yaw), math.sin(yaw)
     T = np.eye(4)
-    T[:3, 0] = (c, s, 0.0)
-    T[:3, 1] = (-s, c, 0.0)
-    T[:3, 2] = (0.0, 0.0, 1.0)  # the camera looks along -z, i.e. down
+    T[:3, :3] = yaw_matrix(yaw)  # the camera's z is world z: it looks along -z, i.e. down
     T[:3, 3] = position
     return T
 

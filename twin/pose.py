@@ -9,20 +9,21 @@ own axes and then rotating it by the rotation vector reaches the pose of Image 2
 from __future__ import annotations
 
 import numpy as np
-import pinocchio as pin
 from scipy.spatial.transform import Rotation
+
+from perception.geometry import from_rotvec, rotvec
 
 
 def pose_difference(pose_1: np.ndarray, pose_2: np.ndarray) -> np.ndarray:
     """(6,) motion from camera pose 1 to camera pose 2: pose_2 = pose_1 @ [exp(r), t]."""
     rel = np.linalg.inv(pose_1) @ pose_2
-    return np.concatenate([rel[:3, 3], pin.log3(rel[:3, :3])])
+    return np.concatenate([rel[:3, 3], rotvec(rel[:3, :3])])
 
 
 def apply_difference(pose_1: np.ndarray, delta: np.ndarray) -> np.ndarray:
     """The 4x4 pose reached from ``pose_1`` by the motion ``delta`` (the inverse of the above)."""
     step = np.eye(4)
-    step[:3, :3] = pin.exp3(np.asarray(delta[3:], dtype=float))
+    step[:3, :3] = from_rotvec(np.asarray(delta[3:], dtype=float))
     step[:3, 3] = delta[:3]
     return pose_1 @ step
 

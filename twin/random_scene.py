@@ -12,11 +12,13 @@ import math
 import numpy as np
 
 from perception import Scene, SceneError, scene_from_dict
+from perception.geometry import yaw_quaternion
+from perception.scene import NOMINAL_TABLE
 
 from .errors import SceneRejected
 from .world import World
 
-TABLE = {"height": -0.12, "center": [0.40, 0.10], "size": [0.5, 0.8]}
+TABLE = NOMINAL_TABLE.model_dump()
 TARGET_AREA = ((0.30, 0.42), (0.04, 0.26))  # x, y ranges of the target's centre [m]
 
 
@@ -28,7 +30,7 @@ def _primitive(rng: np.random.Generator, oid: str, role: str, xy: np.ndarray) ->
         "id": oid,
         "role": role,
         "position": [float(xy[0]), float(xy[1]), TABLE["height"] + height / 2],
-        "quaternion": [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)],
+        "quaternion": yaw_quaternion(yaw),
     }
     if rng.random() < 0.5:
         o.update(kind="box", size=[short, long_, height])

@@ -21,13 +21,15 @@ from scipy.spatial.transform import Rotation
 
 from perception import Scene, scene_from_dict
 from perception.files import staged_folder
+from perception.geometry import quaternion, yaw_quaternion
+from perception.scene import NOMINAL_TABLE
 
 from .camera import MJ_TO_CV
 from .robot import ARM_JOINTS, joint_table
 from .world import build_spec
 
 WIDTH, HEIGHT, FOVY = 640, 480, 42.5
-TABLE = {"height": -0.12, "center": [0.40, 0.10], "size": [0.5, 0.8]}
+TABLE = NOMINAL_TABLE.model_dump()
 CAMERA_POSITION = np.array([0.95, 0.12, 0.30])  # [m], WAIST frame: across the table
 CAMERA_LOOK_AT = np.array([0.38, 0.12, -0.12])
 
@@ -64,10 +66,9 @@ def render_view(
     The robot stands at home, its left arm at ``arm_q`` when given.
     """
     spec = build_spec(scene)
-    quat = np.zeros(4)
-    mujoco.mju_mat2Quat(quat, world_T_cam[:3, :3].flatten())
+    quat = quaternion(world_T_cam[:3, :3])
     spec.worldbody.add_camera(
-        name="rgbd", pos=world_T_cam[:3, 3].tolist(), quat=quat.tolist(), fovy=FOVY
+        name="rgbd", pos=world_T_cam[:3, 3].tolist(), quat=quat, fovy=FOVY
     )
     model = spec.compile()
     data = mujoco.MjData(model)
@@ -148,13 +149,12 @@ def _obj(
     height: float | None = None,
 ) -> dict:
     h = size[2] if size is not None else height
-    w = math.radians(yaw_deg) / 2
     d = {
         "id": oid,
         "kind": kind,
         "role": role,
         "position": [xy[0], xy[1], TABLE["height"] + h / 2],
-        "quaternion": [math.cos(w), 0.0, 0.0, math.sin(w)],
+        "quaternion": yaw_quaternion(math.radians(yaw_deg)),
     }
     if kind == "box":
         d["size"] = list(size)

@@ -127,9 +127,8 @@ class RerunTelemetry(NullTelemetry):
             robot = m.body_rootid[body] == self._root
             if body == 0 or (robot and m.geom_group[g] != 2) or m.geom_rgba[g, 3] == 0:
                 continue  # the floor; robot collision geometry (the visual twin is enough)
-            R = np.zeros(9)
-            mujoco.mju_quat2Mat(R, m.geom_quat[g])
-            R, pos, size = R.reshape(3, 3), m.geom_pos[g], m.geom_size[g]
+            R = Rotation.from_quat(m.geom_quat[g], scalar_first=True).as_matrix()
+            pos, size = m.geom_pos[g], m.geom_size[g]
             colour = (np.clip(m.geom_rgba[g, :3], 0, 1) * 255).astype(np.uint8)
             quat = rr.Quaternion(xyzw=_quat_xyzw(R))
             t = m.geom_type[g]

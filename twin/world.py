@@ -14,6 +14,7 @@ import mujoco
 import numpy as np
 
 from perception import Scene, SceneObject
+from perception.geometry import yaw_matrix, yaw_quaternion
 
 from .errors import JointStateError, SceneRejected
 from .robot import ARM_JOINTS, CAMERA_NAME, FINGER_JOINTS, SCENE_XML, joint_table
@@ -28,10 +29,6 @@ CROSS_THICKNESS = 0.0005  # [m]: raised above the top face so it never z-fights
 PENETRATION_TOLERANCE = 0.001
 #: An object's bottom may sit this far below or above the table top [m].
 RESTING_TOLERANCE = 0.002
-
-
-def _yaw_quat(yaw: float) -> list[float]:
-    return [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
 
 
 def _add_cross(body: mujoco.MjsBody, obj: SceneObject, top: float) -> None:
@@ -71,7 +68,7 @@ def build_spec(scene: Scene) -> mujoco.MjSpec:
     table = spec.worldbody.add_body(
         name="table",
         pos=[t.center[0], t.center[1], t.height - TABLE_THICKNESS / 2],
-        quat=_yaw_quat(t.yaw),
+        quat=yaw_quaternion(t.yaw),
     )
     table.add_geom(
         name="table",
@@ -87,7 +84,7 @@ def build_spec(scene: Scene) -> mujoco.MjSpec:
 def _check_resting(scene: Scene) -> None:
     """Every object stands on the table top, inside its rectangle."""
     t = scene.table
-    c, s = math.cos(t.yaw), math.sin(t.yaw)
+    R = yaw_matrix(t.yaw)[:2, :2]
     for i, obj in enumerate(scene.objects):
         field = f"objects[{i}] ({obj.id})"
         bottom = obj.position[2] - obj.extents[2] / 2
@@ -102,8 +99,7 @@ def _check_resting(scene: Scene) -> None:
                 f"{field}.position[2] = {obj.position[2]:.4f}: the object floats "
                 f"{gap * 1000:.1f} mm above the table top at z = {t.height:.4f}"
             )
-        dx, dy = obj.position[0] - t.center[0], obj.position[1] - t.center[1]
-        u, v = c * dx + s * dy, -s * dx + c * dy
+        u, v = (np.asarray(obj.position[:2]) - t.center) @ R
         if abs(u) > t.size[0] / 2 or abs(v) > t.size[1] / 2:
             raise SceneRejected(
                 f"{field}.position = {list(obj.position)}: not over the table "

@@ -1,0 +1,56 @@
+"""Rotations and footprints, one way each: SciPy's ``Rotation`` in the project's conventions.
+
+Quaternions are MuJoCo's and the scene's (w, x, y, z); a yaw is a rotation about WAIST's z
+axis. Every package converts through here (or through SciPy directly for batches), so no
+module writes its own cos/sin matrix or quaternion formula.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+def yaw_matrix(yaw: float) -> np.ndarray:
+    """3x3 rotation by ``yaw`` [rad] about z."""
+    return Rotation.from_euler("z", yaw).as_matrix()
+
+
+def yaw_quaternion(yaw: float) -> list[float]:
+    """(w, x, y, z) of a rotation by ``yaw`` [rad] about z."""
+    return Rotation.from_euler("z", yaw).as_quat(scalar_first=True).tolist()
+
+
+def quaternion(R: np.ndarray) -> list[float]:
+    """(w, x, y, z) of the rotation matrix ``R`` (MuJoCo's order)."""
+    return Rotation.from_matrix(R).as_quat(scalar_first=True).tolist()
+
+
+def yaw_of(q: tuple[float, float, float, float]) -> float:
+    """The rotation about z [rad] of a (w, x, y, z) quaternion that turns about z only."""
+    return float(Rotation.from_quat(q, scalar_first=True).as_rotvec()[2])
+
+
+def rotvec(R: np.ndarray) -> np.ndarray:
+    """Rotation vector (axis x angle [rad]) of ``R``: SO(3)'s log."""
+    return Rotation.from_matrix(R).as_rotvec()
+
+
+def from_rotvec(v: np.ndarray) -> np.ndarray:
+    """3x3 rotation of the rotation vector ``v``: SO(3)'s exp."""
+    return Rotation.from_rotvec(v).as_matrix()
+
+
+def rectangle(xy: np.ndarray) -> tuple[np.ndarray, tuple[float, float], float]:
+    """The minimum-area rectangle around the points (OpenCV's ``minAreaRect``).
+
+    Returns:
+        centre (x, y), extents (long side first) and the long side's yaw in [-pi/2, pi/2).
+    """
+    (cx, cy), (w, h), angle = cv2.minAreaRect(np.asarray(xy, np.float32))
+    yaw = float(np.radians(angle))
+    if w < h:
+        w, h, yaw = h, w, yaw + np.pi / 2
+    yaw = (yaw + np.pi / 2) % np.pi - np.pi / 2
+    return np.array([cx, cy]), (float(w), float(h)), yaw
