@@ -151,6 +151,23 @@ def driver_latency(n: int = 100) -> dict:
     }
 
 
+def table(result: dict) -> str:
+    """The printed table of a result."""
+    wire, drv = result["echo"], result["driver_loop"]
+    return "\n".join(
+        [
+            "bus round trip, two processes on loopback",
+            f"{'path':>28} {'median ms':>10} {'p99 ms':>8} {'max ms':>8} {'n':>6}  target",
+            f"{'echo (codec + safety + wire)':>28} {wire['median_ms']:10.3f} "
+            f"{wire['p99_ms']:8.3f} {wire['max_ms']:8.2f} {wire['messages']:6d}  "
+            "median <= 0.3, p99 <= 2",
+            f"{'driver loop (mock, 100 Hz)':>28} {drv['median_ms']:10.3f} {drv['p99_ms']:8.3f} "
+            f"{drv['max_ms']:8.2f} {drv['messages']:6d}  (one 10 ms cycle at most)",
+            f"sustained: {wire['sustained_per_s']:.0f} command->state round trips per second",
+        ]
+    )
+
+
 def main() -> None:
     """Run the benchmark, print the table and write the JSON."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -177,19 +194,8 @@ def main() -> None:
         proc.stdin.close()
         proc.wait(10)
     drv = driver_latency()
-    print(f"bus round trip, two processes on loopback, {os.cpu_count()} CPUs")
-    print(f"{'path':>28} {'median ms':>10} {'p99 ms':>8} {'max ms':>8} {'n':>6}  target")
-    print(
-        f"{'echo (codec + safety + wire)':>28} {wire['median_ms']:10.3f} {wire['p99_ms']:8.3f} "
-        f"{wire['max_ms']:8.2f} {wire['messages']:6d}  median <= 0.3, p99 <= 2"
-    )
-    print(
-        f"{'driver loop (mock, 100 Hz)':>28} {drv['median_ms']:10.3f} {drv['p99_ms']:8.3f} "
-        f"{drv['max_ms']:8.2f} {drv['messages']:6d}  (one 10 ms cycle at most)"
-    )
-    print(f"sustained: {wire['sustained_per_s']:.0f} command->state round trips per second")
-    result = {"benchmark": "bus", "echo": wire, "driver_loop": drv, "cpus": os.cpu_count()}
-    write_json(args.json, result)
+    result = {"benchmark": "bus", "echo": wire, "driver_loop": drv}
+    print(table(write_json(args.json, result)))
 
 
 if __name__ == "__main__":

@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import platform
 import sys
 import tempfile
 import time
@@ -158,68 +156,59 @@ def real_cell(repeats: int) -> list[dict]:
     return rows
 
 
+def table(result: dict) -> str:
+    """The printed tables of a result."""
+    lines = [
+        "recording playback (fixture -> .db3 -> SDK) vs the folder's scene",
+        f"  {'fixture':>17} {'frames':>6} {'ids':>4} {'worst mm':>9} {'box yaw deg':>11} "
+        f"{'read ms':>8}",
+    ]
+    for r in result["playback"]:
+        lines.append(
+            f"  {r['fixture']:>17} {r['frames']:6d} {'ok' if r['same_ids'] else 'NO':>4} "
+            f"{r['worst_mm']:9.3f} {r['worst_box_yaw_deg']:11.3f} {r['read_ms']:8.1f}"
+        )
+    cal = result["calibration"]
+    lines += [
+        f"\nChArUco on the table, {cal['poses']} twin-rendered poses at {cal['resolution']} "
+        "(blur 0.8 px, noise 3/255); target 1 mm / 0.1 deg",
+        f"  max {cal['max_mm']:.3f} mm / {cal['max_deg']:.4f} deg, median "
+        f"{cal['median_mm']:.3f} mm / {cal['median_deg']:.4f} deg, "
+        f"{cal['ms_per_frame']:.1f} ms per frame",
+    ]
+    if not result["real_cell"]:
+        return "\n".join([*lines, "\nreal HD cell frames: not present beside the repository"])
+    lines += [
+        "\nreal HD cell frames (M2T2 real_world, 1280x720, workspace = its scene_bounds)",
+        f"  {'frame':>5} {'labelled':>8} {'matched 1x':>10} {'split':>5} {'missed':>6} "
+        f"{'spurious':>8} {'stable':>6} {'objects ms':>10} {'total ms':>8}",
+    ]
+    for r in result["real_cell"]:
+        if "error" in r:
+            lines.append(f"  {r['frame']:>5} {r['error']}")
+            continue
+        lines.append(
+            f"  {r['frame']:>5} {r['labelled']:8d} {r['matched_once']:10d} {r['split']:5d} "
+            f"{r['missed']:6d} {r['spurious']:8d} "
+            f"{'yes' if r['same_count_every_run'] else 'no':>6} "
+            f"{r['timings_ms']['objects']:10.1f} {r['timings_ms']['total']:8.1f}"
+        )
+    lines.append("  target: every labelled object matched once, <= 1 spurious; <= 100 ms per frame")
+    return "\n".join(lines)
+
+
 def main() -> None:
+    """Run the benchmark, print the tables and write the JSON."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--json", type=Path, default=ROOT / "bench" / "results" / "cell.json")
     parser.add_argument("--poses", type=int, default=10)
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
-    machine = {
-        "cpu": platform.processor() or platform.machine(),
-        "cpus": os.cpu_count(),
-        "date": time.strftime("%Y-%m-%d"),
-    }
     pb = playback()
-    print("recording playback (fixture -> .db3 -> SDK) vs the folder's scene")
-    print(
-        f"  {'fixture':>17} {'frames':>6} {'ids':>4} {'worst mm':>9} {'box yaw deg':>11} "
-        f"{'read ms':>8}"
-    )
-    for r in pb:
-        print(
-            f"  {r['fixture']:>17} {r['frames']:6d} {'ok' if r['same_ids'] else 'NO':>4} "
-            f"{r['worst_mm']:9.3f} {r['worst_box_yaw_deg']:11.3f} {r['read_ms']:8.1f}"
-        )
     cal = calibration(args.poses)
-    print(
-        f"\nChArUco on the table, {cal['poses']} twin-rendered poses at {cal['resolution']} "
-        "(blur 0.8 px, noise 3/255); target 1 mm / 0.1 deg"
-    )
-    print(
-        f"  max {cal['max_mm']:.3f} mm / {cal['max_deg']:.4f} deg, median "
-        f"{cal['median_mm']:.3f} mm / {cal['median_deg']:.4f} deg, "
-        f"{cal['ms_per_frame']:.1f} ms per frame"
-    )
     real = real_cell(args.repeats) if M2T2.is_dir() else []
-    if real:
-        print("\nreal HD cell frames (M2T2 real_world, 1280x720, workspace = its scene_bounds)")
-        print(
-            f"  {'frame':>5} {'labelled':>8} {'matched 1x':>10} {'split':>5} {'missed':>6} "
-            f"{'spurious':>8} {'stable':>6} {'objects ms':>10} {'total ms':>8}"
-        )
-        for r in real:
-            if "error" in r:
-                print(f"  {r['frame']:>5} {r['error']}")
-                continue
-            print(
-                f"  {r['frame']:>5} {r['labelled']:8d} {r['matched_once']:10d} {r['split']:5d} "
-                f"{r['missed']:6d} {r['spurious']:8d} "
-                f"{'yes' if r['same_count_every_run'] else 'no':>6} "
-                f"{r['timings_ms']['objects']:10.1f} {r['timings_ms']['total']:8.1f}"
-            )
-        print("  target: every labelled object matched once, <= 1 spurious; <= 100 ms per frame")
-    else:
-        print("\nreal HD cell frames: ../shared/rgbd not present, skipped")
-    write_json(
-        args.json,
-        {
-            "benchmark": "cell",
-            "machine": machine,
-            "playback": pb,
-            "calibration": cal,
-            "real_cell": real,
-        },
-    )
+    result = {"benchmark": "cell", "playback": pb, "calibration": cal, "real_cell": real}
+    print(table(write_json(args.json, result)))
 
 
 if __name__ == "__main__":

@@ -87,7 +87,7 @@ def groups(heldout: Path, split: Split) -> tuple[dict[str, np.ndarray], dict[str
     return pairs, near
 
 
-def table(net: torch.nn.Module, split: Split, index: dict[str, np.ndarray]) -> dict:
+def errors_by_group(net: torch.nn.Module, split: Split, index: dict[str, np.ndarray]) -> dict:
     """Mean |error| per axis of a CNN_approach on each group of held-out pairs."""
     return {
         name: one_shot(net, split, idx, 64) | {"pairs": int(len(idx))}
@@ -159,6 +159,49 @@ def servo(model: Path, sessions: int) -> dict:
     return evaluate(sessions, 0, config, make_policy=lambda goal: policy)["summary"]
 
 
+def table(result: dict) -> str:
+    """The printed tables of a result."""
+    lines = [
+        f"CNN_approach one-shot on held-out pairs ({result['model']})",
+        f"{'network':>8}{'pairs':>12}{'n':>6}"
+        + "".join(f"{a:>9}" for a in ("x mm", "y mm", "z mm"))
+        + "".join(f"{a:>9}" for a in ("phi deg", "theta", "psi")),
+    ]
+    rows = [("coarse", result["one_shot"])]
+    if result["one_shot_fine"]:
+        rows += [
+            ("fine 1x", result["one_shot_fine"]),
+            ("fine 2x", result["one_shot_fine_symmetric"]),
+        ]
+    for net_name, results in rows:
+        for name, r in results.items():
+            lines.append(
+                f"{net_name:>8}{name:>12}{r['pairs']:6d}"
+                + "".join(f"{e:9.2f}" for e in r["mae_mm"])
+                + "".join(f"{e:9.2f}" for e in r["mae_deg"])
+            )
+    maps = result.get("avoid_maps", 1000)
+    lines += [
+        f"\nCNN_avoid MSE on {maps} held-out maps: {result['avoid_mse']:.4f} (paper: 0.15)",
+        "\ninference, both networks, batch 1, taking turns in one loop (target <= 5 ms):",
+        *(f"  {name:>24} {ms:6.2f} ms" for name, ms in result["inference_ms"].items()),
+        "\ndata-size curve (servo: control evaluate protocol, seed 0)",
+        f"{'pairs':>8}{'one-shot mm':>13}{'deg':>7}{'servo mm':>10}{'deg':>7}{'converged':>11}",
+    ]
+    for r in result["curve"]:
+        lines.append(
+            f"{r['train_pairs']:8d}{r['one_shot_position_mm']:13.2f}"
+            f"{r['one_shot_orientation_deg']:7.2f}{r['servo_position_mm']:10.2f}"
+            f"{r['servo_orientation_deg']:7.2f}{r['servo_converged']:>11}"
+        )
+    paper = result["paper_table_2"]
+    lines.append(
+        "paper's Table 2 (servo): "
+        + ", ".join(f"{n}: {mm} mm {deg} deg" for n, (mm, deg) in paper.items())
+    )
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--model", type=Path, default=SHIPPED)
@@ -171,36 +214,18 @@ def main() -> None:
 
     split = Split([heldout], 0.0, None, 0)
     ranges_index, near = groups(heldout, split)
-    ranges = table(load_network(args.model, "approach"), split, ranges_index)
+    ranges = errors_by_group(load_network(args.model, "approach"), split, ranges_index)
     fine = both = None
     if has_network(args.model, "approach_fine"):
         fine_net = load_network(args.model, "approach", "approach_fine")
-        fine = table(fine_net, split, near)
+        fine = errors_by_group(fine_net, split, near)
         both = {name: symmetric(fine_net, split, idx) for name, idx in near.items()}
-    print(f"\nCNN_approach one-shot on held-out pairs ({args.model})")
-    print(
-        f"{'network':>8}{'pairs':>12}{'n':>6}"
-        + "".join(f"{a:>9}" for a in ("x mm", "y mm", "z mm"))
-        + "".join(f"{a:>9}" for a in ("phi deg", "theta", "psi"))
-    )
-    rows = [("coarse", ranges)] + ([("fine 1x", fine), ("fine 2x", both)] if fine else [])
-    for net_name, results in rows:
-        for name, r in results.items():
-            print(
-                f"{net_name:>8}{name:>12}{r['pairs']:6d}"
-                + "".join(f"{e:9.2f}" for e in r["mae_mm"])
-                + "".join(f"{e:9.2f}" for e in r["mae_deg"])
-            )
 
     avoid_net = load_network(args.model, "avoid")
     avoid_split = Split([avoid_heldout], 0.0, None, 0)
     mse = one_shot(avoid_net, avoid_split, avoid_split.train, 64)["mse"]
-    print(f"\nCNN_avoid MSE on {len(avoid_split.train)} held-out maps: {mse:.4f} (paper: 0.15)")
 
     timing = inference_ms(args.model, 1) | inference_ms(args.model, os.cpu_count() or 1)
-    print("\ninference, both networks, batch 1 (target <= 5 ms):")
-    for name, ms in timing.items():
-        print(f"  {name:>24} {ms:6.2f} ms")
 
     curve = []
     for folder in [*args.curve, args.model]:
@@ -208,7 +233,7 @@ def main() -> None:
         shot = (
             ranges
             if folder == args.model
-            else table(load_network(folder, "approach"), split, ranges_index)
+            else errors_by_group(load_network(folder, "approach"), split, ranges_index)
         )
         all_err = [shot[k] for k in shot]
         s = servo(folder, args.sessions)
@@ -227,32 +252,23 @@ def main() -> None:
             }
         )
     curve.sort(key=lambda r: r["train_pairs"])
-    print("\ndata-size curve (servo: control evaluate protocol, seed 0)")
-    print(f"{'pairs':>8}{'one-shot mm':>13}{'deg':>7}{'servo mm':>10}{'deg':>7}{'converged':>11}")
-    for r in curve:
-        print(
-            f"{r['train_pairs']:8d}{r['one_shot_position_mm']:13.2f}"
-            f"{r['one_shot_orientation_deg']:7.2f}{r['servo_position_mm']:10.2f}"
-            f"{r['servo_orientation_deg']:7.2f}{r['servo_converged']:>11}"
-        )
-    print(
-        "paper's Table 2 (servo): "
-        + ", ".join(f"{n}: {mm} mm {deg} deg" for n, (mm, deg) in PAPER_TABLE_2.items())
-    )
-    write_json(
+    result = write_json(
         args.json,
         {
+            "benchmark": "networks",
             "model": str(args.model),
             "one_shot": ranges,
             "one_shot_fine": fine,
             "one_shot_fine_symmetric": both,
             "avoid_mse": mse,
+            "avoid_maps": len(avoid_split.train),
             "inference_ms": timing,
             "curve": curve,
             "paper_table_2": {str(k): v for k, v in PAPER_TABLE_2.items()},
             "servo_sessions": args.sessions,
         },
     )
+    print(table(result))
 
 
 if __name__ == "__main__":

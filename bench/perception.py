@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import os
 import sys
 import tempfile
 from pathlib import Path
@@ -124,13 +123,48 @@ def clutter_frames(tmp: Path) -> list[dict]:
     return rows
 
 
-def _print_frames(title: str, rows: list[dict], describe) -> None:
+def _frames(title: str, rows: list[dict], describe) -> list[str]:
     """One line per frame: its error, or ``describe(row)`` and the time."""
-    if rows:
-        print(f"\n{title}")
+    lines = [f"\n{title}"] if rows else []
     for r in rows:
         text = r["error"] if "error" in r else f"{describe(r)}  {r['total_ms']:6.1f} ms"
-        print(f"  {r['frame']:>10}  {text}")
+        lines.append(f"  {r['frame']:>10}  {text}")
+    return lines
+
+
+def table(result: dict) -> str:
+    """The printed tables of a result."""
+    med, p90 = result["timings_ms"], result["timings_ms_p90"]
+    lines = [
+        f"perception time per 640x480 frame, median over {result['frames_timed']} runs (ms)",
+        *(f"  {s:>14} {med[s]:7.1f}  (p90 {p90[s]:6.1f})" for s in med),
+        "  target: total <= 100 ms",
+        "\naccuracy on fixtures (worst object): tolerances 5 mm, 5 mm, 3 deg, 1 deg",
+        f"  {'fixture':>17} {'objects':>7} {'kinds':>5} {'size mm':>8} {'pos mm':>7} "
+        f"{'yaw deg':>7} {'normal':>6}",
+    ]
+    for name, a in result["fixtures"].items():
+        pos = "n/a" if a["position_mm"] is None else f"{a['position_mm']:.1f}"
+        lines.append(
+            f"  {name:>17} {a['objects']:>7} {'ok' if a['kinds_ok'] else 'WRONG':>5} "
+            f"{a['size_mm']:8.1f} {pos:>7} {a['yaw_deg']:7.2f} {a['normal_deg']:6.2f}"
+        )
+    if not result["real_frames"]:
+        lines.append("\nreal frames: not present beside the repository, skipped")
+    lines += _frames(
+        "real frames (6-DOF GraspNet demo): IoU target >= 0.8, sugar height 175 +- 10 mm",
+        result["real_frames"],
+        lambda r: f"{r['kind']:>9} IoU {r['iou']:.3f} height {r['height_mm']:6.1f} mm",
+    )
+    lines += _frames(
+        "clutter (OSD, no ground truth; merged: stacked or overlapping fits as one box)",
+        result["clutter_frames"],
+        lambda r: (
+            f"{r['objects']:3d} objects ({r['boxes']} boxes, {r['cylinders']} cylinders, "
+            f"{r['merged_or_unfitted']} merged or unfitted)"
+        ),
+    )
+    return "\n".join(lines)
 
 
 def main() -> None:
@@ -149,52 +183,20 @@ def main() -> None:
             t = perceive(f).timings_ms
             for s in STAGES:
                 timings[s].append(t[s])
-    print(
-        f"perception time per 640x480 frame, median over {len(single)} fixtures x "
-        f"{args.repeats} (ms), {os.cpu_count()} CPUs"
-    )
-    for s in STAGES:
-        print(f"  {s:>14} {np.median(timings[s]):7.1f}  (p90 {np.percentile(timings[s], 90):6.1f})")
-    print("  target: total <= 100 ms")
     acc = {f.name: fixture_errors(f) for f in fixtures}
-    print("\naccuracy on fixtures (worst object): tolerances 5 mm, 5 mm, 3 deg, 1 deg")
-    print(
-        f"  {'fixture':>17} {'objects':>7} {'kinds':>5} {'size mm':>8} {'pos mm':>7} "
-        f"{'yaw deg':>7} {'normal':>6}"
-    )
-    for name, a in acc.items():
-        pos = "n/a" if a["position_mm"] is None else f"{a['position_mm']:.1f}"
-        print(
-            f"  {name:>17} {a['objects']:>7} {'ok' if a['kinds_ok'] else 'WRONG':>5} "
-            f"{a['size_mm']:8.1f} {pos:>7} {a['yaw_deg']:7.2f} {a['normal_deg']:6.2f}"
-        )
     with tempfile.TemporaryDirectory() as tmp:
         real = real_frames(Path(tmp))
         clutter = clutter_frames(Path(tmp))
-    if not real:
-        print("\nreal frames: ../shared/rgbd not present, skipped")
-    _print_frames(
-        "real frames (6-DOF GraspNet demo): IoU target >= 0.8, sugar height 175 +- 10 mm",
-        real,
-        lambda r: f"{r['kind']:>9} IoU {r['iou']:.3f} height {r['height_mm']:6.1f} mm",
-    )
-    _print_frames(
-        "clutter (OSD, no ground truth; merged: stacked or overlapping fits as one box)",
-        clutter,
-        lambda r: (
-            f"{r['objects']:3d} objects ({r['boxes']} boxes, {r['cylinders']} cylinders, "
-            f"{r['merged_or_unfitted']} merged or unfitted)"
-        ),
-    )
     result = {
         "benchmark": "perception",
-        "cpus": os.cpu_count(),
+        "frames_timed": len(single) * args.repeats,
         "timings_ms": {s: float(np.median(v)) for s, v in timings.items()},
+        "timings_ms_p90": {s: float(np.percentile(v, 90)) for s, v in timings.items()},
         "fixtures": acc,
         "real_frames": real,
         "clutter_frames": clutter,
     }
-    write_json(args.json, result)
+    print(table(write_json(args.json, result)))
 
 
 if __name__ == "__main__":

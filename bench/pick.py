@@ -15,9 +15,7 @@ in approach, servo and lift, the pick under 15 s of robot time.
 from __future__ import annotations
 
 import argparse
-import datetime
 import os
-import platform
 import sys
 from pathlib import Path
 
@@ -32,11 +30,19 @@ from control.evaluate import evaluate  # noqa: E402
 from control.policies import policy_factory  # noqa: E402
 
 
-def _cpu() -> str:
-    for line in Path("/proc/cpuinfo").read_text().splitlines():
-        if line.startswith("model name"):
-            return line.split(":", 1)[1].strip()
-    return platform.processor()
+def table(result: dict) -> str:
+    """The printed table of a result."""
+    head = f"{'policy':<9}{'error':>14}{'grasped':>10}{'servo ok':>10}{'approach':>10}"
+    lines = [head + f"{'collisions':>12}{'pick s':>8}"]
+    for r in result["rows"]:
+        lines.append(
+            f"{r['policy']:<9}{r['error_mm']:>6g} mm {r['error_deg']:>3g}°"
+            f"{r['grasped']:>6}/{r['sessions']:<3}{r['converged']:>7}/{r['sessions']:<3}"
+            f"{r['approach_collisions']:>9}{r['collisions']:>12}{r['pick_seconds_median']:>8.1f}"
+        )
+    paper = result["paper_real_robot"]
+    lines.append(f"{'paper':<9}{'real robot':>14}{paper['grasped']:>7}/{paper['attempts']}")
+    return "\n".join(lines)
 
 
 def main() -> None:
@@ -58,28 +64,14 @@ def main() -> None:
             s = s["summary"]
             rows.append({"policy": name, "error_mm": error[0], "error_deg": error[1], **s})
             print(f"{name} at {error[0]:g} mm / {error[1]:g} deg: {s['grasped']}/{s['sessions']}")
-    head = f"{'policy':<9}{'error':>14}{'grasped':>10}{'servo ok':>10}{'approach':>10}"
-    head += f"{'collisions':>12}{'pick s':>8}"
-    print(head)
-    for r in rows:
-        print(
-            f"{r['policy']:<9}{r['error_mm']:>6g} mm {r['error_deg']:>3g}°"
-            f"{r['grasped']:>6}/{r['sessions']:<3}{r['converged']:>7}/{r['sessions']:<3}"
-            f"{r['approach_collisions']:>9}{r['collisions']:>12}{r['pick_seconds_median']:>8.1f}"
-        )
-    print(f"{'paper':<9}{'real robot':>14}{'20/20':>10}")
-    write_json(
-        args.json,
-        {
-            "benchmark": "pick",
-            "machine": {"cpu": _cpu(), "cores": os.cpu_count()},
-            "date": datetime.date.today().isoformat(),
-            "sessions": args.sessions,
-            "seed": args.seed,
-            "rows": rows,
-            "paper_real_robot": {"grasped": 20, "attempts": 20},
-        },
-    )
+    result = {
+        "benchmark": "pick",
+        "sessions": args.sessions,
+        "seed": args.seed,
+        "rows": rows,
+        "paper_real_robot": {"grasped": 20, "attempts": 20},
+    }
+    print(table(write_json(args.json, result)))
 
 
 if __name__ == "__main__":

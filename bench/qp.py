@@ -8,7 +8,6 @@ control.qp.build_filter_qp exactly as the servo loop builds them.
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -65,6 +64,21 @@ def solve_cvxopt(p) -> tuple[np.ndarray | None, float]:
     return (np.array(sol["x"]).ravel() if sol["status"] == "optimal" else None), dt
 
 
+def table(result: dict) -> str:
+    """The printed table of a result."""
+    r = result
+    lines = [f"servo QP ({r['problems']} problems, 6 variables, box + 2 FOV rows)"]
+    for name, key in (("piqp (update + solve)", "piqp"), ("cvxopt (paper)", "cvxopt")):
+        lines.append(
+            f"  {name:<22} median {r[key + '_us_median']:8.1f} us  p99 {r[key + '_us_p99']:8.1f} us"
+        )
+    lines.append(
+        f"  ratio cvxopt/piqp {r['ratio']:.1f}x (one run); solution difference median "
+        f"{r['median_difference_rad']:.1e}, max {r['max_difference_rad']:.1e} rad"
+    )
+    return "\n".join(lines)
+
+
 def main() -> None:
     """Run both solvers on the same problems; print and write the comparison."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -86,27 +100,18 @@ def main() -> None:
         t_cvx.append(dt)
         if ref is not None and res.ok:
             diffs.append(float(np.abs(res.dq - ref).max()))
-    mp, mc = 1e6 * np.median(t_piqp), 1e6 * np.median(t_cvx)
-    print(
-        f"servo QP ({args.problems} problems, 6 variables, box + 2 FOV rows), {os.cpu_count()} CPUs"
-    )
-    for name, t, m in (("piqp (update + solve)", t_piqp, mp), ("cvxopt (paper)", t_cvx, mc)):
-        print(f"  {name:<22} median {m:8.1f} us  p99 {1e6 * np.percentile(t, 99):8.1f} us")
-    print(
-        f"  ratio cvxopt/piqp {mc / mp:.1f}x; solution difference median "
-        f"{np.median(diffs):.1e}, max {max(diffs):.1e} rad"
-    )
-    write_json(
-        args.json,
-        {
-            "benchmark": "qp",
-            "problems": args.problems,
-            "piqp_us_median": mp,
-            "cvxopt_us_median": mc,
-            "ratio": mc / mp,
-            "max_difference_rad": max(diffs),
-        },
-    )
+    result = {
+        "benchmark": "qp",
+        "problems": args.problems,
+        "piqp_us_median": 1e6 * float(np.median(t_piqp)),
+        "piqp_us_p99": 1e6 * float(np.percentile(t_piqp, 99)),
+        "cvxopt_us_median": 1e6 * float(np.median(t_cvx)),
+        "cvxopt_us_p99": 1e6 * float(np.percentile(t_cvx, 99)),
+        "median_difference_rad": float(np.median(diffs)),
+        "max_difference_rad": max(diffs),
+    }
+    result["ratio"] = result["cvxopt_us_median"] / result["piqp_us_median"]
+    print(table(write_json(args.json, result)))
 
 
 if __name__ == "__main__":

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import argparse
 import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -51,6 +50,21 @@ def time_renders(world: World, width: int, height: int, frames: int) -> dict[str
     return out
 
 
+def table(result: dict) -> str:
+    """The printed table of a result."""
+    lines = [
+        f"wrist-camera render, median of {result['frames']} frames (ms)",
+        f"{'size':>9} {'rgb':>7} {'rgb p90':>8} {'depth':>7} {'target':>7}  note",
+    ]
+    for r in result["rows"]:
+        target = f"{r['target_ms']:.1f}" if r["target_ms"] else "-"
+        lines.append(
+            f"{r['width']:>4}x{r['height']:<4} {r['rgb_median_ms']:7.2f} {r['rgb_p90_ms']:8.2f} "
+            f"{r['depth_median_ms']:7.2f} {target:>7}  {r['note']}"
+        )
+    return "\n".join(lines)
+
+
 def main() -> None:
     """Run the benchmark, print the table and write the JSON."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -63,21 +77,8 @@ def main() -> None:
         r = time_renders(world, w, h, args.frames)
         target = TARGET_MS.get((w, h))
         rows.append({"width": w, "height": h, "note": note, "target_ms": target, **r})
-    print(f"wrist-camera render, median of {args.frames} frames (ms), {os.cpu_count()} CPUs")
-    print(f"{'size':>9} {'rgb':>7} {'rgb p90':>8} {'depth':>7} {'target':>7}  note")
-    for r in rows:
-        target = f"{r['target_ms']:.1f}" if r["target_ms"] else "-"
-        print(
-            f"{r['width']:>4}x{r['height']:<4} {r['rgb_median_ms']:7.2f} {r['rgb_p90_ms']:8.2f} "
-            f"{r['depth_median_ms']:7.2f} {target:>7}  {r['note']}"
-        )
-    result = {
-        "benchmark": "render",
-        "frames": args.frames,
-        "machine": {"cpus": os.cpu_count(), "platform": platform.platform()},
-        "rows": rows,
-    }
-    write_json(args.json, result)
+    result = {"benchmark": "render", "frames": args.frames, "rows": rows}
+    print(table(write_json(args.json, result)))
 
 
 if __name__ == "__main__":

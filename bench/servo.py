@@ -15,7 +15,6 @@ GPU); telemetry is reported beside it. Target: median <= 10 ms, telemetry <= 1 m
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import tempfile
 from pathlib import Path
@@ -83,6 +82,27 @@ def session(seed: int, tmp: Path, make_policy, config: ServoConfig) -> dict:
     }
 
 
+def table(result: dict) -> str:
+    """The printed table of a result."""
+    rows, med, p90 = result["sessions"], result["ms_median"], result["ms_p90"]
+    lines = [
+        f"servo loop, {result['label']}, {len(rows)} Range 1 sessions, "
+        f"{result['iterations']} iterations (ms per iteration)",
+        f"  {'stage':>10} {'median':>8} {'p90':>8}",
+        *(f"  {k:>10} {med[k]:8.3f} {p90[k]:8.3f}" for k in med),
+        f"  {'compute':>10} {result['compute_ms_median']:8.3f} {result['compute_ms_p90']:8.3f}"
+        "   (render+policy+qp+io; target <= 10 ms; paper 1200 ms)",
+        f"  converged {sum(r['status'] == 'converged' for r in rows)}/{len(rows)}; iterations "
+        f"median {np.median([r['iterations'] for r in rows]):.0f}; worst final error "
+        f"{max(r['position_error_mm'] for r in rows):.3f} mm / "
+        f"{max(r['orientation_error_deg'] for r in rows):.3f} deg",
+        f"  telemetry: {med['telemetry']:.3f} ms per iteration in the loop (the worker thread "
+        f"logs it in {result['telemetry_worker_ms_median']:.3f} ms, off the control path), "
+        f".rrd {result['rrd_mb_per_100']:.2f} MB per 100 iterations",
+    ]
+    return "\n".join(lines)
+
+
 def main() -> None:
     """Run the benchmark, print the table and write the JSON."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -109,43 +129,24 @@ def main() -> None:
     compute = stages["render"] + stages["policy"] + stages["qp"] + stages["io"]
     its = sum(r["iterations"] for r in rows)
     rrd_per_100 = 100 * sum(r["rrd_bytes"] for r in rows) / its
-    print(
-        f"servo loop, {label}, {args.sessions} Range 1 sessions, {its} iterations, "
-        f"{os.cpu_count()} CPUs (ms per iteration)"
-    )
-    print(f"  {'stage':>10} {'median':>8} {'p90':>8}")
-    for k, v in stages.items():
-        print(f"  {k:>10} {np.median(v):8.3f} {np.percentile(v, 90):8.3f}")
-    print(
-        f"  {'compute':>10} {np.median(compute):8.3f} {np.percentile(compute, 90):8.3f}"
-        "   (render+policy+qp+io; target <= 10 ms; paper 1200 ms)"
-    )
-    conv = sum(r["status"] == "converged" for r in rows)
-    print(
-        f"  converged {conv}/{len(rows)}; iterations median "
-        f"{np.median([r['iterations'] for r in rows]):.0f}; worst final error "
-        f"{max(r['position_error_mm'] for r in rows):.3f} mm / "
-        f"{max(r['orientation_error_deg'] for r in rows):.3f} deg"
-    )
     worker = [ms for r in rows for ms in r["telemetry_worker_ms"]]
-    print(
-        f"  telemetry: {np.median(stages['telemetry']):.3f} ms per iteration in the loop "
-        f"(the worker thread logs it in {np.median(worker):.3f} ms, off the control path), "
-        f".rrd {rrd_per_100 / 1e6:.2f} MB per 100 iterations"
-    )
     result = {
         "benchmark": "servo",
+        "label": label,
         "policy": args.policy if args.preset == "cpu" else "learned (untrained, paper preset)",
         "preset": args.preset,
-        "cpus": os.cpu_count(),
         "iterations": its,
         "ms_median": {k: float(np.median(v)) for k, v in stages.items()},
+        "ms_p90": {k: float(np.percentile(v, 90)) for k, v in stages.items()},
         "telemetry_worker_ms_median": float(np.median(worker)),
         "compute_ms_median": float(np.median(compute)),
+        "compute_ms_p90": float(np.percentile(compute, 90)),
         "rrd_mb_per_100": rrd_per_100 / 1e6,
-        "sessions": [{k: v for k, v in r.items() if k != "stages"} for r in rows],
+        "sessions": [
+            {k: v for k, v in r.items() if k not in ("stages", "telemetry_worker_ms")} for r in rows
+        ],
     }
-    write_json(out, result)
+    print(table(write_json(out, result)))
 
 
 if __name__ == "__main__":

@@ -37,8 +37,11 @@ def test_servo_with_defaults_converges_and_writes_the_run(tmp_path: Path) -> Non
 
 
 def test_servo_refuses_what_is_not_there(tmp_path: Path) -> None:
-    """A driver that is not embedded, a missing model or scene: one line and exit 2, no run
-    folder; a policy that does not exist: typer's choice error naming the option."""
+    """Bad input: exit 2 and no run folder.
+
+    A driver that is not embedded, a missing model or scene: one line; a policy that does not
+    exist: typer's choice error naming the option.
+    """
     for args in (
         ["--driver", "hiro"],
         ["--policy", "learned", "--model", str(tmp_path / "no_model")],

@@ -1,0 +1,278 @@
+"""Render docs/benchmarks.md and the README's headline table from bench/results/*.json.
+
+Usage: .venv/bin/python bench/report.py [--check]
+
+Every table is printed by the benchmark's own ``table(result)`` from the JSON it wrote, so the
+docs show exactly what a run printed, and the README's headline numbers come from the same
+files. ``--check`` exits 1 when either file is not what the results give (the test suite runs
+it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+RESULTS = ROOT / "bench" / "results"
+DOC = ROOT / "docs" / "benchmarks.md"
+README = ROOT / "README.md"
+BEGIN, END = "<!-- headline: bench/report.py -->", "<!-- /headline -->"
+POLICIES = ("learned", "oracle", "ibvs")
+PAPER = {  # Table 1 and §7 of the paper
+    "position_mm": 4.5,
+    "orientation_deg": 1.6,
+    "iterations": "~40",
+    "ms_per_iteration": "1200 ms (GPU)",
+    "pick": "20/20 (real robot)",
+}
+
+
+def load(name: str) -> dict | None:
+    """``bench/results/<name>.json``, or None when that benchmark has not run."""
+    path = RESULTS / f"{name}.json"
+    return json.loads(path.read_text()) if path.is_file() else None
+
+
+def machine(result: dict) -> str:
+    """The line naming what measured ``result``."""
+    m = result.get("machine")
+    if not m or "cpu" not in m:
+        return "_Machine not recorded with this result._"
+    threads = f", torch {m['torch_threads']} threads" if m.get("torch_threads") else ""
+    return f"_Measured on {m['cpu']}, {m['cores']} cores{threads}, {m['date'][:10]}._"
+
+
+def _pick_row(pick: dict, policy: str, error_mm: float) -> dict | None:
+    rows = [r for r in pick["rows"] if r["policy"] == policy and r["error_mm"] == error_mm]
+    return rows[0] if rows else None
+
+
+def headline() -> str:
+    """The README's one results table: ours, the oracle, IBVS and the paper."""
+    ev = {p: load(f"evaluate_{p}") for p in POLICIES}
+    pick = load("pick")
+    lines = [
+        "| | ours (shipped networks) | oracle policy | IBVS baseline | paper |",
+        "|---|---|---|---|---|",
+    ]
+
+    def row(label: str, cell: Callable[[str], str], paper: str) -> None:
+        lines.append(f"| {label} | " + " | ".join(cell(p) for p in POLICIES) + f" | {paper} |")
+
+    def servo(fmt: Callable[[dict], str]) -> Callable[[str], str]:
+        return lambda p: fmt(ev[p]["summary"]) if ev[p] else "-"
+
+    n = next((e["summary"]["sessions"] for e in ev.values() if e), 0)
+    row(
+        f"servo: converged ({n} sessions, 0-3 obstacles)",
+        servo(lambda s: f"{s['converged']}/{s['sessions']}"),
+        "-",
+    )
+    row(
+        "servo: final error, position / orientation",
+        servo(lambda s: f"{s['position_error_mm']:.2f} mm / {s['orientation_error_deg']:.2f}°"),
+        f"{PAPER['position_mm']} mm / {PAPER['orientation_deg']}°",
+    )
+    row(
+        "servo: iterations (median)",
+        servo(lambda s: f"{s['iterations_median']:g}"),
+        PAPER["iterations"],
+    )
+    row(
+        "servo: compute per iteration (median, this machine)",
+        servo(lambda s: f"{s['ms_per_iteration_median']:.1f} ms"),
+        PAPER["ms_per_iteration"],
+    )
+    if pick is not None:
+        errors = sorted({r["error_mm"] for r in pick["rows"]})
+
+        def grasped(err: float) -> Callable[[str], str]:
+            def cell(p: str) -> str:
+                r = _pick_row(pick, p, err)
+                return f"{r['grasped']}/{r['sessions']}" if r else "-"
+
+            return cell
+
+        for err in errors:
+            r = next(r for r in pick["rows"] if r["error_mm"] == err)
+            label = (
+                "twin exact"
+                if err == 0
+                else f"at {err:g} mm / {r['error_deg']:g}° perception error"
+            )
+            row(
+                f"pick from home, {label}: grasped",
+                grasped(err),
+                PAPER["pick"] if err == 0 else "-",
+            )
+
+        def worst(key: str) -> Callable[[str], str]:
+            return lambda p: str(max(r[key] for r in pick["rows"] if r["policy"] == p))
+
+        row("pick: collisions (approach, servo, lift)", worst("collisions"), "-")
+        row(
+            "pick: robot time (median)",
+            lambda p: f"{_pick_row(pick, p, 0.0)['pick_seconds_median']:.1f} s",
+            "-",
+        )
+    return "\n".join(lines)
+
+
+def _block(text: str) -> str:
+    return f"```\n{text}\n```"
+
+
+#: Each section: title, the result files it shows (in order), how to run it, what it measures.
+SECTIONS = [
+    (
+        "The servo: the evaluation protocol (Table 1)",
+        [f"evaluate_{p}" for p in POLICIES],
+        "`.venv/bin/python bench/evaluate.py` (one policy: `control evaluate --sessions 40 "
+        "--seed 0 --policy learned`)",
+        "Random §6.2 targets with 0-3 obstacles 70-120 mm from them (§6.3), Range 1 starts, the "
+        "mock driver's joint-level arm in process; the same 40 sessions for each policy. The "
+        "oracle reads the true pose difference (the method's limit); IBVS servos on the red "
+        "cross's corners and has no obstacle map. A cylinder's goal keeps the start's yaw (any "
+        "closing direction fits it), so its ψ measures drift, not a turn to find. Compute per "
+        "iteration is this machine's; the paper's is its GPU's.",
+    ),
+    (
+        "The whole pick",
+        ["pick"],
+        "`.venv/bin/python bench/pick.py`",
+        "`control evaluate --task pick` for each policy, with the physics world exact and with "
+        "its objects off the twin's (moved horizontally, turned, their sizes off: the "
+        "perception benchmark's worst fixture error rounded up). Every session starts at HIRO's "
+        "home pose: approach, servo, preshape, descend, close, lift, hold; the grasp is judged "
+        "in the twin's physics. `pick s` is the median robot time of the whole pick at the "
+        "80 ms servo period.",
+    ),
+    (
+        "The servo loop: time per iteration by stage",
+        ["servo_learned", "servo_oracle", "servo_paper"],
+        "`.venv/bin/python bench/servo.py --policy learned|oracle` (`--preset paper`: 640x480 "
+        "renders and paper-sized, untrained networks)",
+        "10 sessions from seeded Range 1 starts on the target-only scene, telemetry saved. The "
+        "stages of one table are timed in the same run, so their shares hold on other "
+        "machines; tables of different runs compare only roughly.",
+    ),
+    (
+        "The networks: accuracy, inference, data-size curve",
+        ["networks"],
+        "`.venv/bin/python bench/networks.py [--curve MODEL ...]`",
+        "CNN_approach on held-out pairs (new scenes, `twin dataset approach --set heldout`) by "
+        "range; `fine 2x` is the fine network as the policy reads it (the mean of its Δx for "
+        "(current, goal) and the inverse of its Δx for (goal, current)). CNN_avoid's MSE on "
+        "held-out maps. Inference times take turns in one loop, so their ratios hold elsewhere. "
+        "The curve servos each model of the data-size curve over 20 protocol sessions (that "
+        "network alone), beside the paper's Table 2.",
+    ),
+    (
+        "The QP: piqp against cvxopt",
+        ["qp"],
+        "`.venv/bin/python bench/qp.py`",
+        "The same servo QPs solved by piqp (the servo's) and cvxopt (the paper's), both at "
+        "tight tolerances, taking turns in one run.",
+    ),
+    (
+        "Wrist-camera render",
+        ["render"],
+        "`.venv/bin/python bench/render.py`",
+        "Median of 200 frames at each preset size with the arm moving (MuJoCo on EGL, Mesa).",
+    ),
+    (
+        "Perception",
+        ["perception"],
+        "`.venv/bin/python bench/perception.py`",
+        "Time per stage and accuracy on every RGBD fixture; when the public real frames are "
+        "beside the repository (skipped otherwise), the 6-DOF GraspNet frames (IoU with the "
+        "object's points) and OSD clutter frames (no ground truth: the count of fits).",
+    ),
+    (
+        "The bus",
+        ["bus"],
+        "`.venv/bin/python bench/bus.py`",
+        "Command → state round trips between two processes on loopback, and the mock driver's "
+        "100 Hz loop.",
+    ),
+    (
+        "The real cell: recordings, calibration, HD frames",
+        ["cell"],
+        "`.venv/bin/python bench/cell.py`",
+        "Every RGBD fixture recorded through the RealSense SDK's software device and played "
+        "back through the live-camera path, against the folder's scene; the board-on-the-table "
+        "calibration on twin renders with blur and noise; and, when present beside the "
+        "repository, perception on two public 1280x720 robot-cell frames with labelled objects "
+        "(`stable`: the same number of fits on 3 runs). The eye-to-hand calibration with the "
+        "robot is measured by its test (`tests/test_calibration.py`).",
+    ),
+]
+
+
+def _table(name: str, result: dict) -> str:
+    import importlib
+
+    module = "evaluate" if name.startswith("evaluate_") else name.split("_")[0]
+    return importlib.import_module(f"bench.{module}").table(result)
+
+
+def page() -> str:
+    """The whole of docs/benchmarks.md."""
+    out = [
+        "# Benchmarks",
+        "",
+        "Generated by `bench/report.py` from `bench/results/*.json`: do not edit by hand; "
+        "`make bench` runs every benchmark and regenerates this page and the README's "
+        "headline table. Each benchmark prints the table shown and records the machine that ran "
+        "it. Speed on a shared machine varies between runs, so a speed claim is a ratio measured "
+        "in one run, with the absolute time beside it and the machine named.",
+        "",
+        "## Headline",
+        "",
+        headline(),
+    ]
+    for title, names, command, about in SECTIONS:
+        out += ["", f"## {title}", "", f"{command}. {about}"]
+        for name in names:
+            result = load(name)
+            if result is None:
+                out += ["", f"_`bench/results/{name}.json` not present: run the command above._"]
+                continue
+            out += ["", _block(_table(name, result)), "", machine(result)]
+    return "\n".join(out) + "\n"
+
+
+def readme(text: str) -> str:
+    """``text`` (the README) with its headline block regenerated."""
+    start, end = text.index(BEGIN) + len(BEGIN), text.index(END)
+    return text[:start] + "\n" + headline() + "\n" + text[end:]
+
+
+def main() -> None:
+    """Write the page and the README's headline, or check them."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true", help="exit 1 if either is out of date")
+    args = ap.parse_args()
+    from perception.files import write_text
+
+    wanted = {DOC: page(), README: readme(README.read_text())}
+    stale = [p for p, text in wanted.items() if not p.is_file() or p.read_text() != text]
+    if args.check:
+        for p in stale:
+            print(f"{p.relative_to(ROOT)}: out of date; run .venv/bin/python bench/report.py")
+        sys.exit(1 if stale else 0)
+    for p in stale:
+        write_text(p, wanted[p])
+        print(f"wrote {p.relative_to(ROOT)}")
+
+
+if __name__ == "__main__":
+    main()
