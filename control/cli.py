@@ -29,6 +29,8 @@ PolicyOpt = Annotated[
     PolicyName,
     typer.Option(help="where v_g and G come from: learned (the networks), oracle or ibvs"),
 ]
+SceneOpt = Annotated[Path, typer.Option(help="scene.json of the table")]
+TARGET_ONLY = Path("fixtures/scenes/target_only/scene.json")
 ModelOpt = Annotated[Path | None, typer.Option(help="learned: folder of approach/avoid networks")]
 ConnectOpt = Annotated[
     str | None,
@@ -77,9 +79,7 @@ def goal(
 @app.command()
 def servo(
     driver: DriverOpt = DriverKind.mock,
-    scene: Annotated[Path, typer.Option(help="scene.json to servo in")] = Path(
-        "fixtures/scenes/target_only/scene.json"
-    ),
+    scene: SceneOpt = TARGET_ONLY,
     policy: PolicyOpt = PolicyName.learned,
     model: ModelOpt = None,
     connect: ConnectOpt = None,
@@ -203,9 +203,7 @@ def servo(
 @app.command()
 def pick(
     driver: DriverOpt = DriverKind.mock,
-    scene: Annotated[Path, typer.Option(help="scene.json to pick in")] = Path(
-        "fixtures/scenes/target_only/scene.json"
-    ),
+    scene: SceneOpt = TARGET_ONLY,
     policy: PolicyOpt = PolicyName.learned,
     model: ModelOpt = None,
     connect: ConnectOpt = None,
@@ -312,7 +310,7 @@ def pick(
 def calibrate_hand_command(
     connect: Annotated[str, typer.Option(help="endpoint of the running `drivers serve`")],
     out: Annotated[Path, typer.Option(help="calibration.json to write")],
-    driver: Annotated[str, typer.Option(help="what the driver drives: mock or hiro")] = "hiro",
+    driver: Annotated[DriverKind, typer.Option(help="what the driver drives")] = DriverKind.hiro,
     serial: Annotated[str | None, typer.Option(help="the RealSense (default: the first)")] = None,
     scene: Annotated[
         Path, typer.Option(help="scene.json of what is on the table (for collision-free moves)")

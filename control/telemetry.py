@@ -16,7 +16,7 @@ import numpy as np
 
 from twin.robot import ARM_JOINTS
 from twin.sphere import sphere_points
-from twin.telemetry import WRIST_IMAGE, NullTelemetry, RerunTelemetry
+from twin.telemetry import WRIST_IMAGE, NullTelemetry, RerunTelemetry, twin_blueprint
 from twin.world import World
 
 from .tick import Tick
@@ -34,27 +34,15 @@ def servo_blueprint():
     """The servo's layout: 3D scene | wrist and goal views, avoid map | plots."""
     import rerun.blueprint as rrb
 
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial3DView(name="twin", origin="/world"),
-            rrb.Vertical(
-                rrb.Spatial2DView(name="wrist camera", origin=WRIST_IMAGE),
-                rrb.Spatial2DView(name="goal", origin="/goal"),
-                rrb.Spatial3DView(
-                    name="avoid map", origin=WRIST_IMAGE.removesuffix("/image") + "/avoid"
-                ),
-            ),
-            rrb.Vertical(
-                rrb.TimeSeriesView(name="pose error (mm, deg)", origin="/control/error"),
-                rrb.TimeSeriesView(
-                    name="joints: measured and commanded [rad]", origin="/control/joints"
-                ),
-                rrb.TimeSeriesView(name="t_g, QP status, timings [ms]", origin="/control/status"),
-            ),
-            column_shares=[3, 2, 2],
-        ),
-        collapse_panels=True,
+    avoid = rrb.Spatial3DView(
+        name="avoid map", origin=WRIST_IMAGE.removesuffix("/image") + "/avoid"
     )
+    plots = (
+        rrb.TimeSeriesView(name="pose error (mm, deg)", origin="/control/error"),
+        rrb.TimeSeriesView(name="joints: measured and commanded [rad]", origin="/control/joints"),
+        rrb.TimeSeriesView(name="t_g, QP status, timings [ms]", origin="/control/status"),
+    )
+    return twin_blueprint((avoid,), plots)
 
 
 def _unit(v: np.ndarray) -> np.ndarray:

@@ -32,9 +32,7 @@ def add_cell_camera(spec: mujoco.MjSpec, camera: CameraInfo, world_T_camera: np.
     g = spec.visual.global_
     g.offwidth, g.offheight = max(g.offwidth, w), max(g.offheight, h)
     quat = quaternion(world_T_camera[:3, :3] @ MJ_TO_CV)
-    cam = spec.worldbody.add_camera(
-        name=CELL_CAMERA, pos=world_T_camera[:3, 3].tolist(), quat=quat
-    )
+    cam = spec.worldbody.add_camera(name=CELL_CAMERA, pos=world_T_camera[:3, 3].tolist(), quat=quat)
     cam.resolution = [w, h]
     cam.sensor_size = [w * 1e-3, h * 1e-3]  # only the ratio to the focal length matters
     cam.focal_pixel = [camera.fx, camera.fy]

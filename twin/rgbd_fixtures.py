@@ -67,9 +67,7 @@ def render_view(
     """
     spec = build_spec(scene)
     quat = quaternion(world_T_cam[:3, :3])
-    spec.worldbody.add_camera(
-        name="rgbd", pos=world_T_cam[:3, 3].tolist(), quat=quat, fovy=FOVY
-    )
+    spec.worldbody.add_camera(name="rgbd", pos=world_T_cam[:3, 3].tolist(), quat=quat, fovy=FOVY)
     model = spec.compile()
     data = mujoco.MjData(model)
     mujoco.mj_resetDataKeyframe(model, data, model.key("home").id)

@@ -292,21 +292,22 @@ class RerunTelemetry(NullTelemetry):
             raise TelemetryError(f"telemetry stopped logging: {self.error}")
 
 
-def twin_blueprint():
-    """The twin's layout: 3D scene | wrist and goal views."""
+def twin_blueprint(views: tuple = (), plots: tuple = ()):
+    """The layout: 3D scene | wrist and goal views (and ``views``) | ``plots``, if any."""
     import rerun.blueprint as rrb
 
-    return rrb.Blueprint(
-        rrb.Horizontal(
-            rrb.Spatial3DView(name="twin", origin="/world"),
-            rrb.Vertical(
-                rrb.Spatial2DView(name="wrist camera", origin=WRIST_IMAGE),
-                rrb.Spatial2DView(name="goal", origin="/goal"),
-            ),
-            column_shares=[3, 2],
+    columns = [
+        rrb.Spatial3DView(name="twin", origin="/world"),
+        rrb.Vertical(
+            rrb.Spatial2DView(name="wrist camera", origin=WRIST_IMAGE),
+            rrb.Spatial2DView(name="goal", origin="/goal"),
+            *views,
         ),
-        collapse_panels=True,
-    )
+    ]
+    if plots:
+        columns.append(rrb.Vertical(*plots))
+    shares = [3, 2, 2][: len(columns)]
+    return rrb.Blueprint(rrb.Horizontal(*columns, column_shares=shares), collapse_panels=True)
 
 
 @contextmanager
