@@ -50,10 +50,11 @@ def register_sequence(
 
 
 def fuse(clouds: list[np.ndarray], motions: list[CameraMotion]) -> np.ndarray:
-    """All clouds in the reference camera's coordinates."""
-    return np.concatenate(
-        [
-            c @ m.T_ref_frame[:3, :3].T + m.T_ref_frame[:3, 3]
-            for c, m in zip(clouds, motions, strict=True)
-        ]
-    )
+    """All clouds in the reference camera's coordinates (the reference frame's as it is)."""
+    moved = [
+        c
+        if np.array_equal(m.T_ref_frame, np.eye(4))
+        else c @ m.T_ref_frame[:3, :3].T + m.T_ref_frame[:3, 3]
+        for c, m in zip(clouds, motions, strict=True)
+    ]
+    return moved[0] if len(moved) == 1 else np.concatenate(moved)
