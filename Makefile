@@ -22,13 +22,17 @@ test-all: setup
 	$(VENV)/ruff check .
 	$(VENV)/pytest -m ""
 
-## Benchmarks: print tables and write JSON under bench/results/.
+## Benchmarks: print tables, write JSON under bench/results/, regenerate docs/benchmarks.md.
 bench: setup
 	$(VENV)/python bench/render.py
 	$(VENV)/python bench/bus.py
 	$(VENV)/python bench/perception.py
+	$(VENV)/python bench/cell.py
 	$(VENV)/python bench/servo.py --policy learned
 	$(VENV)/python bench/servo.py --policy oracle
+	$(VENV)/python bench/servo.py --preset paper
 	$(VENV)/python bench/qp.py
 	$(VENV)/python bench/networks.py
+	$(VENV)/python bench/evaluate.py
 	$(VENV)/python bench/pick.py
+	$(VENV)/python bench/report.py

@@ -115,3 +115,40 @@ def test_scene_capture_removes_an_earlier_rgbd_report(tmp_path: Path) -> None:
     assert proc.returncode == 0, proc.stderr
     assert (out / "goal.png").is_file()
     assert not (out / "overlay.png").exists() and not (out / "perception.json").exists()
+
+
+def test_a_fit_touching_the_robot_names_it_and_keeps_the_overlay(tmp_path: Path) -> None:
+    """The robot's measured pose puts the hand into a perceived obstacle: exit 2 naming it.
+
+    The frame shows the arm at home (out of view); the joint state says the palm stands on
+    obstacle_0's top, its fingers in it. The twin refuses the scene by the object it touches, and the
+    perception outputs stay so the user sees where the fit lies; the twin's files are not
+    written.
+    """
+    from perception import load_scene
+    from twin.goal import look_down_pose
+    from twin.ik import solve_ik
+    from twin.kinematics import ArmKinematics
+    from twin.world import World
+
+    truth = json.loads((FIXTURE / "truth.json").read_text())
+    obstacle = next(o for o in truth["scene"]["objects"] if o["id"] == "obstacle_0")
+    top = obstacle["position"][2] + obstacle["size"][2] / 2
+    world = World(load_scene(ROOT / "fixtures" / "scenes" / "target_only" / "scene.json"))
+    kin = ArmKinematics(locked=world.data.qpos.copy())
+    pose = look_down_pose(np.array([*obstacle["position"][:2], top]), 0.0)
+    q = solve_ik(kin, pose, seeds=[world.arm_q], position_tol=3e-3, rotation_tol=0.05).q
+    state = tmp_path / "joints.json"
+    state.write_text(json.dumps(dict(zip(ARM_JOINTS, q.tolist(), strict=True))))
+    out = tmp_path / "out"
+    proc = run_twin(
+        "capture", "--rgbd", str(FIXTURE), "--joint-state", str(state), "--out", str(out),
+        "--rerun", "off",
+    )  # fmt: skip
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1, lines
+    assert "the robot's current pose touches obstacle_" in lines[0], lines[0]
+    assert "overlay.png" in lines[0]
+    assert (out / "overlay.png").is_file() and (out / "perception.json").is_file()
+    assert not (out / "goal.png").exists() and not (out / "twin.xml").exists()
