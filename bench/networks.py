@@ -185,6 +185,13 @@ def table(result: dict) -> str:
         f"\nCNN_avoid MSE on {maps} held-out maps: {result['avoid_mse']:.4f} (paper: 0.15)",
         "\ninference, both networks, batch 1, taking turns in one loop (target <= 5 ms):",
         *(f"  {name:>24} {ms:6.2f} ms" for name, ms in result["inference_ms"].items()),
+        *(
+            f"  {step} step / eager, {n} thread(s), same run: "
+            f"{ms[f'{step} step {n} thread(s)'] / ms[f'eager {n} thread(s)']:.2f}x"
+            for ms in [result["inference_ms"]]
+            for n in sorted({int(k.split()[-2]) for k in ms})
+            for step in ("coarse", "fine")
+        ),
         "\ndata-size curve (servo: control evaluate protocol, seed 0)",
         f"{'pairs':>8}{'one-shot mm':>13}{'deg':>7}{'servo mm':>10}{'deg':>7}{'converged':>11}",
     ]

@@ -46,7 +46,7 @@ def machine(result: dict) -> str:
     m = result.get("machine")
     if not m or "cpu" not in m:
         return "_Machine not recorded with this result._"
-    threads = f", torch {m['torch_threads']} threads" if m.get("torch_threads") else ""
+    threads = f", torch threads: {m['torch_threads']}" if m.get("torch_threads") else ""
     return f"_Measured on {m['cpu']}, {m['cores']} cores{threads}, {m['date'][:10]}._"
 
 
@@ -87,7 +87,7 @@ def headline() -> str:
         PAPER["iterations"],
     )
     row(
-        "servo: compute per iteration (median, this machine)",
+        "servo: compute per iteration (median)",
         servo(lambda s: f"{s['ms_per_iteration_median']:.1f} ms"),
         PAPER["ms_per_iteration"],
     )
@@ -123,6 +123,10 @@ def headline() -> str:
             lambda p: f"{_pick_row(pick, p, 0.0)['pick_seconds_median']:.1f} s",
             "-",
         )
+    learned = ev["learned"]
+    if learned is not None and learned.get("machine", {}).get("cpu"):
+        m = learned["machine"]
+        lines += ["", f"Compute measured on {m['cpu']} ({m['cores']} cores), {m['date'][:10]}."]
     return "\n".join(lines)
 
 

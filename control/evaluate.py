@@ -281,7 +281,7 @@ def table(summary: dict, policy: str) -> str:
         f"converged {summary['converged']}/{summary['sessions']}, collisions "
         f"{summary['collisions']}, field-of-view violations {summary['fov_violations']}, "
         f"joint-limit violations {summary['joint_limit_violations']}, iterations median "
-        f"{summary['iterations_median']:.0f} (paper ~40), compute "
+        f"{summary['iterations_median']:g} (paper ~40), compute "
         f"{summary['ms_per_iteration_median']:.1f} ms/iteration (paper "
         f"{PAPER['ms_per_iteration']:.0f} ms), motion {summary['motion_ms_median']:.0f} ms"
     )

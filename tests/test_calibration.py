@@ -211,6 +211,7 @@ def test_calibration_warnings_for_poor_and_stale() -> None:
     assert cal.model_copy(update={"residual_mm": 0.5}).warnings([]) == []
 
 
+@pytest.mark.slow  # 25 s: `make test-all`; the solve itself is tested fast above
 def test_eye_to_hand_with_the_robot_over_the_bus_within_2mm_02deg() -> None:
     """A board on HIRO's hand, 15 joint states visited by the mock over zenoh.
 

@@ -121,9 +121,8 @@ def test_a_fit_touching_the_robot_names_it_and_keeps_the_overlay(tmp_path: Path)
     """The robot's measured pose puts the hand into a perceived obstacle: exit 2 naming it.
 
     The frame shows the arm at home (out of view); the joint state says the palm stands on
-    obstacle_0's top, its fingers in it. The twin refuses the scene by the object it touches, and the
-    perception outputs stay so the user sees where the fit lies; the twin's files are not
-    written.
+    obstacle_0's top, its fingers in it. The twin refuses the scene by the object it touches;
+    the perception outputs stay so the user sees where the fit lies, the twin's are not written.
     """
     from perception import load_scene
     from twin.goal import look_down_pose

@@ -136,6 +136,7 @@ def test_pick_with_the_embedded_mock_lifts_the_box(tmp_path: Path) -> None:
     assert any(path.endswith("LHAND_JOINT0_Link") for path in chunks)
 
 
+@pytest.mark.slow  # `make test-all`: the cylinder pick below runs against a separate driver too
 def test_pick_connected_to_a_separate_driver_lifts_the_box(tmp_path: Path) -> None:
     endpoint = free_loopback_endpoint()
     out = tmp_path / "pick"
@@ -146,9 +147,10 @@ def test_pick_connected_to_a_separate_driver_lifts_the_box(tmp_path: Path) -> No
     _check_pick(proc, out)
 
 
-@pytest.mark.parametrize("connect", [pytest.param(False, marks=pytest.mark.slow), True])
+@pytest.mark.slow  # `make test-all`; the cylinder's grasp physics is tested fast in test_grasp
+@pytest.mark.parametrize("connect", [False, True])
 def test_pick_lifts_a_cylinder(tmp_path: Path, connect: bool) -> None:
-    """A cylinder target against a separate driver (embedded as well in `make test-all`)."""
+    """A cylinder target, embedded and against a separate driver."""
     scene, out = _cylinder_scene(tmp_path), tmp_path / "pick"
     args = ["pick", "--driver", "mock", "--scene", str(scene), "--out", str(out), "--rerun", "off"]
     if not connect:

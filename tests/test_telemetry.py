@@ -87,7 +87,10 @@ def test_rerun_rrd_verify_passes(servo_run: Path) -> None:
 def test_off_writes_no_rrd_and_spawn_without_a_display_refuses(tmp_path: Path) -> None:
     """--rerun off leaves no .rrd; --rerun spawn on a headless machine fails at once."""
     out = tmp_path / "off"
-    assert run_control("servo", "--out", str(out), "--rerun", "off").returncode == 0
+    assert (
+        run_control("servo", "--policy", "oracle", "--out", str(out), "--rerun", "off").returncode
+        == 0
+    )
     assert not list(out.glob("*.rrd"))
     env = {k: "" for k in ("DISPLAY", "WAYLAND_DISPLAY")}
     proc = run_control("servo", "--out", str(tmp_path / "spawn"), "--rerun", "spawn", env=env)
