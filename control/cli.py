@@ -112,30 +112,27 @@ def servo(
         control servo --driver mock --seed 3
         drivers serve --driver mock & control servo --driver mock --connect tcp/127.0.0.1:7447
     """
-    import contextlib
-
     import numpy as np
 
-    from drivers.client import BusDriver
     from drivers.errors import DriverError
-    from drivers.recording import Recorder
-    from perception import PerceptionError, load_scene
+    from perception import PerceptionError
     from twin.errors import TwinError
-    from twin.kinematics import ArmKinematics
-    from twin.telemetry import TelemetryError, telemetry_session
-    from twin.world import World
+    from twin.telemetry import TelemetryError
 
     from .checkpoint import SHIPPED
-    from .embedded import embedded_mock, free_loopback_endpoint
-    from .run_folder import write_run
-    from .session import match_robot, outside_range_1, prepare_session, servo_from
-    from .telemetry import servo_blueprint
+    from .runs import servo_run
 
     _check_driver_option(driver, connect)
     if connect is not None and seed is not None:
         _fail("--seed picks the embedded mock's start; a connected driver starts where it is")
     config, make_policy = _policy(policy, model, max_iterations=max_iterations)
-    bus = _bus(connect or free_loopback_endpoint(), user)
+    extra = {
+        "policy": policy,
+        "model": str(model or SHIPPED) if policy == "learned" else None,
+        "seed": seed,
+        "record": str(record) if record else None,
+    }
+    run = _run(scene, out, driver, connect, user, config, make_policy, rerun, extra)
 
     def progress(t) -> None:
         ms = t.render_ms + t.policy_ms + t.qp_ms + t.io_ms
@@ -146,44 +143,7 @@ def servo(
         )
 
     try:
-        with telemetry_session(rerun, out, "servo", servo_blueprint) as telemetry:
-            world = World(load_scene(scene))
-            loop = None
-            if connect is None:
-                kin = ArmKinematics(locked=world.data.qpos.copy())
-                rng = None if seed is None else np.random.default_rng(seed)
-                q0, loop = prepare_session(world, kin, make_policy, config, rng, telemetry)
-                server = embedded_mock(q0, bus)
-            else:  # the robot starts where it is
-                server = contextlib.nullcontext()
-            try:
-                recorder = Recorder(bus, record) if record else contextlib.nullcontext()
-                with server, recorder, BusDriver(bus) as arm:
-                    if loop is None:
-                        _check_kind(driver, arm)
-                        kin = match_robot(world, arm)
-                        q0 = arm.read_state()
-                        loop = servo_from(world, kin, make_policy, config, q0, telemetry)
-                        if why := outside_range_1(world, kin, q0, loop.goal_pose):
-                            print(
-                                f"warning: the hand is outside the networks' start range "
-                                f"(Range 1): {why}; `control pick` approaches from anywhere",
-                                file=sys.stderr,
-                            )
-                    result = loop.run(arm, on_tick=progress)
-            finally:
-                if loop is not None:
-                    loop.close()
-            extra = {
-                "scene": str(scene),
-                "policy": policy,
-                "model": str(model or SHIPPED) if policy == "learned" else None,
-                "driver": driver,
-                "seed": seed,
-                "record": str(record) if record else None,
-                "bus": bus.model_dump(mode="json", exclude={"password"}),
-            }
-            write_run(out, config, extra, result, loop.goal_image)
+        result, rrd = servo_run(run, seed, record, progress)
     except (PerceptionError, TwinError, TelemetryError, DriverError, ValueError) as err:
         _fail(str(err))
     last = result.ticks[-1] if result.ticks else None
@@ -193,8 +153,8 @@ def servo(
             f"{np.linalg.norm(last.error_mm):.3f} mm / {np.linalg.norm(last.error_deg):.3f} deg"
         )
     print(f"run folder: {out}")
-    if telemetry.path is not None:
-        print(f"telemetry: {telemetry.path} (open with: rerun {telemetry.path})")
+    if rrd is not None:
+        print(f"telemetry: {rrd} (open with: rerun {rrd})")
     if result.status != "converged":
         print(f"error: {result.reason}", file=sys.stderr)
         raise typer.Exit(1)
@@ -229,28 +189,19 @@ def pick(
         control pick --driver mock --scene fixtures/scenes/example/scene.json --out runs/p1
         drivers serve --driver mock & control pick --driver mock --connect tcp/127.0.0.1:7447
     """
-    import contextlib
-
     import numpy as np
 
-    from drivers.client import BusDriver
     from drivers.errors import DriverError
-    from drivers.limits import LARM_HOME
-    from perception import PerceptionError, load_scene
-    from perception.files import write_json
+    from perception import PerceptionError
     from twin.errors import TwinError
-    from twin.telemetry import TelemetryError, telemetry_session
-    from twin.world import World
+    from twin.telemetry import TelemetryError
 
-    from .embedded import embedded_mock, free_loopback_endpoint
-    from .pick import run_pick
-    from .run_folder import write_run
-    from .session import match_robot, prepare_session
-    from .telemetry import servo_blueprint
+    from .runs import pick_run
 
     _check_driver_option(driver, connect)
     config, make_policy = _policy(policy, model)
-    bus = _bus(connect or free_loopback_endpoint(), user)
+    extra = {"policy": policy, "connect": connect, "effort": effort}
+    run = _run(scene, out, driver, connect, user, config, make_policy, rerun, extra)
 
     def progress(t) -> None:
         print(
@@ -260,43 +211,7 @@ def pick(
         )
 
     try:
-        with telemetry_session(rerun, out, "pick", servo_blueprint) as telemetry:
-            world = World(load_scene(scene))
-            server = embedded_mock(LARM_HOME, bus) if connect is None else contextlib.nullcontext()
-            loop = None
-            try:
-                with server, BusDriver(bus) as arm:
-                    _check_kind(driver, arm)
-                    kin = match_robot(world, arm)
-                    q_start, loop = prepare_session(
-                        world, kin, make_policy, config, None, telemetry
-                    )
-                    result = run_pick(
-                        world, kin, loop, q_start, arm, config, effort, say=print, on_tick=progress
-                    )
-            finally:
-                if loop is not None:
-                    loop.close()
-            extra = {
-                "scene": str(scene),
-                "policy": policy,
-                "driver": driver,
-                "connect": connect,
-                "effort": effort,
-                "bus": bus.model_dump(mode="json", exclude={"password"}),
-            }
-            if result.servo is not None:
-                write_run(out, config, extra, result.servo, loop.goal_image, result.phases)
-            verdict = result.verdict._asdict() if result.verdict else None
-            write_json(
-                out / "pick.json",
-                {
-                    "status": result.status,
-                    "reason": result.reason,
-                    "robot_seconds": result.robot_seconds,
-                    "verdict": verdict,
-                },
-            )
+        result = pick_run(run, effort, print, progress)
     except (PerceptionError, TwinError, TelemetryError, DriverError, ValueError) as err:
         _fail(str(err))
     print(f"{result.status}: {result.reason}; robot time {result.robot_seconds:.1f} s")
@@ -343,6 +258,7 @@ def calibrate_hand_command(
     from twin.world import World
 
     from .calibrate_hand import calibrate_hand, hand_calibration_record
+    from .runs import check_kind
     from .session import match_robot
 
     try:
@@ -361,7 +277,7 @@ def calibrate_hand_command(
     try:
         world = World(load_scene(scene))
         with BusDriver(bus) as arm:
-            _check_kind(driver, arm)
+            check_kind(driver, arm)
             kin = match_robot(world, arm)
             result, records, frame = calibrate_hand(arm, world, kin, grab, board, poses, say=print)
         cal = hand_calibration_record(result, records, frame, serials[-1] if serials else None)
@@ -631,14 +547,13 @@ def _bus(endpoint: str, user: str | None):
     return BusConfig(endpoint=endpoint, user=user, password=password)
 
 
-def _check_kind(expected: str, arm) -> None:
-    """Refuse to run when ``--driver`` is not what the connected driver drives."""
-    from drivers.errors import DriverError
+def _run(scene, out, driver, connect, user, config, make_policy, rerun, extra):
+    """The run the options describe (an embedded mock without --connect)."""
+    from .embedded import free_loopback_endpoint
+    from .runs import Run
 
-    if arm.kind != expected:
-        raise DriverError(
-            f"--driver {expected}, but the driver at {arm.cfg.endpoint} drives a {arm.kind} arm"
-        )
+    bus = _bus(connect or free_loopback_endpoint(), user)
+    return Run(scene, out, bus, driver, connect is None, config, make_policy, rerun, extra)
 
 
 def _fail(message: str) -> NoReturn:

@@ -1,0 +1,183 @@
+"""A servo or a pick run as the command line starts one: bus, driver, telemetry, run folder.
+
+Without an endpoint a mock driver is served on a free loopback port (the embedded demo);
+with one, the run drives whatever `drivers serve` listens there, from its measured state.
+Either way the loop talks zenoh. The command line only parses options and prints.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from drivers.bus import BusConfig
+from drivers.client import BusDriver
+from drivers.errors import DriverError
+from drivers.limits import LARM_HOME
+from drivers.recording import Recorder
+from perception import load_scene
+from perception.files import write_json
+from twin.kinematics import ArmKinematics
+from twin.telemetry import NullTelemetry, telemetry_session
+from twin.world import World
+
+from .config import ServoConfig
+from .embedded import embedded_mock
+from .pick import PickResult, run_pick
+from .policy_types import Policy
+from .run_folder import write_run
+from .servo import ServoLoop, ServoResult
+from .session import match_robot, outside_range_1, prepare_session, servo_from
+from .telemetry import servo_blueprint
+from .tick import Tick
+
+
+@dataclass(frozen=True)
+class Run:
+    """What a run drives and where it writes.
+
+    Args:
+        scene: the scene.json the twin is built from.
+        out: the run folder.
+        bus: the bus to the driver.
+        driver: the kind the connected driver must drive (mock or hiro).
+        embedded: serve a mock arm on ``bus`` for the run (no separate driver).
+        config: the servo's configuration.
+        make_policy: the policy of a goal pose.
+        rerun: the telemetry sink (``--rerun``).
+        extra: more of config.json (policy, model, ...).
+    """
+
+    scene: Path
+    out: Path
+    bus: BusConfig
+    driver: str
+    embedded: bool
+    config: ServoConfig
+    make_policy: Callable[[np.ndarray], Policy]
+    rerun: str
+    extra: dict
+
+    def summary(self) -> dict:
+        """config.json's description of the run (the password left out)."""
+        bus = self.bus.model_dump(mode="json", exclude={"password"})
+        return {"scene": str(self.scene), "driver": self.driver, **self.extra, "bus": bus}
+
+
+def check_kind(expected: str, arm: BusDriver) -> None:
+    """Refuse to run when the connected driver drives another kind of arm."""
+    if arm.kind != expected:
+        raise DriverError(
+            f"--driver {expected}, but the driver at {arm.cfg.endpoint} drives a {arm.kind} arm"
+        )
+
+
+@contextmanager
+def _connected(run: Run, start: np.ndarray | None, record: Path | None) -> Iterator[BusDriver]:
+    """The driver over the bus (an embedded mock at ``start`` first), recorded if asked."""
+    server = embedded_mock(start, run.bus) if run.embedded else contextlib.nullcontext()
+    recorder = Recorder(run.bus, record) if record else contextlib.nullcontext()
+    with server, recorder, BusDriver(run.bus) as arm:
+        check_kind(run.driver, arm)
+        yield arm
+
+
+def servo_run(
+    run: Run,
+    seed: int | None,
+    record: Path | None,
+    on_tick: Callable[[Tick], None],
+) -> tuple[ServoResult, Path | None]:
+    """Servo to the pre-grasp pose and write the run folder; returns the result and the .rrd.
+
+    The embedded mock starts at the centre of Range 1, or at a random Range 1 pose with
+    ``seed``; a connected driver's arm starts where it is, with a warning on stderr when that
+    is outside the networks' start range.
+
+    Raises:
+        perception.PerceptionError, twin.errors.TwinError, DriverError: bad input, a refused
+            scene or a lost driver; nothing half-written.
+        twin.telemetry.TelemetryError: the sink cannot be opened.
+    """
+    with telemetry_session(run.rerun, run.out, "servo", servo_blueprint) as telemetry:
+        world = World(load_scene(run.scene))
+        loop, start = None, None
+        if run.embedded:
+            kin = ArmKinematics(locked=world.data.qpos.copy())
+            rng = None if seed is None else np.random.default_rng(seed)
+            start, loop = prepare_session(world, kin, run.make_policy, run.config, rng, telemetry)
+        try:
+            with _connected(run, start, record) as arm:
+                if loop is None:
+                    loop = _from_the_robot(run, world, arm, telemetry)
+                result = loop.run(arm, on_tick=on_tick)
+        finally:
+            if loop is not None:
+                loop.close()
+        write_run(run.out, run.config, run.summary(), result, loop.goal_image)
+    return result, telemetry.path
+
+
+def _from_the_robot(run: Run, world: World, arm: BusDriver, telemetry: NullTelemetry) -> ServoLoop:
+    """The loop from the connected arm's measured state."""
+    kin = match_robot(world, arm)
+    q0 = arm.read_state()
+    loop = servo_from(world, kin, run.make_policy, run.config, q0, telemetry)
+    if why := outside_range_1(world, kin, q0, loop.goal_pose):
+        print(
+            f"warning: the hand is outside the networks' start range (Range 1): {why}; "
+            "`control pick` approaches from anywhere",
+            file=sys.stderr,
+        )
+    return loop
+
+
+def pick_run(
+    run: Run,
+    effort: float,
+    say: Callable[[str], None],
+    on_tick: Callable[[Tick], None],
+) -> PickResult:
+    """The whole pick; writes the run folder (ticks of every phase) and ``pick.json``.
+
+    The embedded mock starts at HIRO's home pose; a connected arm where it is.
+
+    Raises:
+        as :func:`servo_run`.
+    """
+    with telemetry_session(run.rerun, run.out, "pick", servo_blueprint) as telemetry:
+        world = World(load_scene(run.scene))
+        loop = None
+        try:
+            with _connected(run, np.array(LARM_HOME), None) as arm:
+                kin = match_robot(world, arm)
+                start, loop = prepare_session(
+                    world, kin, run.make_policy, run.config, None, telemetry
+                )
+                result = run_pick(
+                    world, kin, loop, start, arm, run.config, effort, say=say, on_tick=on_tick
+                )
+        finally:
+            if loop is not None:
+                loop.close()
+        if result.servo is not None:
+            write_run(
+                run.out, run.config, run.summary(), result.servo, loop.goal_image, result.phases
+            )
+        verdict = result.verdict._asdict() if result.verdict else None
+        write_json(
+            run.out / "pick.json",
+            {
+                "status": result.status,
+                "reason": result.reason,
+                "robot_seconds": result.robot_seconds,
+                "verdict": verdict,
+            },
+        )
+    return result
