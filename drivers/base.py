@@ -101,3 +101,28 @@ class Driver(ABC):
 
     def __exit__(self, *exc: object) -> None:
         self.disconnect()
+
+
+class SessionDriver(Driver):
+    """A driver that talks through one zenoh session (the bus client, the HIRO bridge).
+
+    ``connect`` opens ``_session`` and lists what it declares in ``_entities``; disconnecting
+    undeclares them and closes the session.
+    """
+
+    _session = None  # zenoh.Session while connected
+    _entities: tuple = ()
+
+    def disconnect(self) -> None:
+        """Undeclare everything and close the session; the arm keeps its last target."""
+        if self._session is None:
+            return
+        for entity in self._entities:
+            entity.undeclare()
+        self._session.close()
+        self._session, self._entities = None, ()
+
+    @property
+    def is_connected(self) -> bool:
+        """Whether the session is open."""
+        return self._session is not None

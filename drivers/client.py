@@ -16,7 +16,7 @@ from collections.abc import Sequence
 import numpy as np
 import zenoh
 
-from .base import Driver
+from .base import SessionDriver
 from .bus import BusConfig, open_session
 from .errors import DriverLost, MalformedMessage
 from .hand import HAND_JOINTS, HandCommand, validate_hand
@@ -25,7 +25,7 @@ from .protocol import Attachment, JointStateMsg, decode_state, encode_command, e
 from .safety import Clamped
 
 
-class BusDriver(Driver):
+class BusDriver(SessionDriver):
     """Commands a remote driver over zenoh.
 
     Args:
@@ -37,8 +37,6 @@ class BusDriver(Driver):
         super().__init__(LARM_LIMITS)
         self.cfg, self.timeout_s = cfg, timeout_s
         self.gid, self.hand_gid = os.urandom(16), os.urandom(16)
-        self._session: zenoh.Session | None = None
-        self._entities: list = []
         self._state: JointStateMsg | None = None
         self._state_time = 0.0
         self._driver_alive = False
@@ -83,7 +81,7 @@ class BusDriver(Driver):
         cfg = self.cfg
         self._session = open_session(cfg, listen=False)
         s = self._session
-        self._entities = [
+        entities = [
             s.liveliness().declare_token(cfg.alive_key("controller")),
             s.declare_subscriber(cfg.state_key, self._on_state),
             s.liveliness().declare_subscriber(
@@ -96,6 +94,7 @@ class BusDriver(Driver):
         self._hand_pub = s.declare_publisher(
             cfg.hand_key, encoding=zenoh.Encoding.APPLICATION_CDR, express=True
         )
+        self._entities = (*entities, self._pub, self._hand_pub)
         with self._cond:
             if not self._cond.wait_for(
                 lambda: self._state is not None and self._driver_alive, self.timeout_s
@@ -109,21 +108,6 @@ class BusDriver(Driver):
         for reply in s.liveliness().get(cfg.kind_key("*"), timeout=self.timeout_s):
             if reply.ok is not None and str(reply.ok.key_expr).startswith(prefix):
                 self.kind = str(reply.ok.key_expr)[len(prefix) :]
-
-    def disconnect(self) -> None:
-        """Undeclare everything and close the session (the driver's watchdog then holds)."""
-        if self._session is None:
-            return
-        for e in [*self._entities, getattr(self, "_pub", None), getattr(self, "_hand_pub", None)]:
-            if e is not None:
-                e.undeclare()
-        self._session.close()
-        self._session = None
-
-    @property
-    def is_connected(self) -> bool:
-        """Whether the session is open."""
-        return self._session is not None
 
     def read_state(self) -> np.ndarray:
         """The newest joint positions [rad].

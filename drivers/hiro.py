@@ -32,7 +32,7 @@ import numpy as np
 import zenoh
 from pydantic import BaseModel, ConfigDict, Field
 
-from .base import Driver
+from .base import SessionDriver
 from .bus import BusConfig, session_config
 from .errors import DriverLost, MalformedMessage
 from .hand import HAND_JOINTS, HandCommand, validate_hand
@@ -64,7 +64,7 @@ class HiroConfig(BaseModel):
         return "/".join(p for p in (self.key_prefix.strip("/"), topic.strip("/")) if p)
 
 
-class HiroDriver(Driver):
+class HiroDriver(SessionDriver):
     """Left arm of a real HIRO behind a zenoh–ROS bridge.
 
     Args:
@@ -77,7 +77,6 @@ class HiroDriver(Driver):
     def __init__(self, cfg: HiroConfig, limits: Sequence[JointLimit] = LARM_LIMITS) -> None:
         super().__init__(limits)
         self.cfg = cfg
-        self._session: zenoh.Session | None = None
         self._q: np.ndarray | None = None
         self._fingers: np.ndarray | None = None
         self._body: dict[str, float] = {}
@@ -127,6 +126,7 @@ class HiroDriver(Driver):
         )
         self._pub = self._session.declare_publisher(self.cfg.key(self.cfg.command_topic))
         self._hand_pub = self._session.declare_publisher(self.cfg.key(self.cfg.hand_topic))
+        self._entities = (self._sub, self._pub, self._hand_pub)
         with self._cond:
             if not self._cond.wait_for(lambda: self._q is not None, self.cfg.state_timeout):
                 self.disconnect()
@@ -134,20 +134,6 @@ class HiroDriver(Driver):
                     f"no joint state on {self.cfg.key(self.cfg.state_topic)} from "
                     f"{self.cfg.endpoint}" + (f" ({self.last_error})" if self.last_error else "")
                 )
-
-    def disconnect(self) -> None:
-        """Close the session (the robot keeps its last target)."""
-        if self._session is not None:
-            self._sub.undeclare()
-            self._pub.undeclare()
-            self._hand_pub.undeclare()
-            self._session.close()
-            self._session = None
-
-    @property
-    def is_connected(self) -> bool:
-        """Whether the session is open."""
-        return self._session is not None
 
     def read_state(self) -> np.ndarray:
         """Measured left-arm positions [rad], HIRO order.
