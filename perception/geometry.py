@@ -7,14 +7,27 @@ module writes its own cos/sin matrix or quaternion formula.
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
 
 def yaw_matrix(yaw: float) -> np.ndarray:
-    """3x3 rotation by ``yaw`` [rad] about z."""
-    return Rotation.from_euler("z", yaw).as_matrix()
+    """3x3 rotation by ``yaw`` [rad] about z, read-only.
+
+    Cached: perception asks for the same few yaws hundreds of times a frame, and SciPy takes
+    tens of microseconds per rotation.
+    """
+    return _yaw_matrix(float(yaw))
+
+
+@lru_cache(maxsize=1024)
+def _yaw_matrix(yaw: float) -> np.ndarray:
+    m = Rotation.from_euler("z", yaw).as_matrix()
+    m.flags.writeable = False
+    return m
 
 
 def yaw_quaternion(yaw: float) -> list[float]:

@@ -191,7 +191,7 @@ def _fit_kind(
         0.008,
         np.eye(4),
         o3d.pipelines.registration.TransformationEstimationPointToPlane(),
-        o3d.pipelines.registration.ICPConvergenceCriteria(max_iteration=20),
+        o3d.pipelines.registration.ICPConvergenceCriteria(1e-4, 1e-4, max_iteration=20),
     )
     D = np.asarray(reg.transformation)
     d_yaw = float(np.arctan2(D[1, 0], D[0, 0]))
