@@ -30,6 +30,8 @@ from .geometry import rectangle, yaw_matrix
 TOP_NORMAL_Z = 0.9  # |n_z| above which a point belongs to an upward face
 MIN_HEIGHT = 0.008  # tops lower than this above the table are not objects [m]
 MAX_HEIGHT = 0.35  # [m]
+#: A top face longer than this times its width is no cylinder's disc (ICP tries the box only).
+ELONGATED = 1.6
 TOUCH_TOLERANCE = 0.012  # an object's lowest points lie within this of the table [m]
 #: Largest ICP template: a larger primitive is sampled more coarsely (see :func:`template`).
 MAX_TEMPLATE_POINTS = 2000
@@ -300,7 +302,7 @@ def fit_objects(
         if _floats(tops[:, :2], top_z, table_points[:, :2], others):
             continue  # hovers over the table (e.g. the robot's hand), not an object on it
         member = _inside(p, centre, yaw, (lx, ly), 0.006) & (p[:, 2] < top_z + 0.006)
-        footprints = {k: _moments(tops[:, :2], k, rim) for k in ("box", "cylinder")}
+        footprints = {k: _moments(tops[:, :2], k, rim) for k in _kinds(lx, ly)}
         fits.append(
             _best(_pcd(p[member], n[member]), footprints, top_z, table_z, camera, min_fitness)
         )
@@ -319,6 +321,15 @@ def fit_objects(
             obj = _pcd(p[idx], n[idx])
             fits.append(_best(obj, footprints, top_z, table_z, camera, min_fitness))
     return fits
+
+
+def _kinds(lx: float, ly: float) -> tuple[str, ...]:
+    """The primitives worth an ICP for a top face of extents ``lx`` x ``ly``.
+
+    An upright cylinder's top is a disc; a face more than ELONGATED times longer than wide is
+    no disc, even partly hidden, so only the box is tried.
+    """
+    return ("box",) if max(lx, ly) > ELONGATED * min(lx, ly) else ("box", "cylinder")
 
 
 def _clusters(points: np.ndarray, eps: float) -> np.ndarray:
