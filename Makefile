@@ -33,6 +33,7 @@ bench: setup
 	$(VENV)/python bench/servo.py --preset paper
 	$(VENV)/python bench/qp.py
 	$(VENV)/python bench/networks.py
+	$(VENV)/pip install -q -e '.[runtimes]' && $(VENV)/python bench/runtimes.py
 	$(VENV)/python bench/evaluate.py
 	$(VENV)/python bench/pick.py
 	$(VENV)/python bench/report.py

@@ -180,6 +180,16 @@ SECTIONS = [
         "network alone), beside the paper's Table 2.",
     ),
     (
+        "Inference runtimes",
+        ["runtimes"],
+        "`.venv/bin/python bench/runtimes.py` (after `pip install -e '.[runtimes]'`)",
+        "The shipped fine CNN_approach and CNN_avoid exported once through `torch.export` "
+        "and run by ONNX Runtime and OpenVINO, beside the TorchScript form the servo runs and "
+        "eager PyTorch: one thread each, the same inputs, taking turns in one loop, each output "
+        "compared with eager's. OpenVINO's default precision on a CPU with bfloat16 units is "
+        "not float32, which its error column shows.",
+    ),
+    (
         "The QP: piqp against cvxopt",
         ["qp"],
         "`.venv/bin/python bench/qp.py`",

@@ -1,0 +1,213 @@
+"""Inference runtimes for the servo's networks, measured against the TorchScript form it runs.
+
+Usage: .venv/bin/python bench/runtimes.py [--repeats 300] [--json bench/results/runtimes.json]
+
+The shipped CNN_approach (fine) and CNN_avoid, exported once by ``torch.export`` (the ONNX
+exporter, ``dynamo=True``), run by ONNX Runtime and by OpenVINO (f32, and OpenVINO's default
+precision on this CPU); the TorchScript trace-and-freeze form (``control.networks``) and eager
+PyTorch beside them. One thread each, the same inputs, taking turns in one loop, so the ratios
+to TorchScript hold on other machines. Each output is compared with eager's.
+Steps: the coarse step (encode the current image, compare with the goal: batch 1), the fine
+step (encode, compare both ways: batch 2), CNN_avoid's prediction. Targets (issue 18): the
+chosen runtime's fine step <= 0.6x TorchScript's, outputs equal to eager's to 1e-5.
+Needs ``pip install -e '.[runtimes]'`` (``make bench`` installs it); a runtime not installed
+is skipped.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import importlib.util
+import io
+import os
+import sys
+import tempfile
+import time
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from bench.results_io import write_json  # noqa: E402
+from control.checkpoint import SHIPPED, load_network  # noqa: E402
+from control.networks import _freeze, _inference_copy, _Method  # noqa: E402
+
+STEPS = ("coarse step", "fine step", "avoid")
+EQUAL = 1e-5
+
+
+def _export(net: torch.nn.Module, method: str, inputs: tuple, folder: Path) -> Path:
+    path = folder / f"{type(net).__name__}_{method}_{len(inputs[0])}.onnx"
+    with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        torch.onnx.export(_Method(net, method).eval(), inputs, str(path), dynamo=True)
+    return path
+
+
+def _ort(path: Path) -> Callable[..., np.ndarray]:
+    import onnxruntime as ort
+
+    so = ort.SessionOptions()
+    so.intra_op_num_threads = so.inter_op_num_threads = 1
+    s = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
+    names = [i.name for i in s.get_inputs()]
+    return lambda *x: s.run(None, dict(zip(names, x, strict=True)))[0]
+
+
+def _openvino(path: Path, precision: str | None) -> Callable[..., np.ndarray]:
+    import openvino as ov
+
+    cfg = {"INFERENCE_NUM_THREADS": 1, "PERFORMANCE_HINT": "LATENCY"}
+    if precision is not None:
+        cfg["INFERENCE_PRECISION_HINT"] = precision
+    request = ov.Core().compile_model(str(path), "CPU", cfg).create_infer_request()
+    return lambda *x: request.infer(list(x))[0]
+
+
+def _steps(fine, avoid, image, goal) -> dict[str, dict[str, Callable[[], np.ndarray]]]:
+    """Every runtime's three steps, each a call returning a NumPy array."""
+    f, a = _inference_copy(fine), _inference_copy(avoid)
+    with torch.inference_mode():
+        g = f.encode(goal)
+    pair = (torch.cat([g, g]), torch.cat([g, g]))
+    torchscript = {
+        "encode": _freeze(f, "encode", image),
+        "one": _freeze(f, "compare", g, g),
+        "two": _freeze(f, "compare", *pair),
+        "avoid": _freeze(a, "predict", image),
+    }
+    eager = {
+        "encode": f.encode,
+        "one": f.compare,
+        "two": f.compare,
+        "avoid": a.predict,
+    }
+
+    def torch_steps(m: dict) -> dict[str, Callable[[], np.ndarray]]:
+        def coarse() -> np.ndarray:
+            with torch.inference_mode():
+                return m["one"](m["encode"](image), g).numpy()
+
+        def fine_step() -> np.ndarray:
+            with torch.inference_mode():
+                c = m["encode"](image)
+                return m["two"](torch.cat([c, g]), torch.cat([g, c])).numpy()
+
+        def avoid_step() -> np.ndarray:
+            with torch.inference_mode():
+                return m["avoid"](image).numpy()
+
+        return dict(zip(STEPS, (coarse, fine_step, avoid_step), strict=True))
+
+    runs = {"eager": torch_steps(eager), "torchscript": torch_steps(torchscript)}
+    folder = Path(tempfile.mkdtemp(prefix="twinservo-runtimes-"))
+    paths = {
+        "encode": _export(f, "encode", (image,), folder),
+        "one": _export(f, "compare", (g, g.clone()), folder),
+        "two": _export(f, "compare", pair, folder),
+        "avoid": _export(a, "predict", (image,), folder),
+    }
+    x, gn = image.numpy(), g.numpy()
+    makers: dict[str, Callable[[Path], Callable[..., np.ndarray]]] = {}
+    if importlib.util.find_spec("onnxruntime"):
+        makers["onnxruntime"] = _ort
+    if importlib.util.find_spec("openvino"):
+        makers["openvino f32"] = lambda p: _openvino(p, "f32")
+        makers["openvino default"] = lambda p: _openvino(p, None)
+    for name, make in makers.items():
+        m = {k: make(p) for k, p in paths.items()}
+
+        def coarse(m=m) -> np.ndarray:
+            return m["one"](m["encode"](x), gn)
+
+        def fine_step(m=m) -> np.ndarray:
+            c = m["encode"](x)
+            return m["two"](np.concatenate([c, gn]), np.concatenate([gn, c]))
+
+        runs[name] = dict(
+            zip(STEPS, (coarse, fine_step, lambda m=m: m["avoid"](x)), strict=True)
+        )
+    return runs
+
+
+def table(result: dict) -> str:
+    """The printed table of a result."""
+    rows = result["runtimes"]
+    lines = [
+        f"inference per step, 1 thread, median of {result['repeats']} taking turns (ms); "
+        f"ratio to TorchScript in the same run; max |output - eager|",
+        f"  {'runtime':<17}" + "".join(f"{s:>24}" for s in STEPS),
+    ]
+    ts = rows["torchscript"]
+    for name, r in rows.items():
+        cells = "".join(
+            f"{r[s]['ms']:8.3f} {r[s]['ms'] / ts[s]['ms']:5.2f}x {r[s]['max_diff']:8.1e}"
+            for s in STEPS
+        )
+        lines.append(f"  {name:<17}{cells}")
+    lines.append(
+        f"  equal to eager within {EQUAL:g}: "
+        + ", ".join(n for n, r in rows.items() if all(r[s]["max_diff"] <= EQUAL for s in STEPS))
+    )
+    return "\n".join(lines)
+
+
+def main() -> None:
+    """Time every runtime's steps in turn, print the table, write the JSON."""
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--repeats", type=int, default=300)
+    ap.add_argument("--json", type=Path, default=ROOT / "bench" / "results" / "runtimes.json")
+    args = ap.parse_args()
+    torch.set_num_threads(1)
+    fine = load_network(SHIPPED, "approach", "approach_fine")
+    avoid = load_network(SHIPPED, "avoid")
+    c = fine.config
+    rng = np.random.default_rng(0)
+    image, goal = (
+        torch.from_numpy(rng.integers(0, 256, (1, c.height, c.width, 3), dtype=np.uint8))
+        for _ in range(2)
+    )
+    runs = _steps(fine, avoid, image, goal)
+    reference = {s: fn() for s, fn in runs["eager"].items()}
+    times: dict[str, dict[str, list[float]]] = {n: {s: [] for s in STEPS} for n in runs}
+    for _ in range(10):
+        for steps in runs.values():
+            for fn in steps.values():
+                fn()
+    for _ in range(args.repeats):
+        for name, steps in runs.items():
+            for s, fn in steps.items():
+                t = time.perf_counter()
+                fn()
+                times[name][s].append((time.perf_counter() - t) * 1000)
+    result = {
+        "benchmark": "runtimes",
+        "repeats": args.repeats,
+        "versions": {
+            m: __import__(m).__version__
+            for m in ("torch", "onnxruntime", "openvino")
+            if importlib.util.find_spec(m)
+        },
+        "runtimes": {
+            name: {
+                s: {
+                    "ms": float(np.median(times[name][s])),
+                    "max_diff": float(np.abs(runs[name][s]() - reference[s]).max()),
+                }
+                for s in STEPS
+            }
+            for name in runs
+        },
+    }
+    print(table(write_json(args.json, result)))
+
+
+if __name__ == "__main__":
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    main()
