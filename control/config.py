@@ -44,9 +44,12 @@ class ServoConfig(BaseModel):
 #: Per-policy departures from the field defaults (measured by ``control evaluate``, tuned on
 #: ``--seed 1`` and reported on ``--seed 0``). The learned policy takes steps of up to 25 mm:
 #: from a Range 1 start 150 mm away the 10 mm cap alone set the pace (26 iterations against 19);
-#: the oracle, whose stop thresholds sit near zero, settles slower with long steps.
+#: the oracle, whose stop thresholds sit near zero, settles slower with long steps. It commands
+#: 70 % of v_g per step: on ``--seed 1`` 17.5 iterations against 20 at 50 %, and no less
+#: accurate (0.36 mm against 0.45); 80 % took 18.5.
 POLICY_DEFAULTS: dict[str, dict] = {
     "learned": {
+        "gain": 0.7,
         "max_translation": 0.025,
         "stop_translation": 3e-4,
         "stop_rotation": 3.5e-3,

@@ -32,7 +32,7 @@ def test_servo_with_defaults_converges_and_writes_the_run(tmp_path: Path) -> Non
     err = np.hypot.reduce([float(last[k]) for k in ("dx_mm", "dy_mm", "dz_mm")])
     assert err < 3.0  # the shipped networks (the default policy) settle near 1.3 mm
     cfg = json.loads((out / "config.json").read_text())
-    assert cfg["result"]["status"] == "converged" and cfg["servo"]["gain"] == 0.5
+    assert cfg["result"]["status"] == "converged" and cfg["servo"]["gain"] == 0.7
     assert cfg["policy"] == "learned" and cfg["model"].endswith("control/weights/cpu")
 
 
