@@ -64,11 +64,51 @@ def solve_cvxopt(p) -> tuple[np.ndarray | None, float]:
     return (np.array(sol["x"]).ravel() if sol["status"] == "optimal" else None), dt
 
 
+def breakdown(probs: list) -> dict:
+    """Where QPFilter.solve's time goes.
+
+    piqp's update and solve (set up once, as the filter does), a fresh set-up and solve; the
+    rest of the filter's time is its checks of the input and of the answer.
+    """
+    import piqp
+
+    def solver() -> piqp.DenseSolver:
+        s = piqp.DenseSolver()
+        s.settings.verbose = False
+        s.settings.eps_abs = s.settings.eps_rel = 1e-11  # as QPFilter
+        return s
+
+    warm, upd, sol, fresh, its = solver(), [], [], [], []
+    p0 = probs[0]
+    warm.setup(np.asfortranarray(p0.P), p0.c, None, None, p0.G, p0.h_l, p0.h_u, p0.x_l, p0.x_u)
+    for p in probs:
+        P = np.asfortranarray(p.P)
+        t0 = time.perf_counter()
+        warm.update(P=P, c=p.c, G=p.G, h_l=p.h_l, h_u=p.h_u, x_l=p.x_l, x_u=p.x_u)
+        t1 = time.perf_counter()
+        warm.solve()
+        t2 = time.perf_counter()
+        cold = solver()
+        cold.setup(P, p.c, None, None, p.G, p.h_l, p.h_u, p.x_l, p.x_u)
+        cold.solve()
+        t3 = time.perf_counter()
+        upd.append(t1 - t0)
+        sol.append(t2 - t1)
+        fresh.append(t3 - t2)
+        its.append(warm.result.info.iter)
+    return {
+        "update_us": 1e6 * float(np.median(upd)),
+        "solve_us": 1e6 * float(np.median(sol)),
+        "fresh_setup_solve_us": 1e6 * float(np.median(fresh)),
+        "iterations_median": float(np.median(its)),
+    }
+
+
 def table(result: dict) -> str:
     """The printed table of a result."""
     r = result
     lines = [f"servo QP ({r['problems']} problems, 6 variables, box + 2 FOV rows)"]
-    for name, key in (("piqp (update + solve)", "piqp"), ("cvxopt (paper)", "cvxopt")):
+    for name, key in (("servo filter on piqp", "piqp"), ("cvxopt (paper)", "cvxopt")):
         lines.append(
             f"  {name:<22} median {r[key + '_us_median']:8.1f} us  p99 {r[key + '_us_p99']:8.1f} us"
         )
@@ -76,6 +116,15 @@ def table(result: dict) -> str:
         f"  ratio cvxopt/piqp {r['ratio']:.1f}x (one run); solution difference median "
         f"{r['median_difference_rad']:.1e}, max {r['max_difference_rad']:.1e} rad"
     )
+    if "breakdown" in r:
+        b = r["breakdown"]
+        rest = r["piqp_us_median"] - b["update_us"] - b["solve_us"]
+        lines.append(
+            f"  piqp inside the filter: update {b['update_us']:.1f} us + solve "
+            f"{b['solve_us']:.1f} us ({b['iterations_median']:.0f} interior-point iterations "
+            f"at 1e-11); set up afresh each time {b['fresh_setup_solve_us']:.1f} us; the "
+            f"filter's own checks of input and answer ~{rest:.1f} us"
+        )
     return "\n".join(lines)
 
 
@@ -111,6 +160,7 @@ def main() -> None:
         "max_difference_rad": max(diffs),
     }
     result["ratio"] = result["cvxopt_us_median"] / result["piqp_us_median"]
+    result["breakdown"] = breakdown(probs)
     print(table(write_json(args.json, result)))
 
 

@@ -130,9 +130,7 @@ def _steps(fine, avoid, image, goal) -> dict[str, dict[str, Callable[[], np.ndar
             c = m["encode"](x)
             return m["two"](np.concatenate([c, gn]), np.concatenate([gn, c]))
 
-        runs[name] = dict(
-            zip(STEPS, (coarse, fine_step, lambda m=m: m["avoid"](x)), strict=True)
-        )
+        runs[name] = dict(zip(STEPS, (coarse, fine_step, lambda m=m: m["avoid"](x)), strict=True))
     return runs
 
 

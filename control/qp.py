@@ -183,10 +183,10 @@ class FilterResult(NamedTuple):
 
 def check(problem: FilterProblem, dq: np.ndarray, tol: float = FEASIBILITY_TOL) -> str | None:
     """Name the first constraint ``dq`` breaks, or None."""
-    if np.any(dq < problem.x_l - tol) or np.any(dq > problem.x_u + tol):
+    if ((dq < problem.x_l - tol) | (dq > problem.x_u + tol)).any():
         return "joint-limit or step bound"
     g = problem.G @ dq
-    if np.any(g < problem.h_l - tol * 1e3) or np.any(g > problem.h_u + tol * 1e3):
+    if ((g < problem.h_l - tol * 1e3) | (g > problem.h_u + tol * 1e3)).any():
         return "field-of-view bound"
     return None
 
@@ -207,7 +207,7 @@ class QPFilter:
         """The optimal step, or a zero step with the reason when none is safe."""
         n = problem.P.shape[0]
         zero = np.zeros(n)
-        if np.any(problem.x_l > problem.x_u):
+        if (problem.x_l > problem.x_u).any():
             j = int(np.argmax(problem.x_l - problem.x_u))
             return FilterResult(
                 zero, False, f"infeasible: joint {j} cannot satisfy its bounds", 0.0
