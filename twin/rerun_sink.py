@@ -124,8 +124,10 @@ def stream_session(mode: str, run_dir: Path, app: str) -> Iterator[Stream | None
     stream = open_stream(str(partial), run_dir, app)
     assert stream is not None
     try:
-        yield stream
-        stream.close()
+        try:
+            yield stream
+        finally:
+            stream.close()
         final.parent.mkdir(parents=True, exist_ok=True)
         os.replace(partial, final)
         stream.path = final

@@ -12,8 +12,9 @@ A data set folder holds ``dataset.json`` (what was asked for: the resume check c
 - ``scenes.npy``: (N,) int16 index into the shard's ``scenes.json``, the scenes drawn.
 
 ``.npy`` files open memory-mapped, so a trainer reads samples in any order without loading a
-data set into memory. A shard is written into ``shard_NNNNN.partial/`` and renamed when
-complete: an interrupted run leaves no half shard, and a rerun regenerates only what is missing.
+data set into memory. A shard is written into a hidden staging folder beside it and renamed
+when complete: an interrupted run leaves no half shard, and a rerun regenerates only what is
+missing.
 """
 
 from __future__ import annotations
