@@ -146,7 +146,10 @@ SECTIONS = [
         "oracle reads the true pose difference (the method's limit); IBVS servos on the red "
         "cross's corners and has no obstacle map. A cylinder's goal keeps the start's yaw (any "
         "closing direction fits it), so its ψ measures drift, not a turn to find. Compute per "
-        "iteration is this machine's; the paper's is its GPU's.",
+        "iteration is this machine's; the paper's is its GPU's. The arm here is the mock in "
+        "process; over the bus (`--over-zenoh`) the driver interpolates each command over the "
+        "servo period and the arm tracks it with a lag, so the next state finds the step "
+        "unfinished and the servo takes a few more iterations.",
     ),
     (
         "The whole pick",
