@@ -1,0 +1,92 @@
+"""The one atomic-write helper and the one rotation toolkit, against their contracts."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from perception.files import replacing, staged_folder, write_json
+from perception.geometry import (
+    from_rotvec,
+    quaternion,
+    rectangle,
+    rotvec,
+    yaw_matrix,
+    yaw_of,
+    yaw_quaternion,
+)
+
+
+class _Boom(Exception):
+    pass
+
+
+def test_a_failed_write_leaves_the_old_file_and_no_temporary(tmp_path: Path) -> None:
+    path = tmp_path / "out" / "result.json"
+    write_json(path, {"run": 1})
+    with pytest.raises(_Boom), replacing(path) as tmp:
+        tmp.write_text("half a fi")
+        raise _Boom
+    assert json.loads(path.read_text()) == {"run": 1}
+    assert sorted(p.name for p in path.parent.iterdir()) == ["result.json"]
+
+
+def test_a_folder_replaced_whole_or_file_by_file(tmp_path: Path) -> None:
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "servo.rrd").write_text("kept")
+    (out / "ticks.csv").write_text("old")
+    with staged_folder(out) as stage:  # file by file: the recording stays
+        (stage / "ticks.csv").write_text("new")
+    assert (out / "ticks.csv").read_text() == "new" and (out / "servo.rrd").exists()
+    with staged_folder(out, whole=True) as stage:  # whole: nothing old survives
+        (stage / "a.txt").write_text("a")
+    assert sorted(p.name for p in out.iterdir()) == ["a.txt"]
+    with pytest.raises(_Boom), staged_folder(out, whole=True) as stage:
+        (stage / "b.txt").write_text("b")
+        raise _Boom
+    assert sorted(p.name for p in out.iterdir()) == ["a.txt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]  # no staging left behind
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.floats(-math.pi + 1e-6, math.pi - 1e-6))
+def test_yaw_round_trips_and_matches_the_matrix(yaw: float) -> None:
+    q = yaw_quaternion(yaw)
+    assert yaw_of(q) == pytest.approx(yaw, abs=1e-12)
+    c, s = math.cos(yaw), math.sin(yaw)
+    np.testing.assert_allclose(yaw_matrix(yaw), [[c, -s, 0], [s, c, 0], [0, 0, 1]], atol=1e-15)
+    back = np.asarray(quaternion(yaw_matrix(yaw)))
+    np.testing.assert_allclose(back * np.sign(back @ q), q, atol=1e-12)  # q and -q: one turn
+
+
+def test_yaw_matrices_are_shared_read_only() -> None:
+    with pytest.raises(ValueError):
+        yaw_matrix(0.3)[0, 0] = 2.0
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.lists(st.floats(-3.0, 3.0), min_size=3, max_size=3))
+def test_rotation_vectors_are_so3_log_and_exp(v: list[float]) -> None:
+    """The same as Pinocchio's log3/exp3 (which they replaced), to 1e-9."""
+    v = np.asarray(v)
+    np.testing.assert_allclose(from_rotvec(v), pin.exp3(v), atol=1e-12)
+    R = pin.exp3(v)
+    np.testing.assert_allclose(rotvec(R), pin.log3(R), atol=1e-9)
+
+
+def test_rectangle_recovers_a_sampled_footprint() -> None:
+    """A 60 x 20 mm rectangle turned 30 deg: centre, extents (long first) and yaw."""
+    g = np.stack(np.meshgrid(np.linspace(-0.03, 0.03, 61), np.linspace(-0.01, 0.01, 21)), -1)
+    xy = g.reshape(-1, 2) @ yaw_matrix(math.radians(30))[:2, :2].T + (0.4, 0.1)
+    centre, (long, short), yaw = rectangle(xy)
+    np.testing.assert_allclose(centre, (0.4, 0.1), atol=1e-6)
+    assert (long, short) == pytest.approx((0.06, 0.02), abs=1e-5)
+    assert math.degrees(yaw) == pytest.approx(30.0, abs=0.01)
