@@ -1,7 +1,8 @@
 """Perception: time per stage on 640x480 frames, accuracy on every fixture and real frame.
 
 Usage: .venv/bin/python bench/perception.py [--repeats 5] [--json bench/results/perception.json]
-Target: <= 100 ms in all per frame on this 2-core machine. Real frames come from
+Fixtures run as ``twin capture --rgbd`` runs them (the self-filter first where the camera pose is
+known). Target (issue 15): <= 50 ms per 640x480 frame on one core. Real frames come from
 ../shared/rgbd when it is present (development data, not shipped).
 """
 
@@ -12,6 +13,7 @@ import json
 import math
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -23,10 +25,35 @@ from bench.results_io import write_json  # noqa: E402
 from perception import PerceptionError  # noqa: E402
 from perception.external import graspnet_demo_to_folder, osd_to_folder  # noqa: E402
 from perception.overlay import silhouette  # noqa: E402
-from perception.pipeline import perceive  # noqa: E402
+from perception.pipeline import Perceived, perceive_frames  # noqa: E402
+from perception.rgbd import load_folder  # noqa: E402
+from twin.cell_camera import robot_mask  # noqa: E402
 
 SHARED = ROOT.parent / "shared" / "rgbd"
-STAGES = ("load", "cloud+motion", "table", "objects", "roles+scene", "total")
+STAGES = ("load", "self-filter", "cloud+motion", "table", "objects", "roles+scene", "total")
+
+
+def perceive(folder: Path) -> Perceived:
+    """Perception of ``folder`` as ``twin capture --rgbd`` runs it.
+
+    With a camera pose the twin's self-filter first masks HIRO's own pixels (HIRO at home
+    rendered from that pose); its time is the ``self-filter`` stage, part of the total.
+    """
+    t0 = time.perf_counter()
+    frames = load_folder(folder)
+    t1 = time.perf_counter()
+    pose = frames[0].camera.T_world_camera
+    exclude = None
+    if pose is not None:
+        exclude = robot_mask(frames[0].depth, frames[0].camera, np.asarray(pose), None)
+    t2 = time.perf_counter()
+    p = perceive_frames(
+        frames, None, str(folder), None if pose is None else np.asarray(pose), exclude
+    )
+    p.timings_ms["load"] = (t1 - t0) * 1000
+    p.timings_ms["self-filter"] = (t2 - t1) * 1000
+    p.timings_ms["total"] += (t2 - t0) * 1000
+    return p
 
 
 def _yaw(q) -> float:
@@ -138,7 +165,7 @@ def table(result: dict) -> str:
     lines = [
         f"perception time per 640x480 frame, median over {result['frames_timed']} runs (ms)",
         *(f"  {s:>14} {med[s]:7.1f}  (p90 {p90[s]:6.1f})" for s in med),
-        "  target: total <= 100 ms",
+        "  target: total <= 50 ms per frame on one core",
         "\naccuracy on fixtures (worst object): tolerances 5 mm, 5 mm, 3 deg, 1 deg",
         f"  {'fixture':>17} {'objects':>7} {'kinds':>5} {'size mm':>8} {'pos mm':>7} "
         f"{'yaw deg':>7} {'normal':>6}",
