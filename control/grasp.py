@@ -19,10 +19,10 @@ from typing import NamedTuple
 
 import mujoco
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from drivers.hand import HAND_CLOSE, HAND_OPEN, finger_angles, width_of
 from perception import Scene
+from perception.geometry import yaw_matrix
 from twin.errors import TwinError, UnreachableError
 from twin.grasp import FINGER_GEOMS, PAD_LENGTH, GraspPhysics
 from twin.ik import solve_ik
@@ -103,7 +103,7 @@ def _turn(kin: ArmKinematics, q: np.ndarray, angle: float, check) -> list[np.nda
     out, seed = [], np.asarray(q, dtype=float)
     for k in range(1, n + 1):
         pose = start.copy()
-        pose[:3, :3] = Rotation.from_rotvec([0.0, 0.0, angle * k / n]).as_matrix() @ start[:3, :3]
+        pose[:3, :3] = yaw_matrix(angle * k / n) @ start[:3, :3]
         seed = solve_ik(kin, pose, seeds=[seed]).q
         check(seed, k / n)
         out.append(seed)

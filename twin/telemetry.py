@@ -73,10 +73,6 @@ class NullTelemetry:
         """Flush and close the sink."""
 
 
-def _quat_xyzw(R: np.ndarray) -> list[float]:
-    return Rotation.from_matrix(R).as_quat().tolist()
-
-
 class RerunTelemetry(NullTelemetry):
     """Logs to a rerun recording stream (file, gRPC server or viewer).
 
@@ -127,10 +123,11 @@ class RerunTelemetry(NullTelemetry):
             robot = m.body_rootid[body] == self._root
             if body == 0 or (robot and m.geom_group[g] != 2) or m.geom_rgba[g, 3] == 0:
                 continue  # the floor; robot collision geometry (the visual twin is enough)
-            R = Rotation.from_quat(m.geom_quat[g], scalar_first=True).as_matrix()
+            w, x, y, z = m.geom_quat[g]  # MuJoCo's order; rerun takes x, y, z, w
+            R = Rotation.from_quat([x, y, z, w]).as_matrix()
             pos, size = m.geom_pos[g], m.geom_size[g]
             colour = (np.clip(m.geom_rgba[g, :3], 0, 1) * 255).astype(np.uint8)
-            quat = rr.Quaternion(xyzw=_quat_xyzw(R))
+            quat = rr.Quaternion(xyzw=[x, y, z, w])
             t = m.geom_type[g]
             if t == mujoco.mjtGeom.mjGEOM_BOX:
                 arch = rr.Boxes3D(
@@ -184,12 +181,7 @@ class RerunTelemetry(NullTelemetry):
         self.rec.log(self.paths[b], self.rr.Transform3D(translation=t, mat3x3=R), static=static)
 
     def _pose(self, path: str, pos: np.ndarray, R: np.ndarray, static: bool = False) -> None:
-        rr = self.rr
-        self.rec.log(
-            path,
-            rr.Transform3D(translation=pos, quaternion=rr.Quaternion(xyzw=_quat_xyzw(R))),
-            static=static,
-        )
+        self.rec.log(path, self.rr.Transform3D(translation=pos, mat3x3=R), static=static)
 
     def rgbd(
         self, color: np.ndarray, depth: np.ndarray, K: np.ndarray, world_T_camera: np.ndarray
