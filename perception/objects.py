@@ -18,12 +18,15 @@ around its points.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple
 
 import cv2
 import numpy as np
 import open3d as o3d
 from matplotlib.path import Path
+from scipy.sparse import coo_matrix, csr_matrix
+from scipy.sparse.csgraph import connected_components
 
 from .geometry import rectangle, yaw_matrix
 
@@ -244,6 +247,7 @@ def fit_objects(
     table_yaw: float,
     camera: np.ndarray,
     focal: float,
+    sample_angle: float = 0.0,
     voxel: float = 0.003,
     min_top_points: int = 40,
     min_fitness: float = 0.5,
@@ -261,8 +265,11 @@ def fit_objects(
         table_yaw: its rotation about z [rad].
         camera: the camera's position in WAIST [m] (which faces it sees).
         focal: the camera's focal length [px], for the size of a pixel on an object.
-        voxel: downsampling voxel [m].
-        min_top_points: smaller top-face clusters are noise.
+        sample_angle: the angle between neighbouring samples of the cloud (stride / focal)
+            [rad]: the voxel grows to the samples' spacing on the objects.
+        voxel: finest downsampling voxel [m].
+        min_top_points: smaller top-face clusters are noise (at ``voxel``; at a coarser
+            voxel the same area holds fewer points, and so do the other point counts).
         min_fitness: a template matching fewer of its points than this did not converge.
         rim_pixels: pixels a depth sensor drops along each depth edge (its flying-pixel filter).
         min_open_points: smaller clusters of points no top face claims are noise.
@@ -277,6 +284,14 @@ def fit_objects(
     sel = points[on_table(points[:, :2], 0.01) & (h > 0.003) & (h < MAX_HEIGHT)]
     if len(sel) == 0:
         return []
+    # A wide camera far from the table samples objects more coarsely than the finest voxel:
+    # at its spacing, clusters of a side seen at a slant stay connected, and ICP has fewer
+    # points of the same information to align.
+    spacing = sample_angle * float(np.median(np.linalg.norm(sel - camera, axis=1)))
+    area = (voxel / max(voxel, spacing)) ** 2
+    voxel = max(voxel, spacing)
+    min_top_points = max(6, round(min_top_points * area))
+    min_open_points = max(6, round(min_open_points * area))
     pcd = _pcd(sel).voxel_down_sample(voxel)
     # 12 neighbours: as accurate on the fixtures as 20, and normals were a third of the time.
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=12))
@@ -320,7 +335,116 @@ def fit_objects(
         if top_z - table_z >= 2 * MIN_HEIGHT and on_table(footprints["box"][0]):
             obj = _pcd(p[idx], n[idx])
             fits.append(_best(obj, footprints, top_z, table_z, camera, min_fitness))
-    return fits
+    above = np.flatnonzero(p[:, 2] - table_z > MIN_HEIGHT)
+    return consolidate(fits, p[above], on_table, table_z, voxel, min_fitness, min_open_points)
+
+
+def _parts(
+    points: np.ndarray, eps: float, cell: float, gap: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """Piece and part labels (-1: noise) of the things that ``points`` form, seen from above.
+
+    DBSCAN pieces (``eps``) are joined when their footprints on a ``cell`` grid touch and
+    their height ranges are less than ``gap`` apart: a wing over a fuselage joins, a box held
+    well above the table by the robot stays apart.
+    """
+    pieces = _clusters(points, eps, 3)
+    n = pieces.max(initial=-1) + 1
+    if n == 0:
+        return pieces, pieces
+    ok = pieces >= 0
+    k = pieces[ok]
+    ij = np.floor((points[ok, :2] - points[ok, :2].min(axis=0)) / cell).astype(int) + 1
+    width = int(ij[:, 1].max()) + 2
+    cells = ij[:, 0] * width + ij[:, 1]
+    shape = (n, (int(ij[:, 0].max()) + 2) * width)
+    occupied = csr_matrix((np.ones(len(k)), (k, cells)), shape=shape)
+    near = np.concatenate([cells + a * width + b for a in (-1, 0, 1) for b in (-1, 0, 1)])
+    grown = csr_matrix((np.ones(len(near)), (np.tile(k, 9), near)), shape=shape)
+    touch = (grown @ occupied.T).tocoo()  # pieces in the same or a neighbouring cell
+    a, b = touch.row, touch.col
+    lo = np.full(n, np.inf)
+    hi = np.full(n, -np.inf)
+    np.minimum.at(lo, k, points[ok, 2])
+    np.maximum.at(hi, k, points[ok, 2])
+    joined = np.maximum(lo[a], lo[b]) - np.minimum(hi[a], hi[b]) < gap
+    graph = coo_matrix((np.ones(joined.sum()), (a[joined], b[joined])), shape=(n, n))
+    _, group = connected_components(graph, directed=False)
+    return pieces, np.where(ok, group[np.maximum(pieces, 0)], -1)
+
+
+def _obstacle(points: np.ndarray, table_z: float) -> Fit:
+    """The upright box around ``points``, from the table to their top (confidence 0)."""
+    (cx, cy), (w, h), yaw = rectangle(points[:, :2])
+    top = float(points[:, 2].max())
+    return Fit(
+        "box",
+        np.array([cx, cy, (table_z + top) / 2]),
+        yaw,
+        (w, h, top - table_z),
+        float("nan"),
+        0.0,
+        len(points),
+    )
+
+
+def consolidate(
+    fits: list[Fit],
+    points: np.ndarray,
+    on_table: Callable[[np.ndarray], np.ndarray],
+    table_z: float,
+    voxel: float,
+    min_fitness: float,
+    min_points: int,
+    explained: float = 0.85,
+    cell: float = 0.01,
+    gap: float = 0.03,
+    margin: float = 0.005,
+) -> list[Fit]:
+    """One fit per physical thing: each connected footprint of the points above the table.
+
+    A real object is rarely one clean primitive: a box's top breaks into patches where the
+    depth drops out, an open bowl shows a floor and a rim, a toy has wings. Fits that share
+    one connected part stay as they are only when every one of them converged and together
+    they hold ``explained`` of its points (touching boxes); otherwise the part becomes one
+    conservative obstacle, the upright box around all its points, as does a part standing on
+    the table that no fit claimed (a cable, a toy): pieces of it reach the table, and it lies
+    within the table's edges. Other parts (the robot's hand and what it holds, the robot's
+    body or a wall at the table's edge) and fits of no part are left as they are.
+
+    Parts are connected in the table plane, not in space: seen from one side, the faces of
+    one object are apart in depth wherever one hides another (a wing over a fuselage, the
+    near and far wall of a bowl whose floor is as low as the table's noise), but from above
+    they overlap (:func:`_parts`).
+    """
+    pieces, labels = _parts(points, 2.5 * voxel, cell, gap)
+    low = np.zeros(pieces.max(initial=-1) + 2, dtype=bool)  # pieces reaching the table
+    low[pieces[points[:, 2] - table_z <= TOUCH_TOLERANCE] + 1] = True
+    standing = low[pieces + 1] & (pieces >= 0)
+    owner = np.full(len(fits), -1)
+    inside = [
+        _inside(points, f.center[:2], f.yaw, f.size[:2], margin)
+        & (points[:, 2] <= f.center[2] + f.size[2] / 2 + margin)
+        for f in fits
+    ]
+    for i, m in enumerate(inside):
+        hit = labels[m & (labels >= 0)]
+        if hit.size:
+            owner[i] = int(np.bincount(hit).argmax())
+    out = [f for i, f in enumerate(fits) if owner[i] < 0]
+    for part in range(labels.max(initial=-1) + 1):
+        member = labels == part
+        mine = [i for i in range(len(fits)) if owner[i] == part]
+        covered = np.any([inside[i] for i in mine], axis=0) if mine else np.zeros_like(member)
+        share = float(covered[member].mean())
+        good = all(fits[i].confidence >= min_fitness for i in mine)
+        if mine and good and share >= explained:
+            out += [fits[i] for i in mine]
+        elif mine or (
+            (member & standing).sum() >= min_points and on_table(points[member, :2]).mean() >= 0.98
+        ):
+            out.append(_obstacle(points[member], table_z))
+    return out
 
 
 def _kinds(lx: float, ly: float) -> tuple[str, ...]:
@@ -332,11 +456,11 @@ def _kinds(lx: float, ly: float) -> tuple[str, ...]:
     return ("box",) if max(lx, ly) > ELONGATED * min(lx, ly) else ("box", "cylinder")
 
 
-def _clusters(points: np.ndarray, eps: float) -> np.ndarray:
+def _clusters(points: np.ndarray, eps: float, min_points: int = 6) -> np.ndarray:
     """DBSCAN labels of ``points`` (-1: noise); open3d warns on an empty cloud, so skip it."""
     if len(points) == 0:
         return np.zeros(0, dtype=int)
-    return np.asarray(_pcd(points).cluster_dbscan(eps=eps, min_points=6))
+    return np.asarray(_pcd(points).cluster_dbscan(eps=eps, min_points=min_points))
 
 
 def _inside(

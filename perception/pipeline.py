@@ -264,6 +264,7 @@ def _perceive(
             table.yaw,
             table.world_T_camera[:3, 3],
             frames[0].camera.fx,
+            stride / frames[0].camera.fx,
         )
     )
     t_fit = time.perf_counter()

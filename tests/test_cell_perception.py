@@ -36,7 +36,9 @@ def _frame_with_arm(q: np.ndarray, scene):
 
 
 def test_self_filter_removes_the_arm_reaching_over_the_table(tmp_path: Path) -> None:
-    """The arm over the target: unfiltered, its fingers become an object; filtered, not.
+    """The arm over the target: unfiltered, it hides the target; filtered, it does not.
+
+    Unfiltered, the fingers and the target below them become one tall obstacle.
 
     Exactly the three true objects remain: the obstacles within 10 mm, the target (half
     hidden under the hand) with its fitted centre inside its true footprint.
@@ -48,7 +50,8 @@ def test_self_filter_removes_the_arm_reaching_over_the_table(tmp_path: Path) -> 
     pose = np.asarray(truth["T_world_camera"])
     mask = robot_mask(frame.depth, frame.camera, pose, dict(zip(ARM_JOINTS, q, strict=True)))
     raw = perceive_frames([frame], None, "arm", pose)
-    assert len(raw.fits) == 4  # the fingers over the target are taken for a fourth object
+    # The 3 cm target and the fingers above it stand as one box over 15 cm tall.
+    assert len(raw.fits) == 3 and max(f.size[2] for f in raw.fits) > 0.15
     filtered = perceive_frames([frame], None, "arm", pose, mask)
     assert len(filtered.fits) == 3
     for true in scene.objects:
@@ -76,8 +79,9 @@ def test_a_refused_scene_names_the_object_and_keeps_the_overlay(tmp_path: Path) 
     A tall box stands where the arm hangs at home, beside the target. overlay.png and
     perception.json are written, the twin's files are not (nor left from an earlier run).
 
-    The hand hides the box's top, so perception fits a lower sliver that clears the hand, and
-    the twin then refuses the target: its pre-grasp pose collides with that obstacle.
+    The box stands against the target and the hand rests on the box (no camera pose, so no
+    self-filter): seen from above they are one thing, which perception makes one
+    conservative obstacle, and the robot's current pose touches it.
     """
     truth = json.loads((FIXTURE / "truth.json").read_text())
     data = truth["scene"]
@@ -99,7 +103,7 @@ def test_a_refused_scene_names_the_object_and_keeps_the_overlay(tmp_path: Path) 
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1, lines
-    assert "objects[0] (target)" in lines[0] and "rejected (collision)" in lines[0], lines[0]
+    assert "the robot's current pose touches target" in lines[0], lines[0]
     assert str(tmp_path / "scene") in lines[0] and "overlay.png" in lines[0]
     assert (out / "overlay.png").is_file() and (out / "perception.json").is_file()
     assert not (out / "goal.png").exists() and not (out / "twin.xml").exists()
