@@ -8,7 +8,7 @@ Usage: .venv/bin/python bench/cell.py [--json bench/results/cell.json]
   random camera poses: error against truth and time per frame.
 * Real HD cell frames (M2T2 real_world 00, 01; ../shared/rgbd, skipped when absent): time per
   stage at 1280x720, and per frame the labelled objects matched by exactly one fit, split
-  between several, missed, and spurious fits (the robot, the room).
+  between several, missed, and spurious fits (the robot, the room); see :func:`score`.
 """
 
 from __future__ import annotations
@@ -27,8 +27,10 @@ sys.path.insert(0, str(ROOT))
 
 from bench.results_io import write_json  # noqa: E402
 from perception import PerceptionError  # noqa: E402
-from perception.external import m2t2_frame  # noqa: E402
-from perception.pipeline import PerceptionConfig, perceive_frames, project  # noqa: E402
+from perception.cloud import transform  # noqa: E402
+from perception.external import CellFrame, m2t2_frame  # noqa: E402
+from perception.geometry import yaw_matrix  # noqa: E402
+from perception.pipeline import Perceived, PerceptionConfig, perceive_frames  # noqa: E402
 from perception.realsense import read_recording, record_frames  # noqa: E402
 from perception.rgbd import CameraJson, load_folder  # noqa: E402
 
@@ -109,46 +111,89 @@ def calibration(n: int) -> dict:
     }
 
 
+#: A labelled object whose lowest points are this far above the table is held, not on it [m].
+HELD = 0.10
+
+
+def _inside(f, w: np.ndarray, margin: float = 0.01) -> np.ndarray:
+    """Which WAIST points ``w`` lie in fit ``f`` grown by ``margin``."""
+    u = (w[:, :2] - f.center[:2]) @ yaw_matrix(f.yaw)[:2, :2]
+    ok = np.abs(w[:, 2] - f.center[2]) <= f.size[2] / 2 + margin
+    if f.kind == "cylinder":
+        return ok & (np.linalg.norm(u, axis=1) <= f.size[0] / 2 + margin)
+    return ok & np.all(np.abs(u) <= np.asarray(f.size[:2]) / 2 + margin, axis=1)
+
+
+def score(cell: CellFrame, p: Perceived) -> dict:
+    """Labelled objects against fits, by the 3-D points each fit holds.
+
+    Every valid pixel is put in WAIST; a labelled object's points more than 1 cm above the
+    table count. An object is matched once when one fit holds at least half of its points
+    and no other holds a quarter, split when two or more hold a quarter each, missed
+    otherwise; merged counts objects whose fit also matches another. An object whose lowest
+    points are HELD above the table hangs in the robot's hand (not on the table: perception
+    leaves it to the robot). A fit is spurious when less than a quarter of the points it
+    holds are labelled (the robot, the room).
+    """
+    frame = cell.frame
+    valid = np.isfinite(frame.depth) & (frame.depth > 0)
+    v, u = np.nonzero(valid)
+    z = frame.depth[valid]
+    K = frame.K
+    cam = np.column_stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z])
+    w = transform(p.table.world_T_camera, cam)
+    labels = cell.labels[valid]
+    above = w[:, 2] - p.table.height > 0.01
+    holds = np.array([_inside(f, w) & above for f in p.fits]).reshape(len(p.fits), -1)
+    rows, held, matched_by = [], [], {}
+    for lab in sorted(int(x) for x in np.unique(cell.labels) if x != 0):
+        mine = (labels == lab) & above
+        if mine.sum() == 0 or np.percentile(w[mine, 2], 5) - p.table.height > HELD:
+            held.append(lab)
+            continue
+        share = holds[:, mine].mean(axis=1) if len(p.fits) else np.zeros(0)
+        big = np.flatnonzero(share >= 0.25)
+        if len(big) >= 2:
+            rows.append("split")
+        elif len(big) == 1 and share[big[0]] >= 0.5:
+            rows.append("once")
+            matched_by[lab] = int(big[0])
+        else:
+            rows.append("missed")
+    spurious = sum(1 for h in holds if h.sum() == 0 or (labels[h] > 0).mean() < 0.25)
+    fits = list(matched_by.values())
+    return {
+        "labelled": len(rows),
+        "held": len(held),
+        "matched_once": rows.count("once"),
+        "split": rows.count("split"),
+        "missed": rows.count("missed"),
+        "merged": sum(1 for i in fits if fits.count(i) > 1),
+        "spurious": spurious,
+        "fits": len(p.fits),
+    }
+
+
 def real_cell(repeats: int) -> list[dict]:
+    """Per M2T2 frame: the score, whether every run gives the same fits, time per stage."""
     rows = []
     for folder in sorted(p for p in M2T2.glob("[0-9][0-9]") if p.is_dir()):
-        frame, pose, bounds, seg = m2t2_frame(folder)
-        cfg = PerceptionConfig(workspace=bounds)
+        cell = m2t2_frame(folder)
+        cfg = PerceptionConfig(workspace=cell.workspace)
         try:
-            runs = [perceive_frames([frame], cfg, str(folder), pose) for _ in range(repeats)]
+            runs = [
+                perceive_frames([cell.frame], cfg, str(folder), cell.world_T_camera)
+                for _ in range(repeats)
+            ]
         except PerceptionError as err:
             rows.append({"frame": folder.name, "error": str(err)})
             continue
         p = runs[-1]
-        labels = sorted(int(v) for v in np.unique(seg) if v != 0)
-        hits: dict[int, int] = {}
-        spurious = 0
-        for f in p.fits:
-            top = f.center + (0.0, 0.0, f.size[2] / 2)
-            u, v = np.round(project(f.center, frame, p.table.world_T_camera)[0]).astype(int)
-            ut, vt = np.round(project(top, frame, p.table.world_T_camera)[0]).astype(int)
-            found = 0
-            for uu, vv in ((u, v), (ut, vt)):
-                if 0 <= vv < seg.shape[0] and 0 <= uu < seg.shape[1]:
-                    patch = seg[max(vv - 4, 0) : vv + 5, max(uu - 4, 0) : uu + 5]
-                    vals = patch[patch > 0]
-                    if vals.size:
-                        found = int(np.bincount(vals).argmax())
-                        break
-            if found:
-                hits[found] = hits.get(found, 0) + 1
-            else:
-                spurious += 1
         stage = {k: float(np.median([r.timings_ms[k] for r in runs])) for k in p.timings_ms}
         rows.append(
             {
                 "frame": folder.name,
-                "labelled": len(labels),
-                "matched_once": sum(1 for lab in labels if hits.get(lab) == 1),
-                "split": sum(1 for lab in labels if hits.get(lab, 0) > 1),
-                "missed": sum(1 for lab in labels if lab not in hits),
-                "spurious": spurious,
-                "fits": len(p.fits),
+                **score(cell, p),
                 "same_count_every_run": len({len(r.fits) for r in runs}) == 1,
                 "timings_ms": stage,
             }
@@ -180,8 +225,9 @@ def table(result: dict) -> str:
         return "\n".join([*lines, "\nreal HD cell frames: not present beside the repository"])
     lines += [
         "\nreal HD cell frames (M2T2 real_world, 1280x720, workspace = its scene_bounds)",
-        f"  {'frame':>5} {'labelled':>8} {'matched 1x':>10} {'split':>5} {'missed':>6} "
-        f"{'spurious':>8} {'stable':>6} {'objects ms':>10} {'total ms':>8}",
+        f"  {'frame':>5} {'on table':>8} {'matched 1x':>10} {'split':>5} {'missed':>6} "
+        f"{'merged':>6} {'spurious':>8} {'held':>4} {'stable':>6} {'objects ms':>10} "
+        f"{'total ms':>8}",
     ]
     for r in result["real_cell"]:
         if "error" in r:
@@ -189,11 +235,15 @@ def table(result: dict) -> str:
             continue
         lines.append(
             f"  {r['frame']:>5} {r['labelled']:8d} {r['matched_once']:10d} {r['split']:5d} "
-            f"{r['missed']:6d} {r['spurious']:8d} "
+            f"{r['missed']:6d} {r['merged']:6d} {r['spurious']:8d} {r['held']:4d} "
             f"{'yes' if r['same_count_every_run'] else 'no':>6} "
             f"{r['timings_ms']['objects']:10.1f} {r['timings_ms']['total']:8.1f}"
         )
-    lines.append("  target: every labelled object matched once, <= 1 spurious; <= 100 ms per frame")
+    lines += [
+        "  target: every labelled object on the table matched once, <= 1 spurious; <= 100 ms",
+        "  (matched: one fit holds half its points; merged: that fit also matches another object;",
+        "  held: hangs in the robot's hand, not on the table)",
+    ]
     return "\n".join(lines)
 
 

@@ -35,6 +35,10 @@ MIN_HEIGHT = 0.008  # tops lower than this above the table are not objects [m]
 MAX_HEIGHT = 0.35  # [m]
 #: A top face longer than this times its width is no cylinder's disc (ICP tries the box only).
 ELONGATED = 1.6
+#: Fits of one part stay apart when together they hold this share of its points.
+EXPLAINED = 0.85
+PART_CELL = 0.01  # grid of the footprints that join pieces into parts [m]
+PART_GAP = 0.03  # pieces whose heights are further apart stay apart [m]
 TOUCH_TOLERANCE = 0.012  # an object's lowest points lie within this of the table [m]
 #: Largest ICP template: a larger primitive is sampled more coarsely (see :func:`template`).
 MAX_TEMPLATE_POINTS = 2000
@@ -307,7 +311,11 @@ def fit_objects(
             continue
         top_z = float(np.median(pts[:, 2]))
         faces.append((pts[np.abs(pts[:, 2] - top_z) < 0.003], top_z))  # the face, not its rim
-    fits = []
+    above = np.flatnonzero(p[:, 2] - table_z > MIN_HEIGHT)
+    pieces, parts = _parts(p[above], 2.5 * voxel, PART_CELL, PART_GAP)
+    part_of = np.full(len(p), -1)
+    part_of[above] = parts
+    candidates = []
     for tops, top_z in faces:
         rim = rim_pixels * float(np.linalg.norm(tops.mean(axis=0) - camera)) / focal
         centre, yaw, (lx, ly) = _moments(tops[:, :2], "box", rim)
@@ -317,10 +325,16 @@ def fit_objects(
         if _floats(tops[:, :2], top_z, table_points[:, :2], others):
             continue  # hovers over the table (e.g. the robot's hand), not an object on it
         member = _inside(p, centre, yaw, (lx, ly), 0.006) & (p[:, 2] < top_z + 0.006)
-        footprints = {k: _moments(tops[:, :2], k, rim) for k in _kinds(lx, ly)}
-        fits.append(
-            _best(_pcd(p[member], n[member]), footprints, top_z, table_z, camera, min_fitness)
-        )
+        candidates.append((tops, top_z, rim, (lx, ly), member))
+    fits = []
+    for part, group in _by_part(candidates, part_of):
+        if part >= 0 and _share(part_of == part, [c[4] for c in group]) < EXPLAINED / 2:
+            fits.append(_obstacle(p[part_of == part], table_z))  # no ICP can explain it
+            continue
+        for tops, top_z, rim, (lx, ly), member in group:
+            footprints = {k: _moments(tops[:, :2], k, rim) for k in _kinds(lx, ly)}
+            obj = _pcd(p[member], n[member])
+            fits.append(_best(obj, footprints, top_z, table_z, camera, min_fitness))
     claimed = np.zeros(len(p), dtype=bool)
     for f in fits:
         claimed |= _inside(p, f.center[:2], f.yaw, f.size[:2], 0.01)
@@ -335,8 +349,23 @@ def fit_objects(
         if top_z - table_z >= 2 * MIN_HEIGHT and on_table(footprints["box"][0]):
             obj = _pcd(p[idx], n[idx])
             fits.append(_best(obj, footprints, top_z, table_z, camera, min_fitness))
-    above = np.flatnonzero(p[:, 2] - table_z > MIN_HEIGHT)
-    return consolidate(fits, p[above], on_table, table_z, voxel, min_fitness, min_open_points)
+    return consolidate(
+        fits, p[above], pieces, parts, on_table, table_z, min_fitness, min_open_points
+    )
+
+
+def _by_part(candidates: list, part_of: np.ndarray) -> list[tuple[int, list]]:
+    """Top-face candidates grouped by the part most of their member points belong to."""
+    groups: dict[int, list] = {}
+    for c in candidates:
+        hit = part_of[c[4] & (part_of >= 0)]
+        groups.setdefault(int(np.bincount(hit).argmax()) if hit.size else -1, []).append(c)
+    return sorted(groups.items(), key=lambda kv: kv[0])
+
+
+def _share(part: np.ndarray, members: list[np.ndarray]) -> float:
+    """The fraction of a part's points inside any of ``members``."""
+    return float(np.any(members, axis=0)[part].mean()) if members else 0.0
 
 
 def _parts(
@@ -391,14 +420,12 @@ def _obstacle(points: np.ndarray, table_z: float) -> Fit:
 def consolidate(
     fits: list[Fit],
     points: np.ndarray,
+    pieces: np.ndarray,
+    labels: np.ndarray,
     on_table: Callable[[np.ndarray], np.ndarray],
     table_z: float,
-    voxel: float,
     min_fitness: float,
     min_points: int,
-    explained: float = 0.85,
-    cell: float = 0.01,
-    gap: float = 0.03,
     margin: float = 0.005,
 ) -> list[Fit]:
     """One fit per physical thing: each connected footprint of the points above the table.
@@ -406,7 +433,7 @@ def consolidate(
     A real object is rarely one clean primitive: a box's top breaks into patches where the
     depth drops out, an open bowl shows a floor and a rim, a toy has wings. Fits that share
     one connected part stay as they are only when every one of them converged and together
-    they hold ``explained`` of its points (touching boxes); otherwise the part becomes one
+    they hold EXPLAINED of its points (touching boxes); otherwise the part becomes one
     conservative obstacle, the upright box around all its points, as does a part standing on
     the table that no fit claimed (a cable, a toy): pieces of it reach the table, and it lies
     within the table's edges. Other parts (the robot's hand and what it holds, the robot's
@@ -417,7 +444,6 @@ def consolidate(
     near and far wall of a bowl whose floor is as low as the table's noise), but from above
     they overlap (:func:`_parts`).
     """
-    pieces, labels = _parts(points, 2.5 * voxel, cell, gap)
     low = np.zeros(pieces.max(initial=-1) + 2, dtype=bool)  # pieces reaching the table
     low[pieces[points[:, 2] - table_z <= TOUCH_TOLERANCE] + 1] = True
     standing = low[pieces + 1] & (pieces >= 0)
@@ -438,7 +464,7 @@ def consolidate(
         covered = np.any([inside[i] for i in mine], axis=0) if mine else np.zeros_like(member)
         share = float(covered[member].mean())
         good = all(fits[i].confidence >= min_fitness for i in mine)
-        if mine and good and share >= explained:
+        if mine and good and share >= EXPLAINED:
             out += [fits[i] for i in mine]
         elif mine or (
             (member & standing).sum() >= min_points and on_table(points[member, :2]).mean() >= 0.98

@@ -189,3 +189,68 @@ def test_deeply_overlapping_fits_merge_into_one_envelope() -> None:
     assert env.size[2] == pytest.approx(0.09) and env.center[2] == pytest.approx(0.045)
     assert sorted(env.size[:2]) == pytest.approx([0.08, 0.10], abs=1e-6)
     assert merged[1].size == (0.05, 0.05, 0.05)  # the far one is untouched
+
+
+def _box_surface(lo, hi, step: float = 0.003) -> np.ndarray:
+    """Points on the five faces of an axis-aligned box a camera above could see (no bottom)."""
+    lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+    faces = []
+    for axis in range(3):
+        for side in (lo, hi) if axis < 2 else (hi,):
+            others = [a for a in range(3) if a != axis]
+            g = [np.arange(lo[a], hi[a] + 1e-9, step) for a in others]
+            uu, vv = np.meshgrid(*g, indexing="ij")
+            face = np.empty((uu.size, 3))
+            face[:, others[0]], face[:, others[1]] = uu.ravel(), vv.ravel()
+            face[:, axis] = side[axis]
+            faces.append(face)
+    return np.concatenate(faces)
+
+
+def test_a_toy_is_one_obstacle_and_what_the_robot_holds_is_none() -> None:
+    """A toy is one conservative box; what the robot holds is not an object.
+
+    A block with a plank through it (a toy aeroplane's fuselage and wing) is one upright box
+    around both; a box touching nothing, held 0.2 m above the table, gives no fit; a plain
+    box beside them is still fitted as a box within 3 mm.
+    """
+    from perception.objects import fit_objects
+
+    camera = np.array([0.0, -0.5, 0.6])
+    g = np.linspace(-0.3, 0.3, 150)
+    table = np.column_stack([*(c.ravel() for c in np.meshgrid(g, g)), np.zeros(g.size**2)])
+    fuselage = _box_surface((-0.02, -0.02, 0.0), (0.02, 0.06, 0.10))
+    wing = _box_surface((-0.10, 0.0, 0.06), (0.10, 0.03, 0.07))
+    toy = np.concatenate([fuselage, wing])
+    toy = toy[
+        ~(
+            (np.abs(toy[:, 0]) < 0.02)
+            & (toy[:, 1] > 0.0)
+            & (toy[:, 1] < 0.03)
+            & (toy[:, 2] > 0.06)
+            & (toy[:, 2] < 0.07)
+        )
+    ]
+    held = _box_surface((0.15, 0.15, 0.20), (0.20, 0.20, 0.25))
+    plain = _box_surface((-0.05, -0.20, 0.0), (0.03, -0.14, 0.05))
+    fits = fit_objects(
+        np.concatenate([toy, held, plain]),
+        table,
+        0.0,
+        (0.0, 0.0),
+        (0.6, 0.6),
+        0.0,
+        camera,
+        600.0,
+    )
+    assert len(fits) == 2
+    toy_fit = min(fits, key=lambda f: np.linalg.norm(f.center[:2] - (0.0, 0.02)))
+    lo = toy_fit.center - np.asarray(toy_fit.size) / 2
+    hi = toy_fit.center + np.asarray(toy_fit.size) / 2
+    assert toy_fit.confidence == 0.0  # a conservative obstacle, not a fitted primitive
+    assert np.all(lo <= (-0.10, -0.02, 0.0) + np.full(3, 1e-3))
+    assert np.all(hi >= (0.10, 0.06, 0.10) - np.full(3, 1e-3))
+    assert np.all(np.asarray(toy_fit.size) < (0.21, 0.09, 0.11))  # tight around it
+    box = next(f for f in fits if f is not toy_fit)
+    assert box.kind == "box" and box.confidence > 0.5
+    assert np.allclose(box.center, (-0.01, -0.17, 0.025), atol=0.003)

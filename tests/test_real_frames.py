@@ -89,3 +89,24 @@ def test_a_wide_hd_cell_frame_gives_the_same_scene_every_run(name: str) -> None:
         assert [f.kind for f in other.fits] == [f.kind for f in runs[0].fits]
         for a, b in zip(runs[0].fits, other.fits, strict=True):
             assert np.allclose(a.center, b.center, atol=1e-9) and np.allclose(a.size, b.size)
+
+
+@pytest.mark.skipif(not M2T2.is_dir(), reason="the M2T2 frames are not present")
+@pytest.mark.parametrize("name", ["00", "01"])
+def test_every_object_on_a_wide_hd_cell_table_is_one_fit(name: str) -> None:
+    """Each labelled object on the table is held by one fit; at most one fit from elsewhere.
+
+    The toy aeroplane is four labels and one conservative obstacle (merged); in frame 01 the
+    robot holds the granola box 0.23 m above the table (held, left to the robot). The one
+    spurious fit is the Franka's base standing on the back table.
+    """
+    from bench.cell import score
+
+    cell = m2t2_frame(M2T2 / name)
+    p = perceive_frames(
+        [cell.frame], PerceptionConfig(workspace=cell.workspace), name, cell.world_T_camera
+    )
+    s = score(cell, p)
+    assert s["matched_once"] == s["labelled"] == 12 - s["held"], s
+    assert s["held"] == (1 if name == "01" else 0), s
+    assert s["spurious"] <= 1, s
