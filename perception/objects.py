@@ -14,6 +14,10 @@ without a flat top (an open mug, a bowl) are found in a second pass: the points 
 table that no fitted object claims are clustered, and a cluster that stands on the table is
 fitted the same way, its footprint from the circle through its rim or from the rectangle
 around its points.
+
+Real objects are rarely one clean primitive, so the fits are finally checked against the
+things they stand for (:func:`consolidate`): each connected part of the points seen from
+above keeps its fits only when they explain it, and otherwise becomes one conservative box.
 """
 
 from __future__ import annotations
@@ -402,19 +406,16 @@ def _parts(
     return pieces, np.where(ok, group[np.maximum(pieces, 0)], -1)
 
 
+def _box_around(xy: np.ndarray, base: float, top: float, points: int) -> Fit:
+    """The upright box around ``xy`` from ``base`` to ``top``, not fitted (confidence 0)."""
+    (cx, cy), (w, h), yaw = rectangle(xy)
+    centre = np.array([cx, cy, (base + top) / 2])
+    return Fit("box", centre, yaw, (w, h, top - base), float("nan"), 0.0, points)
+
+
 def _obstacle(points: np.ndarray, table_z: float) -> Fit:
     """The upright box around ``points``, from the table to their top (confidence 0)."""
-    (cx, cy), (w, h), yaw = rectangle(points[:, :2])
-    top = float(points[:, 2].max())
-    return Fit(
-        "box",
-        np.array([cx, cy, (table_z + top) / 2]),
-        yaw,
-        (w, h, top - table_z),
-        float("nan"),
-        0.0,
-        len(points),
-    )
+    return _box_around(points[:, :2], table_z, float(points[:, 2].max()), len(points))
 
 
 def consolidate(
@@ -573,18 +574,9 @@ def _merge(a: Fit, b: Fit) -> Fit:
     footprints, from the lower base to the higher top. It was not fitted to points, so its
     confidence is 0.
     """
-    (cx, cy), (w, h), yaw = rectangle(np.vstack([_outline_xy(a), _outline_xy(b)]))
     base = min(a.center[2] - a.size[2] / 2, b.center[2] - b.size[2] / 2)
     top = max(a.center[2] + a.size[2] / 2, b.center[2] + b.size[2] / 2)
-    return Fit(
-        "box",
-        np.array([cx, cy, (base + top) / 2]),
-        yaw,
-        (w, h, top - base),
-        float("nan"),
-        0.0,
-        a.points + b.points,
-    )
+    return _box_around(np.vstack([_outline_xy(a), _outline_xy(b)]), base, top, a.points + b.points)
 
 
 def separate(fits: list[Fit], clearance: float = 0.0005, keep: float = 0.5) -> list[Fit]:
