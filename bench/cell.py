@@ -27,7 +27,7 @@ sys.path.insert(0, str(ROOT))
 
 from bench.results_io import write_json  # noqa: E402
 from perception import PerceptionError  # noqa: E402
-from perception.cloud import transform  # noqa: E402
+from perception.cloud import back_project, transform  # noqa: E402
 from perception.external import CellFrame, m2t2_frame  # noqa: E402
 from perception.geometry import yaw_matrix  # noqa: E402
 from perception.pipeline import Perceived, PerceptionConfig, perceive_frames  # noqa: E402
@@ -135,14 +135,9 @@ def score(cell: CellFrame, p: Perceived) -> dict:
     leaves it to the robot). A fit is spurious when less than a quarter of the points it
     holds are labelled (the robot, the room).
     """
-    frame = cell.frame
-    valid = np.isfinite(frame.depth) & (frame.depth > 0)
-    v, u = np.nonzero(valid)
-    z = frame.depth[valid]
-    K = frame.K
-    cam = np.column_stack([(u - K[0, 2]) / K[0, 0] * z, (v - K[1, 2]) / K[1, 1] * z, z])
+    cam, uv = back_project(cell.frame)
     w = transform(p.table.world_T_camera, cam)
-    labels = cell.labels[valid]
+    labels = cell.labels[uv[:, 1].astype(int), uv[:, 0].astype(int)]
     above = w[:, 2] - p.table.height > 0.01
     holds = np.array([_inside(f, w) & above for f in p.fits]).reshape(len(p.fits), -1)
     rows, held, matched_by = [], [], {}

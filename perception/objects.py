@@ -445,9 +445,8 @@ def consolidate(
     near and far wall of a bowl whose floor is as low as the table's noise), but from above
     they overlap (:func:`_parts`).
     """
-    low = np.zeros(pieces.max(initial=-1) + 2, dtype=bool)  # pieces reaching the table
-    low[pieces[points[:, 2] - table_z <= TOUCH_TOLERANCE] + 1] = True
-    standing = low[pieces + 1] & (pieces >= 0)
+    reaching = pieces[points[:, 2] - table_z <= TOUCH_TOLERANCE]  # pieces on the table
+    standing = np.isin(pieces, reaching) & (pieces >= 0)
     owner = np.full(len(fits), -1)
     inside = [
         _inside(points, f.center[:2], f.yaw, f.size[:2], margin)
