@@ -32,13 +32,16 @@ from matplotlib.path import Path
 from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import connected_components
 
-from .geometry import rectangle, yaw_matrix
+from .geometry import rectangle, within, yaw_matrix
 
 TOP_NORMAL_Z = 0.9  # |n_z| above which a point belongs to an upward face
 MIN_HEIGHT = 0.008  # tops lower than this above the table are not objects [m]
 MAX_HEIGHT = 0.35  # [m]
+CEILING = 0.01  # a cluster this close to MAX_HEIGHT is cut off by it [m]
 #: A top face longer than this times its width is no cylinder's disc (ICP tries the box only).
 ELONGATED = 1.6
+#: A top face whose convex hull fills this share of its minimum-area rectangle is no disc.
+RECT_FILL = 0.9
 #: Fits of one part stay apart when together they hold this share of its points.
 EXPLAINED = 0.85
 PART_CELL = 0.01  # grid of the footprints that join pieces into parts [m]
@@ -241,9 +244,13 @@ def _floats(
     robot's hand) the camera sees the table or the object it hovers over.
     """
     outline = _shrunk_hull(top_xy, 0.005)
-    if outline.contains_points(table_xy).sum() >= 10:
-        return True
-    return any(z < top_z - 0.01 and outline.contains_points(xy).sum() >= 10 for xy, z in lower_tops)
+    lo, hi = outline.vertices.min(axis=0), outline.vertices.max(axis=0)
+
+    def shows(xy: np.ndarray) -> bool:  # the bounding box first: the table has many points
+        near = xy[within(xy, lo, hi)]
+        return len(near) >= 10 and outline.contains_points(near).sum() >= 10
+
+    return shows(table_xy) or any(z < top_z - 0.01 and shows(xy) for xy, z in lower_tops)
 
 
 def fit_objects(
@@ -285,8 +292,8 @@ def fit_objects(
     half = np.asarray(table_size) / 2
 
     def on_table(xy: np.ndarray, margin: float = -0.01) -> np.ndarray:
-        local = (np.asarray(xy) - table_center) @ yaw_matrix(table_yaw)[:2, :2]
-        return np.all(np.abs(local) <= half + margin, axis=-1)
+        local = np.abs((np.asarray(xy) - table_center) @ yaw_matrix(table_yaw)[:2, :2])
+        return within(local.reshape(-1, 2), 0.0, half + margin).reshape(local.shape[:-1])
 
     h = points[:, 2] - table_z
     sel = points[on_table(points[:, :2], 0.01) & (h > 0.003) & (h < MAX_HEIGHT)]
@@ -329,16 +336,30 @@ def fit_objects(
         if _floats(tops[:, :2], top_z, table_points[:, :2], others):
             continue  # hovers over the table (e.g. the robot's hand), not an object on it
         member = _inside(p, centre, yaw, (lx, ly), 0.006) & (p[:, 2] < top_z + 0.006)
-        candidates.append((tops, top_z, rim, (lx, ly), member))
-    fits = []
+        candidates.append((tops, top_z, rim, member))
+    # A part whose fits do not all converge becomes one obstacle (:func:`consolidate`): once
+    # one fails, or the part cannot be explained at all, its other ICPs are not run.
+    fits: list[Fit] = []
+    boxed: set[int] = set()
+
+    def box(part: int) -> None:
+        fits.append(_obstacle(p[part_of == part], table_z))
+        boxed.add(part)
+
+    def fit(part: int, obj: o3d.geometry.PointCloud, footprints: dict, top_z: float) -> None:
+        f = _best(obj, footprints, top_z, table_z, camera, min_fitness)
+        fits.append(f)
+        if part >= 0 and f.confidence < min_fitness:
+            box(part)
+
     for part, group in _by_part(candidates, part_of):
-        if part >= 0 and _share(part_of == part, [c[4] for c in group]) < EXPLAINED / 2:
-            fits.append(_obstacle(p[part_of == part], table_z))  # no ICP can explain it
-            continue
-        for tops, top_z, rim, (lx, ly), member in group:
-            footprints = {k: _moments(tops[:, :2], k, rim) for k in _kinds(lx, ly)}
-            obj = _pcd(p[member], n[member])
-            fits.append(_best(obj, footprints, top_z, table_z, camera, min_fitness))
+        if part >= 0 and _share(part_of == part, [c[3] for c in group]) < EXPLAINED / 2:
+            box(part)  # no ICP can explain it
+        for tops, top_z, rim, member in group:
+            if part in boxed:
+                break
+            footprints = {k: _moments(tops[:, :2], k, rim) for k in _kinds(tops[:, :2])}
+            fit(part, _pcd(p[member], n[member]), footprints, top_z)
     claimed = np.zeros(len(p), dtype=bool)
     for f in fits:
         claimed |= _inside(p, f.center[:2], f.yaw, f.size[:2], 0.01)
@@ -348,11 +369,16 @@ def fit_objects(
         idx = rest[labels == label]
         if len(idx) < min_open_points or p[idx, 2].min() - table_z > TOUCH_TOLERANCE:
             continue  # noise, or not standing on the table (the robot's hand)
+        part = _part_of(part_of[idx])
+        if part in boxed:
+            continue
         top_z = float(np.percentile(p[idx, 2], 99))
+        if part >= 0 and top_z > table_z + MAX_HEIGHT - CEILING:
+            box(part)  # cut off by the ceiling: no template of its seen height fits
+            continue
         footprints = _open_footprints(p[idx], top_z)
         if top_z - table_z >= 2 * MIN_HEIGHT and on_table(footprints["box"][0]):
-            obj = _pcd(p[idx], n[idx])
-            fits.append(_best(obj, footprints, top_z, table_z, camera, min_fitness))
+            fit(part, _pcd(p[idx], n[idx]), footprints, top_z)
     return consolidate(
         fits, p[above], pieces, parts, on_table, table_z, min_fitness, min_open_points
     )
@@ -362,9 +388,14 @@ def _by_part(candidates: list, part_of: np.ndarray) -> list[tuple[int, list]]:
     """Top-face candidates grouped by the part most of their member points belong to."""
     groups: dict[int, list] = {}
     for c in candidates:
-        hit = part_of[c[4] & (part_of >= 0)]
-        groups.setdefault(int(np.bincount(hit).argmax()) if hit.size else -1, []).append(c)
+        groups.setdefault(_part_of(part_of[c[3]]), []).append(c)
     return sorted(groups.items(), key=lambda kv: kv[0])
+
+
+def _part_of(labels: np.ndarray) -> int:
+    """The part most of these points belong to (-1: none)."""
+    hit = labels[labels >= 0]
+    return int(np.bincount(hit).argmax()) if hit.size else -1
 
 
 def _share(part: np.ndarray, members: list[np.ndarray]) -> float:
@@ -473,13 +504,20 @@ def consolidate(
     return out
 
 
-def _kinds(lx: float, ly: float) -> tuple[str, ...]:
-    """The primitives worth an ICP for a top face of extents ``lx`` x ``ly``.
+def _kinds(top_xy: np.ndarray) -> tuple[str, ...]:
+    """The primitives worth an ICP for a top face whose points cover ``top_xy``.
 
-    An upright cylinder's top is a disc; a face more than ELONGATED times longer than wide is
-    no disc, even partly hidden, so only the box is tried.
+    An upright cylinder's top is a disc: a face more than ELONGATED times longer than wide is
+    no disc, even partly hidden, nor is one whose convex hull fills RECT_FILL of its
+    minimum-area rectangle (any part of a disc fills at most pi/4 of it), so only the box is
+    tried.
     """
-    return ("box",) if max(lx, ly) > ELONGATED * min(lx, ly) else ("box", "cylinder")
+    xy = top_xy.astype(np.float32)
+    (_, (w, h), _) = cv2.minAreaRect(xy)
+    if max(w, h) > ELONGATED * min(w, h):
+        return ("box",)
+    fill = cv2.contourArea(cv2.convexHull(xy)) / max(w * h, 1e-12)
+    return ("box",) if fill >= RECT_FILL else ("box", "cylinder")
 
 
 def _clusters(points: np.ndarray, eps: float, min_points: int = 6) -> np.ndarray:
@@ -494,7 +532,7 @@ def _inside(
 ) -> np.ndarray:
     """Which points lie inside a footprint grown by ``margin`` (any height)."""
     u = (p[:, :2] - centre) @ yaw_matrix(yaw)[:2, :2]
-    return np.all(np.abs(u) <= np.asarray(extents) / 2 + margin, axis=1)
+    return within(np.abs(u), 0.0, np.asarray(extents) / 2 + margin)
 
 
 def _open_footprints(points: np.ndarray, top_z: float) -> dict:

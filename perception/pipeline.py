@@ -20,7 +20,7 @@ import open3d as o3d
 from pydantic import BaseModel, ConfigDict, Field
 
 from .cloud import back_project, transform
-from .geometry import yaw_matrix, yaw_quaternion
+from .geometry import within, yaw_matrix, yaw_quaternion
 from .motion import CameraMotion, fuse, register_sequence
 from .objects import Fit, fit_objects, separate
 from .rgbd import FrameError, RGBDFrame, load_folder
@@ -179,7 +179,7 @@ def _keep(
     if cfg.workspace is not None and world_T_camera is not None:
         w = transform(world_T_camera, pts)
         lo, hi = np.asarray(cfg.workspace[:3]), np.asarray(cfg.workspace[3:])
-        keep &= np.all((w >= lo) & (w <= hi), axis=1)
+        keep &= within(w, lo, hi)
     return pts[keep]
 
 

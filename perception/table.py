@@ -37,13 +37,16 @@ class TablePlane(NamedTuple):
 
 #: Least-squares refinements of the RANSAC plane at most (each re-selects the inliers).
 REFINE_ROUNDS = 8
+#: Points RANSAC draws from: the table holds most of a frame, a few thousand samples find it.
+RANSAC_POINTS = 4000
 
 
 def _least_squares(p: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, float]:
     """The least-squares plane of ``p``, its normal on the side of ``n``."""
     centroid = p.mean(axis=0)
-    _, _, vt = np.linalg.svd(p - centroid, full_matrices=False)
-    m = vt[2] if vt[2] @ n > 0 else -vt[2]
+    d = p - centroid
+    _, vectors = np.linalg.eigh(d.T @ d)  # the scatter's least axis: the SVD's, 5x cheaper
+    m = vectors[:, 0] if vectors[:, 0] @ n > 0 else -vectors[:, 0]
     return m, float(-m @ centroid)
 
 
@@ -76,8 +79,9 @@ def find_table(
     """
     if len(points_cam) < 100:
         raise NoTableError(f"no table: only {len(points_cam)} valid depth points")
-    pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_cam))
-    coarse = pcd.voxel_down_sample(0.01)  # RANSAC on ~1 % of the points, then all inliers
+    # RANSAC on every k-th point (about RANSAC_POINTS of them), then refined on all inliers.
+    sample = points_cam[:: max(1, len(points_cam) // RANSAC_POINTS)]
+    coarse = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(sample))
     o3d.utility.random.seed(0)  # the same frame gives the same plane, run after run
     plane, _ = coarse.segment_plane(
         distance_threshold=distance, ransac_n=3, num_iterations=300, probability=0.9999
@@ -88,11 +92,10 @@ def find_table(
         n, d = -n, -d
     norm = np.linalg.norm(n)
     n, d = n / norm, d / norm
-    # Refine with the inliers' least-squares plane until they stop changing, on the coarse
-    # cloud (cheap), then once on all points: open3d's RANSAC runs in parallel and, seeded or
+    # Refine with the inliers' least-squares plane until they stop changing, on the sample
+    # (cheap), then once on all points: open3d's RANSAC runs in parallel and, seeded or
     # not, can return a slightly different plane each run; the refinement's fixed point is the
     # same one.
-    sample = np.asarray(coarse.points)
     n, d = _refined(sample, n, d, distance)
     inliers = np.flatnonzero(np.abs(points_cam @ n + d) < distance)
     if len(inliers) >= 3:

@@ -6,6 +6,7 @@ import json
 import math
 from pathlib import Path
 
+import cv2
 import numpy as np
 import pinocchio as pin
 import pytest
@@ -18,6 +19,7 @@ from perception.geometry import (
     quaternion,
     rectangle,
     rotvec,
+    within,
     yaw_matrix,
     yaw_of,
     yaw_quaternion,
@@ -90,3 +92,34 @@ def test_rectangle_recovers_a_sampled_footprint() -> None:
     np.testing.assert_allclose(centre, (0.4, 0.1), atol=1e-6)
     assert (long, short) == pytest.approx((0.06, 0.02), abs=1e-5)
     assert math.degrees(yaw) == pytest.approx(30.0, abs=0.01)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.sampled_from(["disc", "square", "gaussian"]))
+def test_a_large_footprint_gives_opencvs_rectangle_of_all_its_points(seed: int, shape: str) -> None:
+    """The hull prefilter of large point sets changes nothing in ``minAreaRect``'s answer."""
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2001, 8000))
+    if shape == "disc":
+        a, r = rng.random(n) * 2 * np.pi, np.sqrt(rng.random(n))
+        xy = np.column_stack([r * np.cos(a), r * np.sin(a)])
+    elif shape == "square":
+        xy = rng.random((n, 2)) * rng.uniform(0.05, 2.0, 2)
+    else:
+        xy = rng.normal(size=(n, 2)) * rng.uniform(0.05, 1.0, 2)
+    xy = (xy @ yaw_matrix(float(rng.uniform(-3, 3)))[:2, :2].T).astype(np.float32)
+    (cx, cy), (w, h), angle = cv2.minAreaRect(xy)
+    yaw = math.radians(angle) + (math.pi / 2 if w < h else 0.0)
+    centre, size, got_yaw = rectangle(xy)
+    np.testing.assert_allclose(centre, (cx, cy), atol=1e-6)
+    assert size == pytest.approx((max(w, h), min(w, h)), abs=1e-6)
+    assert math.cos(2 * (got_yaw - yaw)) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_within_matches_numpy_all_over_the_columns() -> None:
+    """The column-by-column box test equals ``np.all`` over each row, bounds included."""
+    v = np.random.default_rng(3).integers(-3, 4, size=(5000, 3)).astype(float)
+    lo, hi = np.array([-1.0, -2.0, 0.0]), np.array([2.0, 1.0, 3.0])
+    expected = np.all((v >= lo) & (v <= hi), axis=1)
+    np.testing.assert_array_equal(within(v, lo, hi), expected)
+    assert 0 < expected.sum() < len(v)
