@@ -39,6 +39,9 @@ ConnectOpt = Annotated[
 UserOpt = Annotated[
     str | None, typer.Option(help="zenoh login (password from $TWINSERVO_ZENOH_PASSWORD)")
 ]
+DistroOpt = Annotated[
+    str, typer.Option(help="ROS 2 distro of the bus's keys: the driver's --distro")
+]
 
 
 @app.callback()
@@ -93,6 +96,7 @@ def servo(
         Path | None, typer.Option(help="also record the bus traffic to this .mcap file")
     ] = None,
     user: UserOpt = None,
+    distro: DistroOpt = "jazzy",
     rerun: Annotated[
         str, typer.Option(help="telemetry: save (OUT/servo.rrd), FILE.rrd, serve, spawn or off")
     ] = "save",
@@ -125,6 +129,7 @@ def servo(
     _check_driver_option(driver, connect)
     if connect is not None and seed is not None:
         _fail("--seed picks the embedded mock's start; a connected driver starts where it is")
+    bus = _bus(connect, user, distro)
     config, make_policy = _policy(policy, model, max_iterations=max_iterations)
     extra = {
         "policy": policy,
@@ -132,7 +137,7 @@ def servo(
         "seed": seed,
         "record": str(record) if record else None,
     }
-    run = _run(scene, out, driver, connect, user, config, make_policy, rerun, extra)
+    run = _run(scene, out, driver, connect, bus, config, make_policy, rerun, extra)
 
     def progress(t) -> None:
         ms = t.render_ms + t.policy_ms + t.qp_ms + t.io_ms
@@ -172,6 +177,7 @@ def pick(
         float, typer.Option(min=1, max=100, help="hand effort of the close [%]")
     ] = 60.0,  # control.grasp.GRASP_EFFORT
     user: UserOpt = None,
+    distro: DistroOpt = "jazzy",
     rerun: Annotated[
         str, typer.Option(help="telemetry: save (OUT/pick.rrd), FILE.rrd, serve, spawn or off")
     ] = "save",
@@ -199,9 +205,10 @@ def pick(
     from .runs import pick_run
 
     _check_driver_option(driver, connect)
+    bus = _bus(connect, user, distro)
     config, make_policy = _policy(policy, model)
     extra = {"policy": policy, "connect": connect, "effort": effort}
-    run = _run(scene, out, driver, connect, user, config, make_policy, rerun, extra)
+    run = _run(scene, out, driver, connect, bus, config, make_policy, rerun, extra)
 
     def progress(t) -> None:
         print(
@@ -235,6 +242,7 @@ def calibrate_hand_command(
     square: Annotated[float, typer.Option(help="square side [m]")] = 0.03,
     marker: Annotated[float, typer.Option(help="marker side [m]")] = 0.022,
     user: UserOpt = None,
+    distro: DistroOpt = "jazzy",
 ) -> None:
     """Calibrate the cell camera eye-to-hand: the ChArUco board on HIRO's left hand.
 
@@ -266,7 +274,7 @@ def calibrate_hand_command(
         board = BoardSpec(squares=(nx, ny), square=square, marker=marker)
     except ValueError as err:
         _fail(f"--squares {squares!r} / board: {err}")
-    bus = _bus(connect, user)
+    bus = _bus(connect, user, distro)
     serials: list[str | None] = []
 
     def grab():
@@ -537,22 +545,31 @@ def _check_driver_option(driver: str, connect: str | None) -> None:
         )
 
 
-def _bus(endpoint: str, user: str | None):
-    """The bus to a driver at ``endpoint``, logged in as ``user`` when given."""
+def _bus(endpoint: str | None, user: str | None, distro: str):
+    """The bus to a driver at ``endpoint`` (None: an embedded mock's), logged in as ``user``.
+
+    Exits 2 on a ``distro`` the bus does not know.
+    """
     import os
+
+    from pydantic import ValidationError
 
     from drivers.bus import BusConfig
 
-    password = os.environ.get("TWINSERVO_ZENOH_PASSWORD") if user else None
-    return BusConfig(endpoint=endpoint, user=user, password=password)
-
-
-def _run(scene, out, driver, connect, user, config, make_policy, rerun, extra):
-    """The run the options describe (an embedded mock without --connect)."""
     from .embedded import free_loopback_endpoint
+
+    endpoint = endpoint or free_loopback_endpoint()
+    password = os.environ.get("TWINSERVO_ZENOH_PASSWORD") if user else None
+    try:
+        return BusConfig(endpoint=endpoint, user=user, password=password, distro=distro)
+    except ValidationError as err:
+        _fail(f"--distro: {err.errors()[0]['msg'].removeprefix('Value error, ')}")
+
+
+def _run(scene, out, driver, connect, bus, config, make_policy, rerun, extra):
+    """The run the options describe (an embedded mock without --connect)."""
     from .runs import Run
 
-    bus = _bus(connect or free_loopback_endpoint(), user)
     return Run(scene, out, bus, driver, connect is None, config, make_policy, rerun, extra)
 
 

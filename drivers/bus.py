@@ -13,15 +13,17 @@ from pathlib import Path
 from typing import Literal
 
 import zenoh
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from .errors import DriverError, DriverLost
 from .protocol import (
     COMMAND_TOPIC,
+    DISTROS,
     GRIPPER_COMMAND,
     HAND_TOPIC,
     JOINT_STATE,
     JOINT_TRAJECTORY,
+    ROS1,
     STATE_TOPIC,
     topic_key,
 )
@@ -37,11 +39,24 @@ class BusConfig(BaseModel):
     endpoint: str = Field("tcp/127.0.0.1:7447", description="the driver listens, others connect")
     domain: int = Field(0, ge=0, le=232, description="ROS_DOMAIN_ID of the keys")
     namespace: str = Field("hiro", description="ROS namespace of the keys")
-    distro: str = Field("jazzy", description="ROS 2 distro whose type hashes the keys carry")
+    distro: str = Field("jazzy", description="ROS 2 distro of the ROS nodes (see DISTROS)")
     lease_ms: int = Field(1000, gt=0, description="transport lease: a hung peer is dropped [ms]")
     zenoh_config: Path | None = Field(None, description="JSON5 file merged first (auth, ACL, TLS)")
     user: str | None = Field(None, description="user/password authentication: user")
     password: str | None = Field(None, description="user/password authentication: password")
+
+    connect: str | None = Field(
+        None, description="the driver joins this router (e.g. rmw_zenohd) instead of being one"
+    )
+
+    @field_validator("distro")
+    @classmethod
+    def _known_distro(cls, v: str) -> str:
+        if v not in DISTROS or v in ROS1:
+            raise ValueError(
+                f"unknown ROS 2 distro {v!r}; known: {', '.join(sorted(set(DISTROS) - ROS1))}"
+            )
+        return v
 
     @property
     def command_key(self) -> str:
@@ -72,20 +87,23 @@ class BusConfig(BaseModel):
 
 
 def session_config(cfg: BusConfig, listen: bool) -> zenoh.Config:
-    """A zenoh config that listens on (driver) or connects to (others) ``cfg.endpoint``."""
+    """A zenoh config for the driver (``listen``) or for the others.
+
+    By default the driver is the router (as rmw_zenohd is) listening on ``cfg.endpoint``, and
+    everyone else a client of it: all traffic passes the driver's session, where the
+    access-control list applies. With ``cfg.connect`` the driver too is a client, of an
+    existing router (an rmw_zenohd on the robot PC), whose config then holds the ACL; the
+    others connect to that router at ``cfg.endpoint``.
+    """
     conf = zenoh.Config.from_file(str(cfg.zenoh_config)) if cfg.zenoh_config else zenoh.Config()
-    # The driver is the router (like rmw_zenohd), everyone else a client of it: all traffic
-    # passes the driver's session, which is where the access-control list applies.
-    conf.insert_json5("mode", '"router"' if listen else '"client"')
+    router = listen and cfg.connect is None
+    conf.insert_json5("mode", '"router"' if router else '"client"')
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("transport/link/tx/lease", str(cfg.lease_ms))
     conf.insert_json5("transport/link/tx/keep_alive", "4")
-    if listen:
-        conf.insert_json5("listen/endpoints", json.dumps([cfg.endpoint]))
-        conf.insert_json5("connect/endpoints", "[]")
-    else:
-        conf.insert_json5("listen/endpoints", "[]")
-        conf.insert_json5("connect/endpoints", json.dumps([cfg.endpoint]))
+    dial = cfg.connect if listen else cfg.endpoint
+    conf.insert_json5("listen/endpoints", json.dumps([cfg.endpoint] if router else []))
+    conf.insert_json5("connect/endpoints", "[]" if router else json.dumps([dial]))
     if cfg.user is not None:
         conf.insert_json5(
             "transport/auth/usrpwd", json.dumps({"user": cfg.user, "password": cfg.password})
@@ -98,12 +116,14 @@ def open_session(cfg: BusConfig, listen: bool) -> zenoh.Session:
 
     Raises:
         DriverLost: a client found no driver at the endpoint (or was refused by it).
-        DriverError: the driver could not listen there.
+        DriverError: the driver could not listen there (or reach the router it joins).
     """
     try:
         return zenoh.open(session_config(cfg, listen))
     except zenoh.ZError as err:
         first = str(err).split(" at /")[0]
+        if listen and cfg.connect is not None:
+            raise DriverError(f"cannot join the router at {cfg.connect}: {first}") from None
         if listen:
             raise DriverError(f"cannot listen on {cfg.endpoint}: {first}") from None
         raise DriverLost(

@@ -19,6 +19,26 @@ class ReplayRole(StrEnum):
     driver = "driver"
 
 
+DistroOpt = Annotated[
+    str, typer.Option(help="ROS 2 distro of the ROS nodes on the bus: humble, jazzy, kilted")
+]
+EndpointOpt = Annotated[str, typer.Option(help="the driver's (or its router's) endpoint")]
+
+
+def _bus(**fields: object):
+    """The bus settings; a bad value (an unknown --distro) is one line and exit 2."""
+    from pydantic import ValidationError
+
+    from .bus import BusConfig
+
+    try:
+        return BusConfig(**fields)
+    except ValidationError as err:
+        e = err.errors()[0]
+        print(f"error: --{e['loc'][0]}: {e['msg'].removeprefix('Value error, ')}", file=sys.stderr)
+        raise typer.Exit(2) from None
+
+
 app = typer.Typer(
     help="Robot-side processes: the drivers that execute joint commands.",
     no_args_is_help=True,
@@ -74,6 +94,11 @@ def serve(
     zenoh_config: Annotated[
         Path | None, typer.Option(help="JSON5 zenoh config merged first (auth, ACL, TLS)")
     ] = None,
+    connect: Annotated[
+        str | None,
+        typer.Option(help="join this router (e.g. rmw_zenohd: tcp/HOST:7447) instead of being one"),
+    ] = None,
+    distro: DistroOpt = "jazzy",
     robot_zenoh_config: Annotated[
         Path | None, typer.Option(help="hiro: JSON5 zenoh config of the bridge link (auth, TLS)")
     ] = None,
@@ -84,18 +109,19 @@ def serve(
 ) -> None:
     """Run a driver: apply commands from the bus through the safety layer, publish joint states.
 
-    Listens on loopback only unless --endpoint says otherwise. Stop with Ctrl-C.
+    Listens on loopback only unless --endpoint says otherwise; with --connect it listens on
+    nothing and joins that router (controllers then connect to the router). Stop with Ctrl-C.
 
     Examples:
         drivers serve --driver mock
         drivers serve --driver mock --endpoint tcp/127.0.0.1:7450 --noise 0.0005
+        drivers serve --driver mock --connect tcp/127.0.0.1:7447 --distro humble
     """
     import logging
     import os
     import signal
     import threading
 
-    from .bus import BusConfig
     from .errors import DriverError
     from .hiro import HiroConfig, HiroDriver
     from .limits import LARM_HOME
@@ -103,7 +129,13 @@ def serve(
     from .server import DriverServer
 
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
-    cfg = BusConfig(endpoint=endpoint, namespace=namespace, zenoh_config=zenoh_config)
+    cfg = _bus(
+        endpoint=endpoint,
+        namespace=namespace,
+        zenoh_config=zenoh_config,
+        connect=connect,
+        distro=distro,
+    )
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -127,10 +159,8 @@ def serve(
 
             def announce() -> None:  # only once the session listens
                 if ready.wait(30):
-                    print(
-                        f"driver {driver} listening on {endpoint}; commands on {cfg.command_key}",
-                        flush=True,
-                    )
+                    where = f"joined {connect}" if connect else f"listening on {endpoint}"
+                    print(f"driver {driver} {where}; commands on {cfg.command_key}", flush=True)
 
             threading.Thread(target=announce, daemon=True).start()
             server.serve(stop, ready)
@@ -143,9 +173,10 @@ def serve(
 @app.command()
 def record(
     out: Annotated[Path, typer.Option(help=".mcap file to write")],
-    endpoint: Annotated[str, typer.Option(help="the driver's endpoint")] = "tcp/127.0.0.1:7447",
+    endpoint: EndpointOpt = "tcp/127.0.0.1:7447",
     namespace: Annotated[str, typer.Option(help="ROS namespace of the keys")] = "hiro",
     duration: Annotated[float | None, typer.Option(help="stop after this long [s]")] = None,
+    distro: DistroOpt = "jazzy",
 ) -> None:
     """Record every key of the robot, with schemas and attachments, until Ctrl-C or --duration.
 
@@ -156,13 +187,13 @@ def record(
     import signal
     import threading
 
-    from .bus import BusConfig
     from .recording import Recorder
 
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    with Recorder(BusConfig(endpoint=endpoint, namespace=namespace), out) as rec:
+    cfg = _bus(endpoint=endpoint, namespace=namespace, distro=distro)
+    with Recorder(cfg, out) as rec:
         print(f"recording {rec.cfg.root_key()} from {endpoint} into {out}", flush=True)
         stop.wait(duration)
     print(f"wrote {rec.count} samples to {out}")
@@ -179,6 +210,7 @@ def replay(
     listen: Annotated[bool, typer.Option(help="listen on the endpoint (stand in for a driver)")] = (
         False
     ),
+    distro: DistroOpt = "jazzy",
 ) -> None:
     """Republish a recording with its original timing.
 
@@ -186,7 +218,6 @@ def replay(
         drivers replay fixtures/bus/mock_servo.mcap --keys larm_controller --role controller
         drivers replay fixtures/bus/mock_servo.mcap --speed 2
     """
-    from .bus import BusConfig
     from .errors import DriverError
     from .recording import replay as run_replay
 
@@ -194,13 +225,56 @@ def replay(
         print(f"error: --speed {speed}: must be > 0", file=sys.stderr)
         raise typer.Exit(2)
     try:
-        n = run_replay(
-            file, BusConfig(endpoint=endpoint, namespace=namespace), speed, keys, role, listen
-        )
+        cfg = _bus(endpoint=endpoint, namespace=namespace, distro=distro)
+        n = run_replay(file, cfg, speed, keys, role, listen)
     except DriverError as err:
         print(f"error: {err}", file=sys.stderr)
         raise typer.Exit(2) from None
     print(f"replayed {n} samples from {file}")
+
+
+@app.command()
+def graph(
+    endpoint: EndpointOpt = "tcp/127.0.0.1:7447",
+    domain: Annotated[int, typer.Option(help="ROS_DOMAIN_ID")] = 0,
+    timeout: Annotated[float, typer.Option(help="wait this long for the tokens [s]")] = 1.0,
+) -> None:
+    """Print the ROS 2 graph on the bus, as `ros2 node list` and `ros2 topic list -t` show it.
+
+    Read from rmw_zenoh's liveliness tokens: our processes and any ROS 2 node on rmw_zenoh.
+    Exits 1 when no driver or router answers at the endpoint.
+
+    Examples:
+        drivers graph
+        drivers graph --endpoint tcp/192.168.128.10:7447
+    """
+    from .bus import open_session
+    from .errors import DriverError
+    from .graph import read_graph, ros_type
+
+    try:
+        with open_session(_bus(endpoint=endpoint, domain=domain), listen=False) as session:
+            entities = read_graph(session, domain, timeout)
+    except DriverError as err:
+        print(f"error: {err}", file=sys.stderr)
+        raise typer.Exit(1) from None
+    nodes = sorted({f"{e.namespace.rstrip('/')}/{e.node}" for e in entities})
+    topics: dict[str, set[str]] = {}
+    for e in entities:
+        if e.topic:
+            topics.setdefault(e.topic, set()).add(ros_type(e.dds_type))
+    print("nodes:")
+    for n in nodes:
+        print(f"  {n}")
+    print("topics:")
+    for t, types in sorted(topics.items()):
+        print(f"  {t} [{', '.join(sorted(types))}]")
+    print("endpoints (as `ros2 topic info -v`):")
+    for e in entities:
+        if e.topic:
+            who = "publisher" if e.kind == "MP" else "subscription"
+            node = f"{e.namespace.rstrip('/')}/{e.node}"
+            print(f"  {e.topic}: {who} of {node}, gid {e.gid.hex()}, qos {e.qos}")
 
 
 if __name__ == "__main__":

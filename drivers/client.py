@@ -2,13 +2,14 @@
 
 It has the same methods the servo loop uses on the in-process mock (``read_state``,
 ``send_command``, ``send_hand``, ``advance``), so the loop does not know which one it drives.
-It holds the controller's liveliness token, and raises :class:`DriverLost` when the driver's
-token vanishes or its joint states stop for longer than ``timeout_s``.
+It holds the controller's liveliness token and its node's tokens in rmw_zenoh's graph (so
+``ros2 node list`` shows it and its samples carry the GIDs ROS tools report), and raises
+:class:`DriverLost` when the driver's token vanishes or its joint states stop for longer than
+``timeout_s``.
 """
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 from collections.abc import Sequence
@@ -19,9 +20,22 @@ import zenoh
 from .base import SessionDriver
 from .bus import BusConfig, open_session
 from .errors import DriverLost, MalformedMessage
+from .graph import Node
 from .hand import HAND_JOINTS, HandCommand, validate_hand
 from .limits import LARM_LIMITS
-from .protocol import Attachment, JointStateMsg, decode_state, encode_command, encode_hand
+from .protocol import (
+    COMMAND_TOPIC,
+    GRIPPER_COMMAND,
+    HAND_TOPIC,
+    JOINT_STATE,
+    JOINT_TRAJECTORY,
+    STATE_TOPIC,
+    Attachment,
+    JointStateMsg,
+    decode_state,
+    encode_command,
+    encode_hand,
+)
 from .safety import Clamped
 
 
@@ -36,7 +50,7 @@ class BusDriver(SessionDriver):
     def __init__(self, cfg: BusConfig, timeout_s: float = 1.0) -> None:
         super().__init__(LARM_LIMITS)
         self.cfg, self.timeout_s = cfg, timeout_s
-        self.gid, self.hand_gid = os.urandom(16), os.urandom(16)
+        self.gid = self.hand_gid = b""  # the publishers' GIDs, from their graph tokens
         self._state: JointStateMsg | None = None
         self._state_time = 0.0
         self._driver_alive = False
@@ -81,7 +95,12 @@ class BusDriver(SessionDriver):
         cfg = self.cfg
         self._session = open_session(cfg, listen=False)
         s = self._session
+        node = Node(s, cfg, "controller")
+        self.gid = node.endpoint("MP", COMMAND_TOPIC, JOINT_TRAJECTORY).gid
+        self.hand_gid = node.endpoint("MP", HAND_TOPIC, GRIPPER_COMMAND).gid
+        node.endpoint("MS", STATE_TOPIC, JOINT_STATE)
         entities = [
+            node,
             s.liveliness().declare_token(cfg.alive_key("controller")),
             s.declare_subscriber(cfg.state_key, self._on_state),
             s.liveliness().declare_subscriber(

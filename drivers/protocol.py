@@ -1,6 +1,7 @@
 """The wire protocol: ROS 2 message types in CDR (rosbags) on rmw_zenoh-style keys.
 
-Keys follow rmw_zenoh's data layout, ``<domain>/<namespace>/<topic>/<dds type>/<RIHS01 hash>``,
+Keys follow rmw_zenoh's data layout, ``<domain>/<namespace>/<topic>/<dds type>/<type hash>``
+(RIHS01, or Humble's ``TypeHashNotSupported``: see :data:`DISTROS`),
 and every sample carries rmw_zenoh's 33-byte attachment (int64 LE sequence number, int64 LE
 source timestamp [ns since the epoch], uint8 GID length 16, 16-byte GID), so a ROS 2 node on
 rmw_zenoh reads the traffic as ordinary topics.
@@ -36,13 +37,26 @@ STATE_TOPIC = "joint_states"
 GID_LENGTH = 16
 _ATTACHMENT = struct.Struct("<qqB16s")
 
+
+class Distro(NamedTuple):
+    """How one ROS distribution's rmw_zenoh names and stamps a topic."""
+
+    store: Stores  # rosbags' message definitions (type hashes depend on them)
+    type_hash: bool  # the RIHS01 hash in keys and tokens (Humble writes TypeHashNotSupported)
+    rmw_zenoh: str  # the first rmw_zenoh_cpp release with our 33-byte attachment ("": ROS 1)
+
+
+#: rmw_zenoh_cpp before these releases (humble 0.1.0-0.1.1, jazzy 0.2.0-0.2.3, rolling up to
+#: 0.5.0) wrote a labelled attachment ("sequence_number", ...) that ours is not. Noetic is
+#: the ROS 1 serialisation of a robot behind a bridge, not an rmw_zenoh distro.
 DISTROS = {
-    "noetic": Stores.ROS1_NOETIC,  # ROS 1 serialisation, for a ROS 1 robot behind a bridge
-    "humble": Stores.ROS2_HUMBLE,
-    "jazzy": Stores.ROS2_JAZZY,
-    "kilted": Stores.ROS2_KILTED,
+    "noetic": Distro(Stores.ROS1_NOETIC, True, ""),
+    "humble": Distro(Stores.ROS2_HUMBLE, False, "0.1.2"),
+    "jazzy": Distro(Stores.ROS2_JAZZY, True, "0.2.4"),
+    "kilted": Distro(Stores.ROS2_KILTED, True, "0.6.0"),
 }
 ROS1 = frozenset({"noetic"})
+NO_TYPE_HASH = "TypeHashNotSupported"  # what rmw_zenoh's Humble puts where the hash goes
 
 
 @cache
@@ -52,12 +66,24 @@ def typestore(distro: str = "jazzy"):
     rosbags ships no control_msgs; GripperCommand's two fields are registered from their
     definition, which gives the same type hash as ROS's own.
     """
-    try:
-        store = get_typestore(DISTROS[distro])
-    except KeyError:
-        raise ValueError(f"unknown ROS 2 distro {distro!r}; known: {', '.join(DISTROS)}") from None
+    store = get_typestore(distro_info(distro).store)
     store.register(get_types_from_msg("float64 position\nfloat64 max_effort", GRIPPER_COMMAND))
     return store
+
+
+def distro_info(distro: str) -> Distro:
+    """The table row of ``distro``; raises ValueError naming the known ones."""
+    try:
+        return DISTROS[distro]
+    except KeyError:
+        raise ValueError(f"unknown ROS distro {distro!r}; known: {', '.join(DISTROS)}") from None
+
+
+def type_hash_chunk(msgtype: str, distro: str) -> str:
+    """What rmw_zenoh of ``distro`` writes for the type hash in data keys and graph tokens."""
+    if not distro_info(distro).type_hash:
+        return NO_TYPE_HASH
+    return typestore(distro).hash_rihs01(msgtype)
 
 
 def dds_type(msgtype: str) -> str:
@@ -75,7 +101,7 @@ def topic_key(
         namespace.strip("/"),
         topic.strip("/"),
         dds_type(msgtype),
-        typestore(distro).hash_rihs01(msgtype),
+        type_hash_chunk(msgtype, distro),
     ]
     return "/".join(p for p in parts if p)
 

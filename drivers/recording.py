@@ -24,10 +24,27 @@ from mcap.writer import CompressionType, Writer
 
 from .bus import BusConfig, Role, open_session
 from .errors import DriverError
-from .protocol import JOINT_STATE, JOINT_TRAJECTORY, Attachment, dds_type, typestore
+from .graph import Node
+from .protocol import (
+    COMMAND_TOPIC,
+    GRIPPER_COMMAND,
+    HAND_TOPIC,
+    JOINT_STATE,
+    JOINT_TRAJECTORY,
+    STATE_TOPIC,
+    Attachment,
+    dds_type,
+    typestore,
+)
 
 ATTACHMENT_SUFFIX = "/@attachment"
 KNOWN_TYPES = (JOINT_STATE, JOINT_TRAJECTORY)
+#: The topics the recorder announces subscribing to in rmw_zenoh's graph (it records them all).
+TOPICS = (
+    (STATE_TOPIC, JOINT_STATE),
+    (COMMAND_TOPIC, JOINT_TRAJECTORY),
+    (HAND_TOPIC, GRIPPER_COMMAND),
+)
 
 
 class Recorder:
@@ -89,11 +106,15 @@ class Recorder:
         self._writer: Writer | None = Writer(self._file, compression=CompressionType.ZSTD)
         self._writer.start(profile="ros2", library="twinservo")
         self._session = open_session(self.cfg, listen=False)
+        self._node = Node(self._session, self.cfg, "recorder")
+        for topic, msgtype in TOPICS:
+            self._node.endpoint("MS", topic, msgtype)
         self._sub = self._session.declare_subscriber(self.cfg.root_key(), self._on_sample)
         return self
 
     def __exit__(self, *exc: object) -> None:
         self._sub.undeclare()
+        self._node.undeclare()
         self._session.close()
         with self._lock:
             assert self._writer is not None

@@ -6,17 +6,17 @@ the last one left the arm to its target, linearly over the command's ``time_from
 step through the driver's safety clamp. The arm therefore moves smoothly whatever the
 controller's timing. The watchdog is a fault detector, not a pace: it holds the arm when no
 command came for the last command's duration plus ``watchdog_s`` (100 ms, 20 HIRO cycles), or
-when the controller's liveliness token disappears. Each cycle it publishes the joint state
-(the arm's joints and, when the driver knows them, the fingers'). Hand commands are checked
-the same way (malformed, out of range, stale, duplicate) and applied at once; silence does
-not open the hand, which may be holding an object. A malformed or refused command is dropped
-and counted, never fatal.
+when no controller is present: neither our controller's liveliness token nor a ROS 2 node's
+publisher of the command topic in rmw_zenoh's graph (:mod:`drivers.graph`). Each cycle it
+publishes the joint state (the arm's joints and, when the driver knows them, the fingers').
+Hand commands are checked the same way (malformed, out of range, stale, duplicate) and applied
+at once; silence does not open the hand, which may be holding an object. A malformed or
+refused command is dropped and counted, never fatal.
 """
 
 from __future__ import annotations
 
 import logging
-import os
 import threading
 import time
 from collections import Counter
@@ -27,10 +27,25 @@ import zenoh
 
 from .base import Driver
 from .bus import BusConfig, open_session
-from .errors import CommandRejected, DriverError
+from .errors import CommandRejected, DriverError, MalformedMessage
 from .gate import CommandGate
+from .graph import ADMIN_SPACE, Entity, Node, graph_key, topic_name
 from .hand import HAND_JOINTS, validate_hand
-from .protocol import Attachment, CommandMsg, decode_command, decode_hand, encode_state
+from .protocol import (
+    COMMAND_TOPIC,
+    GRIPPER_COMMAND,
+    HAND_TOPIC,
+    JOINT_STATE,
+    JOINT_TRAJECTORY,
+    STATE_TOPIC,
+    Attachment,
+    CommandMsg,
+    dds_type,
+    decode_command,
+    decode_hand,
+    encode_state,
+    type_hash_chunk,
+)
 from .safety import validate_command
 
 log = logging.getLogger(__name__)
@@ -78,8 +93,13 @@ class DriverServer:
         self._setpoint: np.ndarray | None = None
         self._last_command = 0.0
         self._controller_alive = False
+        self._controllers: set[str] = set()  # the tokens that count as a controller
+        self._command_type = (
+            dds_type(JOINT_TRAJECTORY),
+            type_hash_chunk(JOINT_TRAJECTORY, cfg.distro),
+        )
         self._held = True
-        self.gid = os.urandom(16)
+        self.gid = b""  # the state publisher's GID, from its graph token once serving
 
     def _on_command(self, sample: zenoh.Sample) -> None:
         att = sample.attachment.to_bytes() if sample.attachment is not None else None
@@ -146,8 +166,23 @@ class DriverServer:
         self.stats["hand-applied"] += 1
         return None
 
-    def _on_controller(self, sample: zenoh.Sample) -> None:
-        self._controller_alive = sample.kind == zenoh.SampleKind.PUT
+    def _on_presence(self, sample: zenoh.Sample) -> None:
+        """A controller's token came or went: ours, or a command publisher in the ROS graph."""
+        key = str(sample.key_expr)
+        if key.startswith(ADMIN_SPACE):
+            try:
+                e = Entity.parse(key)
+            except MalformedMessage:
+                return
+            ours = (topic_name(self.cfg, COMMAND_TOPIC), *self._command_type)
+            if e.kind != "MP" or (e.topic, e.dds_type, e.type_hash) != ours:
+                return  # not a publisher whose commands reach our key
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self._controllers.add(key)
+            else:
+                self._controllers.discard(key)
+            self._controller_alive = bool(self._controllers)
 
     def apply_pending(self) -> None:
         """Start the newest admitted command: a segment from the last setpoint to its target.
@@ -220,10 +255,17 @@ class DriverServer:
         with open_session(cfg, listen=True) as session:
             token = session.liveliness().declare_token(cfg.alive_key("driver"))
             kind = session.liveliness().declare_token(cfg.kind_key(self.driver.kind))
+            node = Node(session, cfg, "driver")
+            self.gid = node.endpoint("MP", STATE_TOPIC, JOINT_STATE).gid
+            node.endpoint("MS", COMMAND_TOPIC, JOINT_TRAJECTORY)
+            node.endpoint("MS", HAND_TOPIC, GRIPPER_COMMAND)
             sub = session.declare_subscriber(cfg.command_key, self._on_command)
             hand_sub = session.declare_subscriber(cfg.hand_key, self._on_hand)
             watch = session.liveliness().declare_subscriber(
-                cfg.alive_key("controller"), self._on_controller, history=True
+                cfg.alive_key("controller"), self._on_presence, history=True
+            )
+            graph = session.liveliness().declare_subscriber(
+                graph_key(cfg.domain), self._on_presence, history=True
             )
             pub = session.declare_publisher(
                 cfg.state_key, encoding=zenoh.Encoding.APPLICATION_CDR, express=True
@@ -247,5 +289,5 @@ class DriverServer:
                 previous, seq = q, seq + 1
                 next_tick += self.period
                 time.sleep(max(0.0, next_tick - time.monotonic()))
-            for entity in (pub, watch, hand_sub, sub, kind, token):
+            for entity in (pub, graph, watch, hand_sub, sub, node, kind, token):
                 entity.undeclare()

@@ -14,7 +14,7 @@ from drivers.bus import BusConfig, open_session
 from drivers.client import BusDriver
 from drivers.errors import DriverLost
 from drivers.limits import LARM_HOME
-from drivers.protocol import Attachment, encode_command
+from drivers.protocol import Attachment, decode_state, encode_command
 
 from .conftest import ROOT
 
@@ -89,3 +89,41 @@ def test_wrong_password_is_refused(production) -> None:
     endpoint, _ = production
     with pytest.raises(DriverLost):
         BusDriver(BusConfig(endpoint=endpoint, user="controller", password="nope")).connect()
+
+
+def test_no_login_puts_joint_states_or_an_observer_commands(production) -> None:
+    """An observer's joint state never reaches the controller; its command never applies.
+
+    The controller's hand commands pass the access list (a pick closes the hand).
+    """
+    from drivers.protocol import encode_state
+
+    endpoint, server = production
+    observer = BusConfig(endpoint=endpoint, user="observer", password="o-secret")
+    controller = BusConfig(endpoint=endpoint, user="controller", password="c-secret")
+    forged = np.full(6, 0.777)
+    with BusDriver(controller) as client, open_session(observer, listen=False) as s:
+        seen = []
+        sub = client._session.declare_subscriber(
+            controller.state_key, lambda x: seen.append(x.payload.to_bytes())
+        )
+        for seq in range(10):
+            s.put(
+                observer.state_key,
+                encode_state(NAMES, forged, np.zeros(6), time.time_ns()),
+                attachment=Attachment(seq, time.time_ns(), os.urandom(16)).pack(),
+            )
+            s.put(
+                observer.command_key,
+                encode_command(NAMES, HOME + 0.02, 0.08, 0),
+                attachment=Attachment(100 + seq, time.time_ns(), os.urandom(16)).pack(),
+            )
+            time.sleep(0.02)
+        client.send_hand(0.03, 40.0)
+        time.sleep(0.2)
+        sub.undeclare()
+        states = [np.asarray(decode_state(b).position[:6]) for b in seen]
+    assert len(states) > 10
+    assert not any(np.allclose(q, forged) for q in states)
+    assert server.applied == []
+    assert server.stats["hand-applied"] == 1
