@@ -47,6 +47,9 @@ EXPLAINED = 0.85
 PART_CELL = 0.01  # grid of the footprints that join pieces into parts [m]
 PART_GAP = 0.03  # pieces whose heights are further apart stay apart [m]
 TOUCH_TOLERANCE = 0.012  # an object's lowest points lie within this of the table [m]
+#: ICP iterations at most: from the footprint's initial guess 10 give the fixtures' accuracy and the
+#: real frames' scores of 20 (fit centres within 1 mm) in three quarters of the time.
+ICP_ITERATIONS = 10
 #: Largest ICP template: a larger primitive is sampled more coarsely (see :func:`template`).
 MAX_TEMPLATE_POINTS = 2000
 
@@ -207,7 +210,7 @@ def _fit_kind(
         0.008,
         np.eye(4),
         o3d.pipelines.registration.TransformationEstimationPointToPlane(),
-        o3d.pipelines.registration.ICPConvergenceCriteria(1e-4, 1e-4, max_iteration=20),
+        o3d.pipelines.registration.ICPConvergenceCriteria(1e-4, 1e-4, max_iteration=ICP_ITERATIONS),
     )
     D = np.asarray(reg.transformation)
     d_yaw = float(np.arctan2(D[1, 0], D[0, 0]))
@@ -420,11 +423,12 @@ def _parts(
     k = pieces[ok]
     ij = np.floor((points[ok, :2] - points[ok, :2].min(axis=0)) / cell).astype(int) + 1
     width = int(ij[:, 1].max()) + 2
-    cells = ij[:, 0] * width + ij[:, 1]
     shape = (n, (int(ij[:, 0].max()) + 2) * width)
-    occupied = csr_matrix((np.ones(len(k)), (k, cells)), shape=shape)
+    pair = np.unique(k * shape[1] + ij[:, 0] * width + ij[:, 1])  # each piece's cells, once
+    owner, cells = pair // shape[1], pair % shape[1]
+    occupied = csr_matrix((np.ones(len(pair)), (owner, cells)), shape=shape)
     near = np.concatenate([cells + a * width + b for a in (-1, 0, 1) for b in (-1, 0, 1)])
-    grown = csr_matrix((np.ones(len(near)), (np.tile(k, 9), near)), shape=shape)
+    grown = csr_matrix((np.ones(len(near)), (np.tile(owner, 9), near)), shape=shape)
     touch = (grown @ occupied.T).tocoo()  # pieces in the same or a neighbouring cell
     a, b = touch.row, touch.col
     lo = np.full(n, np.inf)
@@ -489,18 +493,23 @@ def consolidate(
         if hit.size:
             owner[i] = int(np.bincount(hit).argmax())
     out = [f for i, f in enumerate(fits) if owner[i] < 0]
-    for part in range(labels.max(initial=-1) + 1):
-        member = labels == part
+    # Per part at once: how many points, how many on pieces reaching the table, within its edges.
+    n, ok = labels.max(initial=-1) + 1, labels >= 0
+    size = np.bincount(labels[ok], minlength=n)
+    reach = np.bincount(labels[ok & standing], minlength=n)
+    within_edges = np.bincount(labels[ok], on_table(points[ok, :2]).astype(float), minlength=n)
+    unclaimed = (reach >= min_points) & (within_edges >= 0.98 * size)
+    for part in range(n):
         mine = [i for i in range(len(fits)) if owner[i] == part]
-        covered = np.any([inside[i] for i in mine], axis=0) if mine else np.zeros_like(member)
-        share = float(covered[member].mean())
-        good = all(fits[i].confidence >= min_fitness for i in mine)
-        if mine and good and share >= EXPLAINED:
-            out += [fits[i] for i in mine]
-        elif mine or (
-            (member & standing).sum() >= min_points and on_table(points[member, :2]).mean() >= 0.98
-        ):
-            out.append(_obstacle(points[member], table_z))
+        if not mine and not unclaimed[part]:
+            continue  # the robot's hand, or a body or a wall at the table's edge
+        member = labels == part
+        if mine and all(fits[i].confidence >= min_fitness for i in mine):
+            covered = np.any([inside[i] for i in mine], axis=0)
+            if covered[member].mean() >= EXPLAINED:
+                out += [fits[i] for i in mine]
+                continue
+        out.append(_obstacle(points[member], table_z))
     return out
 
 
