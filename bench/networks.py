@@ -19,8 +19,8 @@ Usage: .venv/bin/python bench/networks.py [--model control/weights/cpu]
   final training loss was 0.15).
 - Inference: both networks at batch 1 on this machine's cores, median of 200 (target <= 5 ms):
   eager (both images through CNN_approach, then CNN_avoid), and the learned policy's two kinds
-  of step, frozen, the goal encoded once: the coarse network one way + CNN_avoid, the fine one
-  both ways + CNN_avoid.
+  of step in the servo's runtime (ONNX Runtime), the goal encoded once: the coarse network one
+  way + CNN_avoid, the fine one both ways + CNN_avoid.
 """
 
 from __future__ import annotations
@@ -44,7 +44,7 @@ from bench.results_io import write_json  # noqa: E402
 from control.checkpoint import SHIPPED, has_network, load_network, model_summary  # noqa: E402
 from control.config import ServoConfig  # noqa: E402
 from control.evaluate import evaluate  # noqa: E402
-from control.networks import ApproachNet, SessionApproach, frozen  # noqa: E402
+from control.networks import ApproachNet, SessionApproach, session_avoid  # noqa: E402
 from control.policy import LearnedPolicy  # noqa: E402
 from control.training import Split  # noqa: E402
 from control.training import evaluate as one_shot  # noqa: E402
@@ -122,16 +122,16 @@ def inference_ms(model: Path, threads: int) -> dict[str, float]:
     """Median time of CNN_approach and CNN_avoid together on one 128x96 frame [ms], per step.
 
     Steps: eager (both images through CNN_approach, then CNN_avoid), and the learned policy's
-    frozen steps with the goal encoded once: the coarse network one way and, when the model
-    has ``approach_fine``, the fine one both ways, each with CNN_avoid. The steps take turns
-    within one loop, so a slow spell of the machine slows them alike.
+    steps in the servo's runtime with the goal encoded once: the coarse network one way and,
+    when the model has ``approach_fine``, the fine one both ways, each with CNN_avoid. The
+    steps take turns within one loop, so a slow spell of the machine slows them alike.
     """
     torch.set_num_threads(threads)
     v, coarse = load_network(model, "avoid"), load_network(model, "approach")
     x, goal = torch.from_numpy(
         np.random.default_rng(0).integers(0, 255, (2, 1, 96, 128, 3), np.uint8)
     )
-    fv, session = frozen(v), SessionApproach(coarse)
+    fv, session = session_avoid(v), SessionApproach(coarse)
     session.set_goal(goal)
     steps = {
         "eager": lambda: (coarse.predict(x, goal), v.predict(x)),

@@ -185,12 +185,14 @@ SECTIONS = [
     (
         "Inference runtimes",
         ["runtimes"],
-        "`.venv/bin/python bench/runtimes.py` (after `pip install -e '.[runtimes]'`)",
-        "The shipped fine CNN_approach and CNN_avoid exported once through `torch.export` "
-        "and run by ONNX Runtime and OpenVINO, beside the TorchScript form the servo runs and "
-        "eager PyTorch: one thread each, the same inputs, taking turns in one loop, each output "
-        "compared with eager's. OpenVINO's default precision on a CPU with bfloat16 units is "
-        "not float32, which its error column shows.",
+        "`.venv/bin/python bench/runtimes.py` (OpenVINO after `pip install -e '.[runtimes]'`)",
+        "The shipped fine CNN_approach and CNN_avoid exported through `torch.export` and "
+        "optimised as the servo loads them, run by ONNX Runtime (the servo's runtime, "
+        "control/runtime.py) and OpenVINO, beside TorchScript's trace-and-freeze (what the "
+        "servo ran before; deprecated in the pinned torch) and eager PyTorch: one thread each, "
+        "the same inputs, taking turns in one loop, each output compared with eager's. "
+        "OpenVINO's default precision on a CPU with bfloat16 units is not float32, which its "
+        "error column shows; ONNX Runtime is the fastest runtime equal to eager to 1e-5.",
     ),
     (
         "The QP: piqp against cvxopt",

@@ -1,25 +1,25 @@
-"""Inference runtimes for the servo's networks, measured against the TorchScript form it runs.
+"""Inference runtimes for the servo's networks, measured against TorchScript's trace-and-freeze.
 
 Usage: .venv/bin/python bench/runtimes.py [--repeats 300] [--json bench/results/runtimes.json]
 
-The shipped CNN_approach (fine) and CNN_avoid, exported once by ``torch.export`` (the ONNX
-exporter, ``dynamo=True``), run by ONNX Runtime and by OpenVINO (f32, and OpenVINO's default
-precision on this CPU); the TorchScript trace-and-freeze form (``control.networks``) and eager
-PyTorch beside them. One thread each, the same inputs, taking turns in one loop, so the ratios
-to TorchScript hold on other machines. Each output is compared with eager's.
-Steps: the coarse step (encode the current image, compare with the goal: batch 1), the fine
-step (encode, compare both ways: batch 2), CNN_avoid's prediction. Targets (issue 18): the
-chosen runtime's fine step <= 0.6x TorchScript's, outputs equal to eager's to 1e-5.
-Needs ``pip install -e '.[runtimes]'`` (``make bench`` installs it); a runtime not installed
-is skipped.
+The shipped CNN_approach (fine) and CNN_avoid, exported by ``torch.export`` (the ONNX exporter,
+``dynamo=True``) and optimised as the servo's runtime loads them (control/runtime.py), run by
+ONNX Runtime (the servo's runtime) and by OpenVINO (f32, and OpenVINO's default precision on
+this CPU); TorchScript's trace-and-freeze form (what the servo ran before; deprecated in the
+pinned torch) and eager PyTorch beside them. One thread each, the same inputs, taking turns in
+one loop, so the ratios to TorchScript hold on other machines. Each output is compared with
+eager's. Steps: the coarse step (encode the current image, compare with the goal: batch 1),
+the fine step (encode, compare both ways: batch 2), CNN_avoid's prediction. Targets (issue 18):
+the chosen runtime's fine step <= 0.6x TorchScript's, outputs equal to eager's to 1e-5.
+OpenVINO needs ``pip install -e '.[runtimes]'`` (``make bench`` installs it); a runtime not
+installed is skipped.
 """
 
 from __future__ import annotations
 
 import argparse
-import contextlib
+import copy
 import importlib.util
-import io
 import os
 import sys
 import tempfile
@@ -36,18 +36,22 @@ import torch  # noqa: E402
 
 from bench.results_io import write_json  # noqa: E402
 from control.checkpoint import SHIPPED, load_network  # noqa: E402
-from control.networks import _freeze, _inference_copy, _Method  # noqa: E402
+from control.networks import _inference_copy  # noqa: E402
+from control.runtime import _Method, _with_weights, export  # noqa: E402
 
 STEPS = ("coarse step", "fine step", "avoid")
 EQUAL = 1e-5
 
 
-def _export(net: torch.nn.Module, method: str, inputs: tuple, folder: Path) -> Path:
-    path = folder / f"{type(net).__name__}_{method}_{len(inputs[0])}.onnx"
-    with contextlib.redirect_stdout(io.StringIO()), warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        torch.onnx.export(_Method(net, method).eval(), inputs, str(path), dynamo=True)
-    return path
+def _freeze(net: torch.nn.Module, method: str, *inputs: torch.Tensor) -> torch.jit.ScriptModule:
+    """TorchScript's trace-and-freeze (BatchNorm folded) of a channels-last copy of ``net``.
+
+    The form the servo ran before ONNX Runtime, at its fastest; deprecated in the pinned torch.
+    """
+    net = copy.deepcopy(net).to(memory_format=torch.channels_last)
+    with torch.inference_mode(), warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return torch.jit.freeze(torch.jit.trace(_Method(net, method).eval(), inputs))
 
 
 def _ort(path: Path) -> Callable[..., np.ndarray]:
@@ -55,6 +59,7 @@ def _ort(path: Path) -> Callable[..., np.ndarray]:
 
     so = ort.SessionOptions()
     so.intra_op_num_threads = so.inter_op_num_threads = 1
+    so.log_severity_level = 3
     s = ort.InferenceSession(str(path), so, providers=["CPUExecutionProvider"])
     names = [i.name for i in s.get_inputs()]
     return lambda *x: s.run(None, dict(zip(names, x, strict=True)))[0]
@@ -107,11 +112,18 @@ def _steps(fine, avoid, image, goal) -> dict[str, dict[str, Callable[[], np.ndar
 
     runs = {"eager": torch_steps(eager), "torchscript": torch_steps(torchscript)}
     folder = Path(tempfile.mkdtemp(prefix="twinservo-runtimes-"))
+
+    def model(net: torch.nn.Module, method: str, *inputs: torch.Tensor) -> Path:
+        """The graph the servo's runtime loads (control.runtime), as a file for both."""
+        path = folder / f"{type(net).__name__}_{method}_{len(inputs[0])}.onnx"
+        path.write_bytes(_with_weights(export(net, method, inputs), _Method(net, method)))
+        return path
+
     paths = {
-        "encode": _export(f, "encode", (image,), folder),
-        "one": _export(f, "compare", (g, g.clone()), folder),
-        "two": _export(f, "compare", pair, folder),
-        "avoid": _export(a, "predict", (image,), folder),
+        "encode": model(f, "encode", image),
+        "one": model(f, "compare", g, g.clone()),
+        "two": model(f, "compare", *pair),
+        "avoid": model(a, "predict", image),
     }
     x, gn = image.numpy(), g.numpy()
     makers: dict[str, Callable[[Path], Callable[..., np.ndarray]]] = {}

@@ -16,12 +16,15 @@ returns metres and radians.
 from __future__ import annotations
 
 import copy
+from collections.abc import Callable
 from typing import Literal
 
 import torch
 import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
+
+from .runtime import compiled
 
 #: Preset sizes: ``cpu`` measured on the 2-core machine (bench/networks.py), ``paper`` as
 #: FlowNetC and the paper (VGA input, 64-channel first layer, 2,048-wide fully connected layers).
@@ -203,57 +206,29 @@ class AvoidNet(nn.Module):
         return torch.sigmoid(self.forward(image))
 
 
-class _Method(nn.Module):
-    """One method of a network as ``forward``, so that it can be traced."""
-
-    def __init__(self, net: ApproachNet | AvoidNet, method: str) -> None:
-        super().__init__()
-        self.net, self.method = net, method
-
-    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
-        return getattr(self.net, self.method)(*inputs)
-
-
 def _inference_copy(net: ApproachNet | AvoidNet) -> ApproachNet | AvoidNet:
-    """An eval-mode copy of ``net`` with channels-last weights, to trace (the caller's stays).
-
-    Channels-last is the layout of the (B, H, W, 3) images the network is fed: with NCHW
-    weights every convolution reordered its weights on every call, a quarter of the time at
-    batch 1 (bench/networks.py).
-    """
-    return copy.deepcopy(net).eval().to(memory_format=torch.channels_last)
+    """An eval-mode copy of ``net`` to export (the caller's stays as it is)."""
+    return copy.deepcopy(net).eval()
 
 
-def _freeze(
-    net: ApproachNet | AvoidNet, method: str, *inputs: torch.Tensor
-) -> torch.jit.ScriptModule:
-    """``net.method`` traced on ``inputs`` and frozen (BatchNorm folded into the convolutions).
+def session_avoid(net: AvoidNet) -> Callable[[torch.Tensor], torch.Tensor]:
+    """CNN_avoid's ``predict`` at batch 1, run by the servo's runtime (:mod:`control.runtime`).
 
-    ``net`` is an :func:`_inference_copy`. The trace fixes the batch size (the correlation's
-    gather is built for it).
-    """
-    with torch.inference_mode():
-        return torch.jit.freeze(torch.jit.trace(_Method(net, method).eval(), inputs))
-
-
-def frozen(net: AvoidNet) -> torch.jit.ScriptModule:
-    """CNN_avoid's ``predict`` traced and frozen for inference at batch 1.
-
-    The same outputs as eager to 1e-7, in about 60 % of its time at batch 1 (channels-last,
-    BatchNorm folded).
+    The same outputs as eager to 1e-6.
     """
     c = net.config
     image = torch.zeros(1, c.height, c.width, 3, dtype=torch.uint8)
-    return _freeze(_inference_copy(net), "predict", image)
+    return compiled(_inference_copy(net), "predict", image)
 
 
 class SessionApproach:
-    """A CNN_approach frozen for one servo session: the goal's features are computed once.
+    """A CNN_approach prepared for one servo session: the goal's features are computed once.
 
     Each frame then costs one tower pass (the current image), not two. Read both ways, the
     current and the goal features go through the correlation and the head as a batch of two:
     (current → goal, goal → current), whose errors are partly independent (the learned
-    policy's fine step averages them, control/policy.py). Frozen as :func:`frozen`.
+    policy's fine step averages them, control/policy.py). Each part runs in the servo's
+    runtime, as :func:`session_avoid`.
     """
 
     def __init__(self, net: ApproachNet) -> None:
@@ -261,9 +236,10 @@ class SessionApproach:
         image = torch.zeros(1, c.height, c.width, 3, dtype=torch.uint8)
         with torch.inference_mode():
             f = net.encode(image)
-        self._encode = _freeze(net, "encode", image)
-        self._one = _freeze(net, "compare", f, f)
-        self._two = _freeze(net, "compare", torch.cat([f, f]), torch.cat([f, f]))
+        self._encode = compiled(net, "encode", image)
+        # Distinct example tensors: the exporter would make one input of an aliased pair.
+        self._one = compiled(net, "compare", f, f.clone())
+        self._two = compiled(net, "compare", torch.cat([f, f]), torch.cat([f, f]))
         self._scale = net.scale.clone()
         self._goal: torch.Tensor | None = None
 

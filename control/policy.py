@@ -17,7 +17,7 @@ from twin.pose import invert_difference, pose_difference
 from twin.world import World
 
 from .checkpoint import SHIPPED, has_network, load_network, to_batch
-from .networks import ApproachNet, AvoidNet, SessionApproach, frozen
+from .networks import ApproachNet, AvoidNet, SessionApproach, session_avoid
 from .policy_types import PolicyOutput
 
 
@@ -88,7 +88,7 @@ class LearnedPolicy:
         # One thread: the loop shares the cores with the renderer and the bus, and torch's
         # thread pool, oversubscribed, stalled iterations to 0.6 s (bench/networks.py).
         torch.set_num_threads(threads)
-        self._approach, self._avoid = SessionApproach(approach), frozen(avoid)
+        self._approach, self._avoid = SessionApproach(approach), session_avoid(avoid)
         self._fine = None if fine is None else SessionApproach(fine.eval())
         self._goal: np.ndarray | None = None  # the image the networks encoded
         self._near = False  # the fine network has the hand

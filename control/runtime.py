@@ -1,0 +1,143 @@
+"""The servo's inference runtime: ONNX Runtime, on networks exported through ``torch.export``.
+
+Chosen by measurement (``bench/runtimes.py``: the same exported networks in ONNX Runtime and
+OpenVINO against TorchScript's trace-and-freeze and eager PyTorch, taking turns in one loop):
+ONNX Runtime is the fastest runtime whose outputs equal eager PyTorch's to 1e-5 (OpenVINO's
+default precision on a bfloat16 CPU is not float32), and TorchScript's tracing and freezing
+are deprecated in the pinned torch.
+
+Exporting a network method takes a few seconds, so each export is kept in a cache folder
+(``$TWINSERVO_CACHE``, default ``~/.cache/twinservo``), named by a hash of the architecture
+(the config, every parameter's name and shape), the method, the input shapes and the torch
+version, not of the weights: the exporter keeps each parameter and buffer as an initializer
+named after it, and a session puts its own network's values into them. The first session of
+an architecture on a machine pays for the export; later ones, trained or not, load the graph
+in milliseconds.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import io
+import logging
+import os
+import warnings
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import onnx
+import onnxruntime as ort
+import torch
+from onnx import numpy_helper
+from onnxscript import optimizer
+from torch import nn
+
+log = logging.getLogger(__name__)
+
+
+def cache_dir() -> Path:
+    """Where exported networks are kept."""
+    root = os.environ.get("TWINSERVO_CACHE") or Path.home() / ".cache" / "twinservo"
+    return Path(root) / "onnx"
+
+
+def _key(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) -> str:
+    """A hash of everything the exported graph depends on but the weights' values."""
+    h = hashlib.sha256(f"{type(net).__name__}.{method} torch {torch.__version__}".encode())
+    h.update(repr(getattr(net, "config", None)).encode())
+    for t in inputs:
+        h.update(f"{tuple(t.shape)} {t.dtype}".encode())
+    for name, value in net.state_dict().items():
+        h.update(f"{name} {tuple(value.shape)} {value.dtype}".encode())
+    return h.hexdigest()[:20]
+
+
+class _Method(nn.Module):
+    """One method of a network as ``forward``, so that it can be exported."""
+
+    def __init__(self, net: nn.Module, method: str) -> None:
+        super().__init__()
+        self.net, self.method = net, method
+
+    def forward(self, *inputs: torch.Tensor) -> torch.Tensor:
+        return getattr(self.net, self.method)(*inputs)
+
+
+def export(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) -> Path:
+    """``net.method`` on inputs shaped as ``inputs``, as an ONNX file in the cache.
+
+    Written under a temporary name and renamed, so an interrupted export leaves no file that a
+    later session would load.
+    """
+    path = cache_dir() / f"{type(net).__name__}-{method}-{_key(net, method, inputs)}.onnx"
+    if path.is_file():
+        return path
+    path.parent.mkdir(parents=True, exist_ok=True)
+    log.info("exporting %s.%s for ONNX Runtime (once per machine) to %s", type(net).__name__,
+             method, path)  # fmt: skip
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    try:
+        with (
+            contextlib.redirect_stdout(io.StringIO()),
+            warnings.catch_warnings(),
+            torch.inference_mode(False),
+        ):
+            warnings.simplefilter("ignore")
+            # Unoptimised: every parameter stays an initializer of its own name. The optimiser
+            # (which folds BatchNorm into the weights) runs when a session loads it.
+            program = torch.onnx.export(
+                _Method(net, method).eval(), inputs, dynamo=True, optimize=False
+            )
+        tmp.write_bytes(program.model_proto.SerializeToString())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def _with_weights(path: Path, module: nn.Module) -> bytes:
+    """The cached graph with ``module``'s parameters and buffers, then optimised.
+
+    onnxscript's optimiser (what ``torch.onnx.export`` runs by default) folds the constants,
+    the casts and BatchNorm: without it ONNX Runtime ran the networks 1.1-1.3x slower than
+    TorchScript, with it 0.75-0.9x (bench/runtimes.py). It takes tens of milliseconds.
+
+    Raises:
+        RuntimeError: an initializer that is no tensor of ``module`` of the same shape (the
+            graph would run other weights than the module's).
+    """
+    model = onnx.load(str(path))
+    state = module.state_dict()
+    for i, init in enumerate(model.graph.initializer):
+        value = state.get(init.name)
+        if value is None or tuple(value.shape) != tuple(init.dims):
+            raise RuntimeError(f"{path}: initializer {init.name!r} is not a tensor of the network")
+        array = value.detach().cpu().contiguous().numpy()
+        model.graph.initializer[i].CopyFrom(numpy_helper.from_array(array, init.name))
+    return optimizer.optimize(model).SerializeToString()
+
+
+def compiled(
+    net: nn.Module, method: str, *inputs: torch.Tensor, threads: int = 1
+) -> Callable[..., torch.Tensor]:
+    """``net.method`` (in eval mode) run by ONNX Runtime, for inputs shaped as ``inputs``.
+
+    The returned function takes and returns CPU tensors, like the method itself.
+    """
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = options.inter_op_num_threads = threads
+    options.log_severity_level = 3  # errors only: its graph optimiser's notes are not ours
+    session = ort.InferenceSession(
+        _with_weights(export(net, method, inputs), _Method(net, method)),
+        options,
+        providers=["CPUExecutionProvider"],
+    )
+    names = [i.name for i in session.get_inputs()]
+
+    def run(*x: torch.Tensor) -> torch.Tensor:
+        feed = {n: np.ascontiguousarray(t.numpy()) for n, t in zip(names, x, strict=True)}
+        return torch.from_numpy(session.run(None, feed)[0])
+
+    return run
