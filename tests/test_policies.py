@@ -11,7 +11,13 @@ import torch
 from control.checkpoint import SHIPPED, CheckpointError, load_network, to_batch
 from control.config import ServoConfig
 from control.ibvs import IBVSPolicy, cross_corners
-from control.networks import ApproachNet, SessionApproach, build_network, frozen, network_config
+from control.networks import (
+    ApproachNet,
+    SessionApproach,
+    build_network,
+    network_config,
+    session_avoid,
+)
 from control.policies import policy_factory
 from control.policy import LearnedPolicy, OraclePolicy
 from control.servo import ServoLoop
@@ -82,7 +88,7 @@ def test_learned_estimates_near_the_goal(twin):
 
 
 def test_session_network_matches_the_network(twin):
-    """Goal encoded once, one way and both ways, and the frozen CNN_avoid: eager to 1e-6."""
+    """The servo's runtime: goal encoded once, one way, both ways, and CNN_avoid: eager to 1e-6."""
     net = load_network(SHIPPED, "approach", "approach_fine")
     session = SessionApproach(net)
     (current, _), *_ = _near_goal_views(twin, 1, seed=3)
@@ -97,7 +103,7 @@ def test_session_network_matches_the_network(twin):
             session.both_ways(x), torch.stack([forward, backward]), atol=1e-6, rtol=0
         )
         avoid = load_network(SHIPPED, "avoid")
-        torch.testing.assert_close(frozen(avoid)(x), avoid.predict(x), atol=1e-6, rtol=0)
+        torch.testing.assert_close(session_avoid(avoid)(x), avoid.predict(x), atol=1e-6, rtol=0)
 
 
 def test_fine_reading_both_ways_is_closer_than_one(twin):
