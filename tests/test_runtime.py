@@ -1,0 +1,69 @@
+"""The servo's inference runtime: one cached export per architecture, each network's own weights."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+from torch import nn
+
+from control import runtime
+
+
+class _Small(nn.Module):
+    """A convolution, BatchNorm and a linear layer: what the optimiser folds."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.conv, self.bn, self.fc = nn.Conv2d(3, 4, 3), nn.BatchNorm2d(4), nn.Linear(4 * 6 * 6, 5)
+
+    def predict(self, x: torch.Tensor) -> torch.Tensor:
+        return self.fc(torch.relu(self.bn(self.conv(x))).flatten(1))
+
+
+def _trained(seed: int) -> _Small:
+    torch.manual_seed(seed)
+    net = _Small()
+    with torch.no_grad():  # BatchNorm statistics of its own, as after training
+        net.bn.running_mean.uniform_(-1, 1)
+        net.bn.running_var.uniform_(0.5, 2)
+    return net.eval()
+
+
+def test_one_export_serves_networks_of_other_weights(tmp_path: Path, monkeypatch) -> None:
+    """Two networks of one architecture share one cached graph; each runs its own weights."""
+    monkeypatch.setenv("TWINSERVO_CACHE", str(tmp_path))
+    x = torch.randn(2, 3, 8, 8)
+    a, b = _trained(0), _trained(1)
+    run_a, run_b = runtime.compiled(a, "predict", x), runtime.compiled(b, "predict", x)
+    assert len(list((tmp_path / "onnx").glob("*.onnx"))) == 1
+    assert not list((tmp_path / "onnx").glob(".*partial"))
+    with torch.inference_mode():
+        torch.testing.assert_close(run_a(x), a.predict(x), atol=1e-5, rtol=0)
+        torch.testing.assert_close(run_b(x), b.predict(x), atol=1e-5, rtol=0)
+        assert (a.predict(x) - b.predict(x)).abs().max() > 0.1
+
+
+def test_a_graph_that_is_not_the_networks_is_refused(tmp_path: Path, monkeypatch) -> None:
+    """A cached file whose initializers do not match the network raises, naming the tensor."""
+    monkeypatch.setenv("TWINSERVO_CACHE", str(tmp_path))
+    x = torch.randn(1, 3, 8, 8)
+    path = runtime.export(_trained(0), "predict", (x,))
+    other = _trained(0)
+    other.fc = nn.Linear(4 * 6 * 6, 7)
+    with pytest.raises(RuntimeError, match="initializer 'net.fc.weight' is not a tensor"):
+        runtime._with_weights(path, runtime._Method(other, "predict"))
+
+
+def test_a_failed_export_leaves_no_file(tmp_path: Path, monkeypatch) -> None:
+    """An exporter error: nothing in the cache that a later session would load."""
+    monkeypatch.setenv("TWINSERVO_CACHE", str(tmp_path))
+
+    def boom(*_a, **_k):
+        raise RuntimeError("exporter failed")
+
+    monkeypatch.setattr(torch.onnx, "export", boom)
+    with pytest.raises(RuntimeError, match="exporter failed"):
+        runtime.export(_trained(0), "predict", (torch.randn(1, 3, 8, 8),))
+    assert list((tmp_path / "onnx").iterdir()) == []
