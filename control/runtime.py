@@ -22,6 +22,7 @@ import hashlib
 import io
 import logging
 import os
+import sys
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -33,8 +34,6 @@ import torch
 from onnx import numpy_helper
 from onnxscript import optimizer
 from torch import nn
-
-log = logging.getLogger(__name__)
 
 
 def cache_dir() -> Path:
@@ -75,9 +74,14 @@ def export(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) -> Pat
     if path.is_file():
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
-    log.info("exporting %s.%s for ONNX Runtime (once per machine) to %s", type(net).__name__,
-             method, path)  # fmt: skip
+    print(  # a few seconds without output would look like a hang
+        f"exporting {type(net).__name__}.{method} for ONNX Runtime (once per machine) to {path}",
+        file=sys.stderr,
+    )
     tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    quiet = logging.getLogger("torch.onnx")  # its notes on operators we do not use
+    level = quiet.level
+    quiet.setLevel(logging.ERROR)
     try:
         with (
             contextlib.redirect_stdout(io.StringIO()),
@@ -93,6 +97,7 @@ def export(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) -> Pat
         tmp.write_bytes(program.model_proto.SerializeToString())
         os.replace(tmp, path)
     finally:
+        quiet.setLevel(level)
         tmp.unlink(missing_ok=True)
     return path
 
