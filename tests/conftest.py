@@ -77,3 +77,30 @@ def driver_process(endpoint: str) -> Iterator[subprocess.Popen]:
     finally:
         proc.kill()
         proc.wait(10)
+
+
+@pytest.fixture
+def production(tmp_path: Path):
+    """A mock driver behind config/zenoh-production.json5: (endpoint, server).
+
+    Logins: controller/c-secret, observer/o-secret, driver/d-secret.
+    """
+    import numpy as np
+
+    from control.embedded import embedded_mock, free_loopback_endpoint
+    from drivers.bus import BusConfig
+    from drivers.limits import LARM_HOME
+
+    users = tmp_path / "users.txt"
+    users.write_text("controller:c-secret\nobserver:o-secret\ndriver:d-secret\n")
+    text = (ROOT / "config" / "zenoh-production.json5").read_text()
+    conf = tmp_path / "zenoh.json5"
+    conf.write_text(
+        text.replace("/etc/twinservo/zenoh-users.txt", str(users)).replace(
+            "CHANGE-ME-driver", "d-secret"
+        )
+    )
+    endpoint = free_loopback_endpoint()
+    cfg = BusConfig(endpoint=endpoint, zenoh_config=conf)
+    with embedded_mock(np.array(LARM_HOME), cfg) as server:
+        yield endpoint, server

@@ -13,7 +13,6 @@ namespace and node name with '/' mangled to '%', then topic, type, type hash and
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -27,8 +26,6 @@ from drivers.errors import DriverLost, MalformedMessage
 from drivers.graph import Entity, gid, qos_chunk, read_graph
 from drivers.limits import LARM_HOME
 from drivers.protocol import Attachment, encode_command
-
-from .conftest import ROOT
 
 HOME = np.array(LARM_HOME)
 NAMES = tuple(f"LARM_JOINT{i}" for i in range(6))
@@ -211,22 +208,6 @@ def test_the_driver_reports_a_router_it_cannot_join() -> None:
     cfg = BusConfig(connect=free_loopback_endpoint())
     with pytest.raises(DriverError, match="cannot join the router at tcp/127.0.0.1:"):
         open_session(cfg, listen=True)
-
-
-@pytest.fixture
-def production(tmp_path: Path):
-    users = tmp_path / "users.txt"
-    users.write_text("controller:c-secret\nobserver:o-secret\ndriver:d-secret\n")
-    text = (ROOT / "config" / "zenoh-production.json5").read_text()
-    conf = tmp_path / "zenoh.json5"
-    conf.write_text(
-        text.replace("/etc/twinservo/zenoh-users.txt", str(users)).replace(
-            "CHANGE-ME-driver", "d-secret"
-        )
-    )
-    endpoint = free_loopback_endpoint()
-    with embedded_mock(HOME, BusConfig(endpoint=endpoint, zenoh_config=conf)) as server:
-        yield endpoint, server
 
 
 def test_production_acl_lets_only_the_controller_announce_a_command_publisher(production) -> None:

@@ -4,38 +4,18 @@ from __future__ import annotations
 
 import os
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
-from control.embedded import embedded_mock, free_loopback_endpoint
 from drivers.bus import BusConfig, open_session
 from drivers.client import BusDriver
 from drivers.errors import DriverLost
 from drivers.limits import LARM_HOME
 from drivers.protocol import Attachment, decode_state, encode_command
 
-from .conftest import ROOT
-
 HOME = np.array(LARM_HOME)
 NAMES = tuple(f"LARM_JOINT{i}" for i in range(6))
-
-
-@pytest.fixture
-def production(tmp_path: Path):
-    users = tmp_path / "users.txt"
-    users.write_text("controller:c-secret\nobserver:o-secret\ndriver:d-secret\n")
-    text = (ROOT / "config" / "zenoh-production.json5").read_text()
-    conf = tmp_path / "zenoh.json5"
-    conf.write_text(
-        text.replace("/etc/twinservo/zenoh-users.txt", str(users)).replace(
-            "CHANGE-ME-driver", "d-secret"
-        )
-    )
-    endpoint = free_loopback_endpoint()
-    with embedded_mock(HOME, BusConfig(endpoint=endpoint, zenoh_config=conf)) as server:
-        yield endpoint, server
 
 
 def _raw_put(cfg: BusConfig, seq: int) -> None:
