@@ -25,10 +25,7 @@ from .hand import HAND_JOINTS, HandCommand, validate_hand
 from .limits import LARM_LIMITS
 from .protocol import (
     COMMAND_TOPIC,
-    GRIPPER_COMMAND,
     HAND_TOPIC,
-    JOINT_STATE,
-    JOINT_TRAJECTORY,
     STATE_TOPIC,
     Attachment,
     JointStateMsg,
@@ -96,9 +93,9 @@ class BusDriver(SessionDriver):
         self._session = open_session(cfg, listen=False)
         s = self._session
         node = Node(s, cfg, "controller")
-        self.gid = node.endpoint("MP", COMMAND_TOPIC, JOINT_TRAJECTORY).gid
-        self.hand_gid = node.endpoint("MP", HAND_TOPIC, GRIPPER_COMMAND).gid
-        node.endpoint("MS", STATE_TOPIC, JOINT_STATE)
+        self.gid = node.endpoint("MP", COMMAND_TOPIC).gid
+        self.hand_gid = node.endpoint("MP", HAND_TOPIC).gid
+        node.endpoint("MS", STATE_TOPIC)
         entities = [
             node,
             s.liveliness().declare_token(cfg.alive_key("controller")),

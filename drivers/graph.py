@@ -23,7 +23,7 @@ import zenoh
 
 from .bus import BusConfig
 from .errors import MalformedMessage
-from .protocol import dds_type, type_hash_chunk
+from .protocol import TOPIC_TYPES, dds_type, type_hash_chunk
 
 ADMIN_SPACE = "@ros2_lv"
 ENCLAVE = "/"  # rcl's default security enclave
@@ -153,8 +153,12 @@ class Node:
         self._tokens = [session.liveliness().declare_token(self.node.token())]
         self._next = 1
 
-    def endpoint(self, kind: Kind, topic: str, msgtype: str) -> Entity:
-        """Declare a publisher (MP) or subscription (MS) token; returns its entity (its GID)."""
+    def endpoint(self, kind: Kind, topic: str) -> Entity:
+        """Declare a publisher (MP) or subscription (MS) token of one of our topics.
+
+        Returns its entity (its GID).
+        """
+        msgtype = TOPIC_TYPES[topic]
         entity = self.node._replace(
             entity_id=self._next,
             kind=kind,

@@ -34,6 +34,12 @@ GRIPPER_COMMAND = "control_msgs/msg/GripperCommand"
 COMMAND_TOPIC = "larm_controller/command"
 HAND_TOPIC = "lhand_controller/command"
 STATE_TOPIC = "joint_states"
+#: The message type of each of our topics.
+TOPIC_TYPES = {
+    STATE_TOPIC: JOINT_STATE,
+    COMMAND_TOPIC: JOINT_TRAJECTORY,
+    HAND_TOPIC: GRIPPER_COMMAND,
+}
 GID_LENGTH = 16
 _ATTACHMENT = struct.Struct("<qqB16s")
 

@@ -26,12 +26,9 @@ from .bus import BusConfig, Role, open_session
 from .errors import DriverError
 from .graph import Node
 from .protocol import (
-    COMMAND_TOPIC,
-    GRIPPER_COMMAND,
-    HAND_TOPIC,
     JOINT_STATE,
     JOINT_TRAJECTORY,
-    STATE_TOPIC,
+    TOPIC_TYPES,
     Attachment,
     dds_type,
     typestore,
@@ -39,12 +36,6 @@ from .protocol import (
 
 ATTACHMENT_SUFFIX = "/@attachment"
 KNOWN_TYPES = (JOINT_STATE, JOINT_TRAJECTORY)
-#: The topics the recorder announces subscribing to in rmw_zenoh's graph (it records them all).
-TOPICS = (
-    (STATE_TOPIC, JOINT_STATE),
-    (COMMAND_TOPIC, JOINT_TRAJECTORY),
-    (HAND_TOPIC, GRIPPER_COMMAND),
-)
 
 
 class Recorder:
@@ -107,8 +98,8 @@ class Recorder:
         self._writer.start(profile="ros2", library="twinservo")
         self._session = open_session(self.cfg, listen=False)
         self._node = Node(self._session, self.cfg, "recorder")
-        for topic, msgtype in TOPICS:
-            self._node.endpoint("MS", topic, msgtype)
+        for topic in TOPIC_TYPES:  # it records them all
+            self._node.endpoint("MS", topic)
         self._sub = self._session.declare_subscriber(self.cfg.root_key(), self._on_sample)
         return self
 

@@ -33,9 +33,7 @@ from .graph import ADMIN_SPACE, Entity, Node, graph_key, topic_name
 from .hand import HAND_JOINTS, validate_hand
 from .protocol import (
     COMMAND_TOPIC,
-    GRIPPER_COMMAND,
     HAND_TOPIC,
-    JOINT_STATE,
     JOINT_TRAJECTORY,
     STATE_TOPIC,
     Attachment,
@@ -256,9 +254,9 @@ class DriverServer:
             token = session.liveliness().declare_token(cfg.alive_key("driver"))
             kind = session.liveliness().declare_token(cfg.kind_key(self.driver.kind))
             node = Node(session, cfg, "driver")
-            self.gid = node.endpoint("MP", STATE_TOPIC, JOINT_STATE).gid
-            node.endpoint("MS", COMMAND_TOPIC, JOINT_TRAJECTORY)
-            node.endpoint("MS", HAND_TOPIC, GRIPPER_COMMAND)
+            self.gid = node.endpoint("MP", STATE_TOPIC).gid
+            node.endpoint("MS", COMMAND_TOPIC)
+            node.endpoint("MS", HAND_TOPIC)
             sub = session.declare_subscriber(cfg.command_key, self._on_command)
             hand_sub = session.declare_subscriber(cfg.hand_key, self._on_hand)
             watch = session.liveliness().declare_subscriber(
