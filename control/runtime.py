@@ -31,6 +31,7 @@ import numpy as np
 import onnx
 import onnxruntime as ort
 import torch
+from google.protobuf.message import DecodeError
 from onnx import numpy_helper
 from onnxscript import optimizer
 from torch import nn
@@ -102,6 +103,10 @@ def export(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) -> Pat
     return path
 
 
+def _dtype(init: onnx.TensorProto) -> np.dtype:
+    return np.dtype(onnx.helper.tensor_dtype_to_np_dtype(init.data_type))
+
+
 def _with_weights(path: Path, module: nn.Module) -> bytes:
     """The cached graph with ``module``'s parameters and buffers, then optimised.
 
@@ -117,9 +122,9 @@ def _with_weights(path: Path, module: nn.Module) -> bytes:
     state = module.state_dict()
     for i, init in enumerate(model.graph.initializer):
         value = state.get(init.name)
-        if value is None or tuple(value.shape) != tuple(init.dims):
+        array = None if value is None else value.detach().cpu().contiguous().numpy()
+        if array is None or array.shape != tuple(init.dims) or array.dtype != _dtype(init):
             raise RuntimeError(f"{path}: initializer {init.name!r} is not a tensor of the network")
-        array = value.detach().cpu().contiguous().numpy()
         model.graph.initializer[i].CopyFrom(numpy_helper.from_array(array, init.name))
     return optimizer.optimize(model).SerializeToString()
 
@@ -134,11 +139,13 @@ def compiled(
     options = ort.SessionOptions()
     options.intra_op_num_threads = options.inter_op_num_threads = threads
     options.log_severity_level = 3  # errors only: its graph optimiser's notes are not ours
-    session = ort.InferenceSession(
-        _with_weights(export(net, method, inputs), _Method(net, method)),
-        options,
-        providers=["CPUExecutionProvider"],
-    )
+    path = export(net, method, inputs)
+    try:
+        model = _with_weights(path, _Method(net, method))
+    except DecodeError:  # a damaged cache file: export again
+        path.unlink()
+        model = _with_weights(export(net, method, inputs), _Method(net, method))
+    session = ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
     names = [i.name for i in session.get_inputs()]
 
     def run(*x: torch.Tensor) -> torch.Tensor:

@@ -67,3 +67,15 @@ def test_a_failed_export_leaves_no_file(tmp_path: Path, monkeypatch) -> None:
     with pytest.raises(RuntimeError, match="exporter failed"):
         runtime.export(_trained(0), "predict", (torch.randn(1, 3, 8, 8),))
     assert list((tmp_path / "onnx").iterdir()) == []
+
+
+def test_a_damaged_cache_file_is_exported_again(tmp_path: Path, monkeypatch) -> None:
+    """A cache file that is not ONNX (a full disk, a copy gone wrong) is replaced, not fatal."""
+    monkeypatch.setenv("TWINSERVO_CACHE", str(tmp_path))
+    x, net = torch.randn(1, 3, 8, 8), _trained(2)
+    path = runtime.export(net, "predict", (x,))
+    path.write_bytes(b"\x00not onnx\xff" * 10)
+    run = runtime.compiled(net, "predict", x)
+    with torch.inference_mode():
+        torch.testing.assert_close(run(x), net.predict(x), atol=1e-5, rtol=0)
+    assert path.stat().st_size > 1000
