@@ -238,6 +238,9 @@ def graph(
     endpoint: EndpointOpt = "tcp/127.0.0.1:7447",
     domain: Annotated[int, typer.Option(help="ROS_DOMAIN_ID")] = 0,
     timeout: Annotated[float, typer.Option(help="wait this long for the tokens [s]")] = 1.0,
+    user: Annotated[
+        str | None, typer.Option(help="zenoh login (password from $TWINSERVO_ZENOH_PASSWORD)")
+    ] = None,
 ) -> None:
     """Print the ROS 2 graph on the bus, as `ros2 node list` and `ros2 topic list -t` show it.
 
@@ -246,14 +249,18 @@ def graph(
 
     Examples:
         drivers graph
-        drivers graph --endpoint tcp/192.168.128.10:7447
+        drivers graph --endpoint tcp/192.168.128.10:7447 --user observer
     """
+    import os
+
     from .bus import open_session
     from .errors import DriverError
-    from .graph import read_graph, ros_type
+    from .graph import KINDS, read_graph, ros_type
 
+    password = os.environ.get("TWINSERVO_ZENOH_PASSWORD") if user else None
+    cfg = _bus(endpoint=endpoint, domain=domain, user=user, password=password)
     try:
-        with open_session(_bus(endpoint=endpoint, domain=domain), listen=False) as session:
+        with open_session(cfg, listen=False) as session:
             entities = read_graph(session, domain, timeout)
     except DriverError as err:
         print(f"error: {err}", file=sys.stderr)
@@ -272,9 +279,8 @@ def graph(
     print("endpoints (as `ros2 topic info -v`):")
     for e in entities:
         if e.topic:
-            who = "publisher" if e.kind == "MP" else "subscription"
             node = f"{e.namespace.rstrip('/')}/{e.node}"
-            print(f"  {e.topic}: {who} of {node}, gid {e.gid.hex()}, qos {e.qos}")
+            print(f"  {e.topic}: {KINDS[e.kind]} of {node}, gid {e.gid.hex()}, qos {e.qos}")
 
 
 if __name__ == "__main__":

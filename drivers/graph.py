@@ -57,8 +57,14 @@ def mangle(name: str) -> str:
 
 
 def ros_type(dds: str) -> str:
-    """``pkg::msg::dds_::Name_`` -> ``pkg/msg/Name``, as ``ros2 topic list -t`` shows it."""
-    pkg, kind, _, name = dds.split("::")
+    """``pkg::msg::dds_::Name_`` -> ``pkg/msg/Name``, as ``ros2 topic list -t`` shows it.
+
+    A name of another shape (a foreign node's) is returned as it is.
+    """
+    parts = dds.split("::")
+    if len(parts) != 4:
+        return dds
+    pkg, kind, _, name = parts
     return f"{pkg}/{kind}/{name.removesuffix('_')}"
 
 

@@ -317,3 +317,26 @@ def test_a_publisher_of_another_type_hash_is_no_controller() -> None:
         token.undeclare()
     assert server.applied == [0]
     assert server.stats["held: controller gone"] == 1
+
+
+def test_graph_command_logs_in_behind_the_production_acl(production, monkeypatch) -> None:
+    """`drivers graph --user observer` sees the driver; foreign type names print as they are.
+
+    A service's request type keeps rmw_zenoh's shape, a name of no known shape is left alone
+    (a foreign node's token must not crash the listing).
+    """
+    from typer.testing import CliRunner
+
+    from drivers.cli import app
+    from drivers.graph import ros_type
+
+    endpoint, _ = production
+    monkeypatch.setenv("TWINSERVO_ZENOH_PASSWORD", "o-secret")
+    result = CliRunner().invoke(app, ["graph", "--endpoint", endpoint, "--user", "observer"])
+    assert result.exit_code == 0, result.output
+    assert "  /hiro/driver\n" in result.output
+    assert "subscription of /hiro/driver" in result.output
+    assert ros_type("example_interfaces::srv::dds_::AddTwoInts_Request_") == (
+        "example_interfaces/srv/AddTwoInts_Request"
+    )
+    assert ros_type("odd_type") == "odd_type"
