@@ -482,16 +482,12 @@ def consolidate(
     """
     reaching = pieces[points[:, 2] - table_z <= TOUCH_TOLERANCE]  # pieces on the table
     standing = np.isin(pieces, reaching) & (pieces >= 0)
-    owner = np.full(len(fits), -1)
     inside = [
         _inside(points, f.center[:2], f.yaw, f.size[:2], margin)
         & (points[:, 2] <= f.center[2] + f.size[2] / 2 + margin)
         for f in fits
     ]
-    for i, m in enumerate(inside):
-        hit = labels[m & (labels >= 0)]
-        if hit.size:
-            owner[i] = int(np.bincount(hit).argmax())
+    owner = [_part_of(labels[m]) for m in inside]
     out = [f for i, f in enumerate(fits) if owner[i] < 0]
     # Per part at once: how many points, how many on pieces reaching the table, within its edges.
     n, ok = labels.max(initial=-1) + 1, labels >= 0
