@@ -29,20 +29,17 @@ from .base import Driver
 from .bus import BusConfig, open_session
 from .errors import CommandRejected, DriverError, MalformedMessage
 from .gate import CommandGate
-from .graph import ADMIN_SPACE, Entity, Node, graph_key, topic_name
+from .graph import ADMIN_SPACE, Entity, Node, graph_key
 from .hand import HAND_JOINTS, validate_hand
 from .protocol import (
     COMMAND_TOPIC,
     HAND_TOPIC,
-    JOINT_TRAJECTORY,
     STATE_TOPIC,
     Attachment,
     CommandMsg,
-    dds_type,
     decode_command,
     decode_hand,
     encode_state,
-    type_hash_chunk,
 )
 from .safety import validate_command
 
@@ -90,12 +87,8 @@ class DriverServer:
         self._segment: _Segment | None = None
         self._setpoint: np.ndarray | None = None
         self._last_command = 0.0
-        self._controller_alive = False
         self._controllers: set[str] = set()  # the tokens that count as a controller
-        self._command_type = (
-            dds_type(JOINT_TRAJECTORY),
-            type_hash_chunk(JOINT_TRAJECTORY, cfg.distro),
-        )
+        self._command = ("", "", "")  # topic, type, hash of our command subscription, once serving
         self._held = True
         self.gid = b""  # the state publisher's GID, from its graph token once serving
 
@@ -172,15 +165,18 @@ class DriverServer:
                 e = Entity.parse(key)
             except MalformedMessage:
                 return
-            ours = (topic_name(self.cfg, COMMAND_TOPIC), *self._command_type)
-            if e.kind != "MP" or (e.topic, e.dds_type, e.type_hash) != ours:
+            if e.kind != "MP" or (e.topic, e.dds_type, e.type_hash) != self._command:
                 return  # not a publisher whose commands reach our key
         with self._lock:
             if sample.kind == zenoh.SampleKind.PUT:
                 self._controllers.add(key)
             else:
                 self._controllers.discard(key)
-            self._controller_alive = bool(self._controllers)
+
+    @property
+    def controller_present(self) -> bool:
+        """Whether a controller's token (ours, or a ROS command publisher's) is alive."""
+        return bool(self._controllers)
 
     def apply_pending(self) -> None:
         """Start the newest admitted command: a segment from the last setpoint to its target.
@@ -227,7 +223,7 @@ class DriverServer:
     def _watchdog(self) -> None:
         due = self._segment.duration if self._segment is not None else 0.0
         quiet = time.monotonic() - self._last_command > due + self.watchdog_s
-        if (quiet or not self._controller_alive) and not self._held:
+        if (quiet or not self.controller_present) and not self._held:
             self.driver.hold()
             self._held = True
             self._segment = self._setpoint = None
@@ -255,7 +251,8 @@ class DriverServer:
             kind = session.liveliness().declare_token(cfg.kind_key(self.driver.kind))
             node = Node(session, cfg, "driver")
             self.gid = node.endpoint("MP", STATE_TOPIC).gid
-            node.endpoint("MS", COMMAND_TOPIC)
+            command = node.endpoint("MS", COMMAND_TOPIC)
+            self._command = (command.topic, command.dds_type, command.type_hash)
             node.endpoint("MS", HAND_TOPIC)
             sub = session.declare_subscriber(cfg.command_key, self._on_command)
             hand_sub = session.declare_subscriber(cfg.hand_key, self._on_hand)

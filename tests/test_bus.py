@@ -65,7 +65,7 @@ def bus():
     cfg = BusConfig(endpoint=free_loopback_endpoint())
     with embedded_mock(HOME, cfg) as server:
         ctl = RawController(cfg)
-        wait_for(lambda: server._controller_alive)
+        wait_for(lambda: server.controller_present)
         yield cfg, server, ctl
         ctl.close()
 
