@@ -552,18 +552,16 @@ def _bus(endpoint: str | None, user: str | None, distro: str):
     """
     import os
 
-    from pydantic import ValidationError
-
-    from drivers.bus import BusConfig
+    from drivers.bus import bus_config
 
     from .embedded import free_loopback_endpoint
 
     endpoint = endpoint or free_loopback_endpoint()
     password = os.environ.get("TWINSERVO_ZENOH_PASSWORD") if user else None
     try:
-        return BusConfig(endpoint=endpoint, user=user, password=password, distro=distro)
-    except ValidationError as err:
-        _fail(f"--distro: {err.errors()[0]['msg'].removeprefix('Value error, ')}")
+        return bus_config(endpoint=endpoint, user=user, password=password, distro=distro)
+    except ValueError as err:
+        _fail(f"--{err}")
 
 
 def _run(scene, out, driver, connect, bus, config, make_policy, rerun, extra):

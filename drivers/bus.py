@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Literal
 
 import zenoh
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from .errors import DriverError, DriverLost
 from .protocol import (
@@ -109,6 +109,19 @@ def session_config(cfg: BusConfig, listen: bool) -> zenoh.Config:
             "transport/auth/usrpwd", json.dumps({"user": cfg.user, "password": cfg.password})
         )
     return conf
+
+
+def bus_config(**fields: object) -> BusConfig:
+    """Bus settings from command-line values.
+
+    Raises:
+        ValueError: ``<field>: <why>`` for the first bad value (an unknown distro), one line.
+    """
+    try:
+        return BusConfig(**fields)
+    except ValidationError as err:
+        e = err.errors()[0]
+        raise ValueError(f"{e['loc'][0]}: {e['msg'].removeprefix('Value error, ')}") from None
 
 
 def open_session(cfg: BusConfig, listen: bool) -> zenoh.Session:

@@ -27,15 +27,12 @@ EndpointOpt = Annotated[str, typer.Option(help="the driver's (or its router's) e
 
 def _bus(**fields: object):
     """The bus settings; a bad value (an unknown --distro) is one line and exit 2."""
-    from pydantic import ValidationError
-
-    from .bus import BusConfig
+    from .bus import bus_config
 
     try:
-        return BusConfig(**fields)
-    except ValidationError as err:
-        e = err.errors()[0]
-        print(f"error: --{e['loc'][0]}: {e['msg'].removeprefix('Value error, ')}", file=sys.stderr)
+        return bus_config(**fields)
+    except ValueError as err:
+        print(f"error: --{err}", file=sys.stderr)
         raise typer.Exit(2) from None
 
 
