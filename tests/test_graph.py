@@ -136,13 +136,15 @@ def test_a_graph_only_subscriber_finds_and_decodes_our_joint_states() -> None:
     assert Attachment.unpack(got[-1][1]).gid == pub.gid
 
 
-def _ros_controller(s: zenoh.Session, cfg: BusConfig) -> tuple[Entity, list]:
+def _ros_controller(
+    s: zenoh.Session, name: str = "ros_arm_commander", type_hash: str = TRAJ_HASH
+) -> tuple[Entity, list]:
     """What an rmw_zenoh node with a JointTrajectory publisher declares: its tokens only."""
     zid = str(s.info.zid())
-    node = Entity(0, zid, 0, 0, "NN", "/", "ros_arm_commander")
+    node = Entity(0, zid, 0, 0, "NN", "/", name)
     pub = Entity(
-        0, zid, 0, 1, "MP", "/", "ros_arm_commander", "/hiro/larm_controller/command",
-        TRAJ_TYPE, TRAJ_HASH, "::,10:,:,:,,",
+        0, zid, 0, 1, "MP", "/", name, "/hiro/larm_controller/command",
+        TRAJ_TYPE, type_hash, "::,10:,:,:,,",
     )  # fmt: skip
     tokens = [s.liveliness().declare_token(e.token()) for e in (node, pub)]
     return pub, tokens
@@ -157,7 +159,7 @@ def test_a_ros_style_publisher_commands_the_mock_arm_and_counts_as_its_controlle
     cfg = BusConfig(endpoint=free_loopback_endpoint())
     target = HOME + np.array([0.04, -0.03, 0.02, 0.0, 0.0, 0.0])
     with embedded_mock(HOME, cfg) as server, open_session(cfg, listen=False) as s:
-        pub, tokens = _ros_controller(s, cfg)
+        pub, tokens = _ros_controller(s)
         time.sleep(0.2)
         for seq in range(15):  # 12.5 Hz, like the servo loop
             s.put(
@@ -223,7 +225,7 @@ def test_production_acl_lets_only_the_controller_announce_a_command_publisher(pr
     observer = BusConfig(endpoint=endpoint, user="observer", password="o-secret")
     controller = BusConfig(endpoint=endpoint, user="controller", password="c-secret")
     with open_session(observer, listen=False) as s:
-        pub, tokens = _ros_controller(s, observer)
+        pub, tokens = _ros_controller(s)
         sub = pub._replace(entity_id=2, kind="MS", topic="/hiro/joint_states")
         sub = sub._replace(dds_type=STATE_TYPE, type_hash=STATE_HASH)
         tokens.append(s.liveliness().declare_token(sub.token()))
@@ -301,12 +303,7 @@ def test_a_publisher_of_another_type_hash_is_no_controller() -> None:
     """
     cfg = BusConfig(endpoint=free_loopback_endpoint())
     with embedded_mock(HOME, cfg) as server, open_session(cfg, listen=False) as s:
-        zid = str(s.info.zid())
-        humble = Entity(
-            0, zid, 0, 1, "MP", "/", "humble_commander", "/hiro/larm_controller/command",
-            TRAJ_TYPE, "TypeHashNotSupported", "::,10:,:,:,,",
-        )  # fmt: skip
-        token = s.liveliness().declare_token(humble.token())
+        humble, tokens = _ros_controller(s, "humble_commander", "TypeHashNotSupported")
         time.sleep(0.2)
         s.put(
             cfg.command_key,
@@ -314,7 +311,8 @@ def test_a_publisher_of_another_type_hash_is_no_controller() -> None:
             attachment=Attachment(0, time.time_ns(), humble.gid).pack(),
         )
         time.sleep(0.3)
-        token.undeclare()
+        for t in tokens:
+            t.undeclare()
     assert server.applied == [0]
     assert server.stats["held: controller gone"] == 1
 
