@@ -18,3 +18,10 @@ class Task(StrEnum):
 
     servo = "servo"
     pick = "pick"
+
+
+class Precision(StrEnum):
+    """The arithmetic of a training step (weights and validation are float32 either way)."""
+
+    float32 = "float32"
+    bfloat16 = "bfloat16"  # autocast: about 2x the speed on a CPU with bfloat16 units

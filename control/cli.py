@@ -11,7 +11,7 @@ import typer
 from drivers.base import DriverKind
 from twin.choices import Network, Preset
 
-from .choices import PolicyName, Task
+from .choices import PolicyName, Precision, Task
 
 app = typer.Typer(
     help="Visual servoing in the twin: goal pose, kinematics and (later) the servo loop.",
@@ -411,6 +411,13 @@ def train(
         bool,
         typer.Option(help="approach: also train on pairs reversed (2 → 1, the inverse Δx)"),
     ] = False,
+    precision: Annotated[
+        Precision,
+        typer.Option(
+            help="bfloat16: the steps' arithmetic in bfloat16 (about 2x faster on a CPU with "
+            "bfloat16 units); the weights, validation and the exported model stay float32"
+        ),
+    ] = Precision.float32,
 ) -> None:
     """Train a network on `twin dataset` data; rerun the same command to resume.
 
@@ -450,6 +457,7 @@ def train(
             seed=seed,
             init=None if init is None else str(init),
             swap=swap,
+            precision=precision,
         )
     except ValidationError as err:
         e = err.errors()[0]

@@ -60,6 +60,10 @@ class TrainConfig(BaseModel):
     swap: bool = Field(
         False, description="approach: train on half the pairs reversed, with the inverse Δx"
     )
+    precision: Literal["float32", "bfloat16"] = Field(
+        "float32",
+        description="arithmetic of the training steps; weights and validation stay float32",
+    )
 
     @model_validator(mode="after")
     def _swap_needs_pairs(self) -> TrainConfig:
@@ -351,7 +355,8 @@ def train(
             images, labels = split.batch(index)
             if flip is not None:
                 reverse(images, labels, np.flatnonzero(flip[index]))
-            loss = _loss(net, images, labels)
+            with torch.autocast("cpu", torch.bfloat16, enabled=config.precision == "bfloat16"):
+                loss = _loss(net, images, labels)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()

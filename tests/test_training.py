@@ -184,6 +184,21 @@ def test_swap_training_and_older_checkpoints(data, tmp_path):
         TrainConfig(task="avoid", data=[str(data["avoid"])], swap=True)
 
 
+def test_bfloat16_steps_train_the_same_float32_network(data, tmp_path):
+    """bfloat16 steps: float32 weights, a first-epoch loss near float32's, validation in float32."""
+    plain = TrainConfig(task="approach", data=[str(data["B"])], epochs=1, batch_size=16)
+    fast = plain.model_copy(update={"precision": "bfloat16"})
+    a, b = train(plain, tmp_path / "f32"), train(fast, tmp_path / "bf16")
+    assert b["train_loss"] == pytest.approx(a["train_loss"], rel=0.05)
+    assert b["train_loss"] != a["train_loss"]
+    net = load_network(tmp_path / "bf16", "approach")
+    assert {p.dtype for p in net.parameters()} == {torch.float32}
+    from control.training import Split
+
+    split = Split([data["B"]], 0.1, None, 0)
+    assert evaluate(net, split, split.val, 16) == b["val"]
+
+
 class _Interrupt(Exception):
     pass
 
