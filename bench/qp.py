@@ -2,7 +2,9 @@
 
 Usage: .venv/bin/python bench/qp.py [--problems 2000] [--json bench/results/qp.json]
 Problems: random in-limit arm states, desired motions and field-of-view points, built by
-control.qp.build_filter_qp exactly as the servo loop builds them.
+control.qp.build_filter_qp exactly as the servo loop builds them. The two solvers take turns
+in blocks of 50 problems; a breakdown shows where piqp's time goes and what the formulations
+the filter does not use (radians at tight tolerances, the sparse interface) cost.
 """
 
 from __future__ import annotations
@@ -11,6 +13,7 @@ import argparse
 import sys
 import time
 from pathlib import Path
+from typing import NamedTuple
 
 import numpy as np
 
@@ -18,14 +21,33 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from bench.results_io import write_json  # noqa: E402
-from control.qp import FieldOfView, JointLimits, QPFilter, StepLimit, build_filter_qp  # noqa: E402
+from control.qp import (  # noqa: E402
+    Constraint,
+    FieldOfView,
+    FilterProblem,
+    JointLimits,
+    QPFilter,
+    StepLimit,
+    build_filter_qp,
+)
 from twin.camera import MJ_TO_CV, Intrinsics  # noqa: E402
 from twin.kinematics import ArmKinematics  # noqa: E402
 
 CV_TWIST = np.kron(np.eye(2), MJ_TO_CV)
+BLOCK = 50
 
 
-def problems(n: int) -> list:
+class Case(NamedTuple):
+    """One servo step: the filter's problem and what it was built from."""
+
+    problem: FilterProblem
+    v: np.ndarray
+    J: np.ndarray
+    box: tuple[np.ndarray, np.ndarray]  # joint and step bounds on dq, merged [rad]
+    fov: Constraint
+
+
+def problems(n: int) -> list[Case]:
     """``n`` filter problems from seeded random states."""
     kin = ArmKinematics()
     limits = JointLimits(kin.lower, kin.upper, 0.02)
@@ -37,20 +59,16 @@ def problems(n: int) -> list:
         q = rng.uniform(limits.lower, limits.upper)
         J = kin.jacobian(q, local=True)
         e = rng.uniform(fov.box.lower, fov.box.upper)
-        out.append(
-            build_filter_qp(
-                rng.normal(0, 0.01, 6),
-                J,
-                limits.bounds(q),
-                step.bounds(),
-                fov.constraint(e, rng.uniform(0.05, 0.3), CV_TWIST @ J),
-            )
-        )
+        v = rng.normal(0, 0.01, 6)
+        joints, steps = limits.bounds(q), step.bounds()
+        view = fov.constraint(e, rng.uniform(0.05, 0.3), CV_TWIST @ J)
+        box = np.maximum(joints.lower, steps.lower), np.minimum(joints.upper, steps.upper)
+        out.append(Case(build_filter_qp(v, J, joints, steps, view), v, J, box, view))
     return out
 
 
-def solve_cvxopt(p) -> tuple[np.ndarray | None, float]:
-    """cvxopt.solvers.qp with the box as inequalities; (solution, seconds)."""
+def solve_cvxopt(p: FilterProblem) -> tuple[np.ndarray | None, float]:
+    """cvxopt.solvers.qp with the box as inequalities; (step in rad, seconds)."""
     import cvxopt
 
     eye = np.eye(p.P.shape[0])
@@ -61,46 +79,89 @@ def solve_cvxopt(p) -> tuple[np.ndarray | None, float]:
         cvxopt.matrix(p.P), cvxopt.matrix(p.c), cvxopt.matrix(G), cvxopt.matrix(h)
     )
     dt = time.perf_counter() - t
-    return (np.array(sol["x"]).ravel() if sol["status"] == "optimal" else None), dt
+    return (np.array(sol["x"]).ravel() * p.scale if sol["status"] == "optimal" else None), dt
 
 
-def breakdown(probs: list) -> dict:
-    """Where QPFilter.solve's time goes.
+def _in_radians(case: Case, fov: bool = True) -> tuple:
+    """The same step's QP unscaled, in radians (the formulation FilterProblem replaced)."""
+    n = case.J.shape[1]
+    P = np.asfortranarray(2.0 * case.J.T @ case.J + 1e-9 * np.eye(n))
+    G, lo, hi = case.fov if fov else (np.zeros((0, n)), np.zeros(0), np.zeros(0))
+    return P, -2.0 * case.J.T @ case.v, np.asfortranarray(G), lo, hi, *case.box
 
-    piqp's update and solve (set up once, as the filter does), a fresh set-up and solve; the
-    rest of the filter's time is its checks of the input and of the answer.
+
+def _timed(solver, args: list[tuple], sparse: bool = False) -> tuple[float, float]:
+    """Median update+solve time [us] and iterations of ``solver`` over problems ``args``."""
+    from scipy import sparse as sp
+
+    def mats(a: tuple) -> tuple:
+        if not sparse:
+            return a
+        return sp.csc_matrix(a[0]), a[1], sp.csc_matrix(a[2]), *a[3:]
+
+    first = mats(args[0])
+    solver.setup(first[0], first[1], None, None, *first[2:])
+    times, its = [], []
+    for a in map(mats, args):
+        t0 = time.perf_counter()
+        solver.update(P=a[0], c=a[1], G=a[2], h_l=a[3], h_u=a[4], x_l=a[5], x_u=a[6])
+        solver.solve()
+        times.append(time.perf_counter() - t0)
+        its.append(solver.result.info.iter)
+    return 1e6 * float(np.median(times)), float(np.median(its))
+
+
+def breakdown(cases: list[Case]) -> dict:
+    """Where QPFilter.solve's time goes, and what the formulations it replaced cost.
+
+    piqp's update and solve as the filter runs them; a fresh set-up and solve; the same
+    problems in radians at the 1e-11 tolerances they needed (with piqp's equilibration), through
+    the sparse interface, and without the two view rows. The rest of the filter's time is its
+    checks of the input and of the answer.
     """
     import piqp
 
-    def solver() -> piqp.DenseSolver:
-        s = piqp.DenseSolver()
+    def solver(kind=piqp.DenseSolver, radians: bool = False):
+        s = kind()
         s.settings.verbose = False
-        s.settings.eps_abs = s.settings.eps_rel = 1e-11  # as QPFilter
+        if radians:
+            s.settings.eps_abs = s.settings.eps_rel = 1e-11
+        else:
+            s.settings.preconditioner_iter = 0  # as QPFilter
         return s
 
-    warm, upd, sol, fresh, its = solver(), [], [], [], []
-    p0 = probs[0]
-    warm.setup(np.asfortranarray(p0.P), p0.c, None, None, p0.G, p0.h_l, p0.h_u, p0.x_l, p0.x_u)
-    for p in probs:
-        P = np.asfortranarray(p.P)
+    scaled = [tuple(c.problem[:7]) for c in cases]
+    upd, sol, fresh, its = [], [], [], []
+    warm = solver()
+    warm.setup(scaled[0][0], scaled[0][1], None, None, *scaled[0][2:])
+    for p in scaled:
         t0 = time.perf_counter()
-        warm.update(P=P, c=p.c, G=p.G, h_l=p.h_l, h_u=p.h_u, x_l=p.x_l, x_u=p.x_u)
+        warm.update(P=p[0], c=p[1], G=p[2], h_l=p[3], h_u=p[4], x_l=p[5], x_u=p[6])
         t1 = time.perf_counter()
         warm.solve()
         t2 = time.perf_counter()
         cold = solver()
-        cold.setup(P, p.c, None, None, p.G, p.h_l, p.h_u, p.x_l, p.x_u)
+        cold.setup(p[0], p[1], None, None, *p[2:])
         cold.solve()
         t3 = time.perf_counter()
         upd.append(t1 - t0)
         sol.append(t2 - t1)
         fresh.append(t3 - t2)
         its.append(warm.result.info.iter)
+    radians = [_in_radians(c) for c in cases]
+    old_us, old_its = _timed(solver(radians=True), radians)
+    sparse_us, _ = _timed(solver(piqp.SparseSolver), scaled, sparse=True)
+    no_view = [(p[0], p[1], p[2][:0], p[3][:0], p[4][:0], p[5], p[6]) for p in scaled]
+    no_view_us, _ = _timed(solver(), no_view)
     return {
         "update_us": 1e6 * float(np.median(upd)),
         "solve_us": 1e6 * float(np.median(sol)),
         "fresh_setup_solve_us": 1e6 * float(np.median(fresh)),
         "iterations_median": float(np.median(its)),
+        "radians_1e-11_us": old_us,
+        "radians_1e-11_iterations": old_its,
+        "sparse_us": sparse_us,
+        "no_view_rows_us": no_view_us,
     }
 
 
@@ -119,12 +180,15 @@ def table(result: dict) -> str:
     if "breakdown" in r:
         b = r["breakdown"]
         rest = r["piqp_us_median"] - b["update_us"] - b["solve_us"]
-        lines.append(
+        lines += [
             f"  piqp inside the filter: update {b['update_us']:.1f} us + solve "
-            f"{b['solve_us']:.1f} us ({b['iterations_median']:.0f} interior-point iterations "
-            f"at 1e-11); set up afresh each time {b['fresh_setup_solve_us']:.1f} us; the "
-            f"filter's own checks of input and answer ~{rest:.1f} us"
-        )
+            f"{b['solve_us']:.1f} us ({b['iterations_median']:.0f} interior-point iterations, "
+            f"default tolerances on the scaled problem); the filter's own checks ~{rest:.1f} us",
+            "  the same problems otherwise (update + solve): in radians at the 1e-11 they need "
+            f"{b['radians_1e-11_us']:.1f} us ({b['radians_1e-11_iterations']:.0f} iterations); "
+            f"sparse interface {b['sparse_us']:.1f} us; without the 2 view rows "
+            f"{b['no_view_rows_us']:.1f} us; set up afresh {b['fresh_setup_solve_us']:.1f} us",
+        ]
     return "\n".join(lines)
 
 
@@ -136,19 +200,25 @@ def main() -> None:
     args = parser.parse_args()
     import cvxopt
 
-    # both at tight tolerances (piqp runs at 1e-11 in the loop), so the answers are comparable
+    # cvxopt at tight tolerances: the reference the filter's answers are compared with
     cvxopt.solvers.options.update(show_progress=False, abstol=1e-11, reltol=1e-11, feastol=1e-11)
     probs = problems(args.problems)
     qp = QPFilter()
     t_piqp, t_cvx, diffs = [], [], []
-    for p in probs:
-        t = time.perf_counter()
-        res = qp.solve(p)
-        t_piqp.append(time.perf_counter() - t)
-        ref, dt = solve_cvxopt(p)
-        t_cvx.append(dt)
-        if ref is not None and res.ok:
-            diffs.append(float(np.abs(res.dq - ref).max()))
+    # Blocks of BLOCK problems taking turns: the machine's swings cancel, and neither solver
+    # runs with its caches just emptied by the other (cvxopt's cost ~30 us of piqp's).
+    for start in range(0, len(probs), BLOCK):
+        block = probs[start : start + BLOCK]
+        steps = []
+        for case in block:
+            t = time.perf_counter()
+            steps.append(qp.solve(case.problem))
+            t_piqp.append(time.perf_counter() - t)
+        for case, res in zip(block, steps, strict=True):
+            ref, dt = solve_cvxopt(case.problem)
+            t_cvx.append(dt)
+            if ref is not None and res.ok:
+                diffs.append(float(np.abs(res.dq - ref).max()))
     result = {
         "benchmark": "qp",
         "problems": args.problems,

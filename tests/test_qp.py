@@ -29,18 +29,19 @@ def _cvxopt(problem):
     sol = cvxopt.solvers.qp(
         cvxopt.matrix(problem.P), cvxopt.matrix(problem.c), cvxopt.matrix(G), cvxopt.matrix(h)
     )
-    return np.array(sol["x"]).ravel() if sol["status"] == "optimal" else None
+    return np.array(sol["x"]).ravel() * problem.scale if sol["status"] == "optimal" else None
 
 
 def test_1000_random_states_stay_inside_limits_and_view(arm_kinematics) -> None:
-    """Random states and commands, many pushing into a limit: every step is feasible."""
+    """Random states and commands, many pushing into a limit: every step is feasible, optimal."""
     kin = arm_kinematics
     limits = JointLimits(kin.lower, kin.upper, 0.02)
     step = StepLimit(kin.velocity, 0.1, 0.5)
     fov = FieldOfView(K, 0.05)
     qp = QPFilter()
     rng = np.random.default_rng(0)
-    solved = compared = 0
+    solved = 0
+    differences, excess = [], []
     for i in range(1000):
         q = rng.uniform(limits.lower, limits.upper)
         if i % 4 == 0:  # park one joint on its margin and push into it
@@ -49,29 +50,29 @@ def test_1000_random_states_stay_inside_limits_and_view(arm_kinematics) -> None:
         J = kin.jacobian(q, local=True)
         v = rng.normal(0, 0.05, 6) * (5.0 if i % 4 == 0 else 1.0)
         e = rng.uniform(fov.box.lower, fov.box.upper)
-        problem = build_filter_qp(
-            v,
-            J,
-            limits.bounds(q),
-            step.bounds(),
-            fov.constraint(e, rng.uniform(0.05, 0.3), CV_TWIST @ J),
-        )
+        view = fov.constraint(e, rng.uniform(0.05, 0.3), CV_TWIST @ J)
+        problem = build_filter_qp(v, J, limits.bounds(q), step.bounds(), view)
         res = qp.solve(problem)
         q_next = q + res.dq
         assert np.all(q_next >= limits.lower - 1e-9) and np.all(q_next <= limits.upper + 1e-9)
         assert np.all(np.abs(res.dq) <= step.max_step + 1e-9)
-        e_next = e + problem.G @ res.dq
+        e_next = e + view.G @ res.dq
         assert np.all(e_next >= fov.box.lower - 1e-6) and np.all(e_next <= fov.box.upper + 1e-6)
         if res.ok:
             solved += 1
             if i % 10 == 0:
                 ref = _cvxopt(problem)
                 if ref is not None:
-                    np.testing.assert_allclose(res.dq, ref, atol=1e-6)
-                    compared += 1
+                    differences.append(np.abs(res.dq - ref).max())
+                    residual = np.linalg.norm(v - J @ res.dq), np.linalg.norm(v - J @ ref)
+                    excess.append(residual[0] - residual[1])
         else:
             np.testing.assert_array_equal(res.dq, 0.0)
-    assert solved > 900 and compared > 80
+    assert solved > 900 and len(differences) > 80
+    # Near a singular arm the minimum is flat: steps 1e-6 rad apart can cost the same, so the
+    # worst case is held to the cost: the camera motion misses v by at most 1 um (urad) more.
+    assert np.median(differences) < 1e-8 and max(differences) < 1e-5
+    assert max(excess) < 1e-6
 
 
 def test_infeasible_problem_gives_a_zero_step_and_its_reason(arm_kinematics) -> None:
@@ -108,3 +109,15 @@ def test_interaction_matrix_predicts_the_image_motion(arm_kinematics) -> None:
         predicted = np.array([u, v]) + point_interaction_matrix(u, v, z, K) @ CV_TWIST @ J @ dq
         actual = project(point, kin.pose(q + dq), K)[0][:2]
         assert np.linalg.norm(predicted - actual) < 1e-3
+
+
+def test_a_joint_outside_its_margin_is_named(arm_kinematics) -> None:
+    """A joint beyond its limit margin by more than one step has no feasible box: named, zero."""
+    kin = arm_kinematics
+    q = (kin.lower + kin.upper) / 2
+    limits, step = JointLimits(kin.lower, kin.upper, 0.02), StepLimit(kin.velocity, 0.08, 0.5)
+    q[3] = limits.upper[3] + 2 * step.max_step[3]
+    J = kin.jacobian(q, local=True)
+    res = QPFilter().solve(build_filter_qp(np.zeros(6), J, limits.bounds(q), step.bounds(), None))
+    assert not res.ok and res.reason == "infeasible: joint 3 cannot satisfy its bounds"
+    np.testing.assert_array_equal(res.dq, 0.0)
