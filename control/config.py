@@ -15,6 +15,16 @@ class ServoConfig(BaseModel):
     max_rotation: float = Field(0.0873, gt=0, description="largest commanded step [rad] (5 deg)")
     threshold: float = Field(0.3, ge=0, le=1, description="t_g^0 of eq. (3)")
     epsilon: float = Field(0.1, ge=0, description="increase of t_g in eq. (3)")
+    clear_margin: float = Field(
+        0.01,
+        ge=0,
+        description="v_g passes unmediated while the hand's sweep to the goal, as v_g "
+        "estimates it and grown by clear_scale, stays this far inside the goal's clearance "
+        "from every obstacle [m]; inf: always mediate",
+    )
+    clear_scale: float = Field(
+        1.25, ge=1, description="factor on the estimated sweep (the policy's relative error)"
+    )
     # 80 ms plus ~5 ms of compute keeps commands inside the driver's 100 ms watchdog.
     stall_window: int = Field(3, ge=0, description="steps over which progress is judged; 0: off")
     stall_progress: float = Field(0.1, ge=0, lt=1, description="least relative progress expected")
@@ -46,10 +56,13 @@ class ServoConfig(BaseModel):
 #: from a Range 1 start 150 mm away the 10 mm cap alone set the pace (26 iterations against 19);
 #: the oracle, whose stop thresholds sit near zero, settles slower with long steps. It commands
 #: 70 % of v_g per step: on ``--seed 1`` 17.5 iterations against 20 at 50 %, and no less
-#: accurate (0.36 mm against 0.45); 80 % took 18.5.
+#: accurate (0.36 mm against 0.45); 80 % took 18.5. With v_g unmediated near a clear goal
+#: (``clear_margin``) it took 15 on ``--seed 1``; eq. (3)'s epsilon at 0.15 instead of 0.1
+#: frees the detours around an obstacle sooner: 14, with no collision and the same accuracy.
 POLICY_DEFAULTS: dict[str, dict] = {
     "learned": {
         "gain": 0.7,
+        "epsilon": 0.15,
         "max_translation": 0.025,
         "stop_translation": 3e-4,
         "stop_rotation": 3.5e-3,

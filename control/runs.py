@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import sys
+import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -36,6 +37,10 @@ from .servo import ServoLoop, ServoResult
 from .session import match_robot, outside_range_1, prepare_session, servo_from
 from .telemetry import servo_blueprint
 from .tick import Tick
+
+#: Recorded runs go on this long after the last command, so the recording ends with the arm at
+#: rest (what a replay of its commands must reach) [s].
+RECORD_SETTLE_S = 0.5
 
 
 @dataclass(frozen=True)
@@ -86,6 +91,8 @@ def _connected(run: Run, start: np.ndarray | None, record: Path | None) -> Itera
     with server, recorder, BusDriver(run.bus) as arm:
         check_kind(run.driver, arm)
         yield arm
+        if record:
+            time.sleep(RECORD_SETTLE_S)
 
 
 def servo_run(

@@ -16,6 +16,7 @@ import numpy as np
 from drivers.base import Driver
 from drivers.errors import DriverLost
 from perception.geometry import rotvec
+from twin.avoid import hand_clearance
 from twin.camera import MJ_TO_CV, CameraRenderer, project
 from twin.goal import target_reference
 from twin.kinematics import ArmKinematics
@@ -25,7 +26,7 @@ from twin.telemetry import NullTelemetry
 from twin.world import World
 
 from .config import ServoConfig
-from .mediation import mediate
+from .mediation import Mediation, mediate
 from .policy_types import Policy
 from .qp import FieldOfView, JointLimits, QPFilter, StepLimit, build_filter_qp
 from .telemetry import ServoTelemetry
@@ -92,6 +93,7 @@ class ServoLoop:
         q_now = world.arm_q
         world.set_arm(goal_q)
         self.goal_image = self.camera.rgb(world.data)
+        self.clearance = hand_clearance(world)
         world.set_arm(q_now)
         self.limits = JointLimits(kin.lower, kin.upper, config.joint_margin)
         self.step = StepLimit(kin.velocity, config.period, config.velocity_scale)
@@ -109,6 +111,21 @@ class ServoLoop:
             1.0,
         )
         return v / ratio
+
+    def mediated(self, v_g: np.ndarray, safety: np.ndarray, threshold: float) -> Mediation:
+        """The step from v_g: eq. (2)-(3) unless no obstacle is within the hand's reach.
+
+        The goal pose touches nothing. While the hand's sweep to it, as v_g estimates it (grown
+        by ``clear_scale`` for the estimate's error), stays ``clear_margin`` inside the goal's
+        clearance, no direction the hand takes can reach an obstacle, and a detour eq. (1)
+        asks for (it weighs directions, not distances) only costs steps: near a clear goal
+        v_g passes unchanged.
+        """
+        cfg = self.config
+        reach = np.linalg.norm(v_g[:3]) + self.clearance.radius * np.linalg.norm(v_g[3:])
+        if cfg.clear_scale * reach + cfg.clear_margin < self.clearance.distance:
+            return Mediation(self.scaled(v_g), -1, threshold, False)
+        return mediate(self.scaled(v_g), safety, sphere_points(), threshold, cfg.epsilon)
 
     def close(self) -> None:
         """Free the renderer."""
@@ -151,7 +168,7 @@ class ServoLoop:
             t2 = time.perf_counter()
             out = self.policy.act(image, self.goal_image, world)
             t3 = time.perf_counter()
-            med = mediate(self.scaled(out.v_g), out.safety, sphere_points(), threshold, cfg.epsilon)
+            med = self.mediated(out.v_g, out.safety, threshold)
             threshold = med.threshold
             remaining.append(float(np.linalg.norm(out.v_g[:3])))
             if stalled(remaining, cfg.stall_window, cfg.stall_progress):

@@ -19,6 +19,7 @@ from drivers.safety import Clamped
 from perception import load_scene
 from twin.goal import goal_pose
 from twin.kinematics import ArmKinematics
+from twin.robot import ARM_JOINTS
 from twin.world import World
 
 from .conftest import ROOT
@@ -26,6 +27,12 @@ from .conftest import ROOT
 RECORDING = ROOT / "fixtures" / "bus" / "mock_servo.mcap"
 SCENE = ROOT / "fixtures" / "scenes" / "target_only" / "scene.json"
 HOME = np.array(LARM_HOME)
+
+
+def _arm(state) -> np.ndarray:
+    """The arm's joints of a joint state (which also carries the hand's)."""
+    index = {n: i for i, n in enumerate(state.names)}
+    return state.position[[index[n] for n in ARM_JOINTS]]
 
 
 def _split(path: Path):
@@ -56,7 +63,7 @@ def test_replayed_commands_drive_a_fresh_mock_to_the_same_final_state() -> None:
         time.sleep(0.3)
         final = server.driver.read_state()
     assert server.applied == [a.sequence for _, a in commands]
-    np.testing.assert_allclose(final, states[-1].position, atol=1e-4)
+    np.testing.assert_allclose(final, _arm(states[-1]), atol=1e-4)
 
 
 class StateReplay:
@@ -67,7 +74,7 @@ class StateReplay:
         self.sent: list[np.ndarray] = []
 
     def read_state(self) -> np.ndarray:
-        return next(self.states).position.copy()
+        return _arm(next(self.states))
 
     def send_command(self, names, position, dt) -> Clamped:
         self.sent.append(np.asarray(position, dtype=float))

@@ -150,3 +150,76 @@ def test_a_lost_driver_stops_the_loop_with_the_reason(target_only) -> None:
         loop.close()
     assert r.status == "driver-lost" and "liveliness token" in r.reason
     assert len(r.ticks) == 2 and r.final_image is not None
+
+
+def _loop(scene, cfg: ServoConfig):
+    from control.policy import OraclePolicy
+    from control.servo import ServoLoop
+    from twin.goal import goal_pose
+    from twin.kinematics import ArmKinematics
+
+    world = World(scene)
+    kin = ArmKinematics()
+    goal = goal_pose(world, kin)
+    loop = ServoLoop(world, kin, OraclePolicy(goal.camera_pose), goal.q, goal.camera_pose, cfg)
+    return loop, goal.q
+
+
+def test_the_hand_clearance_is_its_distance_to_the_nearest_obstacle(example_scene) -> None:
+    """The hand's clearance at the goal, and infinite with no obstacle.
+
+    At the example's goal it is the gap MuJoCo's contact pass reports with a wide margin, a
+    route other than the mj_geomDistance calls that computed it.
+    """
+    import mujoco
+
+    from twin.avoid import HAND_BODIES
+
+    loop, q_goal = _loop(example_scene, ServoConfig())
+    loop.close()
+    world, clearance = loop.world, loop.clearance
+    m, d = world.model, world.data
+    obstacle = world.object_geoms[next(o.id for o in example_scene.objects if o.role == "obstacle")]
+    m.geom_margin[obstacle] = 0.3
+    world.set_arm(q_goal)
+    mujoco.mj_collision(m, d)
+    hand = {m.body(b).id for b in HAND_BODIES}
+    gaps = [
+        c.dist
+        for c in d.contact[: d.ncon]
+        if obstacle in (c.geom1, c.geom2) and m.geom_bodyid[c.geom1 + c.geom2 - obstacle] in hand
+    ]
+    assert 0.0 < clearance.distance < 0.3 and 0.05 < clearance.radius < 0.2
+    assert clearance.distance == pytest.approx(min(gaps), abs=1e-6)
+    clear, _ = _loop(
+        example_scene.model_copy(update={"objects": example_scene.objects[:1]}), ServoConfig()
+    )
+    clear.close()
+    assert clear.clearance.distance == math.inf
+
+
+def test_mediation_is_skipped_only_where_no_obstacle_is_within_reach(example_scene) -> None:
+    """Every direction unsafe by G: a clear goal passes v_g unchanged, eq. (2) blocks it otherwise.
+
+    Blocked: the same v_g where the obstacle lies within its sweep, or with the gate off.
+    """
+    unsafe = np.ones(180)
+    v_g = np.array([0.002, -0.001, 0.003, 0.0, 0.01, 0.0])
+    target_only = example_scene.model_copy(update={"objects": example_scene.objects[:1]})
+    for scene, cfg, free in (
+        (target_only, ServoConfig(), True),
+        (example_scene, ServoConfig(), None),
+        (target_only, ServoConfig(clear_margin=math.inf), False),
+    ):
+        loop, _ = _loop(scene, cfg)
+        try:
+            reach = np.linalg.norm(v_g[:3]) + loop.clearance.radius * np.linalg.norm(v_g[3:])
+            if free is None:  # the obstacle: within reach of this v_g or not, as measured
+                free = cfg.clear_scale * reach + cfg.clear_margin < loop.clearance.distance
+            med = loop.mediated(v_g, unsafe, cfg.threshold)
+        finally:
+            loop.close()
+        np.testing.assert_allclose(
+            med.v, loop.scaled(v_g) if free else [0, 0, 0, *v_g[3:] * cfg.gain]
+        )
+        assert med.blocked is not free

@@ -8,6 +8,10 @@ reference points (§4.2: the hand centre plus points on the hand's edges).
 
 from __future__ import annotations
 
+import math
+from typing import NamedTuple
+
+import mujoco
 import numpy as np
 
 from perception import SceneObject
@@ -68,3 +72,34 @@ def hand_safety(world: World, elements: np.ndarray) -> np.ndarray:
     cam = world.camera_pose()
     refs = np.vstack([cam[:3, 3]] + [world.data.body(b).xpos for b in EDGE_BODIES])
     return safety_values(refs, elements, sphere_points() @ cam[:3, :3].T)
+
+
+#: The wrist and the fingers: the part of the robot eq. (1)'s reference points stand for.
+HAND_BODIES = ("LARM_JOINT5_Link", *(f"LHAND_JOINT{i}_Link" for i in range(4)))
+
+
+class Clearance(NamedTuple):
+    """How far the hand is from every obstacle, and how far a turn of it sweeps."""
+
+    distance: float  # [m] from the hand's surface to the nearest obstacle; inf with none
+    radius: float  # [m] from the camera centre to the farthest point of the hand
+
+
+def hand_clearance(world: World, max_distance: float = 0.5) -> Clearance:
+    """The :class:`Clearance` of the hand at the world's current arm pose.
+
+    A motion of the camera by t [m] and a rotation by r [rad] about its centre moves no point
+    of the hand by more than ``t + radius * r``: while that stays below ``distance`` the hand
+    cannot reach an obstacle, which eq. (1), blind to distance, cannot tell.
+    """
+    m, d = world.model, world.data
+    hand_ids = {m.body(b).id for b in HAND_BODIES}
+    hand = [g for g in world.robot_geoms if m.geom_bodyid[g] in hand_ids]
+    centre = world.camera_pose()[:3, 3]
+    radius = max(float(np.linalg.norm(d.geom_xpos[g] - centre) + m.geom_rbound[g]) for g in hand)
+    obstacles = [world.object_geoms[o.id] for o in world.scene.objects if o.role == "obstacle"]
+    distance = min(
+        (mujoco.mj_geomDistance(m, d, g, o, max_distance, None) for g in hand for o in obstacles),
+        default=math.inf,
+    )
+    return Clearance(math.inf if distance >= max_distance else float(distance), radius)
