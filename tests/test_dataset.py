@@ -173,6 +173,28 @@ def test_parallel_workers_give_the_same_data(sets, tmp_path):
             )
 
 
+def test_ray_writes_the_bytes_the_pool_writes(sets, tmp_path):
+    """Ray with two workers writes every shard file byte for byte as one process does.
+
+    A rerun generates nothing.
+    """
+    pytest.importorskip("ray")
+    out = tmp_path / "ray"
+    args = ("dataset", "approach", "--set", "B", "--size", str(SIZE), "--shard-size", str(SHARD))
+    r = _twin(*args, "--out", str(out), "--workers", "2", "--ray")
+    assert r.returncode == 0, r.stderr
+    assert f"{SIZE // SHARD} shards new, 0 kept" in r.stdout
+    for i in range(SIZE // SHARD):
+        files = sorted(p.name for p in shard_dir(sets["B"], i).iterdir())
+        assert files == sorted(p.name for p in shard_dir(out, i).iterdir())
+        for name in files:
+            assert (shard_dir(out, i) / name).read_bytes() == (
+                shard_dir(sets["B"], i) / name
+            ).read_bytes(), (i, name)
+    r = _twin(*args, "--out", str(out), "--ray")
+    assert r.returncode == 0 and f"0 shards new, {SIZE // SHARD} kept" in r.stdout
+
+
 def _twin(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run(
         [sys.executable, "-m", "twin.cli", *args], capture_output=True, text=True, timeout=120

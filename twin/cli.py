@@ -449,6 +449,13 @@ def dataset(
         Preset.cpu
     ),
     shard_size: Annotated[int, typer.Option(help="samples per shard")] = 500,
+    ray: Annotated[
+        bool, typer.Option(help="run each shard as a task of a local Ray instance")
+    ] = False,
+    ray_address: Annotated[
+        str | None,
+        typer.Option(help="run each shard as a task of the Ray cluster at this address"),
+    ] = None,
 ) -> None:
     """Generate training data in the twin into resumable NumPy shards (see twin/dataset.py).
 
@@ -460,6 +467,8 @@ def dataset(
         twin dataset approach --set heldout --size 1500 --seed 1 --out data/heldout
         twin dataset approach --set fine --size 20000 --out data/fine
         twin dataset avoid --size 10000 --out data/avoid
+        twin dataset approach --set fine --ray --workers 2 --out data/fine
+        twin dataset approach --set fine --ray-address ray://head:10001 --out /shared/fine
     """
     import os
 
@@ -494,7 +503,13 @@ def dataset(
     )
     with Progress(*columns) as bar:
         job = bar.add_task(f"set {chosen} ({width}x{height})", total=total, completed=done)
-        generate(tasks, n_workers, lambda n: bar.advance(job, n))
+        address = ray_address or ("local" if ray else None)
+        try:
+            generate(tasks, n_workers, lambda n: bar.advance(job, n), address)
+        except ImportError:
+            _fail("--ray: Ray is not installed (pip install -e '.[cluster]')")
+        except ConnectionError as err:
+            _fail(f"--ray-address {ray_address}: {err}")
     kept = math.ceil(total / shard_size) - len(tasks)
     print(f"{out}: {total} samples of set {chosen}; {len(tasks)} shards new, {kept} kept")
 

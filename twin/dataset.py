@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import multiprocessing
+import os
 from collections.abc import Callable
 from pathlib import Path
 from typing import NamedTuple
@@ -345,12 +346,22 @@ def plan(
 
 
 def generate(
-    tasks: list[ShardTask], workers: int, on_shard: Callable[[int], None] = lambda n: None
+    tasks: list[ShardTask],
+    workers: int,
+    on_shard: Callable[[int], None] = lambda n: None,
+    ray_address: str | None = None,
 ) -> None:
-    """Run the shard tasks, in this process (``workers`` 1) or in a pool of processes.
+    """Run the shard tasks: in this process (``workers`` 1), a pool of processes, or on Ray.
 
-    Workers are spawned, not forked: each opens its own EGL context.
+    Workers are spawned, not forked: each opens its own EGL context. ``ray_address``
+    ``"local"`` starts a Ray instance of ``workers`` CPUs on this host; any other address joins
+    that cluster, whose workers must reach the data folder (shared storage) and have
+    twinservo installed. Every shard is one task, seeded by (seed, set, shard) and renamed
+    into place when complete, so pool and Ray, at any worker count, write the same bytes.
     """
+    if ray_address is not None:
+        _generate_on_ray(tasks, workers, on_shard, ray_address)
+        return
     if workers <= 1:
         for t in tasks:
             on_shard(make_shard(t))
@@ -358,6 +369,30 @@ def generate(
     with multiprocessing.get_context("spawn").Pool(workers) as pool:
         for n in pool.imap_unordered(make_shard, tasks):
             on_shard(n)
+
+
+def _generate_on_ray(
+    tasks: list[ShardTask], workers: int, on_shard: Callable[[int], None], address: str
+) -> None:
+    """Each shard a Ray task of one CPU; the progress is fed as tasks finish."""
+    import ray
+
+    local = address == "local"
+    ray.init(
+        address=address,
+        num_cpus=workers if local else None,
+        include_dashboard=False,
+        log_to_driver=False,
+        runtime_env={"env_vars": {"MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}},
+    )
+    try:
+        shard = ray.remote(num_cpus=1)(make_shard)
+        pending = [shard.remote(t) for t in tasks]
+        while pending:
+            done, pending = ray.wait(pending)
+            on_shard(ray.get(done[0]))
+    finally:
+        ray.shutdown()
 
 
 def check_folder(folder: Path) -> dict:
