@@ -15,6 +15,8 @@ from kiss_icp.mapping import VoxelHashMap
 from kiss_icp.registration import Registration
 from kiss_icp.voxelization import voxel_down_sample
 
+from .cloud import transform
+
 
 class CameraMotion(NamedTuple):
     """Pose of one frame's camera relative to the reference frame's."""
@@ -52,9 +54,7 @@ def register_sequence(
 def fuse(clouds: list[np.ndarray], motions: list[CameraMotion]) -> np.ndarray:
     """All clouds in the reference camera's coordinates (the reference frame's as it is)."""
     moved = [
-        c
-        if np.array_equal(m.T_ref_frame, np.eye(4))
-        else c @ m.T_ref_frame[:3, :3].T + m.T_ref_frame[:3, 3]
+        c if np.array_equal(m.T_ref_frame, np.eye(4)) else transform(m.T_ref_frame, c)
         for c, m in zip(clouds, motions, strict=True)
     ]
     return moved[0] if len(moved) == 1 else np.concatenate(moved)

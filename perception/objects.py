@@ -32,7 +32,7 @@ from matplotlib.path import Path
 from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import connected_components
 
-from .geometry import rectangle, within, yaw_matrix
+from .geometry import in_frame, rectangle, within, yaw_matrix
 
 TOP_NORMAL_Z = 0.9  # |n_z| above which a point belongs to an upward face
 MIN_HEIGHT = 0.008  # tops lower than this above the table are not objects [m]
@@ -137,7 +137,7 @@ def _moments(
         r = float(np.sqrt(2.0 * np.mean(np.sum(d * d, axis=1)))) + rim
         return mean, 0.0, (2 * r, 2 * r)
     _, _, yaw = rectangle(top_xy)
-    local = d @ yaw_matrix(yaw)[:2, :2]
+    local = in_frame(d, (0.0, 0.0), yaw)
     lengths = np.sqrt(12.0 * local.var(axis=0)) + 2 * rim
     return mean, yaw, (float(lengths[0]), float(lengths[1]))
 
@@ -295,11 +295,12 @@ def fit_objects(
     half = np.asarray(table_size) / 2
 
     def on_table(xy: np.ndarray, margin: float = -0.01) -> np.ndarray:
-        local = np.abs((np.asarray(xy) - table_center) @ yaw_matrix(table_yaw)[:2, :2])
-        return within(local.reshape(-1, 2), 0.0, half + margin).reshape(local.shape[:-1])
+        xy = np.asarray(xy)
+        local = np.abs(in_frame(xy, table_center, table_yaw))
+        return within(local, 0.0, half + margin).reshape(xy.shape[:-1])
 
     h = points[:, 2] - table_z
-    sel = points[on_table(points[:, :2], 0.01) & (h > 0.003) & (h < MAX_HEIGHT)]
+    sel = points[on_table(points, 0.01) & (h > 0.003) & (h < MAX_HEIGHT)]
     if len(sel) == 0:
         return []
     # A wide camera far from the table samples objects more coarsely than the finest voxel:
@@ -493,7 +494,7 @@ def consolidate(
     n, ok = labels.max(initial=-1) + 1, labels >= 0
     size = np.bincount(labels[ok], minlength=n)
     reach = np.bincount(labels[ok & standing], minlength=n)
-    within_edges = np.bincount(labels[ok], on_table(points[ok, :2]).astype(float), minlength=n)
+    within_edges = np.bincount(labels[ok], on_table(points[ok]).astype(float), minlength=n)
     unclaimed = (reach >= min_points) & (within_edges >= 0.98 * size)
     for part in range(n):
         mine = [i for i in range(len(fits)) if owner[i] == part]
@@ -536,8 +537,7 @@ def _inside(
     p: np.ndarray, centre: np.ndarray, yaw: float, extents: tuple[float, float], margin: float
 ) -> np.ndarray:
     """Which points lie inside a footprint grown by ``margin`` (any height)."""
-    u = (p[:, :2] - centre) @ yaw_matrix(yaw)[:2, :2]
-    return within(np.abs(u), 0.0, np.asarray(extents) / 2 + margin)
+    return within(np.abs(in_frame(p, centre, yaw)), 0.0, np.asarray(extents) / 2 + margin)
 
 
 def _open_footprints(points: np.ndarray, top_z: float) -> dict:

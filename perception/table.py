@@ -13,6 +13,7 @@ from typing import NamedTuple
 import numpy as np
 import open3d as o3d
 
+from .cloud import transform
 from .errors import PerceptionError
 from .geometry import rectangle
 
@@ -120,7 +121,7 @@ def find_table(
         t_centroid = R_wc @ centroid
         T[:3, 3] = np.array([nominal_center[0], nominal_center[1], nominal_height]) - t_centroid
         world_T_camera = T
-    world = p @ world_T_camera[:3, :3].T + world_T_camera[:3, 3]
+    world = transform(world_T_camera, p)
     centre, size, yaw = rectangle(world[:, :2])
     if derived:  # move the table's rectangle centre, not the visible inliers' mean, to nominal
         shift = np.array([*nominal_center]) - centre

@@ -110,15 +110,26 @@ def robot_mask(
     A pixel is the robot's when its depth lies between the nearest and the farthest robot
     surface rendered within ``grow_px`` of it, widened by ``margin`` [m]: that absorbs the
     calibration's and the model's errors at the robot's outline without masking the table
-    seen past it.
+    seen past it. The robot is rendered at half the resolution (a quarter of the pixels to
+    read back; the outline is ``grow_px`` wide anyway) and the bounds scaled back up.
     """
-    rendered = robot_depth(camera, world_T_camera, joint_state)
-    square = np.ones((2 * grow_px + 1,) * 2, np.uint8)
+    h, w = measured.shape
+    half = CameraInfo(
+        width=(w + 1) // 2,
+        height=(h + 1) // 2,
+        fx=camera.fx / 2,
+        fy=camera.fy / 2,
+        cx=(camera.cx + 0.5) / 2 - 0.5,
+        cy=(camera.cy + 0.5) / 2 - 0.5,
+    )
+    rendered = robot_depth(half, world_T_camera, joint_state)
+    square = np.ones((2 * ((grow_px + 1) // 2) + 1,) * 2, np.uint8)
     near = cv2.erode(rendered, square, borderType=cv2.BORDER_REFLECT)
     far = cv2.dilate(
         np.where(np.isfinite(rendered), rendered, -np.inf).astype(np.float32),
         square,
         borderType=cv2.BORDER_REFLECT,
     )
+    near, far = (cv2.resize(b, (w, h), interpolation=cv2.INTER_NEAREST) for b in (near, far))
     with np.errstate(invalid="ignore"):
         return (measured >= near - margin) & (measured <= far + margin)
