@@ -25,3 +25,10 @@ class Precision(StrEnum):
 
     float32 = "float32"
     bfloat16 = "bfloat16"  # autocast: about 2x the speed on a CPU with bfloat16 units
+
+
+class Device(StrEnum):
+    """Where training steps run."""
+
+    cpu = "cpu"
+    cuda = "cuda"

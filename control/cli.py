@@ -11,7 +11,7 @@ import typer
 from drivers.base import DriverKind
 from twin.choices import Network, Preset
 
-from .choices import PolicyName, Precision, Task
+from .choices import Device, PolicyName, Precision, Task
 
 app = typer.Typer(
     help="Visual servoing in the twin: goal pose, kinematics and (later) the servo loop.",
@@ -418,6 +418,14 @@ def train(
             "bfloat16 units); the weights, validation and the exported model stay float32"
         ),
     ] = Precision.float32,
+    nproc: Annotated[
+        int,
+        typer.Option(
+            help="training processes on this host (torch distributed: gloo on CPU, nccl on "
+            "CUDA); the global batch and schedule do not change; under torchrun: its ranks"
+        ),
+    ] = 1,
+    device: Annotated[Device, typer.Option(help="where the steps run")] = Device.cpu,
 ) -> None:
     """Train a network on `twin dataset` data; rerun the same command to resume.
 
@@ -431,18 +439,17 @@ def train(
         control train approach --data data/A --limit 6500 --out runs/curve/6500
         control train approach --data data/fine --init control/weights/cpu --out runs/train/fine
         control train approach --data data/fine --init runs/train/fine --swap --out runs/train/s
+        control train approach --data data/A --nproc 2 --out runs/train/ddp
     """
+    import functools
     import os
 
     import torch
     from pydantic import ValidationError
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
-    from twin.errors import TwinError
-
-    from .checkpoint import CheckpointError
-    from .training import TrainConfig, TrainingError
-    from .training import train as run_training
+    from .distributed import from_environment, spawn
+    from .train_job import run
+    from .training import TrainConfig
 
     try:
         config = TrainConfig(
@@ -463,40 +470,36 @@ def train(
         e = err.errors()[0]
         name = "-".join(str(x) for x in e["loc"]).replace("_", "-")
         _fail(f"--{name}: {e['msg']}" if name else e["msg"].removeprefix("Value error, "))
+    if nproc < 1:
+        _fail(f"--nproc {nproc}: must be at least 1")
+    if device == Device.cuda and not torch.cuda.is_available():
+        _fail("--device cuda: no CUDA device is visible to torch")
     dest = out or Path("runs/train") / network
-    torch.set_num_threads(os.cpu_count() or 1)
-    columns = (
-        *Progress.get_default_columns()[:1],
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeRemainingColumn(),
-    )
+    job = functools.partial(run, config, dest, not restart, device.value)
+    group = from_environment(device.value)
+    if group is not None:  # started by torchrun: this process is one rank of its group
+        with group:
+            job()
+    elif nproc > 1:
+        from torch.multiprocessing import ProcessExitedException, ProcessRaisedException
 
-    def describe(v: dict) -> str:
-        if "mse" in v:
-            return f"val MSE {v['mse']:.4f}"
-        return f"val {v['position_mm']:.2f} mm {v['orientation_deg']:.2f} deg"
+        from twin.errors import TwinError
+        from twin.shards import open_shards
 
-    with Progress(*columns) as bar:
-        job = bar.add_task(f"{network}: starting", total=None)
-        last = {"text": "no validation yet"}
-
-        def on_step(step: int, total: int, loss: float) -> None:
-            bar.update(job, completed=step, total=total)
-            bar.update(job, description=f"{network} loss {loss:.4f}, {last['text']}")
-
-        def on_epoch(record: dict) -> None:
-            last["text"] = f"epoch {record['epoch']} {describe(record['val'])}"
-            bar.console.print(
-                f"epoch {record['epoch']:3d}  loss {record['train_loss']:.4f}  "
-                f"{describe(record['val'])}  ({record['seconds']:.0f} s)"
-            )
-
-        try:
-            best = run_training(config, dest, not restart, on_step, on_epoch)
-        except (TrainingError, TwinError, CheckpointError) as err:
+        try:  # a missing data set is said once, not by every rank
+            for folder in data:
+                open_shards(folder)
+        except TwinError as err:
             _fail(str(err))
-    print(f"best epoch {best['epoch']}: {describe(best['val'])} -> {dest}/{network}.safetensors")
+        try:
+            spawn(job, nproc, device.value)
+        except ProcessExitedException as err:
+            raise typer.Exit(err.exit_code or 1) from None  # the rank printed why
+        except ProcessRaisedException as err:
+            _fail(f"a training rank failed: {str(err).strip().splitlines()[-1]}")
+    else:
+        torch.set_num_threads(os.cpu_count() or 1)
+        job()
 
 
 @app.command()

@@ -27,13 +27,17 @@ from typing import Literal
 
 import numpy as np
 import torch
+import torch.distributed as dist
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from safetensors.torch import load_file, save_file
+from torch import nn
+from torch.nn.parallel import DistributedDataParallel
 
 from perception.files import replacing, write_json
 from twin.pose import invert_difference
 from twin.shards import Shards, open_shards
 
+from .distributed import current, global_batchnorm, my_share
 from .networks import ApproachNet, AvoidNet, NetworkConfig, build_network, network_config
 
 
@@ -142,11 +146,19 @@ def _forward(net: ApproachNet | AvoidNet, images: torch.Tensor) -> torch.Tensor:
     return net.predict(images[:, 0])
 
 
-def _loss(net: ApproachNet | AvoidNet, images: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
-    out = _forward(net, images)
-    if isinstance(net, ApproachNet):
-        return ((out - labels / net.scale) ** 2).sum(1).mean()
-    return ((out - labels) ** 2).mean()
+class _Losses(nn.Module):
+    """The per-sample training loss as a module's forward: what DDP synchronises."""
+
+    def __init__(self, net: ApproachNet | AvoidNet) -> None:
+        super().__init__()
+        self.net = net
+
+    def forward(self, images: torch.Tensor, labels: torch.Tensor) -> torch.Tensor:
+        """(B,) losses: the scaled squared Δx error summed, or the mean squared G_n error."""
+        out = _forward(self.net, images)
+        if isinstance(self.net, ApproachNet):
+            return ((out - labels / self.net.scale) ** 2).sum(1)
+        return ((out - labels) ** 2).mean(1)
 
 
 @torch.inference_mode()
@@ -292,14 +304,21 @@ def train(
     resume: bool = True,
     on_step: Callable[[int, int, float], None] = lambda step, total, loss: None,
     on_epoch: Callable[[dict], None] = lambda record: None,
-) -> dict:
+    device: str = "cpu",
+) -> dict | None:
     """Train (or resume) one network into ``out``; returns the best epoch's record.
+
+    In a process group (:mod:`control.distributed`) every rank calls it: each trains on its
+    share of every global batch; rank 0 validates, writes and reports ``on_step``; every rank
+    calls ``on_epoch`` once the epoch's checkpoint is on disk (the others with the epoch
+    number only) and the others return None.
 
     Raises:
         TrainingError: unusable data, or a checkpoint made with another config.
         twin.shards.DatasetError: a data folder is missing or empty.
     """
     torch.manual_seed(config.seed)
+    ranks = current()
     split = Split([Path(d) for d in config.data], config.val_fraction, config.limit, config.seed)
     manifests = [s.manifest for s in split.sets]
     views = 1 if config.task == "avoid" else 2
@@ -339,6 +358,10 @@ def train(
         _load_optimiser(opt, tensors)
         state = saved["state"]
         net_config = NetworkConfig(**saved["network"])
+    net.to(device)
+    losses_of: nn.Module = _Losses(net)
+    if ranks.world > 1:
+        losses_of = DistributedDataParallel(global_batchnorm(losses_of))
     steps_per_epoch = math.ceil(len(split.train) / config.batch_size)
     total = steps_per_epoch * config.epochs
     sched = schedule(opt, steps_per_epoch, total, state["epoch"] * steps_per_epoch)
@@ -352,51 +375,76 @@ def train(
         for k in range(steps_per_epoch):
             step = epoch * steps_per_epoch + k
             index = np.sort(order[k * config.batch_size : (k + 1) * config.batch_size])
-            images, labels = split.batch(index)
+            mine = my_share(index, ranks)
+            images, labels = split.batch(mine)
             if flip is not None:
-                reverse(images, labels, np.flatnonzero(flip[index]))
-            with torch.autocast("cpu", torch.bfloat16, enabled=config.precision == "bfloat16"):
-                loss = _loss(net, images, labels)
+                reverse(images, labels, np.flatnonzero(flip[mine]))
+            with torch.autocast(device, torch.bfloat16, enabled=config.precision == "bfloat16"):
+                each = losses_of(images.to(device), labels.to(device))
+            # the sum over this rank's share, so DDP's mean over ranks is the batch's mean
+            loss = each.sum() * (ranks.world / len(index))
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
             sched.step()
-            losses.append(loss.item())
-            on_step(step + 1, total, float(np.mean(losses[-20:])))
-        metrics = evaluate(
-            net, split, split.val if len(split.val) else split.train, config.batch_size
-        )
-        state["seconds"] += time.perf_counter() - started
-        record = {
-            "epoch": epoch + 1,
-            "train_loss": float(np.mean(losses)),
-            "val": metrics,
-            "seconds": round(state["seconds"], 1),
-        }
-        state["history"].append(record)
-        state["epoch"] = epoch + 1
-        weights = {f"model.{k}": v for k, v in net.state_dict().items()}
-        if state["best"] is None or _score(metrics) <= _score(state["best"]["val"]):
-            state["best"] = record
-            _save_weights(out / f"{config.task}.safetensors", dict(net.state_dict()))
-            write_json(
-                out / f"{config.task}.json",
-                {
-                    "network": net_config.model_dump(),
-                    "train": config.model_dump(),
-                    "data": [
-                        {"folder": d, "set": m["set"], "size": m["size"], "seed": m["seed"]}
-                        for d, m in zip(config.data, manifests, strict=True)
-                    ],
-                    "samples": {"train": int(len(split.train)), "val": int(len(split.val))},
-                    "best": record,
-                },
+            batch_sum = each.detach().sum()
+            if ranks.world > 1:
+                dist.all_reduce(batch_sum)
+            losses.append(batch_sum.item() / len(index))
+            if ranks.writer:
+                on_step(step + 1, total, float(np.mean(losses[-20:])))
+        if ranks.writer:
+            metrics = evaluate(
+                net, split, split.val if len(split.val) else split.train, config.batch_size
             )
-        _save_weights(ckpt_weights, weights | _optimiser_tensors(opt))
+            state["seconds"] += time.perf_counter() - started
+            record = {
+                "epoch": epoch + 1,
+                "train_loss": float(np.mean(losses)),
+                "val": metrics,
+                "seconds": round(state["seconds"], 1),
+            }
+            state["history"].append(record)
+            state["epoch"] = epoch + 1
+            _save_epoch(out, config, net, net_config, opt, state, record, manifests, split)
+        if ranks.world > 1:
+            dist.barrier()  # the checkpoint is on disk before any rank may stop
+        on_epoch(record if ranks.writer else {"epoch": epoch + 1})
+    return state["best"] if ranks.writer else None
+
+
+def _save_epoch(
+    out: Path,
+    config: TrainConfig,
+    net: ApproachNet | AvoidNet,
+    net_config: NetworkConfig,
+    opt: torch.optim.Optimizer,
+    state: dict,
+    record: dict,
+    manifests: list[dict],
+    split: Split,
+) -> None:
+    """Write the epoch's checkpoint, its curve and, when it is the best so far, the network."""
+    weights = {f"model.{k}": v for k, v in net.state_dict().items()}
+    if state["best"] is None or _score(record["val"]) <= _score(state["best"]["val"]):
+        state["best"] = record
+        _save_weights(out / f"{config.task}.safetensors", dict(net.state_dict()))
         write_json(
-            ckpt_json,
-            {"train": config.model_dump(), "network": net_config.model_dump(), "state": state},
+            out / f"{config.task}.json",
+            {
+                "network": net_config.model_dump(),
+                "train": config.model_dump(),
+                "data": [
+                    {"folder": d, "set": m["set"], "size": m["size"], "seed": m["seed"]}
+                    for d, m in zip(config.data, manifests, strict=True)
+                ],
+                "samples": {"train": int(len(split.train)), "val": int(len(split.val))},
+                "best": record,
+            },
         )
-        plot_curve(state["history"], out / "curve.png")
-        on_epoch(record)
-    return state["best"]
+    _save_weights(out / "checkpoint.safetensors", weights | _optimiser_tensors(opt))
+    write_json(
+        out / "checkpoint.json",
+        {"train": config.model_dump(), "network": net_config.model_dump(), "state": state},
+    )
+    plot_curve(state["history"], out / "curve.png")

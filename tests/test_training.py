@@ -227,6 +227,65 @@ def test_resume_continues_exactly(data, tmp_path):
         assert x["val"]["mae_mm"] == pytest.approx(y["val"]["mae_mm"], abs=1e-3)
 
 
+def _rank_train(config: TrainConfig, out: Path, stop_after: int | None) -> None:
+    """One rank's run in a spawned process group (module level: the ranks import it)."""
+
+    def stop(record: dict) -> None:
+        if record["epoch"] == stop_after:
+            raise _Interrupt
+
+    train(config, out, on_epoch=stop)
+
+
+def _history(out: Path) -> list[dict]:
+    return json.loads((out / "checkpoint.json").read_text())["state"]["history"]
+
+
+def test_two_ranks_train_as_one_process_does(data, tmp_path):
+    """`control train --nproc 2` (gloo, CPU) trains as one process with the same global batch.
+
+    The validation errors agree within 1e-4 (BatchNorm normalises over both ranks' samples).
+    """
+    import subprocess
+    import sys
+
+    config = TrainConfig(task="approach", data=[str(data["B"])], epochs=2, batch_size=16)
+    train(config, tmp_path / "one")
+    two = tmp_path / "two"
+    cmd = [sys.executable, "-m", "control.cli", "train", "approach", "--data", str(data["B"])]
+    cmd += ["--epochs", "2", "--batch-size", "16", "--nproc", "2", "--out", str(two)]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "best epoch" in done.stdout
+    for a, b in zip(_history(tmp_path / "one"), _history(two), strict=True):
+        for key in ("position_mm", "orientation_deg"):
+            assert b["val"][key] == pytest.approx(a["val"][key], rel=1e-4)
+        # AdamW steps by g / sqrt(v): float rounding on near-zero gradients moves the path a
+        # little (the first step's gradients agree to 1e-6), so the running loss to 1e-2.
+        assert b["train_loss"] == pytest.approx(a["train_loss"], rel=1e-2)
+
+
+def test_two_ranks_interrupted_and_resumed_end_as_one_run(data, tmp_path):
+    """Two ranks stopped after epoch 2 and started again end as two ranks in one go."""
+    from functools import partial
+
+    from torch.multiprocessing import ProcessRaisedException
+
+    from control.distributed import spawn
+
+    config = TrainConfig(task="approach", data=[str(data["B"])], epochs=3, batch_size=16)
+    spawn(partial(_rank_train, config, tmp_path / "straight", None), 2)
+    with pytest.raises(ProcessRaisedException):
+        spawn(partial(_rank_train, config, tmp_path / "resumed", 2), 2)
+    assert [h["epoch"] for h in _history(tmp_path / "resumed")] == [1, 2]
+    spawn(partial(_rank_train, config, tmp_path / "resumed", None), 2)
+    a, b = _history(tmp_path / "straight"), _history(tmp_path / "resumed")
+    assert [h["epoch"] for h in b] == [1, 2, 3]
+    for x, y in zip(a, b, strict=True):
+        assert x["train_loss"] == pytest.approx(y["train_loss"], rel=1e-5)
+        assert x["val"]["mae_mm"] == pytest.approx(y["val"]["mae_mm"], abs=1e-3)
+
+
 def test_resume_refuses_other_settings(data, tmp_path):
     """A checkpoint made with another batch size is refused, naming the field."""
     train(TrainConfig(task="avoid", data=[str(data["avoid"])], epochs=1), tmp_path)
@@ -265,3 +324,23 @@ def test_outputs_have_the_documented_shapes():
         assert a.predict(x, x).shape == (2, 6)
         g = v.predict(x)
     assert g.shape == (2, 180) and float(g.min()) >= 0 and float(g.max()) <= 1
+
+
+def test_bad_rank_and_device_flags_are_one_line(tmp_path):
+    """--nproc 0, --device cuda without a GPU, a missing set under --nproc 2: one line, exit 2."""
+    import subprocess
+    import sys
+
+    base = [sys.executable, "-m", "control.cli", "train", "approach", "--out", str(tmp_path)]
+    for flags, said in (
+        (["--data", str(tmp_path), "--nproc", "0"], "--nproc 0: must be at least 1"),
+        (["--data", str(tmp_path / "none"), "--nproc", "2"], "dataset.json: not found"),
+    ):
+        done = subprocess.run(base + flags, capture_output=True, text=True, timeout=120)
+        lines = done.stderr.strip().splitlines()
+        assert done.returncode == 2 and len(lines) == 1 and said in lines[0], done.stderr
+    if not torch.cuda.is_available():
+        done = subprocess.run(
+            base + ["--data", str(tmp_path), "--device", "cuda"], capture_output=True, text=True
+        )
+        assert done.returncode == 2 and "no CUDA device" in done.stderr
