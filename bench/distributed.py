@@ -1,13 +1,13 @@
 """Beyond one process: data generation on Ray against the process pool, DDP against one rank.
 
-Usage: .venv/bin/python bench/distributed.py [--pairs 400] [--json bench/results/distributed.json]
+Usage: .venv/bin/python bench/distributed.py [--pairs 1500] [--json bench/results/distributed.json]
 
 * Data: ``twin dataset approach --set fine`` of ``--pairs`` pairs (shards of 50) by the process
   pool and by a local Ray instance, at 1, 2 and (where the host has them) more workers: pairs
   per second, Ray's start-up and shutdown included (what a user waits for).
-* Training: CNN_approach (cpu preset) steps of a global batch of 64 in one process with every
-  core, and in 2 ranks (gloo) with half the cores each: seconds per step, from one epoch over
-  the pairs above.
+* Training: one epoch of CNN_approach (cpu preset) over the pool's pairs, global batch 64, in
+  one process with every core and in 2 ranks (gloo) with half the cores each: the epoch's
+  time (rank 0's validation included) per step, as a ratio to one process in the same run.
 """
 
 from __future__ import annotations
@@ -102,7 +102,7 @@ def table(result: dict) -> str:
 def main() -> None:
     """Run both comparisons; print and write them."""
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--pairs", type=int, default=400)
+    parser.add_argument("--pairs", type=int, default=1500)
     parser.add_argument(
         "--json", type=Path, default=ROOT / "bench" / "results" / "distributed.json"
     )

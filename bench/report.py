@@ -198,8 +198,11 @@ SECTIONS = [
         "The QP: piqp against cvxopt",
         ["qp"],
         "`.venv/bin/python bench/qp.py`",
-        "The same servo QPs solved by piqp (the servo's) and cvxopt (the paper's), both at "
-        "tight tolerances, taking turns in one run.",
+        "The same servo QPs, posed as the filter poses them (each joint's step in units of its "
+        "box, the cost and the view rows normalised), solved by the servo's filter on piqp at "
+        "its default tolerances and by cvxopt (the paper's solver) at 1e-11, in blocks of 50 "
+        "taking turns in one run; the breakdown times piqp's update and solve and the "
+        "formulations the filter does not use.",
     ),
     (
         "Wrist-camera render",
@@ -232,6 +235,15 @@ SECTIONS = [
         "repository, perception on two public 1280x720 robot-cell frames with labelled objects "
         "(`stable`: the same number of fits on 3 runs). The eye-to-hand calibration with the "
         "robot is measured by its test (`tests/test_calibration.py`).",
+    ),
+    (
+        "Beyond one process: Ray and DDP",
+        ["distributed"],
+        "`.venv/bin/python bench/distributed.py`",
+        "`twin dataset approach --set fine` by the process pool and by a local Ray instance at "
+        "each worker count (the same bytes either way; Ray's start and shutdown included), and "
+        "one epoch of CNN_approach in one process and in two ranks with the same global batch "
+        "(rank 0 validates alone at the epoch's end).",
     ),
 ]
 
