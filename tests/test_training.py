@@ -245,24 +245,41 @@ def test_two_ranks_train_as_one_process_does(data, tmp_path):
     """`control train --nproc 2` (gloo, CPU) trains as one process with the same global batch.
 
     The validation errors agree within 1e-4 (BatchNorm normalises over both ranks' samples).
+    The weights differ from one process's no more than one process's own differ between one
+    and two threads: AdamW steps by g / sqrt(v), so float rounding on near-zero gradients
+    moves a short run's weights alike either way (the first step's gradients agree to 1e-6).
     """
     import subprocess
     import sys
 
+    from safetensors.torch import load_file
+
     config = TrainConfig(task="approach", data=[str(data["B"])], epochs=2, batch_size=16)
-    train(config, tmp_path / "one")
+    threads = torch.get_num_threads()
+    try:
+        for n in (1, 2):
+            torch.set_num_threads(n)
+            train(config, tmp_path / f"one{n}")
+    finally:
+        torch.set_num_threads(threads)
     two = tmp_path / "two"
     cmd = [sys.executable, "-m", "control.cli", "train", "approach", "--data", str(data["B"])]
     cmd += ["--epochs", "2", "--batch-size", "16", "--nproc", "2", "--out", str(two)]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     assert "best epoch" in done.stdout
-    for a, b in zip(_history(tmp_path / "one"), _history(two), strict=True):
+    for a, b in zip(_history(tmp_path / "one2"), _history(two), strict=True):
         for key in ("position_mm", "orientation_deg"):
             assert b["val"][key] == pytest.approx(a["val"][key], rel=1e-4)
-        # AdamW steps by g / sqrt(v): float rounding on near-zero gradients moves the path a
-        # little (the first step's gradients agree to 1e-6), so the running loss to 1e-2.
-        assert b["train_loss"] == pytest.approx(a["train_loss"], rel=1e-2)
+
+    def weights(out: Path) -> torch.Tensor:  # after the last epoch, the parameters only
+        w = load_file(str(out / "checkpoint.safetensors"))
+        keep = [k for k in sorted(w) if k.startswith("model.") and w[k].is_floating_point()]
+        return torch.cat([w[k].flatten() for k in keep if "running" not in k])
+
+    ranks = (weights(two) - weights(tmp_path / "one2")).norm()
+    cores = (weights(tmp_path / "one1") - weights(tmp_path / "one2")).norm()
+    assert 0 < ranks < 1.5 * cores
 
 
 def test_two_ranks_interrupted_and_resumed_end_as_one_run(data, tmp_path):
