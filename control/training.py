@@ -165,13 +165,16 @@ class _Losses(nn.Module):
 def evaluate(net: ApproachNet | AvoidNet, split: Split, index: np.ndarray, batch: int) -> dict:
     """Validation metrics: mean |error| per axis [mm, deg] for approach, MSE for avoid."""
     net.eval()
+    device = next(net.parameters()).device
     errors = []
     for start in range(0, len(index), batch):
         images, labels = split.batch(index[start : start + batch])
+        images = images.to(device)
         if isinstance(net, ApproachNet):
-            errors.append((net.predict(images[:, 0], images[:, 1]) - labels).numpy())
+            out = net.predict(images[:, 0], images[:, 1])
         else:
-            errors.append((net.predict(images[:, 0]) - labels).numpy())
+            out = net.predict(images[:, 0])
+        errors.append((out.cpu() - labels).numpy())
     err = (
         np.concatenate(errors)
         if errors
@@ -335,6 +338,7 @@ def train(
     net = build_network(net_config)
     if config.init is not None:
         _warm_start(net, Path(config.init), config.task)
+    net.to(device)  # before the optimiser: a resumed state is loaded onto the parameters' device
     opt = torch.optim.AdamW(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     out.mkdir(parents=True, exist_ok=True)
     ckpt_json, ckpt_weights = out / "checkpoint.json", out / "checkpoint.safetensors"
@@ -358,7 +362,6 @@ def train(
         _load_optimiser(opt, tensors)
         state = saved["state"]
         net_config = NetworkConfig(**saved["network"])
-    net.to(device)
     losses_of: nn.Module = _Losses(net)
     if ranks.world > 1:
         losses_of = DistributedDataParallel(global_batchnorm(losses_of))
