@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The cpu model from nothing: the twin's data sets, the coarse and fine CNN_approach, CNN_avoid,
 # then `control export`. Two schedules on the same data (docs/training.md has their timings and
-# held-out errors): the default one-hour one (bfloat16 steps; 61 min on a 2-core Xeon with
+# held-out errors): the default one-hour one (bfloat16 steps; 52 min on a 2-core Xeon with
 # bfloat16 units), and RECIPE=shipped, the longer schedule control/weights/cpu was trained
 # with. PRECISION=float32 on a CPU without bfloat16 units. Every step resumes: rerun the
 # script after an interruption and it continues where it stopped.
