@@ -51,7 +51,9 @@ TOUCH_TOLERANCE = 0.012  # an object's lowest points lie within this of the tabl
 #: real frames' scores of 20 (fit centres within 1 mm) in three quarters of the time.
 ICP_ITERATIONS = 10
 #: Largest ICP template: a larger primitive is sampled more coarsely (see :func:`template`).
-MAX_TEMPLATE_POINTS = 2000
+#: 1000 rather than 2000: the fixtures' and GraspNet frames' accuracy holds, and the HD cell
+#: frames' many large objects take 10 % less time.
+MAX_TEMPLATE_POINTS = 1000
 
 
 class Fit(NamedTuple):
