@@ -390,7 +390,9 @@ def evaluate(
 @app.command()
 def train(
     network: Annotated[Network, typer.Argument(help="CNN_approach or CNN_avoid")],
-    data: Annotated[list[Path], typer.Option(help="data set folder; repeat for several")],
+    data: Annotated[
+        list[str], typer.Option(help="data set folder or fsspec URL; repeat for several")
+    ],
     out: Annotated[Path | None, typer.Option(help="output folder")] = None,
     preset: Annotated[Preset, typer.Option(help="network size")] = Preset.cpu,
     epochs: Annotated[int, typer.Option(help="passes over the training data")] = 20,
@@ -447,6 +449,9 @@ def train(
     import torch
     from pydantic import ValidationError
 
+    from twin.errors import TwinError
+    from twin.shards import location
+
     from .distributed import from_environment, spawn
     from .train_job import run
     from .training import TrainConfig
@@ -454,7 +459,7 @@ def train(
     try:
         config = TrainConfig(
             task=network,
-            data=[str(d) for d in data],
+            data=[str(location(d)) for d in data],
             preset=preset,
             epochs=epochs,
             batch_size=batch_size,
@@ -470,6 +475,8 @@ def train(
         e = err.errors()[0]
         name = "-".join(str(x) for x in e["loc"]).replace("_", "-")
         _fail(f"--{name}: {e['msg']}" if name else e["msg"].removeprefix("Value error, "))
+    except TwinError as err:
+        _fail(f"--data {err}")
     if nproc < 1:
         _fail(f"--nproc {nproc}: must be at least 1")
     if device == Device.cuda and not torch.cuda.is_available():
@@ -483,12 +490,11 @@ def train(
     elif nproc > 1:
         from torch.multiprocessing import ProcessExitedException, ProcessRaisedException
 
-        from twin.errors import TwinError
         from twin.shards import open_shards
 
-        try:  # a missing data set is said once, not by every rank
+        try:  # said once, not by every rank; a URL is copied to the local cache once
             for folder in data:
-                open_shards(folder)
+                open_shards(location(folder))
         except TwinError as err:
             _fail(str(err))
         try:

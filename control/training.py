@@ -35,7 +35,7 @@ from torch.nn.parallel import DistributedDataParallel
 
 from perception.files import replacing, write_json
 from twin.pose import invert_difference
-from twin.shards import Shards, open_shards
+from twin.shards import Folder, Shards, location, open_shards
 
 from .distributed import current, global_batchnorm, my_share
 from .networks import ApproachNet, AvoidNet, NetworkConfig, build_network, network_config
@@ -51,7 +51,7 @@ class TrainConfig(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     task: Literal["approach", "avoid"]
-    data: list[str] = Field(description="data set folders")
+    data: list[str] = Field(description="data set folders or fsspec URLs")
     preset: Literal["cpu", "paper"] = "cpu"
     epochs: int = Field(20, gt=0)
     batch_size: int = Field(64, gt=0)
@@ -80,14 +80,14 @@ class Split:
     """Training and validation indices over several data sets, and their labels in memory.
 
     Args:
-        folders: data set folders (all of one task and image size).
+        folders: data set folders or URLs (all of one task and image size).
         val_fraction: share of each folder's shards held out (at least one when > 0).
         limit: keep at most this many training samples (a seeded random subset).
         seed: seed of that subset.
     """
 
     def __init__(
-        self, folders: list[Path], val_fraction: float, limit: int | None, seed: int
+        self, folders: list[Folder], val_fraction: float, limit: int | None, seed: int
     ) -> None:
         self.sets: list[Shards] = [open_shards(f) for f in folders]
         sizes = {
@@ -322,7 +322,8 @@ def train(
     """
     torch.manual_seed(config.seed)
     ranks = current()
-    split = Split([Path(d) for d in config.data], config.val_fraction, config.limit, config.seed)
+    folders = [location(d) for d in config.data]
+    split = Split(folders, config.val_fraction, config.limit, config.seed)
     manifests = [s.manifest for s in split.sets]
     views = 1 if config.task == "avoid" else 2
     if split.views != views:

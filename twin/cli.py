@@ -434,7 +434,12 @@ def fixtures(
 @app.command()
 def dataset(
     network: Annotated[Network, typer.Argument(help="image pairs or safety maps")],
-    out: Annotated[Path, typer.Option(help="data set folder (created; a rerun resumes it)")],
+    out: Annotated[
+        str,
+        typer.Option(
+            help="data set folder or fsspec URL such as s3://bucket/fine (a rerun resumes it)"
+        ),
+    ],
     set_name: Annotated[
         str | None,
         typer.Option("--set", help="approach: A, B, C, heldout (paper §6.2) or fine; avoid: avoid"),
@@ -469,6 +474,7 @@ def dataset(
         twin dataset avoid --size 10000 --out data/avoid
         twin dataset approach --set fine --ray --workers 2 --out data/fine
         twin dataset approach --set fine --ray-address ray://head:10001 --out /shared/fine
+        twin dataset approach --set fine --ray-address ray://head:10001 --out s3://bucket/fine
     """
     import os
 
@@ -476,6 +482,7 @@ def dataset(
 
     from .dataset import DEFAULT_SIZES, generate, plan
     from .errors import TwinError
+    from .shards import location
 
     chosen = set_name or ("avoid" if network == "avoid" else "A")
     if (network == "avoid") != (chosen == "avoid"):
@@ -490,9 +497,11 @@ def dataset(
     width, height = _size(preset, None)
     total = size or DEFAULT_SIZES.get(chosen, 0)
     try:
-        tasks = plan(out, chosen, total, seed, width, height, shard_size)
+        tasks = plan(location(out), chosen, total, seed, width, height, shard_size)
     except TwinError as err:
         _fail(str(err))
+    except OSError as err:  # a URL's store refused (credentials, no such bucket)
+        _fail(f"--out {out}: {err}")
     done = total - sum(t.count for t in tasks)
     n_workers = workers or os.cpu_count() or 1
     columns = (

@@ -30,7 +30,6 @@ import math
 import multiprocessing
 import os
 from collections.abc import Callable
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
@@ -57,7 +56,15 @@ from .ranges import (
     sample_pose,
 )
 from .robot import CAMERA_NAME
-from .shards import DatasetError, read_manifest, shard_length, write_manifest, write_shard
+from .shards import (
+    DatasetError,
+    Folder,
+    has_manifest,
+    read_manifest,
+    shard_length,
+    write_manifest,
+    write_shard,
+)
 from .world import World
 
 #: The Fig. 5 cuboid [m]: the size of the repository's target_only fixture.
@@ -250,7 +257,7 @@ def _scene_drawer(name: str, rng: np.random.Generator) -> Callable[[], Scene]:
 class ShardTask(NamedTuple):
     """Everything a worker needs to write one shard."""
 
-    folder: Path
+    folder: Folder
     set_name: str
     index: int
     count: int
@@ -303,7 +310,7 @@ def make_shard(task: ShardTask) -> int:
 
 
 def plan(
-    folder: Path, set_name: str, size: int, seed: int, width: int, height: int, shard_size: int
+    folder: Folder, set_name: str, size: int, seed: int, width: int, height: int, shard_size: int
 ) -> list[ShardTask]:
     """Write or check ``dataset.json`` and list the shards still to generate.
 
@@ -328,12 +335,12 @@ def plan(
         if set_name == "avoid"
         else "dx of twin.pose: [m, m, m, rad, rad, rad], camera frame of Image 1",
     }
-    if (folder / "dataset.json").exists():
+    if has_manifest(folder):
         old = read_manifest(folder)
         for key in ("version", "set", "seed", "width", "height", "shard_size"):
             if old.get(key) != manifest[key]:
                 raise DatasetError(
-                    f"{folder / 'dataset.json'}: {key} is {old.get(key)!r}, this run asks "
+                    f"{folder}/dataset.json: {key} is {old.get(key)!r}, this run asks "
                     f"{manifest[key]!r}; use another --out or the same settings to resume"
                 )
     write_manifest(folder, manifest)
@@ -395,7 +402,7 @@ def _generate_on_ray(
         ray.shutdown()
 
 
-def check_folder(folder: Path) -> dict:
+def check_folder(folder: Folder) -> dict:
     """The manifest of a complete data set folder.
 
     Raises:
