@@ -69,15 +69,18 @@ def _twin(env: dict, *args: str) -> subprocess.CompletedProcess:
     )
 
 
-def test_two_workers_write_the_local_bytes_to_the_bucket_and_resume(s3, local_b):
-    """`twin dataset --out s3://...` with 2 workers: every object equals the local file.
+@pytest.mark.parametrize("engine", ["pool", "ray"])
+def test_two_workers_write_the_local_bytes_to_the_bucket_and_resume(s3, local_b, engine):
+    """`twin dataset --out s3://...` with 2 workers, pool or Ray: every object equals the file.
 
     A shard whose completion mark is gone is the only one a rerun writes again.
     """
+    if engine == "ray":
+        pytest.importorskip("ray")
     env, fs = s3
-    url = f"s3://{BUCKET}/B"
+    url = f"s3://{BUCKET}/B-{engine}"
     args = ("dataset", "approach", "--set", "B", "--size", str(SIZE), "--shard-size", str(SHARD))
-    r = _twin(env, *args, "--out", url, "--workers", "2")
+    r = _twin(env, *args, "--out", url, "--workers", "2", *(["--ray"] if engine == "ray" else []))
     assert r.returncode == 0, r.stderr
     assert f"{SIZE // SHARD} shards new, 0 kept" in r.stdout
     for i in range(SIZE // SHARD):
