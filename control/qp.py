@@ -216,7 +216,7 @@ class QPFilter:
         p = problem
         start = time.perf_counter()
         if self._ready:
-            self._solver.update(P=p.P, c=p.c, G=p.G, h_l=p.h_l, h_u=p.h_u, x_l=p.x_l, x_u=p.x_u)
+            self._solver.update(p.P, p.c, None, None, p.G, p.h_l, p.h_u, p.x_l, p.x_u)
         else:
             self._solver.setup(p.P, p.c, None, None, p.G, p.h_l, p.h_u, p.x_l, p.x_u)
             self._ready = True
@@ -231,10 +231,11 @@ class QPFilter:
                 )
             return FilterResult(zero, False, f"infeasible: piqp status {status.name}", ms)
         # Clipped to its box, the step keeps the joint and step limits exactly; the view rows
-        # are then checked with a slack (the solver meets them only to its tolerance).
+        # are then checked with a slack (the solver meets them only to its tolerance). Two rows
+        # compare faster as Python floats than as arrays: this check was a quarter of the time.
         x = np.minimum(np.maximum(self._solver.result.x, p.x_l), p.x_u)
-        g = p.G @ x
-        if (g < p.h_l - FEASIBILITY_TOL).any() or (g > p.h_u + FEASIBILITY_TOL).any():
+        rows = zip((p.G @ x).tolist(), p.h_l.tolist(), p.h_u.tolist(), strict=True)
+        if any(g < lo - FEASIBILITY_TOL or g > hi + FEASIBILITY_TOL for g, lo, hi in rows):
             return FilterResult(
                 np.zeros(len(p.c)), False, "solution breaks the field-of-view bound", ms
             )
