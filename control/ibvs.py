@@ -86,6 +86,11 @@ def match(tips: np.ndarray, goal: np.ndarray) -> np.ndarray:
     return np.roll(tips, best, axis=0)
 
 
+def _no_safety() -> np.ndarray:
+    """IBVS has no collision model: every direction safe."""
+    return np.zeros(180)
+
+
 class IBVSPolicy:
     """Point-feature IBVS on the cross's four inner corners.
 
@@ -100,7 +105,7 @@ class IBVSPolicy:
 
     def act(self, current: np.ndarray, goal: np.ndarray, world: World) -> PolicyOutput:
         """v_g from the corners' image error; G zero."""
-        zero = PolicyOutput(np.zeros(6), np.zeros(180))
+        zero = PolicyOutput(np.zeros(6), _no_safety)
         if self._goal is None or self._goal[0] is not goal:
             found = cross_corners(goal)
             if found is None:
@@ -137,4 +142,4 @@ class IBVSPolicy:
         vx, vy, vz, wz = np.linalg.lstsq(L[:, [0, 1, 2, 5]], rhs, rcond=None)[0]
         twist_cv = np.array([vx, vy, vz, tilt[0], tilt[1], wz])
         v_g = np.concatenate([MJ_TO_CV @ twist_cv[:3], MJ_TO_CV @ twist_cv[3:]])
-        return PolicyOutput(v_g, np.zeros(180))
+        return PolicyOutput(v_g, _no_safety)

@@ -41,8 +41,9 @@ class OraclePolicy:
         cam = world.camera_pose()
         if self._elements is None:
             self._elements = world_elements(world)
+        elements = self._elements
         return PolicyOutput(
-            pose_difference(cam, self.goal_pose), hand_safety(world, self._elements)
+            pose_difference(cam, self.goal_pose), lambda: hand_safety(world, elements)
         )
 
 
@@ -162,7 +163,11 @@ class LearnedPolicy:
         yaw = world.scene.target.kind != "cylinder"
         with torch.inference_mode():
             v_g = self._delta(x, yaw)
-            safety = self._avoid(x)[0].double().numpy()
         if not yaw:
             v_g[5] = 0.0
+
+        def safety() -> np.ndarray:
+            with torch.inference_mode():
+                return self._avoid(x)[0].double().numpy()
+
         return PolicyOutput(v_g, safety)

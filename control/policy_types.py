@@ -6,6 +6,7 @@ ones, IBVS) and the servo loop import these types without importing one another.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import NamedTuple, Protocol
 
 import numpy as np
@@ -14,10 +15,15 @@ from twin.world import World
 
 
 class PolicyOutput(NamedTuple):
-    """What a policy proposes for one step."""
+    """What a policy proposes for one step.
+
+    G is computed when called, from this step's image and twin: the loop asks for it only
+    where eq. (2) applies (:meth:`control.servo.ServoLoop.mediated`), so a step with no
+    obstacle within the hand's reach does not run CNN_avoid.
+    """
 
     v_g: np.ndarray  # (6,) [m, rad], current camera frame
-    safety: np.ndarray  # (N,) G_n in [0, 1]
+    safety: Callable[[], np.ndarray]  # () -> (N,) G_n in [0, 1]
 
 
 class Policy(Protocol):

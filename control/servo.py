@@ -9,6 +9,7 @@ limit, and always says which.
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -112,20 +113,23 @@ class ServoLoop:
         )
         return v / ratio
 
-    def mediated(self, v_g: np.ndarray, safety: np.ndarray, threshold: float) -> Mediation:
+    def mediated(
+        self, v_g: np.ndarray, safety: Callable[[], np.ndarray], threshold: float
+    ) -> tuple[Mediation, np.ndarray | None]:
         """The step from v_g: eq. (2)-(3) unless no obstacle is within the hand's reach.
 
         The goal pose touches nothing. While the hand's sweep to it, as v_g estimates it (grown
         by ``clear_scale`` for the estimate's error), stays ``clear_margin`` inside the goal's
         clearance, no direction the hand takes can reach an obstacle, and a detour eq. (1)
         asks for (it weighs directions, not distances) only costs steps: near a clear goal
-        v_g passes unchanged.
+        v_g passes unchanged, and G is not computed (None).
         """
         cfg = self.config
         reach = np.linalg.norm(v_g[:3]) + self.clearance.radius * np.linalg.norm(v_g[3:])
         if cfg.clear_scale * reach + cfg.clear_margin < self.clearance.distance:
-            return Mediation(self.scaled(v_g), -1, threshold, False)
-        return mediate(self.scaled(v_g), safety, sphere_points(), threshold, cfg.epsilon)
+            return Mediation(self.scaled(v_g), -1, threshold, False), None
+        g = safety()
+        return mediate(self.scaled(v_g), g, sphere_points(), threshold, cfg.epsilon), g
 
     def close(self) -> None:
         """Free the renderer."""
@@ -168,7 +172,7 @@ class ServoLoop:
             t2 = time.perf_counter()
             out = self.policy.act(image, self.goal_image, world)
             t3 = time.perf_counter()
-            med = self.mediated(out.v_g, out.safety, threshold)
+            med, safety = self.mediated(out.v_g, out.safety, threshold)
             threshold = med.threshold
             remaining.append(float(np.linalg.norm(out.v_g[:3])))
             if stalled(remaining, cfg.stall_window, cfg.stall_progress):
@@ -213,7 +217,7 @@ class ServoLoop:
             )
             t6 = time.perf_counter()
             g_max = sphere_points()[med.point] if med.point >= 0 else None
-            self.telemetry.tick(it, world, image, tick, med.v, out.safety, g_max)
+            self.telemetry.tick(it, world, image, tick, med.v, safety, g_max)
             tick = tick._replace(telemetry_ms=(time.perf_counter() - t6) * 1000)
             ticks.append(tick)
             if on_tick is not None:

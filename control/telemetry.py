@@ -1,7 +1,7 @@
 """The servo's telemetry: its time series and the avoid map, beside the twin's views.
 
 - ``<wrist_cam>/avoid``: the 180 safety values as coloured points on a sphere around the
-  camera (green safe, red blocked), with ``v_g`` (blue) and ``g_max`` (yellow) as arrows;
+  camera (green safe, red blocked; grey on a step that needed none: no obstacle within reach),
 - ``control/joints`` (measured and commanded), ``control/error`` (Δx, Δy, Δz [mm], Δφ, Δθ,
   Δψ [deg]), ``control/status`` (t_g, QP ok, per-stage ms): time series on the ``tick``
   timeline.
@@ -93,14 +93,18 @@ class ServoTelemetry:
         image: np.ndarray,
         tick: Tick,
         v_g: np.ndarray,
-        safety: np.ndarray,
+        safety: np.ndarray | None,
         g_max: np.ndarray | None,
     ) -> None:
-        """Queue iteration ``i``: the loop copies what it must, the sink's worker logs it."""
+        """Queue iteration ``i``: the loop copies what it must, the sink's worker logs it.
+
+        ``safety`` is None on a step whose G was not needed (no obstacle within reach).
+        """
         if (tel := self._rerun) is None:
             return
         g = None if g_max is None else np.array(g_max)
-        tel.submit(self._log, i, tel.snapshot(world, image), tick, np.array(v_g), safety.copy(), g)
+        G = None if safety is None else safety.copy()
+        tel.submit(self._log, i, tel.snapshot(world, image), tick, np.array(v_g), G, g)
 
     def phase_step(self, i: int, world: World, phase: str) -> None:
         """The robot at one streamed step of a pick phase outside the servo."""
@@ -112,17 +116,21 @@ class ServoTelemetry:
         view: tuple,
         tick: Tick,
         v_g: np.ndarray,
-        safety: np.ndarray,
+        safety: np.ndarray | None,
         g_max: np.ndarray | None,
     ) -> None:
-        """On the worker: the twin's view, then the avoid map and the three series."""
+        """On the worker: the twin's view, then the avoid map and the three series.
+
+        A step that needed no G shows the sphere grey.
+        """
         tel = self._rerun
         assert tel is not None
         rr, rec = tel.rr, tel.rec
         tel.log_view(i, view)
-        g = np.clip(safety, 0.0, 1.0)
-        colours = np.empty((len(g), 3), np.uint8)
-        colours[:, 0], colours[:, 1], colours[:, 2] = 255 * g, 255 * (1 - g), 0
+        colours = np.full((len(sphere_points()), 3), 128, np.uint8)
+        if safety is not None:
+            g = np.clip(safety, 0.0, 1.0)
+            colours[:, 0], colours[:, 1], colours[:, 2] = 255 * g, 255 * (1 - g), 0
         rec.log(f"{tel.cam_path}/avoid/points", rr.Points3D.from_fields(colors=colours))
         arrows = np.array([_unit(v_g[:3]), g_max if g_max is not None else np.zeros(3)])
         rec.log(

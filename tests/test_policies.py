@@ -83,7 +83,7 @@ def test_learned_estimates_near_the_goal(twin):
     mae = np.abs(errors).mean(0)
     assert np.all(mae[:3] < 0.004), mae[:3] * 1000  # [m]
     assert np.all(np.degrees(mae[3:]) < 2.0), np.degrees(mae[3:])
-    g = policy.act(goal_image, goal_image, world).safety
+    g = policy.act(goal_image, goal_image, world).safety()
     assert g.shape == (180,) and 0 <= g.min() and g.max() <= 1
 
 

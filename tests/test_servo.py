@@ -216,10 +216,11 @@ def test_mediation_is_skipped_only_where_no_obstacle_is_within_reach(example_sce
             reach = np.linalg.norm(v_g[:3]) + loop.clearance.radius * np.linalg.norm(v_g[3:])
             if free is None:  # the obstacle: within reach of this v_g or not, as measured
                 free = cfg.clear_scale * reach + cfg.clear_margin < loop.clearance.distance
-            med = loop.mediated(v_g, unsafe, cfg.threshold)
+            med, used = loop.mediated(v_g, lambda: unsafe, cfg.threshold)
         finally:
             loop.close()
         np.testing.assert_allclose(
             med.v, loop.scaled(v_g) if free else [0, 0, 0, *v_g[3:] * cfg.gain]
         )
         assert med.blocked is not free
+        assert (used is None) == free  # CNN_avoid runs only where its G is needed
