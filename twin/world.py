@@ -128,11 +128,8 @@ class World:
         self.object_geoms = {o.id: self.model.geom(o.id).id for o in scene.objects}
         self.table_geom = self.model.geom("table").id
         robot_root = self.model.body("WAIST").id
-        self.robot_geoms = frozenset(
-            g
-            for g in range(self.model.ngeom)
-            if self.model.body_rootid[self.model.geom_bodyid[g]] == robot_root
-        )
+        self._is_robot = self.model.body_rootid[self.model.geom_bodyid] == robot_root
+        self.robot_geoms = frozenset(np.flatnonzero(self._is_robot).tolist())
         self.reset()
         self._check_interpenetration()
 
@@ -196,11 +193,14 @@ class World:
 
     def robot_contacts(self) -> list[tuple[str, str, float]]:
         """Contacts between the robot and the table or an object: (robot geom, other, depth [m])."""
+        n = self.data.ncon
+        if n == 0:  # the servo asks every step: no per-contact Python on a clear step
+            return []
+        geom = self.data.contact.geom[:n]
+        mine = self._is_robot[geom]
         out = []
-        for c in self.data.contact[: self.data.ncon]:
-            g1, g2 = int(c.geom1), int(c.geom2)
-            if (g1 in self.robot_geoms) == (g2 in self.robot_geoms):
-                continue
-            robot, other = (g1, g2) if g1 in self.robot_geoms else (g2, g1)
-            out.append((self.model.geom(robot).name, self.model.geom(other).name, -float(c.dist)))
+        for k in np.flatnonzero(mine[:, 0] != mine[:, 1]):
+            robot, other = geom[k] if mine[k, 0] else geom[k, ::-1]
+            dist = float(self.data.contact.dist[k])
+            out.append((self.model.geom(robot).name, self.model.geom(other).name, -dist))
         return out
