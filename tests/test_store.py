@@ -137,17 +137,21 @@ def test_urls_say_what_is_wrong(s3, tmp_path):
         assert line.startswith("error: ") and says in line, r.stderr
 
 
-def test_control_train_from_a_bucket_trains_as_from_the_folder(s3, local_b, tmp_path):
-    """`control train --data s3://...`: the same epochs, to the last digit, as the local folder."""
+@pytest.mark.parametrize("nproc", [1, 2])
+def test_control_train_from_a_bucket_trains_as_from_the_folder(s3, local_b, tmp_path, nproc):
+    """`control train --data s3://...`: the same epochs, to the last digit, as the local folder.
+
+    Under 2 ranks the copy is made once, before the ranks start.
+    """
     import json
 
     env, _ = s3
-    url = f"s3://{BUCKET}/B-train"
+    url = f"s3://{BUCKET}/B-train{nproc}"
     generate(plan(url, "B", SIZE, 0, 128, 96, SHARD), workers=1)
     history = []
     for data, out in ((url, tmp_path / "s3"), (str(local_b), tmp_path / "local")):
         cmd = [sys.executable, "-m", "control.cli", "train", "approach", "--data", data]
-        cmd += ["--epochs", "2", "--batch-size", "4", "--out", str(out)]
+        cmd += ["--epochs", "2", "--batch-size", "4", "--nproc", str(nproc), "--out", str(out)]
         r = subprocess.run(
             cmd, capture_output=True, text=True, timeout=300, env={**os.environ, **env}
         )
