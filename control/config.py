@@ -36,6 +36,12 @@ class ServoConfig(BaseModel):
     stop_translation: float = Field(2e-5, gt=0, description="step below which to stop [m]")
     stop_rotation: float = Field(1e-4, gt=0, description="step below which to stop [rad]")
     stop_image: float = Field(2.0, gt=0, description="mean |current - goal| to stop [0-255]")
+    settle_window: int = Field(
+        0,
+        ge=0,
+        description="also stop once the image matches (stop_image) but has come no closer to "
+        "the goal image in this many steps: the policy's noise floor; 0: off",
+    )
     width: int = Field(128, gt=0, le=640, description="policy image width [px]")
     height: int = Field(96, gt=0, le=480, description="policy image height [px]")
 
@@ -59,6 +65,9 @@ class ServoConfig(BaseModel):
 #: accurate (0.36 mm against 0.45); 80 % took 18.5. With v_g unmediated near a clear goal
 #: (``clear_margin``) it took 15 on ``--seed 1``; eq. (3)'s epsilon at 0.15 instead of 0.1
 #: frees the detours around an obstacle sooner: 14, with no collision and the same accuracy.
+#: A model without the fine network (the data-size curve's) jitters by 0.3-0.7 mm a step near
+#: the goal, above the stop thresholds: it settles when the image has stopped improving for 10
+#: steps (``settle_window``) rather than running out of iterations.
 POLICY_DEFAULTS: dict[str, dict] = {
     "learned": {
         "gain": 0.7,
@@ -67,6 +76,7 @@ POLICY_DEFAULTS: dict[str, dict] = {
         "stop_translation": 3e-4,
         "stop_rotation": 3.5e-3,
         "stop_image": 12.0,
+        "settle_window": 10,
     },
     # IBVS's corner features carry a depth bias of ~2 mm, which leaves the image ~4 grey
     # levels from the goal when its own error has vanished.

@@ -147,6 +147,7 @@ class ServoLoop:
         threshold = cfg.threshold
         ticks: list[Tick] = []
         remaining: list[float] = []  # |v_g,xyz| per step: the policy's own distance to go
+        best = (np.inf, 0)  # the closest image match so far, and its iteration
         first = final = None
         for it in range(cfg.max_iterations):
             t0 = time.perf_counter()
@@ -231,6 +232,17 @@ class ServoLoop:
             ):
                 return ServoResult(
                     "converged", f"converged in {it + 1} iterations", ticks, first, final
+                )
+            best = min(best, (diff, it))
+            settled = cfg.settle_window and it - best[1] >= cfg.settle_window
+            if settled and diff < cfg.stop_image:
+                return ServoResult(
+                    "converged",
+                    f"settled in {it + 1} iterations: the image matches and came no closer in "
+                    f"{cfg.settle_window}",
+                    ticks,
+                    first,
+                    final,
                 )
             driver.advance(cfg.period)
         return ServoResult(

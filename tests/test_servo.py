@@ -224,3 +224,44 @@ def test_mediation_is_skipped_only_where_no_obstacle_is_within_reach(example_sce
         )
         assert med.blocked is not free
         assert (used is None) == free  # CNN_avoid runs only where its G is needed
+
+
+def test_a_jittering_policy_settles_instead_of_running_out(target_only) -> None:
+    """A policy at its noise floor settles (``settle_window``) rather than running out.
+
+    A v_g with 0.5 mm of noise never asks for a step under the stop threshold; with the window
+    the loop stops once the image matches and has stopped improving, near the goal.
+    """
+    from control.policy import OraclePolicy
+    from control.policy_types import PolicyOutput
+    from control.session import prepare_session
+    from twin.kinematics import ArmKinematics
+
+    class Jitter(OraclePolicy):
+        rng = np.random.default_rng(0)
+
+        def act(self, current, goal, world):
+            out = super().act(current, goal, world)
+            noise = self.rng.normal(0.0, 0.0005 / math.sqrt(3), 6) * [1, 1, 1, 0, 0, 0]
+            return PolicyOutput(out.v_g + noise, out.safety)
+
+    results = {}
+    for window in (0, 10):
+        world = World(target_only)
+        config = ServoConfig(settle_window=window, max_iterations=80, stop_image=12.0)
+        q0, loop = prepare_session(
+            world,
+            ArmKinematics(locked=world.data.qpos.copy()),
+            Jitter,
+            config,
+            np.random.default_rng(3),
+        )
+        try:
+            with MockDriver(q0) as driver:
+                results[window] = loop.run(driver)
+        finally:
+            loop.close()
+    assert results[0].status == "step-limit"
+    settled = results[10]
+    assert settled.status == "converged" and settled.reason.startswith("settled in")
+    assert len(settled.ticks) < 60 and np.linalg.norm(settled.ticks[-1].error_mm) < 1.0
