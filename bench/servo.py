@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -43,12 +44,17 @@ from twin.world import World  # noqa: E402
 SCENE = ROOT / "fixtures" / "scenes" / "target_only" / "scene.json"
 
 
-def paper_policy(goal_pose: np.ndarray) -> LearnedPolicy:
-    """CNN_approach and CNN_avoid at the paper preset, untrained (for timing)."""
-    return LearnedPolicy(
+def paper_policy() -> Callable[[np.ndarray], LearnedPolicy]:
+    """CNN_approach and CNN_avoid at the paper preset, untrained (for timing).
+
+    Built once for every session, as ``policy_factory`` loads the trained ones: a policy per
+    session would time the allocator (each one's runtime buffers are hundreds of MB).
+    """
+    policy = LearnedPolicy(
         build_network(network_config("approach", "paper")),
         build_network(network_config("avoid", "paper")),
     )
+    return lambda goal_pose: policy
 
 
 def session(seed: int, tmp: Path, make_policy, config: ServoConfig) -> dict:
@@ -116,7 +122,7 @@ def main() -> None:
     out = args.json or ROOT / "bench" / "results" / f"{name}.json"
     if args.preset == "paper":
         config = ServoConfig.for_policy("learned", width=640, height=480, max_iterations=5)
-        make_policy, label = paper_policy, "paper preset (640x480, untrained FlowNet-sized nets)"
+        make_policy, label = paper_policy(), "paper preset (640x480, untrained FlowNet-sized nets)"
     else:
         config = ServoConfig.for_policy(args.policy)
         make_policy, label = policy_factory(args.policy, args.model), f"{args.policy} policy"
