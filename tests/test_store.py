@@ -159,3 +159,23 @@ def test_control_train_from_a_bucket_trains_as_from_the_folder(s3, local_b, tmp_
         state = json.loads((out / "checkpoint.json").read_text())["state"]
         history.append([(h["train_loss"], h["val"]) for h in state["history"]])
     assert len(history[0]) == 2 and history[0] == history[1]
+
+
+def test_a_grown_bucket_refreshes_its_copy_and_a_replaced_one_is_refused(s3, local_b):
+    """Resumed with a larger --size, the bucket's regrown last shard replaces the cached one.
+
+    A data set of another seed at the same URL is refused, naming the field.
+    """
+    _, fs = s3
+    url = f"s3://{BUCKET}/B-grow"
+    generate(plan(url, "B", SIZE - 2, 0, 128, 96, SHARD), workers=1)
+    assert len(open_shards(url)) == SIZE - 2
+    generate(plan(url, "B", SIZE, 0, 128, 96, SHARD), workers=1)
+    grown, here = open_shards(url), open_shards(local_b)
+    every = np.arange(SIZE)
+    assert len(grown) == SIZE
+    np.testing.assert_array_equal(grown.images_at(every), here.images_at(every))
+    fs.rm(url, recursive=True)
+    generate(plan(url, "B", SHARD, 1, 128, 96, SHARD), workers=1)
+    with pytest.raises(DatasetError, match="dataset.json's seed differs from the cached"):
+        open_shards(url)

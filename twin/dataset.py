@@ -57,6 +57,7 @@ from .ranges import (
 )
 from .robot import CAMERA_NAME
 from .shards import (
+    IDENTITY,
     DatasetError,
     Folder,
     has_manifest,
@@ -337,7 +338,7 @@ def plan(
     }
     if has_manifest(folder):
         old = read_manifest(folder)
-        for key in ("version", "set", "seed", "width", "height", "shard_size"):
+        for key in IDENTITY:
             if old.get(key) != manifest[key]:
                 raise DatasetError(
                     f"{folder}/dataset.json: {key} is {old.get(key)!r}, this run asks "

@@ -50,6 +50,8 @@ MANIFEST = "dataset.json"
 MARK = "pairs"
 #: A data set's place: a local folder, or an fsspec URL (a ``str`` with ``://``).
 Folder = Path | str
+#: The manifest's fields that make a shard's bytes what they are (``size`` may grow on resume).
+IDENTITY = ("version", "set", "seed", "width", "height", "shard_size")
 
 
 class DatasetError(TwinError):
@@ -167,9 +169,13 @@ def cache_root() -> Path:
 def local_copy(url: str) -> Path:
     """A local folder holding a URL's manifest and every complete shard, copied once.
 
-    Shards are immutable once complete (their bytes follow from the seed), so a shard already
-    in the cache is not fetched again; each is fetched into a staging folder and renamed. The
-    ranks of one host take turns (a lock file), so each shard is fetched once per host.
+    A complete shard's bytes follow from the seed, so a shard already in the cache is not
+    fetched again unless its length changed (a data set resumed with a larger ``--size``
+    regrows its last shard); each is fetched into a staging folder and renamed. The ranks of
+    one host take turns (a lock file), so each shard is fetched once per host.
+
+    Raises:
+        DatasetError: the URL holds another data set than the cached one (set, seed, images).
     """
     fs = _remote(url)
     manifest = read_manifest(url)
@@ -178,15 +184,17 @@ def local_copy(url: str) -> Path:
     local.mkdir(parents=True, exist_ok=True)
     with open(local / ".lock", "w") as lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
-        old = local / MANIFEST
-        if old.exists() and json.loads(old.read_text()) != manifest:
+        cached = read_manifest(local) if has_manifest(local) else manifest
+        changed = [k for k in IDENTITY if cached.get(k) != manifest.get(k)]
+        if changed:
             raise DatasetError(
-                f"{url}: its dataset.json differs from the cached copy's ({local}); "
-                "remove that folder to fetch the new data set"
+                f"{url}: its dataset.json's {changed[0]} differs from the cached copy's "
+                f"({local}); remove that folder to fetch the new data set"
             )
-        write_json(old, manifest)
+        write_manifest(local, manifest)
         for i in range(int(manifest["shards"])):
-            if shard_length(local, i) is None and shard_length(url, i) is not None:
+            remote = shard_length(url, i)
+            if remote is not None and shard_length(local, i) != remote:
                 with staged_folder(shard_dir(local, i), whole=True) as tmp:
                     for file in (*(f"{key}.npy" for key in ARRAYS), "scenes.json"):
                         fs.get_file(f"{shard_dir(url, i)}/{file}", str(tmp / file))
