@@ -130,7 +130,8 @@ def test_urls_say_what_is_wrong(s3, tmp_path):
     with pytest.raises(DatasetError, match="nosuch://x"):
         location("nosuch://x")
     assert location(f"file://{tmp_path}/d") == tmp_path / "d"
-    for url, says in (("nosuch://bucket/B", "nosuch://bucket/B"), ("s3://no-bucket/B", "--out")):
+    missing = "s3://no-bucket/B: The specified bucket does not exist"
+    for url, says in (("nosuch://bucket/B", "nosuch://bucket/B"), ("s3://no-bucket/B", missing)):
         r = _twin(env, "dataset", "approach", "--set", "B", "--size", "4", "--out", url)
         assert r.returncode == 2, r.stderr
         line = r.stderr.strip().splitlines()[-1]

@@ -500,8 +500,6 @@ def dataset(
         tasks = plan(location(out), chosen, total, seed, width, height, shard_size)
     except TwinError as err:
         _fail(str(err))
-    except OSError as err:  # a URL's store refused (credentials, no such bucket)
-        _fail(f"--out {out}: {err}")
     done = total - sum(t.count for t in tasks)
     n_workers = workers or os.cpu_count() or 1
     columns = (
@@ -519,6 +517,8 @@ def dataset(
             _fail("--ray: Ray is not installed (pip install -e '.[cluster]')")
         except ConnectionError as err:
             _fail(f"--ray-address {ray_address}: {err}")
+        except TwinError as err:  # a worker's store refused its shard
+            _fail(str(err))
     kept = math.ceil(total / shard_size) - len(tasks)
     print(f"{out}: {total} samples of set {chosen}; {len(tasks)} shards new, {kept} kept")
 

@@ -31,6 +31,8 @@ import hashlib
 import io
 import json
 import os
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -87,6 +89,15 @@ def _remote(folder: Folder) -> AbstractFileSystem | None:
     return fsspec.core.url_to_fs(folder)[0]
 
 
+@contextmanager
+def _store(url: str) -> Iterator[None]:
+    """A store's refusal (credentials, a missing bucket, the network) as a DatasetError."""
+    try:
+        yield
+    except OSError as err:
+        raise DatasetError(f"{url}: {err}") from None
+
+
 def shard_dir(folder: Folder, index: int) -> Folder:
     """Where shard ``index`` lives."""
     name = f"shard_{index:05d}"
@@ -114,13 +125,14 @@ def write_shard(
             (tmp / "scenes.json").write_text(json.dumps(scenes) + "\n")
         return
     url = shard_dir(folder, index)
-    if fs.exists(f"{url}/{MARK}.npy"):
-        fs.rm_file(f"{url}/{MARK}.npy")  # incomplete again until the new one is uploaded
-    for key in ARRAYS:
-        if key != MARK:
-            fs.pipe_file(f"{url}/{key}.npy", _npy(arrays[key]))
-    fs.pipe_file(f"{url}/scenes.json", (json.dumps(scenes) + "\n").encode())
-    fs.pipe_file(f"{url}/{MARK}.npy", _npy(arrays[MARK]))
+    with _store(url):
+        if fs.exists(f"{url}/{MARK}.npy"):
+            fs.rm_file(f"{url}/{MARK}.npy")  # incomplete again until the new one is uploaded
+        for key in ARRAYS:
+            if key != MARK:
+                fs.pipe_file(f"{url}/{key}.npy", _npy(arrays[key]))
+        fs.pipe_file(f"{url}/scenes.json", (json.dumps(scenes) + "\n").encode())
+        fs.pipe_file(f"{url}/{MARK}.npy", _npy(arrays[MARK]))
 
 
 def shard_length(folder: Folder, index: int) -> int | None:
@@ -149,7 +161,10 @@ def read_manifest(folder: Folder) -> dict:
 def has_manifest(folder: Folder) -> bool:
     """Whether a data set was started at ``folder``."""
     fs = _remote(folder)
-    return (folder / MANIFEST).exists() if fs is None else fs.exists(f"{folder}/{MANIFEST}")
+    if fs is None:
+        return (folder / MANIFEST).exists()
+    with _store(folder):
+        return fs.exists(f"{folder}/{MANIFEST}")
 
 
 def write_manifest(folder: Folder, manifest: dict) -> None:
@@ -157,7 +172,8 @@ def write_manifest(folder: Folder, manifest: dict) -> None:
     fs = _remote(folder)
     if fs is None:
         write_json(folder / MANIFEST, manifest)
-    else:
+        return
+    with _store(folder):
         fs.pipe_file(f"{folder}/{MANIFEST}", (json.dumps(manifest, indent=2) + "\n").encode())
 
 
@@ -195,7 +211,7 @@ def local_copy(url: str) -> Path:
         for i in range(int(manifest["shards"])):
             remote = shard_length(url, i)
             if remote is not None and shard_length(local, i) != remote:
-                with staged_folder(shard_dir(local, i), whole=True) as tmp:
+                with staged_folder(shard_dir(local, i), whole=True) as tmp, _store(url):
                     for file in (*(f"{key}.npy" for key in ARRAYS), "scenes.json"):
                         fs.get_file(f"{shard_dir(url, i)}/{file}", str(tmp / file))
     return local
