@@ -167,9 +167,11 @@ SECTIONS = [
         ["servo_learned", "servo_oracle", "servo_paper"],
         "`.venv/bin/python bench/servo.py --policy learned|oracle` (`--preset paper`: 640x480 "
         "renders and paper-sized, untrained networks)",
-        "10 sessions from seeded Range 1 starts on the target-only scene, telemetry saved. The "
-        "stages of one table are timed in the same run, so their shares hold on other "
-        "machines; tables of different runs compare only roughly.",
+        "10 sessions from seeded Range 1 starts on the target-only scene, telemetry saved. "
+        "With no obstacle no step needs G, so CNN_avoid does not run here (the evaluation's "
+        "0-3 obstacles time the steps where it does). The stages of one table are timed in "
+        "the same run, so their shares hold on other machines; tables of different runs "
+        "compare only roughly.",
     ),
     (
         "The networks: accuracy, inference, data-size curve",
