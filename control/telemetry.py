@@ -1,7 +1,8 @@
 """The servo's telemetry: its time series and the avoid map, beside the twin's views.
 
 - ``<wrist_cam>/avoid``: the 180 safety values as coloured points on a sphere around the
-  camera (green safe, red blocked; grey on a step that needed none: no obstacle within reach),
+  camera (green safe, red blocked; grey on a step that needed none), with ``v_g`` (blue) and
+  ``g_max`` (yellow) as arrows;
 - ``control/joints`` (measured and commanded), ``control/error`` (Δx, Δy, Δz [mm], Δφ, Δθ,
   Δψ [deg]), ``control/status`` (t_g, QP ok, per-stage ms): time series on the ``tick``
   timeline.
