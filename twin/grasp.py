@@ -26,7 +26,7 @@ import numpy as np
 from perception import Scene
 
 from .robot import ARM_JOINTS, CAMERA_NAME, FINGER_JOINTS, HOME_KEY
-from .world import build_spec
+from .world import build_spec, robot_mask, robot_touches
 
 FINGER_GEOMS = tuple(f"lhand{i}_collision" for i in range(4))
 #: Finger joint torque at 100 % effort [N m] (not published for HIRO; about 20 N at the pads).
@@ -108,10 +108,7 @@ class GraspPhysics:
         self._target_body = m.body(target.id).id
         self._target_geom = m.geom(target.id).id
         self._finger_geoms = frozenset(m.geom(n).id for n in FINGER_GEOMS)
-        robot_root = m.body("WAIST").id
-        self._robot_geoms = frozenset(
-            g for g in range(m.ngeom) if m.body_rootid[m.geom_bodyid[g]] == robot_root
-        )
+        self._is_robot = robot_mask(m)
         fixed = [
             j
             for j in range(m.njnt)
@@ -198,13 +195,11 @@ class GraspPhysics:
         return len(touching)
 
     def _record_collisions(self) -> None:
-        for c in self.data.contact[: self.data.ncon]:
-            g1, g2 = int(c.geom1), int(c.geom2)
-            if (g1 in self._robot_geoms) == (g2 in self._robot_geoms) or -c.dist < TOUCH_TOLERANCE:
+        for robot, other, depth in robot_touches(self.data, self._is_robot):
+            if depth < TOUCH_TOLERANCE:
                 continue
-            robot, other = (g1, g2) if g1 in self._robot_geoms else (g2, g1)
             if other == self._target_geom and robot in self._finger_geoms:
                 continue  # the grasp itself
             self.collisions.append(
-                Contact(self.model.geom(robot).name, self.model.geom(other).name, -float(c.dist))
+                Contact(self.model.geom(robot).name, self.model.geom(other).name, depth)
             )

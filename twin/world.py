@@ -107,6 +107,29 @@ def _check_resting(scene: Scene) -> None:
             )
 
 
+def robot_mask(model: mujoco.MjModel) -> np.ndarray:
+    """Per geom: whether it belongs to the robot (a body whose root is WAIST)."""
+    return model.body_rootid[model.geom_bodyid] == model.body("WAIST").id
+
+
+def robot_touches(data: mujoco.MjData, is_robot: np.ndarray) -> list[tuple[int, int, float]]:
+    """(robot geom, other geom, depth [m]) of each contact between the robot and the rest.
+
+    Read from MuJoCo's contact arrays at once: the servo asks every step, and a clear step
+    costs no per-contact Python.
+    """
+    n = data.ncon
+    if n == 0:
+        return []
+    geom = data.contact.geom[:n]
+    mine = is_robot[geom]
+    out = []
+    for k in np.flatnonzero(mine[:, 0] != mine[:, 1]):
+        robot, other = geom[k] if mine[k, 0] else geom[k, ::-1]
+        out.append((int(robot), int(other), -float(data.contact.dist[k])))
+    return out
+
+
 class World:
     """A compiled twin: model, data and the indices the servo loop and capture need.
 
@@ -127,8 +150,7 @@ class World:
         self.camera_id = self.model.camera(CAMERA_NAME).id
         self.object_geoms = {o.id: self.model.geom(o.id).id for o in scene.objects}
         self.table_geom = self.model.geom("table").id
-        robot_root = self.model.body("WAIST").id
-        self._is_robot = self.model.body_rootid[self.model.geom_bodyid] == robot_root
+        self._is_robot = robot_mask(self.model)
         self.robot_geoms = frozenset(np.flatnonzero(self._is_robot).tolist())
         self.reset()
         self._check_interpenetration()
@@ -193,14 +215,6 @@ class World:
 
     def robot_contacts(self) -> list[tuple[str, str, float]]:
         """Contacts between the robot and the table or an object: (robot geom, other, depth [m])."""
-        n = self.data.ncon
-        if n == 0:  # the servo asks every step: no per-contact Python on a clear step
-            return []
-        geom = self.data.contact.geom[:n]
-        mine = self._is_robot[geom]
-        out = []
-        for k in np.flatnonzero(mine[:, 0] != mine[:, 1]):
-            robot, other = geom[k] if mine[k, 0] else geom[k, ::-1]
-            dist = float(self.data.contact.dist[k])
-            out.append((self.model.geom(robot).name, self.model.geom(other).name, -dist))
-        return out
+        geom = self.model.geom
+        touches = robot_touches(self.data, self._is_robot)
+        return [(geom(r).name, geom(o).name, depth) for r, o, depth in touches]
