@@ -230,12 +230,14 @@ class QPFilter:
                     zero, False, f"infeasible: joint {j} cannot satisfy its bounds", ms
                 )
             return FilterResult(zero, False, f"infeasible: piqp status {status.name}", ms)
-        # Clipped to its box, the step keeps the joint and step limits exactly; the view rows
-        # are then checked with a slack (the solver meets them only to its tolerance). Two rows
-        # compare faster as Python floats than as arrays: this check was a quarter of the time.
+        # Clipped to its box, the step keeps the joint and step limits exactly; the two view
+        # rows (u, v; build_filter_qp always writes both) are then checked with a slack, the
+        # solver meeting them only to its tolerance. As unpacked Python floats the check costs
+        # 1 us; an array or a generator over the rows took 2-3 us of the filter's ~20.
         x = np.minimum(np.maximum(self._solver.result.x, p.x_l), p.x_u)
-        rows = zip((p.G @ x).tolist(), p.h_l.tolist(), p.h_u.tolist(), strict=True)
-        if any(g < lo - FEASIBILITY_TOL or g > hi + FEASIBILITY_TOL for g, lo, hi in rows):
+        (gu, gv), (lu, lv), (hu, hv) = (p.G @ x).tolist(), p.h_l.tolist(), p.h_u.tolist()
+        tol = FEASIBILITY_TOL
+        if not (lu - tol <= gu <= hu + tol and lv - tol <= gv <= hv + tol):
             return FilterResult(
                 np.zeros(len(p.c)), False, "solution breaks the field-of-view bound", ms
             )
