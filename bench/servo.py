@@ -7,11 +7,11 @@ Usage: .venv/bin/python bench/servo.py [--policy learned|oracle|ibvs] [--session
 (untrained weights: the time, not the motion, is measured) for a few iterations per session.
 
 Sessions start from seeded Range 1 poses on fixtures/scenes/target_only (no obstacle: the
-oracle stalls with obstacles, see the README), the mock arm in process, telemetry saved to a
-temporary .rrd. With no obstacle no step needs G, so CNN_avoid never runs here; `control
+oracle stalls with obstacles, see the README), the mock arm in process and paced as the robot
+is (:class:`PacedMock`), telemetry saved to a temporary .rrd. With no obstacle no step needs G, so CNN_avoid never runs here; `control
 evaluate` (0-3 obstacles) times the steps where it does. Compute time per iteration = render +
 policy + QP + I/O (the paper: 1.2 s on a GPU); telemetry is reported beside it. Target:
-median <= 10 ms, telemetry <= 1 ms.
+median <= 5 ms, telemetry <= 1 ms.
 """
 
 from __future__ import annotations
@@ -59,6 +59,25 @@ def paper_policy() -> Callable[[np.ndarray], LearnedPolicy]:
     return lambda goal_pose: policy
 
 
+class PacedMock(MockDriver):
+    """The in-process mock arm, paced as the robot is.
+
+    Over the bus the loop sleeps its period while the arm moves (``BusDriver.advance``), and
+    the telemetry worker logs the tick in that time. The mock advances at once, so this waits
+    for the worker there instead: the stages are timed as on the robot, not slowed by the
+    worker's hold on the GIL that only back-to-back iterations cause (0.3 ms of I/O).
+    """
+
+    def __init__(self, initial: np.ndarray, telemetry) -> None:
+        super().__init__(initial)
+        self._telemetry = telemetry
+
+    def advance(self, duration: float) -> None:
+        """Move the arm, then wait for the telemetry as the period's sleep would."""
+        super().advance(duration)
+        self._telemetry.flush()
+
+
 def session(seed: int, tmp: Path, make_policy, config: ServoConfig) -> dict:
     """One session; per-iteration timings and the .rrd size."""
     world = World(load_scene(SCENE))
@@ -70,7 +89,7 @@ def session(seed: int, tmp: Path, make_policy, config: ServoConfig) -> dict:
             world, kin, make_policy(goal.camera_pose), goal.q, goal.camera_pose, config, tel
         )
         q0 = random_start(world, kin, goal.camera_pose, np.random.default_rng(seed), loop)
-        with MockDriver(q0) as arm:
+        with PacedMock(q0, tel) as arm:
             result = loop.run(arm)
         loop.close()
     ticks = result.ticks
@@ -99,7 +118,7 @@ def table(result: dict) -> str:
         f"  {'stage':>10} {'median':>8} {'p90':>8}",
         *(f"  {k:>10} {med[k]:8.3f} {p90[k]:8.3f}" for k in med),
         f"  {'compute':>10} {result['compute_ms_median']:8.3f} {result['compute_ms_p90']:8.3f}"
-        "   (render+policy+qp+io; target <= 10 ms; paper 1200 ms)",
+        "   (render+policy+qp+io; target <= 5 ms; paper 1200 ms)",
         f"  converged {sum(r['status'] == 'converged' for r in rows)}/{len(rows)}; iterations "
         f"median {np.median([r['iterations'] for r in rows]):.0f}; worst final error "
         f"{max(r['position_error_mm'] for r in rows):.3f} mm / "

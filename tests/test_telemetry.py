@@ -6,6 +6,7 @@ import csv
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -129,3 +130,28 @@ def test_capture_writes_an_rrd_with_the_rgbd_frame(tmp_path: Path) -> None:
         f"{WRIST_IMAGE}/rgb",
     ):
         assert path in ents, path
+
+
+def test_flush_returns_once_every_submitted_call_ran_even_after_a_failure(tmp_path: Path) -> None:
+    """flush() waits for the worker (the bench's paced mock relies on it), and never hangs."""
+    from twin.telemetry import telemetry_session
+
+    done: list[int] = []
+
+    def slow(i: int) -> None:
+        time.sleep(0.01)
+        done.append(i)
+
+    def fail() -> None:
+        raise RuntimeError("rerun refused")
+
+    with pytest.raises(Exception, match="rerun refused"):
+        with telemetry_session("save", tmp_path / "run", "flush") as tel:
+            for i in range(5):
+                tel.submit(slow, i)
+            tel.flush()
+            assert done == [0, 1, 2, 3, 4]
+            tel.submit(fail)
+            tel.submit(slow, 5)
+            tel.flush()  # the failed call and the one skipped after it are both done with
+            assert done == [0, 1, 2, 3, 4] and len(tel.worker_ms) == 6

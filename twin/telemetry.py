@@ -69,6 +69,9 @@ class NullTelemetry:
     def phase_step(self, i: int, world: World, phase: str) -> None:
         """Log the robot at one streamed step of a pick phase outside the servo."""
 
+    def flush(self) -> None:
+        """Wait until everything submitted is logged."""
+
     def close(self) -> None:
         """Flush and close the sink."""
 
@@ -267,14 +270,23 @@ class RerunTelemetry(NullTelemetry):
     def _drain(self) -> None:
         """The worker: run queued calls until the sentinel; keep the first failure for close."""
         while (item := self._queue.get()) is not None:
-            if self.error is not None:
-                continue  # keep consuming, so the loop never blocks on a full queue
-            started = time.perf_counter()
-            try:
-                item[0](*item[1])
-            except Exception as err:  # any failure of rerun's; reported by close()
-                self.error = err
-            self.worker_ms.append((time.perf_counter() - started) * 1000)
+            # after a failure keep consuming, so the loop never blocks on a full queue
+            if self.error is None:
+                started = time.perf_counter()
+                try:
+                    item[0](*item[1])
+                except Exception as err:  # any failure of rerun's; reported by close()
+                    self.error = err
+                self.worker_ms.append((time.perf_counter() - started) * 1000)
+            self._queue.task_done()
+
+    def flush(self) -> None:
+        """Wait until the worker has logged everything submitted so far.
+
+        For a caller that models the servo period's wait, in which the worker logs a tick on
+        the robot (the in-process mock advances instantly).
+        """
+        self._queue.join()
 
     def close(self) -> None:
         """Log what is queued; the stream itself is closed by its session."""
