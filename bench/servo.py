@@ -8,8 +8,9 @@ Usage: .venv/bin/python bench/servo.py [--policy learned|oracle|ibvs] [--session
 
 Sessions start from seeded Range 1 poses on fixtures/scenes/target_only (no obstacle: the
 oracle stalls with obstacles, see the README), the mock arm in process and paced as the robot
-is (:class:`PacedMock`), telemetry saved to a temporary .rrd. With no obstacle no step needs G, so CNN_avoid never runs here; `control
-evaluate` (0-3 obstacles) times the steps where it does. Compute time per iteration = render +
+is (:class:`PacedMock`), telemetry saved to a temporary .rrd. With no obstacle no step needs
+G, so CNN_avoid never runs here; `control evaluate` (0-3 obstacles) times the steps where it
+does. Compute time per iteration = render +
 policy + QP + I/O (the paper: 1.2 s on a GPU); telemetry is reported beside it. Target:
 median <= 5 ms, telemetry <= 1 ms.
 """
