@@ -32,7 +32,7 @@ TWIN = [sys.executable, "-m", "twin.cli"]
 CONTROL = [sys.executable, "-m", "control.cli"]
 
 
-def _run(cmd: list[str]) -> float:
+def run_cli(cmd: list[str]) -> float:
     """Wall seconds of ``cmd``; its failure stops the benchmark."""
     t = time.perf_counter()
     done = subprocess.run(
@@ -52,7 +52,7 @@ def data_rows(pairs: int, root: Path) -> list[dict]:
             out = root / f"{engine}{workers}"
             cmd = [*TWIN, "dataset", "approach", "--set", "fine", "--size", str(pairs)]
             cmd += ["--shard-size", "50", "--workers", str(workers), "--out", str(out)]
-            seconds = _run(cmd + (["--ray"] if engine == "ray" else []))
+            seconds = run_cli(cmd + (["--ray"] if engine == "ray" else []))
             rows.append({"engine": engine, "workers": workers, "seconds": seconds})
     return rows
 
@@ -73,7 +73,7 @@ def training_rows(data: Path, root: Path) -> list[dict]:
             "--out",
             str(out),
         ]
-        seconds = _run(cmd)
+        seconds = run_cli(cmd)
         state = json.loads((out / "checkpoint.json").read_text())["state"]
         steps = math.ceil(json.loads((out / "approach.json").read_text())["samples"]["train"] / 64)
         epoch_s = state["history"][0]["seconds"]

@@ -1,7 +1,7 @@
 """Servo loop: time per iteration by stage, telemetry cost and .rrd size.
 
 Usage: .venv/bin/python bench/servo.py [--policy learned|oracle|ibvs] [--sessions 10]
-       [--preset cpu|paper] [--json bench/results/servo_POLICY.json]
+       [--preset cpu|paper] [--device cpu|cuda] [--json bench/results/servo_POLICY.json]
 
 ``--preset paper`` times the paper's sizes instead: 640x480 renders and FlowNet-sized networks
 (untrained weights: the time, not the motion, is measured) for a few iterations per session.
@@ -47,7 +47,7 @@ from twin.world import World  # noqa: E402
 SCENE = ROOT / "fixtures" / "scenes" / "target_only" / "scene.json"
 
 
-def paper_policy() -> Callable[[np.ndarray], LearnedPolicy]:
+def paper_policy(device: str = "cpu") -> Callable[[np.ndarray], LearnedPolicy]:
     """CNN_approach and CNN_avoid at the paper preset, untrained (for timing).
 
     Built once for every session, as ``policy_factory`` loads the trained ones: a policy per
@@ -56,6 +56,7 @@ def paper_policy() -> Callable[[np.ndarray], LearnedPolicy]:
     policy = LearnedPolicy(
         build_network(network_config("approach", "paper")),
         build_network(network_config("avoid", "paper")),
+        device=device,
     )
     return lambda goal_pose: policy
 
@@ -139,15 +140,22 @@ def main() -> None:
     parser.add_argument("--sessions", type=int, default=10)
     parser.add_argument("--json", type=Path)
     parser.add_argument("--model", type=Path, default=SHIPPED, help="learned: model folder")
+    parser.add_argument("--device", default="cpu", help="learned: where the networks run")
     args = parser.parse_args()
     name = f"servo_{args.policy}" if args.preset == "cpu" else "servo_paper"
+    if args.device != "cpu":
+        name += f"_{args.device}"
     out = args.json or ROOT / "bench" / "results" / f"{name}.json"
     if args.preset == "paper":
         config = ServoConfig.for_policy("learned", width=640, height=480, max_iterations=5)
-        make_policy, label = paper_policy(), "paper preset (640x480, untrained FlowNet-sized nets)"
+        make_policy = paper_policy(args.device)
+        label = "paper preset (640x480, untrained FlowNet-sized nets)"
     else:
         config = ServoConfig.for_policy(args.policy)
-        make_policy, label = policy_factory(args.policy, args.model), f"{args.policy} policy"
+        make_policy = policy_factory(args.policy, args.model, device=args.device)
+        label = f"{args.policy} policy"
+    if args.device != "cpu":
+        label += f", networks on {args.device}"
     with tempfile.TemporaryDirectory() as tmp:
         rows = [session(s, Path(tmp), make_policy, config) for s in range(args.sessions)]
     stages = {
@@ -163,6 +171,7 @@ def main() -> None:
         "label": label,
         "policy": args.policy if args.preset == "cpu" else "learned (untrained, paper preset)",
         "preset": args.preset,
+        "device": args.device,
         "iterations": its,
         "ms_median": {k: float(np.median(v)) for k, v in stages.items()},
         "ms_p90": {k: float(np.percentile(v, 90)) for k, v in stages.items()},

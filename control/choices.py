@@ -28,7 +28,7 @@ class Precision(StrEnum):
 
 
 class Device(StrEnum):
-    """Where training steps run."""
+    """Where training steps and the servo's networks run."""
 
     cpu = "cpu"
     cuda = "cuda"

@@ -39,6 +39,9 @@ ConnectOpt = Annotated[
 UserOpt = Annotated[
     str | None, typer.Option(help="zenoh login (password from $TWINSERVO_ZENOH_PASSWORD)")
 ]
+DeviceOpt = Annotated[
+    Device, typer.Option(help="learned: where the networks run (cuda: PyTorch on the GPU)")
+]
 DistroOpt = Annotated[
     str, typer.Option(help="ROS 2 distro of the bus's keys: the driver's --distro")
 ]
@@ -85,6 +88,7 @@ def servo(
     scene: SceneOpt = TARGET_ONLY,
     policy: PolicyOpt = PolicyName.learned,
     model: ModelOpt = None,
+    device: DeviceOpt = Device.cpu,
     connect: ConnectOpt = None,
     seed: Annotated[
         int | None,
@@ -130,7 +134,7 @@ def servo(
     if connect is not None and seed is not None:
         _fail("--seed picks the embedded mock's start; a connected driver starts where it is")
     bus = _bus(connect, user, distro)
-    config, make_policy = _policy(policy, model, max_iterations=max_iterations)
+    config, make_policy = _policy(policy, model, device, max_iterations=max_iterations)
     extra = {
         "policy": policy,
         "model": str(model or SHIPPED) if policy == "learned" else None,
@@ -171,6 +175,7 @@ def pick(
     scene: SceneOpt = TARGET_ONLY,
     policy: PolicyOpt = PolicyName.learned,
     model: ModelOpt = None,
+    device: DeviceOpt = Device.cpu,
     connect: ConnectOpt = None,
     out: Annotated[Path, typer.Option(help="run folder")] = Path("runs/pick"),
     effort: Annotated[
@@ -206,7 +211,7 @@ def pick(
 
     _check_driver_option(driver, connect)
     bus = _bus(connect, user, distro)
-    config, make_policy = _policy(policy, model)
+    config, make_policy = _policy(policy, model, device)
     extra = {"policy": policy, "connect": connect, "effort": effort}
     run = _run(scene, out, driver, connect, bus, config, make_policy, rerun, extra)
 
@@ -308,6 +313,7 @@ def evaluate(
     seed: Annotated[int, typer.Option(help="seed of the scenes and starts")] = 0,
     policy: PolicyOpt = PolicyName.learned,
     model: ModelOpt = None,
+    device: DeviceOpt = Device.cpu,
     json_out: Annotated[Path | None, typer.Option("--json", help="write the results here")] = None,
     over_zenoh: Annotated[
         bool, typer.Option(help="serve each session's mock arm on loopback and drive it over zenoh")
@@ -346,7 +352,7 @@ def evaluate(
             raise ValueError
     except ValueError:
         _fail(f"--perception-error {perception_error!r}: expected MM,DEG, both >= 0")
-    config, make_policy = _policy(policy, model)
+    config, make_policy = _policy(policy, model, device)
 
     def progress(r: dict) -> None:
         line = (
@@ -479,8 +485,7 @@ def train(
         _fail(f"--data {err}")
     if nproc < 1:
         _fail(f"--nproc {nproc}: must be at least 1")
-    if device == Device.cuda and not torch.cuda.is_available():
-        _fail("--device cuda: no CUDA device is visible to torch")
+    _check_device(device)
     dest = out or Path("runs/train") / network
     job = functools.partial(run, config, dest, not restart, device.value)
     group = from_environment(device.value)
@@ -540,17 +545,27 @@ def export(
     print(f"wrote {out}: {', '.join(runs)} ({size:.1f} MB)")
 
 
-def _policy(name: str, model: Path | None, **overrides):
+def _policy(name: str, model: Path | None, device: Device, **overrides):
     """The policy's servo config and its factory (networks loaded once); bad input exits 2."""
     from .checkpoint import SHIPPED, CheckpointError
     from .config import ServoConfig
     from .policies import policy_factory
 
+    _check_device(device)
     config = ServoConfig.for_policy(name, **overrides)
     try:
-        return config, policy_factory(name, model or SHIPPED, (config.width, config.height))
+        size = (config.width, config.height)
+        return config, policy_factory(name, model or SHIPPED, size, device.value)
     except (ValueError, CheckpointError) as err:
         _fail(str(err))
+
+
+def _check_device(device: Device) -> None:
+    """A CUDA device must be visible to torch; otherwise exit 2 with one line."""
+    import torch
+
+    if device == Device.cuda and not torch.cuda.is_available():
+        _fail("--device cuda: no CUDA device is visible to torch")
 
 
 def _check_driver_option(driver: str, connect: str | None) -> None:

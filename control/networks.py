@@ -24,7 +24,7 @@ import torch.nn.functional as F
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from .runtime import compiled
+from .runtime import prepared
 
 #: Preset sizes: ``cpu`` measured on the 2-core machine (bench/networks.py), ``paper`` as
 #: FlowNetC and the paper (VGA input, 64-channel first layer, 2,048-wide fully connected layers).
@@ -211,14 +211,14 @@ def _inference_copy(net: ApproachNet | AvoidNet) -> ApproachNet | AvoidNet:
     return copy.deepcopy(net).eval()
 
 
-def session_avoid(net: AvoidNet) -> Callable[[torch.Tensor], torch.Tensor]:
+def session_avoid(net: AvoidNet, device: str = "cpu") -> Callable[[torch.Tensor], torch.Tensor]:
     """CNN_avoid's ``predict`` at batch 1, run by the servo's runtime (:mod:`control.runtime`).
 
     The same outputs as eager to 1e-6.
     """
     c = net.config
     image = torch.zeros(1, c.height, c.width, 3, dtype=torch.uint8)
-    return compiled(_inference_copy(net), "predict", image)
+    return prepared(_inference_copy(net), "predict", image, device=device)
 
 
 class SessionApproach:
@@ -231,16 +231,16 @@ class SessionApproach:
     runtime, as :func:`session_avoid`.
     """
 
-    def __init__(self, net: ApproachNet) -> None:
+    def __init__(self, net: ApproachNet, device: str = "cpu") -> None:
         c, net = net.config, _inference_copy(net)
         image = torch.zeros(1, c.height, c.width, 3, dtype=torch.uint8)
         with torch.inference_mode():
             f = net.encode(image)
-        self._encode = compiled(net, "encode", image)
+        self._encode = prepared(net, "encode", image, device=device)
         # Distinct example tensors: the exporter would make one input of an aliased pair.
-        self._one = compiled(net, "compare", f, f.clone())
-        self._two = compiled(net, "compare", torch.cat([f, f]), torch.cat([f, f]))
-        self._scale = net.scale.clone()
+        self._one = prepared(net, "compare", f, f.clone(), device=device)
+        self._two = prepared(net, "compare", torch.cat([f, f]), torch.cat([f, f]), device=device)
+        self._scale = net.scale.detach().cpu().clone()
         self._goal: torch.Tensor | None = None
 
     @torch.inference_mode()

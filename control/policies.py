@@ -17,7 +17,10 @@ POLICIES = tuple(PolicyName)
 
 
 def policy_factory(
-    name: str, model: Path = SHIPPED, image_size: tuple[int, int] | None = None
+    name: str,
+    model: Path = SHIPPED,
+    image_size: tuple[int, int] | None = None,
+    device: str = "cpu",
 ) -> Callable[[np.ndarray], Policy]:
     """A function from the goal camera pose to a ready policy; networks load once.
 
@@ -25,6 +28,7 @@ def policy_factory(
         name: one of :data:`POLICIES`.
         model: folder of the learned policy's networks.
         image_size: (width, height) the loop renders [px]; checked against the networks.
+        device: where the learned policy's networks run (cpu or cuda).
 
     Raises:
         ValueError: an unknown name, or networks trained on another image size.
@@ -36,7 +40,7 @@ def policy_factory(
         return IBVSPolicy
     if name != "learned":
         raise ValueError(f"--policy {name!r}: choose one of {', '.join(POLICIES)}")
-    learned = LearnedPolicy.load(model)
+    learned = LearnedPolicy.load(model, device)
     if image_size is not None and learned.image_size != tuple(image_size):
         w, h = learned.image_size
         raise ValueError(

@@ -74,6 +74,9 @@ class LearnedPolicy:
         approach: a trained :class:`control.networks.ApproachNet`.
         avoid: a trained :class:`control.networks.AvoidNet`.
         fine: an ApproachNet fine-tuned near the goal, or None.
+        threads: torch's CPU threads.
+        device: where the networks run: ``cpu`` (ONNX Runtime) or a torch device such as
+            ``cuda`` (eager PyTorch there; :func:`control.runtime.prepared`).
     """
 
     name = "learned"
@@ -84,25 +87,28 @@ class LearnedPolicy:
         avoid: AvoidNet,
         fine: ApproachNet | None = None,
         threads: int = 1,
+        device: str = "cpu",
     ) -> None:
         self.approach, self.avoid = approach.eval(), avoid.eval()
         # One thread: the loop shares the cores with the renderer and the bus, and torch's
         # thread pool, oversubscribed, stalled iterations to 0.6 s (bench/networks.py).
         torch.set_num_threads(threads)
-        self._approach, self._avoid = SessionApproach(approach), session_avoid(avoid)
-        self._fine = None if fine is None else SessionApproach(fine.eval())
+        self._approach = SessionApproach(approach, device)
+        self._avoid = session_avoid(avoid, device)
+        self._fine = None if fine is None else SessionApproach(fine.eval(), device)
         self._goal: np.ndarray | None = None  # the image the networks encoded
         self._near = False  # the fine network has the hand
 
     @classmethod
-    def load(cls, folder: Path = SHIPPED) -> LearnedPolicy:
-        """The networks saved in ``folder`` (default: the shipped cpu model)."""
+    def load(cls, folder: Path = SHIPPED, device: str = "cpu") -> LearnedPolicy:
+        """The networks saved in ``folder`` (default: the shipped cpu model), run on ``device``."""
         fine = (
             load_network(folder, "approach", "approach_fine")
             if has_network(folder, "approach_fine")
             else None
         )
-        return cls(load_network(folder, "approach"), load_network(folder, "avoid"), fine)
+        approach, avoid = load_network(folder, "approach"), load_network(folder, "avoid")
+        return cls(approach, avoid, fine, device=device)
 
     @property
     def stage(self) -> str:

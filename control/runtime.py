@@ -129,6 +129,30 @@ def _with_weights(path: Path, module: nn.Module) -> bytes:
     return optimizer.optimize(model).SerializeToString()
 
 
+def prepared(
+    net: nn.Module, method: str, *inputs: torch.Tensor, device: str = "cpu"
+) -> Callable[..., torch.Tensor]:
+    """``net.method`` as the servo runs it on ``device``: ONNX Runtime on the CPU, else eager.
+
+    ONNX Runtime's CPU build has no GPU provider, and on a GPU torch's own kernels are the
+    fast path: there the method runs eagerly on the device, in eval mode. Either way the
+    function takes and returns CPU tensors, so the policy does not care where it runs.
+    """
+    return compiled(net, method, *inputs) if device == "cpu" else eager(net, method, device)
+
+
+def eager(net: nn.Module, method: str, device: str) -> Callable[..., torch.Tensor]:
+    """``net.method`` in eval mode on ``device`` (moved there), taking and returning CPU tensors."""
+    net = net.to(device).eval()
+    fn = getattr(net, method)
+
+    def run(*x: torch.Tensor) -> torch.Tensor:
+        with torch.inference_mode():
+            return fn(*(t.to(device) for t in x)).cpu()
+
+    return run
+
+
 def compiled(
     net: nn.Module, method: str, *inputs: torch.Tensor, threads: int = 1
 ) -> Callable[..., torch.Tensor]:

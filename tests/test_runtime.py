@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from types import SimpleNamespace
 
 import pytest
 import torch
@@ -79,3 +80,33 @@ def test_a_damaged_cache_file_is_exported_again(tmp_path: Path, monkeypatch) -> 
     with torch.inference_mode():
         torch.testing.assert_close(run(x), net.predict(x), atol=1e-5, rtol=0)
     assert path.stat().st_size > 1000
+
+
+def test_prepared_runs_onnx_on_the_cpu_and_eager_elsewhere(tmp_path: Path, monkeypatch) -> None:
+    """device cpu: the ONNX Runtime export; any other device: torch's kernels, same numbers."""
+    monkeypatch.setenv("TWINSERVO_CACHE", str(tmp_path))
+    x, net = torch.randn(1, 3, 8, 8), _trained(3)
+    on_cpu = runtime.prepared(net, "predict", x, device="cpu")
+    assert len(list((tmp_path / "onnx").glob("*.onnx"))) == 1
+    # the eager path as it runs on a GPU, here on the CPU: inputs moved, CPU tensors back
+    elsewhere = runtime.eager(_trained(3), "predict", "cpu")
+    with torch.inference_mode():
+        torch.testing.assert_close(on_cpu(x), net.predict(x), atol=1e-5, rtol=0)
+        torch.testing.assert_close(elsewhere(x), net.predict(x), atol=1e-6, rtol=0)
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_the_learned_policy_on_cuda_gives_the_cpu_step() -> None:
+    """The shipped networks on the GPU: the same Δx and G as ONNX Runtime's to 1e-4."""
+    import numpy as np
+
+    from control.policy import LearnedPolicy
+
+    rng = np.random.default_rng(0)
+    on_cpu, on_gpu = LearnedPolicy.load(), LearnedPolicy.load(device="cuda")
+    w, h = on_cpu.image_size
+    goal, current = (rng.integers(0, 255, (h, w, 3), dtype=np.uint8) for _ in range(2))
+    world = SimpleNamespace(scene=SimpleNamespace(target=SimpleNamespace(kind="box")))
+    a, b = on_cpu.act(current, goal, world), on_gpu.act(current, goal, world)
+    np.testing.assert_allclose(a.v_g, b.v_g, atol=1e-4)
+    np.testing.assert_allclose(a.safety(), b.safety(), atol=1e-4)

@@ -39,14 +39,19 @@ def test_servo_with_defaults_converges_and_writes_the_run(tmp_path: Path) -> Non
 def test_servo_refuses_what_is_not_there(tmp_path: Path) -> None:
     """Bad input: exit 2 and no run folder.
 
-    A driver that is not embedded, a missing model or scene: one line; a policy that does not
-    exist: typer's choice error naming the option.
+    A driver that is not embedded, a missing model or scene, --device cuda without a GPU: one
+    line; a policy that does not exist: typer's choice error naming the option.
     """
-    for args in (
+    import torch
+
+    cases = [
         ["--driver", "hiro"],
         ["--policy", "learned", "--model", str(tmp_path / "no_model")],
         ["--scene", str(tmp_path / "missing.json")],
-    ):
+    ]
+    if not torch.cuda.is_available():
+        cases.append(["--device", "cuda"])
+    for args in cases:
         out = tmp_path / "run"
         proc = run_control("servo", *args, "--out", str(out))
         assert proc.returncode == 2, args

@@ -361,3 +361,37 @@ def test_bad_rank_and_device_flags_are_one_line(tmp_path):
             base + ["--data", str(tmp_path), "--device", "cuda"], capture_output=True, text=True
         )
         assert done.returncode == 2 and "no CUDA device" in done.stderr
+
+
+PAPER_BENCH = Path(__file__).resolve().parents[1] / "bench" / "paper_training.py"
+
+
+@pytest.mark.skipif(torch.cuda.is_available(), reason="a CUDA device is visible")
+def test_the_gpu_benchmark_without_a_gpu_says_so_in_one_line(tmp_path: Path) -> None:
+    """bench/paper_training.py --device cuda with no GPU: exit 1, one line, nothing written."""
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, str(PAPER_BENCH), "--work", str(tmp_path / "w")]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1 and not (tmp_path / "w").exists()
+    assert proc.stderr.strip() == "error: --device cuda: no CUDA device is visible to torch"
+
+
+@pytest.mark.slow  # 2-3 min: `make test-all`; the GPU run itself needs a GPU machine
+def test_the_gpu_benchmark_runs_its_whole_path_on_the_cpu(tmp_path: Path) -> None:
+    """The prepared GPU run, on the CPU: servo step, data and a bounded training, in its JSON."""
+    import subprocess
+    import sys
+
+    out = tmp_path / "paper.json"
+    cmd = [sys.executable, str(PAPER_BENCH), "--device", "cpu", "--pairs", "20"]
+    cmd += ["--minutes", "0.01", "--batch-size", "4", "--workers", "2"]
+    cmd += ["--work", str(tmp_path / "w"), "--json", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(out.read_text())
+    assert result["epochs"] == 1 and len(result["curve"]) == 1
+    assert result["servo_ms_device"] > 0 and result["data_s"] > 0
+    assert math.isfinite(result["curve"][0]["val"]["position_mm"])
+    assert (tmp_path / "w" / "train" / "curve.png").stat().st_size > 1000
