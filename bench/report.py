@@ -168,6 +168,9 @@ SECTIONS = [
         "`.venv/bin/python bench/servo.py --policy learned|oracle` (`--preset paper`: 640x480 "
         "renders and paper-sized, untrained networks)",
         "10 sessions from seeded Range 1 starts on the target-only scene, telemetry saved. "
+        "The mock arm runs in process and is paced as the robot is: over the bus the loop "
+        "sleeps its period while the arm moves and the telemetry worker logs the tick, so here "
+        "it waits for the worker there too (not counted). "
         "With no obstacle no step needs G, so CNN_avoid does not run here (the evaluation's "
         "0-3 obstacles time the steps where it does). The stages of one table are timed in "
         "the same run, so their shares hold on other machines; tables of different runs "
@@ -247,6 +250,14 @@ SECTIONS = [
         "one epoch of CNN_approach in one process and in two ranks with the same global batch "
         "(rank 0 validates alone at the epoch's end).",
     ),
+    (
+        "The paper preset on a GPU",
+        ["paper_cuda"],
+        "`python bench/paper_training.py --device cuda` on a machine with a GPU",
+        "The servo step at the paper preset with the networks on the GPU and on the CPU in the "
+        "same run, the 640x480 pairs generated, and CNN_approach trained for a bounded time: "
+        "one timed epoch, then the epochs that fit the budget, with the curve.",
+    ),
 ]
 
 
@@ -254,6 +265,7 @@ def _table(name: str, result: dict) -> str:
     import importlib
 
     module = "evaluate" if name.startswith("evaluate_") else name.split("_")[0]
+    module = "paper_training" if module == "paper" else module
     return importlib.import_module(f"bench.{module}").table(result)
 
 
