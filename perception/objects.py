@@ -31,6 +31,7 @@ import open3d as o3d
 from matplotlib.path import Path
 from scipy.sparse import coo_matrix, csr_matrix
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from .geometry import in_frame, rectangle, within, yaw_matrix
 
@@ -318,9 +319,11 @@ def fit_objects(
     pcd.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=3 * voxel, max_nn=12))
     pcd.orient_normals_towards_camera_location(camera)
     p, n = np.asarray(pcd.points), np.asarray(pcd.normals)
-    top = (np.abs(n[:, 2]) > TOP_NORMAL_Z) & (p[:, 2] - table_z > MIN_HEIGHT)
-    top_idx = np.flatnonzero(top)
-    labels = _clusters(p[top_idx], 2.5 * voxel)
+    above = np.flatnonzero(p[:, 2] - table_z > MIN_HEIGHT)
+    near = Neighbours(p[above], 2.5 * voxel)  # every clustering below is of these points
+    is_top = np.abs(n[above, 2]) > TOP_NORMAL_Z
+    top_idx = above[is_top]
+    labels = near.dbscan(is_top, 6)
     faces = []
     for label in range(labels.max(initial=-1) + 1):
         pts = p[top_idx[labels == label]]
@@ -328,8 +331,7 @@ def fit_objects(
             continue
         top_z = float(np.median(pts[:, 2]))
         faces.append((pts[np.abs(pts[:, 2] - top_z) < 0.003], top_z))  # the face, not its rim
-    above = np.flatnonzero(p[:, 2] - table_z > MIN_HEIGHT)
-    pieces, parts = _parts(p[above], 2.5 * voxel, PART_CELL, PART_GAP)
+    pieces, parts = _parts(p[above], near, PART_CELL, PART_GAP)
     part_of = np.full(len(p), -1)
     part_of[above] = parts
     candidates = []
@@ -369,8 +371,9 @@ def fit_objects(
     claimed = np.zeros(len(p), dtype=bool)
     for f in fits:
         claimed |= _inside(p, f.center[:2], f.yaw, f.size[:2], 0.01)
-    rest = np.flatnonzero(~claimed & (p[:, 2] - table_z > MIN_HEIGHT))
-    labels = _clusters(p[rest], 2.5 * voxel)
+    unclaimed = ~claimed[above]
+    rest = above[unclaimed]
+    labels = near.dbscan(unclaimed, 6)
     for label in range(labels.max(initial=-1) + 1):  # the second pass: no flat top
         idx = rest[labels == label]
         if len(idx) < min_open_points or p[idx, 2].min() - table_z > TOUCH_TOLERANCE:
@@ -410,15 +413,15 @@ def _share(part: np.ndarray, members: list[np.ndarray]) -> float:
 
 
 def _parts(
-    points: np.ndarray, eps: float, cell: float, gap: float
+    points: np.ndarray, near: Neighbours, cell: float, gap: float
 ) -> tuple[np.ndarray, np.ndarray]:
     """Piece and part labels (-1: noise) of the things that ``points`` form, seen from above.
 
-    DBSCAN pieces (``eps``) are joined when their footprints on a ``cell`` grid touch and
-    their height ranges are less than ``gap`` apart: a wing over a fuselage joins, a box held
-    well above the table by the robot stays apart.
+    DBSCAN pieces (the neighbours ``near`` of ``points``) are joined when their footprints on
+    a ``cell`` grid touch and their height ranges are less than ``gap`` apart: a wing over a
+    fuselage joins, a box held well above the table by the robot stays apart.
     """
-    pieces = _clusters(points, eps, 3)
+    pieces = near.dbscan(np.ones(len(points), dtype=bool), 3)
     n = pieces.max(initial=-1) + 1
     if n == 0:
         return pieces, pieces
@@ -430,8 +433,8 @@ def _parts(
     pair = np.unique(k * shape[1] + ij[:, 0] * width + ij[:, 1])  # each piece's cells, once
     owner, cells = pair // shape[1], pair % shape[1]
     occupied = csr_matrix((np.ones(len(pair)), (owner, cells)), shape=shape)
-    near = np.concatenate([cells + a * width + b for a in (-1, 0, 1) for b in (-1, 0, 1)])
-    grown = csr_matrix((np.ones(len(near)), (np.tile(owner, 9), near)), shape=shape)
+    around = np.concatenate([cells + a * width + b for a in (-1, 0, 1) for b in (-1, 0, 1)])
+    grown = csr_matrix((np.ones(len(around)), (np.tile(owner, 9), around)), shape=shape)
     touch = (grown @ occupied.T).tocoo()  # pieces in the same or a neighbouring cell
     a, b = touch.row, touch.col
     lo = np.full(n, np.inf)
@@ -528,11 +531,44 @@ def _kinds(top_xy: np.ndarray) -> tuple[str, ...]:
     return ("box",) if fill >= RECT_FILL else ("box", "cylinder")
 
 
-def _clusters(points: np.ndarray, eps: float, min_points: int = 6) -> np.ndarray:
-    """DBSCAN labels of ``points`` (-1: noise); open3d warns on an empty cloud, so skip it."""
-    if len(points) == 0:
-        return np.zeros(0, dtype=int)
-    return np.asarray(_pcd(points).cluster_dbscan(eps=eps, min_points=min_points))
+class Neighbours:
+    """The pairs of points within ``eps`` of each other, found once for every clustering.
+
+    The objects stage clusters three subsets of the points above the table at one radius (top
+    faces, pieces, what no fit claims): one KD-tree query (scipy) serves all three, where each
+    of open3d's DBSCANs searched the neighbours anew (a fifth of the stage on an HD frame).
+    """
+
+    def __init__(self, points: np.ndarray, eps: float) -> None:
+        pairs = cKDTree(points.reshape(-1, 3)).query_pairs(eps, output_type="ndarray")
+        self.a, self.b, self.n = pairs[:, 0], pairs[:, 1], len(points)
+
+    def dbscan(self, mask: np.ndarray, min_points: int) -> np.ndarray:
+        """DBSCAN labels (-1: noise) of the points ``mask`` selects, in their order.
+
+        Numbered as open3d's ``cluster_dbscan`` numbers them (tested equal): a core point has
+        ``min_points`` neighbours in the subset, itself included; connected core points form
+        a cluster, numbered in the order of its first point; a border point joins the
+        lowest-numbered cluster whose core it touches.
+        """
+        if not mask.any():
+            return np.zeros(0, dtype=int)
+        keep = mask[self.a] & mask[self.b]
+        a, b, n = self.a[keep], self.b[keep], self.n
+        core = mask & (np.bincount(a, minlength=n) + np.bincount(b, minlength=n) + 1 >= min_points)
+        both = core[a] & core[b]
+        graph = csr_matrix((np.ones(both.sum(), np.int8), (a[both], b[both])), shape=(n, n))
+        comp = connected_components(graph, directed=False)[1]
+        found, first = np.unique(comp[core], return_index=True)  # each cluster's first point
+        rank = np.empty(len(comp), dtype=int)
+        rank[found[np.argsort(first)]] = np.arange(len(found))
+        labels = np.full(n, np.iinfo(np.int64).max)
+        labels[core] = rank[comp[core]]
+        for s, t in ((a, b), (b, a)):
+            edge = core[s] & ~core[t]
+            np.minimum.at(labels, t[edge], labels[s[edge]])
+        labels[labels == np.iinfo(np.int64).max] = -1
+        return labels[mask]
 
 
 def _inside(

@@ -254,3 +254,29 @@ def test_a_toy_is_one_obstacle_and_what_the_robot_holds_is_none() -> None:
     box = next(f for f in fits if f is not toy_fit)
     assert box.kind == "box" and box.confidence > 0.5
     assert np.allclose(box.center, (-0.01, -0.17, 0.025), atol=0.003)
+
+
+def test_shared_neighbours_cluster_as_open3d_does() -> None:
+    """Neighbours.dbscan of any subset equals open3d's cluster_dbscan of it, label for label.
+
+    Blobs, thin bridges, sparse noise and border points between two clusters, at the two
+    min_points the objects stage uses.
+    """
+    import open3d as o3d
+
+    from perception.objects import Neighbours
+
+    rng = np.random.default_rng(4)
+    blobs = [rng.normal(c, 0.01, (300, 3)) for c in ((0, 0, 0), (0.06, 0, 0), (0.3, 0.1, 0))]
+    bridge = np.column_stack([np.linspace(0.0, 0.06, 12), np.zeros(12), np.zeros(12)])
+    points = np.vstack([*blobs, bridge, rng.uniform(-0.1, 0.4, (200, 3))])
+    points = points[rng.permutation(len(points))]
+    eps = 0.008
+    near = Neighbours(points, eps)
+    for mask in (np.ones(len(points), dtype=bool), rng.random(len(points)) < 0.6):
+        for min_points in (3, 6):
+            cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points[mask]))
+            expected = np.asarray(cloud.cluster_dbscan(eps=eps, min_points=min_points))
+            got = near.dbscan(mask, min_points)
+            assert expected.max() >= 2 and (expected == -1).sum() > 50
+            np.testing.assert_array_equal(got, expected)

@@ -83,7 +83,7 @@ def test_a_damaged_cache_file_is_exported_again(tmp_path: Path, monkeypatch) -> 
 
 
 def test_prepared_runs_onnx_on_the_cpu_and_eager_elsewhere(tmp_path: Path, monkeypatch) -> None:
-    """device cpu: the ONNX Runtime export; any other device: torch's kernels, same numbers."""
+    """On the CPU the ONNX Runtime export; on any other device torch's kernels, same numbers."""
     monkeypatch.setenv("TWINSERVO_CACHE", str(tmp_path))
     x, net = torch.randn(1, 3, 8, 8), _trained(3)
     on_cpu = runtime.prepared(net, "predict", x, device="cpu")
