@@ -238,8 +238,9 @@ SECTIONS = [
         "back through the live-camera path, against the folder's scene; the board-on-the-table "
         "calibration on twin renders with blur and noise; and, when present beside the "
         "repository, perception on two public 1280x720 robot-cell frames with labelled objects "
-        "(`stable`: the same number of fits on 3 runs). The eye-to-hand calibration with the "
-        "robot is measured by its test (`tests/test_calibration.py`).",
+        "(`stable`: the same number of fits on 7 runs; times are their medians). The "
+        "eye-to-hand calibration with the robot is measured by its test "
+        "(`tests/test_calibration.py`).",
     ),
     (
         "Beyond one process: Ray and DDP",
