@@ -541,6 +541,7 @@ class Neighbours:
 
     def __init__(self, points: np.ndarray, eps: float) -> None:
         pairs = cKDTree(points.reshape(-1, 3)).query_pairs(eps, output_type="ndarray")
+        pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]  # by row: CSR without a sort
         self.a, self.b, self.n = pairs[:, 0], pairs[:, 1], len(points)
 
     def dbscan(self, mask: np.ndarray, min_points: int) -> np.ndarray:
@@ -557,7 +558,8 @@ class Neighbours:
         a, b, n = self.a[keep], self.b[keep], self.n
         core = mask & (np.bincount(a, minlength=n) + np.bincount(b, minlength=n) + 1 >= min_points)
         both = core[a] & core[b]
-        graph = csr_matrix((np.ones(both.sum(), np.int8), (a[both], b[both])), shape=(n, n))
+        rows = np.concatenate([[0], np.cumsum(np.bincount(a[both], minlength=n))])
+        graph = csr_matrix((np.ones(both.sum(), np.int8), b[both], rows), shape=(n, n))
         comp = connected_components(graph, directed=False)[1]
         found, first = np.unique(comp[core], return_index=True)  # each cluster's first point
         rank = np.empty(len(comp), dtype=int)
