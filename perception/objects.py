@@ -541,8 +541,9 @@ class Neighbours:
 
     def __init__(self, points: np.ndarray, eps: float) -> None:
         pairs = cKDTree(points.reshape(-1, 3)).query_pairs(eps, output_type="ndarray")
-        pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]  # by row: CSR without a sort
-        self.a, self.b, self.n = pairs[:, 0], pairs[:, 1], len(points)
+        n = len(points)
+        pairs = pairs[np.argsort(pairs[:, 0].astype(np.int64) * n + pairs[:, 1])]  # CSR's order
+        self.a, self.b, self.n = pairs[:, 0], pairs[:, 1], n
 
     def dbscan(self, mask: np.ndarray, min_points: int) -> np.ndarray:
         """DBSCAN labels (-1: noise) of the points ``mask`` selects, in their order.
