@@ -77,21 +77,32 @@ def _pcd(points: np.ndarray, normals: np.ndarray | None = None) -> o3d.geometry.
 
 
 def template(
-    kind: str, size: tuple[float, float, float], step: float = 0.003
+    kind: str,
+    size: tuple[float, float, float],
+    step: float = 0.003,
+    view: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Surface points and outward normals of a primitive centred at the origin.
 
     The spacing ``step`` [m] widens for large primitives so that no template has more than
     about MAX_TEMPLATE_POINTS points: ICP's cost grows with them, its accuracy on a 30 cm
-    object does not need 5 mm spacing.
+    object does not need 5 mm spacing. With ``view`` (the camera in the primitive's frame)
+    the flat faces turned away from it are left out: every point of a flat face sees the
+    camera or none does, and ICP uses only what the camera can see.
     """
     ex, ey, ez = size
+
+    def away(axis: int, sign: float) -> bool:  # clearly behind the face's plane
+        return view is not None and sign * view[axis] < size[axis] / 2 - 1e-6
+
     area = 2 * (ex * ey + ey * ez + ex * ez) if kind == "box" else np.pi * ex * (ez + ex / 2)
     step = max(step, float(np.sqrt(area / MAX_TEMPLATE_POINTS)))
     pts, nrm = [], []
     if kind == "box":
         for axis in range(3):
             for sign in (-1.0, 1.0):
+                if away(axis, sign):
+                    continue
                 others = [a for a in range(3) if a != axis]
                 g = [np.arange(-size[a] / 2, size[a] / 2 + 1e-9, step) for a in others]
                 uu, vv = np.meshgrid(*g, indexing="ij")
@@ -114,9 +125,13 @@ def template(
         xx, yy = np.meshgrid(gx, gx, indexing="ij")
         inside = xx**2 + yy**2 <= r * r
         for sign in (-1.0, 1.0):
+            if away(2, sign):
+                continue
             disc = np.stack([xx[inside], yy[inside], np.full(inside.sum(), sign * ez / 2)], 1)
             pts.append(disc)
             nrm.append(np.tile([0.0, 0.0, sign], (len(disc), 1)))
+    if not pts:  # a camera inside the box sees no face of it
+        return np.zeros((0, 3)), np.zeros((0, 3))
     return np.concatenate(pts), np.concatenate(nrm)
 
 
@@ -199,10 +214,10 @@ def _fit_kind(
     if seen is not None:
         centre_xy, lx, ly = seen[0], 2 * seen[1], 2 * seen[1]
     size = (lx, ly, height)
-    pts, nrm = template(kind, size, step=0.005)
     T = np.eye(4)
     T[:3, :3] = yaw_matrix(yaw)
     T[:3, 3] = (*centre_xy, table_z + height / 2)
+    pts, nrm = template(kind, size, step=0.005, view=T[:3, :3].T @ (camera - T[:3, 3]))
     world_pts = pts @ T[:3, :3].T + T[:3, 3]
     world_nrm = nrm @ T[:3, :3].T
     keep = _visible(world_pts, world_nrm, camera) & (world_pts[:, 2] > table_z + 0.004)

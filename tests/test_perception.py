@@ -280,3 +280,19 @@ def test_shared_neighbours_cluster_as_open3d_does() -> None:
             got = near.dbscan(mask, min_points)
             assert expected.max() >= 2 and (expected == -1).sum() > 50
             np.testing.assert_array_equal(got, expected)
+
+
+def test_a_template_built_for_a_view_holds_every_point_that_view_sees() -> None:
+    """Leaving out the flat faces turned away from the camera drops no visible point."""
+    from perception.objects import _visible, template
+
+    rng = np.random.default_rng(5)
+    for kind in ("box", "cylinder"):
+        for _ in range(20):
+            size = tuple(rng.uniform(0.03, 0.25, 3))
+            view = rng.normal(0, 1, 3) * 0.6 + (0, 0, 0.5)
+            full, full_n = template(kind, size, 0.005)
+            some, some_n = template(kind, size, 0.005, view=view)
+            seen, seen_some = _visible(full, full_n, view), _visible(some, some_n, view)
+            assert len(some) < len(full)
+            np.testing.assert_array_equal(some[seen_some], full[seen])
