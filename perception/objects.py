@@ -551,7 +551,7 @@ class Neighbours:
 
     The objects stage clusters three subsets of the points above the table at one radius (top
     faces, pieces, what no fit claims): one KD-tree query (scipy) serves all three, where each
-    of open3d's DBSCANs searched the neighbours anew (a fifth of the stage on an HD frame).
+    of open3d's DBSCANs searched the neighbours anew (about a tenth of an HD frame's time).
     """
 
     def __init__(self, points: np.ndarray, eps: float) -> None:
