@@ -17,17 +17,19 @@ def back_project(frame: RGBDFrame, stride: int = 1) -> tuple[np.ndarray, np.ndar
     """
     c = frame.camera
     depth = frame.depth[::stride, ::stride]
-    v, u = np.mgrid[0 : frame.depth.shape[0] : stride, 0 : frame.depth.shape[1] : stride]
     ok = np.isfinite(depth) & (depth > 0)
-    z = depth[ok].astype(np.float64)
-    uu, vv = u[ok].astype(np.float64), v[ok].astype(np.float64)
+    rows, cols = np.nonzero(ok)  # row-major, as the mask's own order
+    z = depth[rows, cols].astype(np.float64)
+    uu, vv = (cols * stride).astype(np.float64), (rows * stride).astype(np.float64)
     uv = np.stack([uu, vv], axis=1)
     if c.distortion and any(c.distortion):  # the ray of each pixel through the lens model
         xy = cv2.undistortPoints(uv.reshape(-1, 1, 2), frame.K, np.asarray(c.distortion))
-        xy = xy.reshape(-1, 2).astype(np.float64)
+        x, y = xy[:, 0, 0].astype(np.float64), xy[:, 0, 1].astype(np.float64)
     else:
-        xy = np.stack([(uu - c.cx) / c.fx, (vv - c.cy) / c.fy], axis=1)
-    return np.column_stack([xy * z[:, None], z]), uv
+        x, y = (uu - c.cx) / c.fx, (vv - c.cy) / c.fy
+    points = np.empty((len(z), 3))
+    points[:, 0], points[:, 1], points[:, 2] = x * z, y * z, z
+    return points, uv
 
 
 def transform(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
