@@ -135,8 +135,9 @@ def prepared(
     """``net.method`` as the servo runs it on ``device``: ONNX Runtime on the CPU, else eager.
 
     ONNX Runtime's CPU build has no GPU provider, and on a GPU torch's own kernels are the
-    fast path: there the method runs eagerly on the device, in eval mode. Either way the
-    function takes and returns CPU tensors, so the policy does not care where it runs.
+    fast path: for any device but ``"cpu"`` (``cuda``, ``cuda:1``; ``cpu:0`` takes the same
+    path on the CPU, which is how it is tested without a GPU) the method runs eagerly there,
+    in eval mode. Either way the function takes and returns CPU tensors.
     """
     return compiled(net, method, *inputs) if device == "cpu" else eager(net, method, device)
 

@@ -95,18 +95,37 @@ def test_prepared_runs_onnx_on_the_cpu_and_eager_elsewhere(tmp_path: Path, monke
         torch.testing.assert_close(elsewhere(x), net.predict(x), atol=1e-6, rtol=0)
 
 
-@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
-def test_the_learned_policy_on_cuda_gives_the_cpu_step() -> None:
-    """The shipped networks on the GPU: the same Δx and G as ONNX Runtime's to 1e-4."""
+def _policy_step(device: str) -> tuple:
+    """The shipped policy's Δx and G for one seeded pair of images, its networks on ``device``."""
     import numpy as np
 
     from control.policy import LearnedPolicy
 
     rng = np.random.default_rng(0)
-    on_cpu, on_gpu = LearnedPolicy.load(), LearnedPolicy.load(device="cuda")
-    w, h = on_cpu.image_size
+    policy = LearnedPolicy.load(device=device)
+    w, h = policy.image_size
     goal, current = (rng.integers(0, 255, (h, w, 3), dtype=np.uint8) for _ in range(2))
     world = SimpleNamespace(scene=SimpleNamespace(target=SimpleNamespace(kind="box")))
-    a, b = on_cpu.act(current, goal, world), on_gpu.act(current, goal, world)
-    np.testing.assert_allclose(a.v_g, b.v_g, atol=1e-4)
-    np.testing.assert_allclose(a.safety(), b.safety(), atol=1e-4)
+    out = policy.act(current, goal, world)
+    return out.v_g, out.safety()
+
+
+def test_the_learned_policy_on_the_eager_path_gives_the_onnx_step() -> None:
+    """The path a GPU takes (any device but "cpu"; here "cpu:0"): the same Δx and G."""
+    import numpy as np
+
+    onnx_dx, onnx_g = _policy_step("cpu")
+    eager_dx, eager_g = _policy_step("cpu:0")
+    np.testing.assert_allclose(eager_dx, onnx_dx, atol=1e-5)
+    np.testing.assert_allclose(eager_g, onnx_g, atol=1e-5)
+    assert np.abs(onnx_dx).max() > 1e-3  # a real step, not zeros on both sides
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_the_learned_policy_on_cuda_gives_the_cpu_step() -> None:
+    """The shipped networks on the GPU: the same Δx and G as ONNX Runtime's to 1e-4."""
+    import numpy as np
+
+    (cpu_dx, cpu_g), (gpu_dx, gpu_g) = _policy_step("cpu"), _policy_step("cuda")
+    np.testing.assert_allclose(gpu_dx, cpu_dx, atol=1e-4)
+    np.testing.assert_allclose(gpu_g, cpu_g, atol=1e-4)
