@@ -10,9 +10,8 @@ Sessions start from seeded Range 1 poses on fixtures/scenes/target_only (no obst
 oracle stalls with obstacles, see the README), the mock arm in process and paced as the robot
 is (:class:`PacedMock`), telemetry saved to a temporary .rrd. With no obstacle no step needs
 G, so CNN_avoid never runs here; `control evaluate` (0-3 obstacles) times the steps where it
-does. Compute time per iteration = render +
-policy + QP + I/O (the paper: 1.2 s on a GPU); telemetry is reported beside it. Target:
-median <= 5 ms, telemetry <= 1 ms.
+does. Compute time per iteration = render + policy + QP + I/O (the paper: 1.2 s on a GPU);
+telemetry is reported beside it. Target: median <= 5 ms, telemetry <= 1 ms.
 """
 
 from __future__ import annotations
