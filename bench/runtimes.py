@@ -37,7 +37,7 @@ import torch  # noqa: E402
 from bench.results_io import write_json  # noqa: E402
 from control.checkpoint import SHIPPED, load_network  # noqa: E402
 from control.networks import _inference_copy  # noqa: E402
-from control.runtime import _Method, _with_weights, export  # noqa: E402
+from control.runtime import _Method, onnx_model  # noqa: E402
 
 STEPS = ("coarse step", "fine step", "avoid")
 EQUAL = 1e-5
@@ -116,7 +116,7 @@ def _steps(fine, avoid, image, goal) -> dict[str, dict[str, Callable[[], np.ndar
     def model(net: torch.nn.Module, method: str, *inputs: torch.Tensor) -> Path:
         """The graph the servo's runtime loads (control.runtime), as a file for both."""
         path = folder / f"{type(net).__name__}_{method}_{len(inputs[0])}.onnx"
-        path.write_bytes(_with_weights(export(net, method, inputs), _Method(net, method)))
+        path.write_bytes(onnx_model(net, method, inputs))
         return path
 
     paths = {

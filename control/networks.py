@@ -78,19 +78,23 @@ def correlation(f1: torch.Tensor, f2: torch.Tensor, d: int) -> torch.Tensor:
     """FlowNetC's correlation: (B, (2d+1)², H, W) channel means of f1 · shifted f2.
 
     Channel ``i (2d+1) + j`` holds ``mean_c f1[c, y, x] f2[c, y + i - d, x + j - d]`` (zero
-    outside f2). It is computed as one matrix product of every f1 position with every position
-    of the zero-padded f2, from which each position's window is gathered: a dozen times faster
-    to train than 81 shifted products (whose backward allocates a padded gradient per shift),
-    at the cost of an (H W) x (H + 2d)(W + 2d) matrix per sample (0.4 MB at the cpu preset,
-    154 MB at the paper preset: mind the batch size there).
+    outside f2). It is computed as one matrix product of every f1 position with every f2
+    position and one zero position, from which each position's window is gathered (a
+    displacement outside f2 reads the zero): a dozen times faster to train than 81 shifted
+    products (whose backward allocates a padded gradient per shift), at the cost of an
+    (H W) x (H W + 1) matrix per sample (0.15 MB at the cpu preset, 92 MB at the paper preset:
+    mind the batch size there).
     """
     b, c, h, w = f1.shape
-    k, wide = 2 * d + 1, w + 2 * d
+    k = 2 * d + 1
     y, x, s = (torch.arange(n, device=f1.device) for n in (h, w, k))
-    rows, cols = y.view(h, 1, 1, 1) + s.view(1, 1, k, 1), x.view(1, w, 1, 1) + s.view(1, 1, 1, k)
-    window = (rows * wide + cols).reshape(1, h * w, k * k).expand(b, -1, -1)
-    products = torch.bmm(f1.flatten(2).transpose(1, 2), F.pad(f2, (d, d, d, d)).flatten(2))
-    return (products.gather(2, window) / c).transpose(1, 2).reshape(b, k * k, h, w)
+    rows = y.view(h, 1, 1, 1) + s.view(1, 1, k, 1) - d
+    cols = x.view(1, w, 1, 1) + s.view(1, 1, 1, k) - d
+    inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
+    window = torch.where(inside, rows * w + cols, h * w).reshape(1, h * w, k * k)
+    products = torch.bmm(f1.flatten(2).transpose(1, 2), F.pad(f2.flatten(2), (0, 1)))
+    gathered = products.gather(2, window.expand(b, -1, -1)) / c
+    return gathered.transpose(1, 2).reshape(b, k * k, h, w)
 
 
 def _to_input(images: torch.Tensor) -> torch.Tensor:

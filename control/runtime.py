@@ -18,6 +18,7 @@ in milliseconds.
 from __future__ import annotations
 
 import contextlib
+import copy
 import hashlib
 import io
 import logging
@@ -31,10 +32,17 @@ import numpy as np
 import onnx
 import onnxruntime as ort
 import torch
+import torch.nn.functional as F
 from google.protobuf.message import DecodeError
 from onnx import numpy_helper
 from onnxscript import optimizer
 from torch import nn
+
+#: ONNX Runtime runs a CPU convolution in its blocked channel layout (NCHWc) only when its input
+#: channels are a multiple of the SIMD block (16 floats with AVX-512, 8 with AVX2); any other
+#: takes a slower generic path. CNN_approach's first head convolution (81 correlation and 16
+#: redirect channels) took 1.7x the time of its zero-padded form there (ORT's profiler).
+BLOCK = 16
 
 
 def cache_dir() -> Path:
@@ -103,6 +111,69 @@ def export(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) -> Pat
     return path
 
 
+class _ZeroChannels(nn.Module):
+    """Appends ``n`` zero channels to a (B, C, H, W) input."""
+
+    def __init__(self, n: int) -> None:
+        super().__init__()
+        self.n = n
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return F.pad(x, (0, 0, 0, 0, 0, self.n))
+
+
+def aligned(net: nn.Module) -> nn.Module:
+    """``net``, or a copy whose convolutions take a multiple of :data:`BLOCK` input channels.
+
+    Each such convolution gets zero input channels and zero weights for them, so its outputs
+    are the same sums (to rounding); the image's three-channel convolution, which ONNX Runtime
+    blocks as it is, stays. The caller's network is never changed.
+    """
+
+    def odd(m: nn.Module) -> bool:
+        if not isinstance(m, nn.Conv2d) or m.groups != 1:
+            return False
+        return m.in_channels > BLOCK and m.in_channels % BLOCK != 0
+
+    if not any(odd(m) for m in net.modules()):
+        return net
+    net = copy.deepcopy(net)
+    for name, conv in [(n, m) for n, m in net.named_modules() if odd(m)]:
+        extra = -conv.in_channels % BLOCK
+        wide = nn.Conv2d(
+            conv.in_channels + extra,
+            conv.out_channels,
+            conv.kernel_size,
+            conv.stride,
+            conv.padding,
+            conv.dilation,
+            bias=conv.bias is not None,
+            padding_mode=conv.padding_mode,
+        )
+        with torch.no_grad():
+            wide.weight.copy_(F.pad(conv.weight, (0, 0, 0, 0, 0, extra)))
+            if conv.bias is not None:
+                wide.bias.copy_(conv.bias)
+        parent, _, child = name.rpartition(".")
+        setattr(net.get_submodule(parent), child, nn.Sequential(_ZeroChannels(extra), wide))
+    return net
+
+
+def onnx_model(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) -> bytes:
+    """The optimised ONNX graph of ``net.method`` (:func:`aligned`) with its weights.
+
+    Raises:
+        RuntimeError: as :func:`_with_weights`.
+    """
+    net = aligned(net)
+    path = export(net, method, inputs)
+    try:
+        return _with_weights(path, _Method(net, method))
+    except DecodeError:  # a damaged cache file: export again
+        path.unlink()
+        return _with_weights(export(net, method, inputs), _Method(net, method))
+
+
 def _dtype(init: onnx.TensorProto) -> np.dtype:
     return np.dtype(onnx.helper.tensor_dtype_to_np_dtype(init.data_type))
 
@@ -164,12 +235,7 @@ def compiled(
     options = ort.SessionOptions()
     options.intra_op_num_threads = options.inter_op_num_threads = threads
     options.log_severity_level = 3  # errors only: its graph optimiser's notes are not ours
-    path = export(net, method, inputs)
-    try:
-        model = _with_weights(path, _Method(net, method))
-    except DecodeError:  # a damaged cache file: export again
-        path.unlink()
-        model = _with_weights(export(net, method, inputs), _Method(net, method))
+    model = onnx_model(net, method, inputs)
     session = ort.InferenceSession(model, options, providers=["CPUExecutionProvider"])
     names = [i.name for i in session.get_inputs()]
 

@@ -95,6 +95,40 @@ def test_prepared_runs_onnx_on_the_cpu_and_eager_elsewhere(tmp_path: Path, monke
         torch.testing.assert_close(elsewhere(x), net.predict(x), atol=1e-6, rtol=0)
 
 
+class _Wide(nn.Module):
+    """An image convolution, then one of 97 input channels (as CNN_approach's head has)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.image, self.odd = nn.Conv2d(3, 97, 3, bias=False), nn.Conv2d(97, 8, 3, padding=1)
+
+    def predict(self, x: torch.Tensor) -> torch.Tensor:
+        return self.odd(torch.relu(self.image(x)))
+
+
+def test_convolutions_are_padded_to_the_runtimes_block_with_the_same_outputs(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """Every convolution the runtime runs takes a multiple of 16 channels (or the image's 3)."""
+    import onnx
+
+    monkeypatch.setenv("TWINSERVO_CACHE", str(tmp_path))
+    torch.manual_seed(4)
+    net, x = _Wide().eval(), torch.randn(2, 3, 10, 12)
+    copy = runtime.aligned(net)
+    assert (net.odd.in_channels, copy.odd[1].in_channels) == (97, 112)  # the caller's as it was
+    small = _trained(0)
+    assert runtime.aligned(small) is small  # nothing to pad: no copy
+    model = onnx.load_from_string(runtime.onnx_model(net, "predict", (x,)))
+    weights = {i.name: tuple(i.dims) for i in model.graph.initializer}
+    inputs = sorted(weights[n.input[1]][1] for n in model.graph.node if n.op_type == "Conv")
+    assert inputs == [3, 112]
+    run = runtime.compiled(net, "predict", x)
+    with torch.inference_mode():
+        torch.testing.assert_close(copy.predict(x), net.predict(x), atol=1e-5, rtol=0)
+        torch.testing.assert_close(run(x), net.predict(x), atol=1e-5, rtol=0)
+
+
 def _policy_step(device: str) -> tuple:
     """The shipped policy's Δx and G for one seeded pair of images, its networks on ``device``."""
     import numpy as np
