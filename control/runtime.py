@@ -149,6 +149,7 @@ def aligned(net: nn.Module) -> nn.Module:
             conv.dilation,
             bias=conv.bias is not None,
             padding_mode=conv.padding_mode,
+            dtype=conv.weight.dtype,
         )
         with torch.no_grad():
             wide.weight.copy_(F.pad(conv.weight, (0, 0, 0, 0, 0, extra)))
