@@ -559,7 +559,7 @@ class Neighbours:
         tree = cKDTree(points.reshape(-1, 3), balanced_tree=False, compact_nodes=False)
         pairs = tree.query_pairs(eps, output_type="ndarray")
         n = len(points)
-        pairs = pairs[np.argsort(pairs[:, 0].astype(np.int64) * n + pairs[:, 1])]  # CSR's order
+        pairs = pairs[np.argsort(pairs[:, 0])]  # CSR's rows (a row's columns in any order)
         self.a, self.b, self.n = pairs[:, 0], pairs[:, 1], n
 
     def dbscan(self, mask: np.ndarray, min_points: int) -> np.ndarray:
