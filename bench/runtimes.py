@@ -40,6 +40,7 @@ from control.networks import _inference_copy  # noqa: E402
 from control.runtime import _Method, onnx_model  # noqa: E402
 
 STEPS = ("coarse step", "fine step", "avoid")
+SERVO = "onnxruntime"  # what control/runtime.py runs
 EQUAL = 1e-5
 
 
@@ -165,6 +166,7 @@ def table(result: dict) -> str:
         f"  equal to eager within {EQUAL:g}: "
         + ", ".join(n for n, r in rows.items() if all(r[s]["max_diff"] <= EQUAL for s in STEPS))
     )
+    lines.append(f"  target: the servo's runtime ({SERVO}) fine step <= 0.6x TorchScript's")
     return "\n".join(lines)
 
 
