@@ -79,20 +79,22 @@ def correlation(f1: torch.Tensor, f2: torch.Tensor, d: int) -> torch.Tensor:
 
     Channel ``i (2d+1) + j`` holds ``mean_c f1[c, y, x] f2[c, y + i - d, x + j - d]`` (zero
     outside f2). It is computed as one matrix product of every f1 position with every f2
-    position and one zero position, from which each position's window is gathered (a
-    displacement outside f2 reads the zero): a dozen times faster to train than 81 shifted
+    position and a few zero positions, from which each position's window is gathered (a
+    displacement outside f2 reads a zero): a dozen times faster to train than 81 shifted
     products (whose backward allocates a padded gradient per shift), at the cost of an
-    (H W) x (H W + 1) matrix per sample (0.15 MB at the cpu preset, 92 MB at the paper preset:
-    mind the batch size there).
+    (H W) x (H W + 16) matrix per sample (0.16 MB at the cpu preset, 92 MB at the paper
+    preset: mind the batch size there). The zeros fill the product's rows to a multiple of 16
+    floats: with one zero (193 columns) the CPU's matrix products rounded differently from
+    run to run, and training was not repeatable to the last digit.
     """
     b, c, h, w = f1.shape
-    k = 2 * d + 1
+    k, zeros = 2 * d + 1, 16 - (h * w) % 16
     y, x, s = (torch.arange(n, device=f1.device) for n in (h, w, k))
     rows = y.view(h, 1, 1, 1) + s.view(1, 1, k, 1) - d
     cols = x.view(1, w, 1, 1) + s.view(1, 1, 1, k) - d
     inside = (rows >= 0) & (rows < h) & (cols >= 0) & (cols < w)
     window = torch.where(inside, rows * w + cols, h * w).reshape(1, h * w, k * k)
-    products = torch.bmm(f1.flatten(2).transpose(1, 2), F.pad(f2.flatten(2), (0, 1)))
+    products = torch.bmm(f1.flatten(2).transpose(1, 2), F.pad(f2.flatten(2), (0, zeros)))
     gathered = products.gather(2, window.expand(b, -1, -1)) / c
     return gathered.transpose(1, 2).reshape(b, k * k, h, w)
 
