@@ -8,11 +8,11 @@ are deprecated in the pinned torch.
 
 Exporting a network method takes a few seconds, so each export is kept in a cache folder
 (``$TWINSERVO_CACHE``, default ``~/.cache/twinservo``), named by a hash of the architecture
-(the config, every parameter's name and shape), the method, the input shapes and the torch
-version, not of the weights: the exporter keeps each parameter and buffer as an initializer
-named after it, and a session puts its own network's values into them. The first session of
-an architecture on a machine pays for the export; later ones, trained or not, load the graph
-in milliseconds.
+(the config, every parameter's name and shape, the source files of its module classes), the
+method, the input shapes and the torch version, not of the weights: the exporter keeps each
+parameter and buffer as an initializer named after it, and a session puts its own network's
+values into them. The first session of an architecture on a machine pays for the export;
+later ones, trained or not, load the graph in milliseconds.
 """
 
 from __future__ import annotations
@@ -59,7 +59,19 @@ def _key(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) -> str:
         h.update(f"{tuple(t.shape)} {t.dtype}".encode())
     for name, value in net.state_dict().items():
         h.update(f"{name} {tuple(value.shape)} {value.dtype}".encode())
+    for path in _sources(net):  # an edited forward (same shapes) is another graph
+        h.update(path.read_bytes())
     return h.hexdigest()[:20]
+
+
+def _sources(net: nn.Module) -> list[Path]:
+    """The source files of ``net``'s module classes outside torch (its version is hashed)."""
+    files = set()
+    for m in net.modules():
+        name = getattr(sys.modules.get(type(m).__module__), "__file__", None)
+        if name is not None and not type(m).__module__.startswith("torch."):
+            files.add(Path(name))
+    return sorted(files)
 
 
 class _Method(nn.Module):

@@ -95,6 +95,37 @@ def test_prepared_runs_onnx_on_the_cpu_and_eager_elsewhere(tmp_path: Path, monke
         torch.testing.assert_close(elsewhere(x), net.predict(x), atol=1e-6, rtol=0)
 
 
+_EDITED = """import torch
+from torch import nn
+
+
+class Net(nn.Module):
+    def __init__(self):
+        super().__init__()
+        self.fc = nn.Linear(4, 3)
+
+    def predict(self, x):
+        return self.fc(x){}
+"""
+
+
+def test_an_edited_forward_is_exported_again(tmp_path: Path, monkeypatch) -> None:
+    """Same parameters, other code: a new cache entry, which runs the new code."""
+    import importlib
+
+    monkeypatch.setenv("TWINSERVO_CACHE", str(tmp_path / "cache"))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    x, outputs, module = torch.randn(2, 4), [], None
+    for tail in ("", " * 2.0"):
+        (tmp_path / "_edited_net.py").write_text(_EDITED.format(tail))
+        module = importlib.reload(module) if module else importlib.import_module("_edited_net")
+        torch.manual_seed(0)
+        net = module.Net().eval()
+        outputs.append(runtime.compiled(net, "predict", x)(x))
+    assert len(list((tmp_path / "cache" / "onnx").glob("*.onnx"))) == 2
+    torch.testing.assert_close(outputs[1], 2 * outputs[0], atol=1e-5, rtol=0)
+
+
 class _Wide(nn.Module):
     """An image convolution, then one of 97 input channels (as CNN_approach's head has)."""
 
