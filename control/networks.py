@@ -82,7 +82,7 @@ def correlation(f1: torch.Tensor, f2: torch.Tensor, d: int) -> torch.Tensor:
     position and a few zero positions, from which each position's window is gathered (a
     displacement outside f2 reads a zero): a dozen times faster to train than 81 shifted
     products (whose backward allocates a padded gradient per shift), at the cost of an
-    (H W) x (H W + 16) matrix per sample (0.16 MB at the cpu preset, 92 MB at the paper
+    (H W) x (H W + z) matrix per sample, z <= 16 (0.16 MB at the cpu preset, 92 MB at the paper
     preset: mind the batch size there). The zeros fill the product's rows to a multiple of 16
     floats: with one zero (193 columns) the CPU's matrix products rounded differently from
     run to run, and training was not repeatable to the last digit.
