@@ -80,3 +80,27 @@ def test_renderer_refuses_a_size_above_the_buffer(example_scene) -> None:
     world = World(example_scene)
     with pytest.raises(ValueError, match="exceeds the offscreen buffer"):
         CameraRenderer(world.model, CAMERA_NAME, 1280, 960)
+
+
+def test_renderers_share_the_threads_context_and_draw_as_mujocos_own(example_scene) -> None:
+    """Colour and depth equal a plain mujoco.Renderer's; closing one renderer leaves the other."""
+    import mujoco
+
+    world = World(example_scene)
+    with mujoco.Renderer(world.model, 96, 128) as plain:
+        plain.update_scene(world.data, camera=CAMERA_NAME)
+        for flag in (mujoco.mjtRndFlag.mjRND_SHADOW, mujoco.mjtRndFlag.mjRND_REFLECTION):
+            plain.scene.flags[flag] = False
+        rgb = plain.render()
+        plain.enable_depth_rendering()
+        depth = plain.render()
+    first = CameraRenderer(world.model, CAMERA_NAME, 128, 96)
+    with CameraRenderer(World(example_scene).model, CAMERA_NAME, 128, 96) as second:
+        assert first._renderer._gl_context is second._renderer._gl_context
+        np.testing.assert_array_equal(second.rgb(world.data), rgb)
+    np.testing.assert_array_equal(first.rgb(world.data), rgb)
+    np.testing.assert_array_equal(first.depth(world.data), depth)
+    assert rgb.std() > 10 and np.ptp(depth) > 0.01  # a real picture, not a blank buffer
+    first.close()
+    with CameraRenderer(world.model, CAMERA_NAME, 128, 96) as third:
+        np.testing.assert_array_equal(third.rgb(world.data), rgb)

@@ -2,11 +2,14 @@
 
 Rendering runs on Mesa's llvmpipe through EGL; shadows and multisampling are off, which makes
 a VGA frame about ten times cheaper on llvmpipe and changes nothing the
-networks need.
+networks need. Every renderer of a thread draws in one GL context: a fresh context's first
+MuJoCo render context and frame took 75-95 ms on llvmpipe, a later one in the same context 5 ms,
+and a data set, an evaluation or a capture makes one renderer per scene.
 """
 
 from __future__ import annotations
 
+import threading
 from typing import NamedTuple
 
 import mujoco
@@ -63,6 +66,56 @@ def project(points_world: np.ndarray, world_T_cam: np.ndarray, k: Intrinsics) ->
     return np.stack([k.fx * cv[:, 0] / z + k.cx, k.fy * cv[:, 1] / z + k.cy, z], axis=1)
 
 
+_THREAD = threading.local()
+
+
+def _thread_context() -> mujoco.GLContext:
+    """This thread's GL context, made on first use and kept for the process's life.
+
+    Per thread because a context is current in one thread at a time.
+    """
+    if getattr(_THREAD, "gl", None) is None:
+        _THREAD.gl = mujoco.GLContext(1, 1)  # draws into MuJoCo's offscreen buffer, any size
+    return _THREAD.gl
+
+
+class _SharedRenderer(mujoco.Renderer):
+    """``mujoco.Renderer`` on the thread's GL context, its scene sized to the model.
+
+    Sets what ``Renderer.__init__`` sets (mujoco is pinned; tests/test_camera.py holds its
+    images to a plain ``mujoco.Renderer``'s), but takes the shared context instead of creating
+    one, and allocates room for the model's geoms rather than 10,000 (11 ms per renderer).
+    """
+
+    def __init__(self, model: mujoco.MjModel, height: int, width: int) -> None:
+        self._gl_context, self._mjr_context = None, None  # close() is safe if this raises
+        self._width, self._height, self._model = width, height, model
+        self._scene = mujoco.MjvScene(model=model, maxgeom=max(500, 4 * model.ngeom))
+        self._scene_option = mujoco.MjvOption()
+        self._rect = mujoco.MjrRect(0, 0, width, height)
+        self._depth_rendering = self._segmentation_rendering = False
+        context = _thread_context()
+        context.make_current()
+        self._mjr_context = mujoco.MjrContext(model, mujoco.mjtFontScale.mjFONTSCALE_150.value)
+        self._gl_context = context
+        mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._mjr_context)
+        self._mjr_context.readDepthMap = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+
+    def render(self, *, out: np.ndarray | None = None) -> np.ndarray:
+        """Bind this renderer's offscreen buffer (the context's last renderer bound its own)."""
+        if self._mjr_context is not None and self._gl_context is not None:
+            self._gl_context.make_current()
+            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._mjr_context)
+        return super().render(out=out)
+
+    def close(self) -> None:
+        """Free this renderer's MuJoCo render context; the thread's GL context stays."""
+        if self._mjr_context is not None and self._gl_context is not None:
+            with self._gl_context.as_current():
+                self._mjr_context.free()
+        self._mjr_context = self._gl_context = None
+
+
 class CameraRenderer:
     """Colour and depth images from one camera of a compiled model.
 
@@ -84,7 +137,7 @@ class CameraRenderer:
         self.model = model
         self.camera_id = model.camera(camera).id
         self.intrinsics = intrinsics(model, self.camera_id, width, height)
-        self._renderer = mujoco.Renderer(model, height=height, width=width)
+        self._renderer = _SharedRenderer(model, height=height, width=width)
 
     def _update(self, data: mujoco.MjData) -> None:
         self._renderer.update_scene(data, camera=self.camera_id)
@@ -107,7 +160,7 @@ class CameraRenderer:
             self._renderer.disable_depth_rendering()
 
     def close(self) -> None:
-        """Free the GL context."""
+        """Free the render context (the thread's GL context is kept for the next renderer)."""
         self._renderer.close()
 
     def __enter__(self) -> CameraRenderer:
