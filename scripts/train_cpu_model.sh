@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The cpu model from nothing: the twin's data sets, the coarse and fine CNN_approach, CNN_avoid,
 # then `control export`. Two schedules on the same data (docs/training.md has their timings and
-# held-out errors): the default one-hour one (bfloat16 steps; 52 min on a 2-core Xeon with
+# held-out errors): the default one-hour one (bfloat16 steps; 50 min on a 2-core Xeon with
 # bfloat16 units), and RECIPE=shipped, the longer schedule control/weights/cpu was trained
 # with. PRECISION=float32 on a CPU without bfloat16 units. Every step resumes: rerun the
 # script after an interruption and it continues where it stopped.
@@ -40,13 +40,13 @@ if [ "$RECIPE" = shipped ]; then
     --out $R/fine120s
   step $C train avoid --data data/avoid --epochs 20 $P --out $R/avoid
 else
-  # 16 coarse epochs; the fine network 4 epochs on the first 20,000 fine pairs, then 4 on all
+  # 16 coarse epochs; the fine network 4 epochs on the first 20,000 fine pairs, then 8 on all
   # 120,000 with half of each batch read backwards (--swap); CNN_avoid 10 epochs.
   step $C train approach --data data/A --data data/B --data data/C --epochs 16 $P \
     --out $R/approach
   step $C train approach --data data/fine --init $R/approach --epochs 4 --lr 3e-4 $P \
     --out $R/fine
-  step $C train approach "${FINE[@]}" --init $R/fine --epochs 4 --lr 1.5e-4 --swap $P \
+  step $C train approach "${FINE[@]}" --init $R/fine --epochs 8 --lr 1.5e-4 --swap $P \
     --out $R/fine120s
   step $C train avoid --data data/avoid --epochs 10 $P --out $R/avoid
 fi
