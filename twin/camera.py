@@ -79,7 +79,7 @@ def _thread_context() -> mujoco.GLContext:
     return _THREAD.gl
 
 
-class _SharedRenderer(mujoco.Renderer):
+class SharedRenderer(mujoco.Renderer):
     """``mujoco.Renderer`` on the thread's GL context, its scene sized to the model.
 
     Sets what ``Renderer.__init__`` sets (mujoco is pinned; tests/test_camera.py holds its
@@ -137,7 +137,7 @@ class CameraRenderer:
         self.model = model
         self.camera_id = model.camera(camera).id
         self.intrinsics = intrinsics(model, self.camera_id, width, height)
-        self._renderer = _SharedRenderer(model, height=height, width=width)
+        self._renderer = SharedRenderer(model, height=height, width=width)
 
     def _update(self, data: mujoco.MjData) -> None:
         self._renderer.update_scene(data, camera=self.camera_id)

@@ -21,7 +21,7 @@ import numpy as np
 from perception import CameraInfo
 from perception.geometry import quaternion
 
-from .camera import MJ_TO_CV
+from .camera import MJ_TO_CV, SharedRenderer
 from .errors import JointStateError
 from .robot import HOME_KEY, ROBOT_XML, joint_table
 
@@ -42,15 +42,19 @@ def add_cell_camera(spec: mujoco.MjSpec, camera: CameraInfo, world_T_camera: np.
 
 
 def render(
-    model: mujoco.MjModel, data: mujoco.MjData, width: int, height: int
+    model: mujoco.MjModel,
+    data: mujoco.MjData,
+    width: int,
+    height: int,
+    camera: str = CELL_CAMERA,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Colour (H, W, 3) uint8 and depth along the optical axis (H, W) [m] of the cell camera."""
-    with mujoco.Renderer(model, height, width) as r:
-        r.update_scene(data, camera=CELL_CAMERA)
+    """Colour (H, W, 3) uint8 and depth along the optical axis (H, W) [m] of a fixed camera."""
+    with SharedRenderer(model, height, width) as r:
+        r.update_scene(data, camera=camera)
         r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
         rgb = r.render().copy()
         r.enable_depth_rendering()
-        r.update_scene(data, camera=CELL_CAMERA)
+        r.update_scene(data, camera=camera)
         depth = r.render().copy()
     return rgb, depth
 

@@ -25,6 +25,7 @@ from perception.geometry import quaternion, yaw_quaternion
 from perception.scene import NOMINAL_TABLE
 
 from .camera import MJ_TO_CV
+from .cell_camera import render
 from .robot import ARM_JOINTS, joint_table
 from .world import build_spec
 
@@ -74,14 +75,7 @@ def render_view(
     if arm_q is not None:
         data.qpos[joint_table().index(ARM_JOINTS)] = arm_q
     mujoco.mj_forward(model, data)
-    with mujoco.Renderer(model, HEIGHT, WIDTH) as r:
-        r.update_scene(data, camera="rgbd")
-        r.scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
-        rgb = r.render().copy()
-        r.enable_depth_rendering()
-        r.update_scene(data, camera="rgbd")
-        depth = r.render().copy()
-    return rgb, depth
+    return render(model, data, WIDTH, HEIGHT, camera="rgbd")
 
 
 def intrinsics() -> dict[str, float]:
