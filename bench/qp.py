@@ -114,10 +114,11 @@ def _timed(solver, args: list[tuple], sparse: bool = False) -> tuple[float, floa
 def breakdown(cases: list[Case]) -> dict:
     """Where QPFilter.solve's time goes, and what the formulations it replaced cost.
 
-    piqp's update and solve as the filter runs them; a fresh set-up and solve; the same
-    problems in radians at the 1e-11 tolerances they needed (with piqp's equilibration), through
-    the sparse interface, and without the two view rows. The rest of the filter's time is its
-    checks of the input and of the answer.
+    piqp's update and solve of the box alone (the filter's first solve) and with the two view
+    rows (its second, where the first step would leave the view), and how often that is; a
+    fresh set-up and solve; the same problems in radians at the 1e-11 tolerances they needed
+    (with piqp's equilibration) and through the sparse interface, with the view rows. The rest
+    of the filter's time is its checks of the answer.
     """
     import piqp
 
@@ -131,37 +132,42 @@ def breakdown(cases: list[Case]) -> dict:
         return s
 
     scaled = [tuple(c.problem[:7]) for c in cases]
+    box = [(p[0], p[1], p[2][:0], p[3][:0], p[4][:0], p[5], p[6]) for p in scaled]
     upd, sol, fresh, its = [], [], [], []
     warm = solver()
-    warm.setup(scaled[0][0], scaled[0][1], None, None, *scaled[0][2:])
-    for p in scaled:
+    warm.setup(box[0][0], box[0][1], None, None, *box[0][2:])
+    needed = 0
+    for p, full in zip(box, scaled, strict=True):
         t0 = time.perf_counter()
-        warm.update(P=p[0], c=p[1], G=p[2], h_l=p[3], h_u=p[4], x_l=p[5], x_u=p[6])
+        warm.update(P=p[0], c=p[1], x_l=p[5], x_u=p[6])
         t1 = time.perf_counter()
         warm.solve()
         t2 = time.perf_counter()
         cold = solver()
-        cold.setup(p[0], p[1], None, None, *p[2:])
+        cold.setup(full[0], full[1], None, None, *full[2:])
         cold.solve()
         t3 = time.perf_counter()
         upd.append(t1 - t0)
         sol.append(t2 - t1)
         fresh.append(t3 - t2)
         its.append(warm.result.info.iter)
+        g = full[2] @ np.clip(warm.result.x, p[5], p[6])
+        needed += not bool(np.all((g >= full[3]) & (g <= full[4])))
     radians = [_in_radians(c) for c in cases]
     old_us, old_its = _timed(solver(radians=True), radians)
     sparse_us, _ = _timed(solver(piqp.SparseSolver), scaled, sparse=True)
-    no_view = [(p[0], p[1], p[2][:0], p[3][:0], p[4][:0], p[5], p[6]) for p in scaled]
-    no_view_us, _ = _timed(solver(), no_view)
+    full_us, full_its = _timed(solver(), scaled)
     return {
         "update_us": 1e6 * float(np.median(upd)),
         "solve_us": 1e6 * float(np.median(sol)),
-        "fresh_setup_solve_us": 1e6 * float(np.median(fresh)),
         "iterations_median": float(np.median(its)),
+        "view_rows_needed": needed / len(cases),
+        "with_view_rows_us": full_us,
+        "with_view_rows_iterations": full_its,
+        "fresh_setup_solve_us": 1e6 * float(np.median(fresh)),
         "radians_1e-11_us": old_us,
         "radians_1e-11_iterations": old_its,
         "sparse_us": sparse_us,
-        "no_view_rows_us": no_view_us,
     }
 
 
@@ -181,13 +187,16 @@ def table(result: dict) -> str:
         b = r["breakdown"]
         rest = r["piqp_us_median"] - b["update_us"] - b["solve_us"]
         lines += [
-            f"  piqp inside the filter: update {b['update_us']:.1f} us + solve "
+            f"  piqp inside the filter: the box alone, update {b['update_us']:.1f} us + solve "
             f"{b['solve_us']:.1f} us ({b['iterations_median']:.0f} interior-point iterations, "
-            f"default tolerances on the scaled problem); the filter's own checks ~{rest:.1f} us",
-            "  the same problems otherwise (update + solve): in radians at the 1e-11 they need "
-            f"{b['radians_1e-11_us']:.1f} us ({b['radians_1e-11_iterations']:.0f} iterations); "
-            f"sparse interface {b['sparse_us']:.1f} us; without the 2 view rows "
-            f"{b['no_view_rows_us']:.1f} us; set up afresh {b['fresh_setup_solve_us']:.1f} us",
+            f"default tolerances on the scaled problem); the filter's own checks ~{rest:.1f} us; "
+            f"solved again with the 2 view rows in {100 * b['view_rows_needed']:.1f} % of the "
+            f"problems ({b['with_view_rows_us']:.1f} us, "
+            f"{b['with_view_rows_iterations']:.0f} iterations)",
+            "  the same problems otherwise (update + solve, view rows included): in radians at "
+            f"the 1e-11 they need {b['radians_1e-11_us']:.1f} us "
+            f"({b['radians_1e-11_iterations']:.0f} iterations); sparse interface "
+            f"{b['sparse_us']:.1f} us; set up afresh {b['fresh_setup_solve_us']:.1f} us",
         ]
     return "\n".join(lines)
 

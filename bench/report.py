@@ -208,8 +208,9 @@ SECTIONS = [
         "The same servo QPs, posed as the filter poses them (each joint's step in units of its "
         "box, the cost and the view rows normalised), solved by the servo's filter on piqp at "
         "its default tolerances and by cvxopt (the paper's solver) at 1e-11, in blocks of 50 "
-        "taking turns in one run; the breakdown times piqp's update and solve and the "
-        "formulations the filter does not use.",
+        "taking turns in one run; the breakdown times piqp's update and solve of the box "
+        "alone (the filter's first solve), how often the view rows are needed (its second), "
+        "and the formulations the filter does not use.",
     ),
     (
         "Wrist-camera render",

@@ -7,7 +7,8 @@
 
 Building the problem (:func:`build_filter_qp`) is separate from solving it
 (:class:`QPFilter`), so tests can inspect every matrix. Each constraint is a small class returning
-a named bound. piqp is set up once and updated every step.
+a named bound. piqp is set up once and updated every step; the view rows are added only
+where the step without them would leave the view (:class:`QPFilter`).
 """
 
 from __future__ import annotations
@@ -201,44 +202,76 @@ class FilterResult(NamedTuple):
 
 
 class QPFilter:
-    """Solves successive filter problems with one piqp solver, set up once, then updated."""
+    """Solves successive filter problems with piqp solvers, each set up once, then updated.
+
+    The view rows (eq. 8) bind in few steps (in 13 % of bench/qp.py's random states, in
+    hardly any of a servo's, whose target stays near the image centre), and piqp solves the
+    box alone in two thirds of the time. So each step is solved with the box alone first; if
+    that step already keeps the target inside the view box, it is the optimum with the view
+    rows too (the problem is strictly convex, and constraints the optimum satisfies do not move
+    it). Otherwise the problem is solved again with them.
+    """
 
     def __init__(self) -> None:
-        self._solver = piqp.DenseSolver()
-        self._solver.settings.verbose = False
-        # The problem is scaled to order one (FilterProblem): piqp's own equilibration
-        # would only repeat that, at a third of the solve's time.
-        self._solver.settings.preconditioner_iter = 0
-        self._ready = False
+        self._box, self._full = _solver(), _solver()
+        self._ready = {"box": False, "full": False}
 
     def solve(self, problem: FilterProblem) -> FilterResult:
         """The optimal step, or a zero step with the reason when none is safe."""
         p = problem
         start = time.perf_counter()
-        if self._ready:
-            self._solver.update(p.P, p.c, None, None, p.G, p.h_l, p.h_u, p.x_l, p.x_u)
-        else:
-            self._solver.setup(p.P, p.c, None, None, p.G, p.h_l, p.h_u, p.x_l, p.x_u)
-            self._ready = True
-        status = self._solver.solve()
-        ms = (time.perf_counter() - start) * 1000.0
+        n = len(p.c)
+        status = self._run("box", p)
+        x = np.minimum(np.maximum(self._box.result.x, p.x_l), p.x_u)
+        # The two view rows (u, v; build_filter_qp always writes both), as unpacked Python
+        # floats: an array or a generator over the rows took 2-3 us of the filter's ~15.
+        (lu, lv), (hu, hv) = p.h_l.tolist(), p.h_u.tolist()
+        if status == piqp.PIQP_SOLVED:
+            gu, gv = (p.G @ x).tolist()
+            if lu <= gu <= hu and lv <= gv <= hv:
+                return FilterResult(x * p.scale, True, "solved", _ms(start))
+        if (p.x_l > p.x_u).any():
+            j = int(np.argmax(p.x_l - p.x_u))
+            reason = f"infeasible: joint {j} cannot satisfy its bounds"
+            return FilterResult(np.zeros(n), False, reason, _ms(start))
+        status = self._run("full", p)
         if status != piqp.PIQP_SOLVED:
-            zero = np.zeros(len(p.c))
-            if (p.x_l > p.x_u).any():
-                j = int(np.argmax(p.x_l - p.x_u))
-                return FilterResult(
-                    zero, False, f"infeasible: joint {j} cannot satisfy its bounds", ms
-                )
-            return FilterResult(zero, False, f"infeasible: piqp status {status.name}", ms)
-        # Clipped to its box, the step keeps the joint and step limits exactly; the two view
-        # rows (u, v; build_filter_qp always writes both) are then checked with a slack, the
-        # solver meeting them only to its tolerance. As unpacked Python floats the check costs
-        # 1 us; an array or a generator over the rows took 2-3 us of the filter's ~20.
-        x = np.minimum(np.maximum(self._solver.result.x, p.x_l), p.x_u)
-        (gu, gv), (lu, lv), (hu, hv) = (p.G @ x).tolist(), p.h_l.tolist(), p.h_u.tolist()
+            reason = f"infeasible: piqp status {status.name}"
+            return FilterResult(np.zeros(n), False, reason, _ms(start))
+        # Clipped to its box, the step keeps the joint and step limits exactly; the view rows
+        # are then checked with a slack, the solver meeting them only to its tolerance.
+        x = np.minimum(np.maximum(self._full.result.x, p.x_l), p.x_u)
+        gu, gv = (p.G @ x).tolist()
         tol = FEASIBILITY_TOL
         if not (lu - tol <= gu <= hu + tol and lv - tol <= gv <= hv + tol):
-            return FilterResult(
-                np.zeros(len(p.c)), False, "solution breaks the field-of-view bound", ms
-            )
-        return FilterResult(x * p.scale, True, "solved", ms)
+            reason = "solution breaks the field-of-view bound"
+            return FilterResult(np.zeros(n), False, reason, _ms(start))
+        return FilterResult(x * p.scale, True, "solved", _ms(start))
+
+    def _run(self, which: str, p: FilterProblem) -> piqp.Status:
+        """Update (or set up) the ``box`` solver, or the ``full`` one with the view rows; solve."""
+        if which == "box":
+            solver, rows = self._box, (np.zeros((0, len(p.c))), np.zeros(0), np.zeros(0))
+            update = {}  # the box solver has no rows to update
+        else:
+            solver, rows = self._full, (p.G, p.h_l, p.h_u)
+            update = {"G": p.G, "h_l": p.h_l, "h_u": p.h_u}
+        if self._ready[which]:
+            solver.update(P=p.P, c=p.c, x_l=p.x_l, x_u=p.x_u, **update)
+        else:
+            solver.setup(p.P, p.c, None, None, *rows, p.x_l, p.x_u)
+            self._ready[which] = True
+        return solver.solve()
+
+
+def _solver() -> piqp.DenseSolver:
+    solver = piqp.DenseSolver()
+    solver.settings.verbose = False
+    # The problem is scaled to order one (FilterProblem): piqp's own equilibration would only
+    # repeat that, at a third of the solve's time.
+    solver.settings.preconditioner_iter = 0
+    return solver
+
+
+def _ms(start: float) -> float:
+    return (time.perf_counter() - start) * 1000.0

@@ -75,6 +75,37 @@ def test_1000_random_states_stay_inside_limits_and_view(arm_kinematics) -> None:
     assert max(excess) < 1e-6
 
 
+def test_steps_whose_view_rows_bind_are_solved_with_them(arm_kinematics) -> None:
+    """Where the step without the view rows would leave the view, the filter's step is the
+    optimum with them (cvxopt's), on the view box's edge; elsewhere it is that step itself."""
+    kin = arm_kinematics
+    limits, step = JointLimits(kin.lower, kin.upper, 0.02), StepLimit(kin.velocity, 0.08, 0.5)
+    fov = FieldOfView(K, 0.05)
+    qp, free = QPFilter(), QPFilter()
+    rng = np.random.default_rng(3)
+    binding = unbound = 0
+    for _ in range(300):
+        q = rng.uniform(limits.lower, limits.upper)
+        J = kin.jacobian(q, local=True)
+        v, e = rng.normal(0, 0.01, 6), rng.uniform(fov.box.lower, fov.box.upper)
+        view = fov.constraint(e, rng.uniform(0.05, 0.3), CV_TWIST @ J)
+        res = qp.solve(build_filter_qp(v, J, limits.bounds(q), step.bounds(), view))
+        alone = free.solve(build_filter_qp(v, J, limits.bounds(q), step.bounds(), None))
+        assert res.ok and alone.ok
+        e_alone, e_next = e + view.G @ alone.dq, e + view.G @ res.dq
+        inside = (e_alone >= fov.box.lower) & (e_alone <= fov.box.upper)
+        if inside.all():
+            unbound += 1
+            np.testing.assert_array_equal(res.dq, alone.dq)
+            continue
+        binding += 1
+        ref = _cvxopt(build_filter_qp(v, J, limits.bounds(q), step.bounds(), view))
+        assert np.abs(res.dq - ref).max() < 1e-5
+        edge = np.minimum(np.abs(e_next - fov.box.lower), np.abs(e_next - fov.box.upper))
+        assert edge.min() < 1e-3  # pixels: the step stops on the edge it would have crossed
+    assert binding > 20 and unbound > 200
+
+
 def test_infeasible_problem_gives_a_zero_step_and_its_reason(arm_kinematics) -> None:
     """A field-of-view box the step bound cannot reach: zero step, reason given."""
     kin = arm_kinematics
