@@ -7,6 +7,7 @@ Every policy returns v_g in the current camera frame (MuJoCo camera axes: the ca
 
 from __future__ import annotations
 
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -70,6 +71,12 @@ class LearnedPolicy:
     one network still runs per step, two on the step that hands over. Each network encodes
     the goal image once per session (:class:`control.networks.SessionApproach`).
 
+    In a scene with obstacles the loop asks for G in most steps (eq. 2 applies whenever the
+    hand could reach one), so CNN_avoid starts on a worker thread as soon as the image is
+    there and runs on the second core while CNN_approach runs on the first (ONNX Runtime
+    releases the GIL); a reading the loop does not ask for is dropped. Each network still
+    runs on one thread, so G is the same as read in turn.
+
     Args:
         approach: a trained :class:`control.networks.ApproachNet`.
         avoid: a trained :class:`control.networks.AvoidNet`.
@@ -98,6 +105,8 @@ class LearnedPolicy:
         self._fine = None if fine is None else SessionApproach(fine.eval(), device)
         self._goal: np.ndarray | None = None  # the image the networks encoded
         self._near = False  # the fine network has the hand
+        self._worker = ThreadPoolExecutor(1, thread_name_prefix="cnn-avoid")
+        self._ahead: Future | None = None  # the last step's CNN_avoid on the worker
 
     @classmethod
     def load(cls, folder: Path = SHIPPED, device: str = "cpu") -> LearnedPolicy:
@@ -166,14 +175,27 @@ class LearnedPolicy:
             self._goal = goal
             self._near = False  # a new session starts with the coarse network
         x = to_batch(current)
+        ahead = self._avoid_ahead(x, world)
         yaw = world.scene.target.kind != "cylinder"
         with torch.inference_mode():
             v_g = self._delta(x, yaw)
         if not yaw:
             v_g[5] = 0.0
+        return PolicyOutput(v_g, ahead.result if ahead is not None else lambda: self._safety(x))
 
-        def safety() -> np.ndarray:
-            with torch.inference_mode():
-                return self._avoid(x)[0].double().numpy()
+    def _safety(self, x: torch.Tensor) -> np.ndarray:
+        with torch.inference_mode():  # per thread: the worker enters it too
+            return self._avoid(x)[0].double().numpy()
 
-        return PolicyOutput(v_g, safety)
+    def _avoid_ahead(self, x: torch.Tensor, world: World) -> Future | None:
+        """CNN_avoid of ``x`` started on the worker when the scene has an obstacle, else None.
+
+        The last step's reading has finished by now (it ran beside a whole CNN_approach); it
+        is waited for, so that an error of one the loop did not ask for still surfaces.
+        """
+        if self._ahead is not None:
+            self._ahead.result()
+            self._ahead = None
+        if any(o.role == "obstacle" for o in world.scene.objects):
+            self._ahead = self._worker.submit(self._safety, x)
+        return self._ahead

@@ -35,6 +35,7 @@ from twin.world import World
 from .conftest import ROOT
 
 TARGET_ONLY = ROOT / "fixtures" / "scenes" / "target_only" / "scene.json"
+WITH_OBSTACLE = ROOT / "fixtures" / "scenes" / "example" / "scene.json"
 
 
 @pytest.fixture(scope="module")
@@ -104,6 +105,39 @@ def test_session_network_matches_the_network(twin):
         )
         avoid = load_network(SHIPPED, "avoid")
         torch.testing.assert_close(session_avoid(avoid)(x), avoid.predict(x), atol=1e-6, rtol=0)
+
+
+def test_cnn_avoid_runs_ahead_beside_cnn_approach_where_obstacles_are(twin):
+    """Where the scene has an obstacle, CNN_avoid runs ahead; elsewhere only when asked.
+
+    With an obstacle, CNN_avoid starts on the worker with each image: its G equals the
+    network's read in turn, and an error of a reading nobody asked for surfaces at the next
+    step. Without one, it runs only when asked.
+    """
+    *_, goal_image = twin
+    policy = LearnedPolicy.load()
+    avoid = session_avoid(policy.avoid)
+    (current, _), *_ = _near_goal_views(twin, 1, seed=5)
+    with torch.inference_mode():
+        expected = avoid(to_batch(current))[0].double().numpy()
+    obstacles = World(load_scene(WITH_OBSTACLE))
+    out = policy.act(current, goal_image, obstacles)
+    ahead = policy._ahead
+    assert ahead is not None
+    ahead.result(timeout=10)  # finished without the loop asking for it
+    np.testing.assert_array_equal(out.safety(), expected)
+
+    policy.act(current, goal_image, twin[0])  # target only
+    assert policy._ahead is None
+    np.testing.assert_array_equal(policy.act(current, goal_image, twin[0]).safety(), expected)
+
+    def broken(x):
+        raise RuntimeError("CNN_avoid failed")
+
+    policy._avoid = broken
+    policy.act(current, goal_image, obstacles)  # its G is never asked for
+    with pytest.raises(RuntimeError, match="CNN_avoid failed"):
+        policy.act(current, goal_image, obstacles)
 
 
 def test_fine_reading_both_ways_is_closer_than_one(twin):

@@ -76,8 +76,11 @@ def test_1000_random_states_stay_inside_limits_and_view(arm_kinematics) -> None:
 
 
 def test_steps_whose_view_rows_bind_are_solved_with_them(arm_kinematics) -> None:
-    """Where the step without the view rows would leave the view, the filter's step is the
-    optimum with them (cvxopt's), on the view box's edge; elsewhere it is that step itself."""
+    """Where the view rows bind, the step is the optimum with them; elsewhere the box's.
+
+    Where the step without the view rows would leave the view, the filter's step is cvxopt's
+    with them, on the view box's edge; elsewhere it is that step itself.
+    """
     kin = arm_kinematics
     limits, step = JointLimits(kin.lower, kin.upper, 0.02), StepLimit(kin.velocity, 0.08, 0.5)
     fov = FieldOfView(K, 0.05)
