@@ -309,7 +309,9 @@ def test_cylinder_psi_does_not_hold_back_the_hand_over(twin):
     avoid = LearnedPolicy.load().avoid
     coarse, fine = [0.004, 0, 0, 0, 0, np.radians(10)], [0.001, 0, 0, 0, 0, np.radians(1)]
     for kind, stage, x in (("box", "coarse", 0.004), ("cylinder", "fine", _two_way(fine)[0])):
-        world = SimpleNamespace(scene=SimpleNamespace(target=SimpleNamespace(kind=kind)))
+        world = SimpleNamespace(
+            scene=SimpleNamespace(target=SimpleNamespace(kind=kind), objects=[])
+        )
         policy = LearnedPolicy(_constant_net(coarse), avoid, _constant_net(fine))
         v_g = policy.act(image, goal_image, world).v_g
         assert policy.stage == stage

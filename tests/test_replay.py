@@ -102,5 +102,6 @@ def test_replayed_states_drive_the_controller_to_the_same_commands() -> None:
         loop.close()
     assert result.status == "converged"
     assert len(arm.sent) == len(commands)
+    # To piqp's accuracy (~1e-8 rad, bench/qp.py): a recording outlives the QP's formulation.
     for sent, (cmd, _) in zip(arm.sent, commands, strict=True):
-        np.testing.assert_allclose(sent, cmd.position, atol=1e-9)
+        np.testing.assert_allclose(sent, cmd.position, rtol=0, atol=1e-7)

@@ -170,7 +170,9 @@ def _policy_step(device: str) -> tuple:
     policy = LearnedPolicy.load(device=device)
     w, h = policy.image_size
     goal, current = (rng.integers(0, 255, (h, w, 3), dtype=np.uint8) for _ in range(2))
-    world = SimpleNamespace(scene=SimpleNamespace(target=SimpleNamespace(kind="box")))
+    # an obstacle in the scene: CNN_avoid runs on the policy's worker thread, on either path
+    target, obstacle = SimpleNamespace(kind="box", role="target"), SimpleNamespace(role="obstacle")
+    world = SimpleNamespace(scene=SimpleNamespace(target=target, objects=[target, obstacle]))
     out = policy.act(current, goal, world)
     return out.v_g, out.safety()
 
