@@ -20,7 +20,8 @@ Usage: .venv/bin/python bench/networks.py [--model control/weights/cpu]
 - Inference: both networks at batch 1 on this machine's cores, median of 200 (target <= 5 ms):
   eager (both images through CNN_approach, then CNN_avoid), and the learned policy's two kinds
   of step in the servo's runtime (ONNX Runtime), the goal encoded once: the coarse network one
-  way + CNN_avoid, the fine one both ways + CNN_avoid.
+  way + CNN_avoid, the fine one both ways + CNN_avoid, CNN_avoid after CNN_approach or beside
+  it on a second thread (as the policy runs it where there are obstacles).
 """
 
 from __future__ import annotations
@@ -30,6 +31,8 @@ import json
 import os
 import sys
 import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -118,13 +121,20 @@ def symmetric(net: ApproachNet, split: Split, index: np.ndarray) -> dict:
     }
 
 
+def _inference(fn: Callable[[torch.Tensor], torch.Tensor], x: torch.Tensor) -> torch.Tensor:
+    with torch.inference_mode():  # per thread
+        return fn(x)
+
+
 def inference_ms(model: Path, threads: int) -> dict[str, float]:
     """Median time of CNN_approach and CNN_avoid together on one 128x96 frame [ms], per step.
 
     Steps: eager (both images through CNN_approach, then CNN_avoid), and the learned policy's
     steps in the servo's runtime with the goal encoded once: the coarse network one way and,
-    when the model has ``approach_fine``, the fine one both ways, each with CNN_avoid. The
-    steps take turns within one loop, so a slow spell of the machine slows them alike.
+    when the model has ``approach_fine``, the fine one both ways, each with CNN_avoid after it
+    and, as the learned policy runs them in a scene with obstacles, beside it (``avoid
+    beside``: CNN_avoid on a worker thread). The steps take turns within one loop, so a slow
+    spell of the machine slows them alike.
     """
     torch.set_num_threads(threads)
     v, coarse = load_network(model, "avoid"), load_network(model, "approach")
@@ -133,14 +143,23 @@ def inference_ms(model: Path, threads: int) -> dict[str, float]:
     )
     fv, session = session_avoid(v), SessionApproach(coarse)
     session.set_goal(goal)
+    worker = ThreadPoolExecutor(1)
+
+    def beside(approach: Callable[[], torch.Tensor]) -> None:
+        ahead = worker.submit(_inference, fv, x)
+        approach()
+        ahead.result()
+
     steps = {
         "eager": lambda: (coarse.predict(x, goal), v.predict(x)),
         "coarse step": lambda: (session.one_way(x), fv(x)),
+        "coarse step, avoid beside": lambda: beside(lambda: session.one_way(x)),
     }
     if has_network(model, "approach_fine"):
         fine = SessionApproach(load_network(model, "approach", "approach_fine"))
         fine.set_goal(goal)
         steps["fine step"] = lambda: (fine.both_ways(x), fv(x))
+        steps["fine step, avoid beside"] = lambda: beside(lambda: fine.both_ways(x))
     times: dict[str, list[float]] = {name: [] for name in steps}
     with torch.inference_mode():
         for i in range(220):
