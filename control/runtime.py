@@ -12,7 +12,9 @@ Exporting a network method takes a few seconds, so each export is kept in a cach
 method, the input shapes and the torch version, not of the weights: the exporter keeps each
 parameter and buffer as an initializer named after it, and a session puts its own network's
 values into them. The first session of an architecture on a machine pays for the export;
-later ones, trained or not, load the graph in milliseconds.
+later ones, trained or not, load the graph in milliseconds. Every other architecture, input
+shape or edit of a network's code is another file (7 MB at the cpu preset, 72 MB at the paper
+preset), so the cache keeps the most recently used files within :data:`CACHE_BYTES`.
 """
 
 from __future__ import annotations
@@ -43,6 +45,10 @@ from torch import nn
 #: takes a slower generic path. CNN_approach's first head convolution (81 correlation and 16
 #: redirect channels) took 1.7x the time of its zero-padded form there (ORT's profiler).
 BLOCK = 16
+
+#: The exports kept in the cache, most recently used first [bytes]: every graph the cpu and
+#: the paper preset's networks need (about 250 MB) and room for a few more.
+CACHE_BYTES = 512 * 2**20
 
 
 def cache_dir() -> Path:
@@ -89,10 +95,13 @@ def export(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) -> Pat
     """``net.method`` on inputs shaped as ``inputs``, as an ONNX file in the cache.
 
     Written under a temporary name and renamed, so an interrupted export leaves no file that a
-    later session would load.
+    later session would load. A new file makes room for itself (:func:`_prune`); a file used
+    is marked as used now.
     """
     path = cache_dir() / f"{type(net).__name__}-{method}-{_key(net, method, inputs)}.onnx"
     if path.is_file():
+        with contextlib.suppress(OSError):  # a read-only cache still serves its files
+            os.utime(path)
         return path
     path.parent.mkdir(parents=True, exist_ok=True)
     print(  # a few seconds without output would look like a hang
@@ -120,7 +129,29 @@ def export(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) -> Pat
     finally:
         quiet.setLevel(level)
         tmp.unlink(missing_ok=True)
+    _prune(path)
     return path
+
+
+def _prune(new: Path) -> None:
+    """Delete the least recently used exports beside ``new`` beyond :data:`CACHE_BYTES`.
+
+    ``new`` stays whatever its size. Another process pruning at the same time may have
+    deleted a file first; one that loads a file just deleted exports it again
+    (:func:`onnx_model`).
+    """
+    files = []
+    for f in new.parent.glob("*.onnx"):
+        with contextlib.suppress(FileNotFoundError):
+            st = f.stat()
+            files.append((st.st_mtime, st.st_size, f))
+    total = new.stat().st_size
+    for _, size, f in sorted(files, key=lambda t: t[0], reverse=True):
+        if f == new:
+            continue
+        total += size
+        if total > CACHE_BYTES:
+            f.unlink(missing_ok=True)
 
 
 class _ZeroChannels(nn.Module):
@@ -182,8 +213,8 @@ def onnx_model(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) ->
     path = export(net, method, inputs)
     try:
         return _with_weights(path, _Method(net, method))
-    except DecodeError:  # a damaged cache file: export again
-        path.unlink()
+    except (DecodeError, FileNotFoundError):  # damaged, or pruned by another process: again
+        path.unlink(missing_ok=True)
         return _with_weights(export(net, method, inputs), _Method(net, method))
 
 

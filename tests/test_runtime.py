@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -80,6 +81,28 @@ def test_a_damaged_cache_file_is_exported_again(tmp_path: Path, monkeypatch) -> 
     with torch.inference_mode():
         torch.testing.assert_close(run(x), net.predict(x), atol=1e-5, rtol=0)
     assert path.stat().st_size > 1000
+
+
+def test_the_cache_keeps_the_most_recently_used_exports_within_its_budget(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """A new export deletes the least recently used files beyond CACHE_BYTES, never itself."""
+    monkeypatch.setenv("TWINSERVO_CACHE", str(tmp_path))
+    sizes = [torch.randn(1 + k, 3, 8, 8) for k in range(3)]  # three batch sizes: three files
+    a, b = (runtime.export(_trained(0), "predict", (x,)) for x in sizes[:2])
+    monkeypatch.setattr(runtime, "CACHE_BYTES", a.stat().st_size + b.stat().st_size + 10)
+    past = a.stat().st_mtime - 100
+    os.utime(a, (past, past))
+    os.utime(b, (past - 10, past - 10))  # b used longest ago
+    assert runtime.export(_trained(0), "predict", (sizes[0],)) == a  # a used now
+    c = runtime.export(_trained(0), "predict", (sizes[2],))
+    assert sorted((tmp_path / "onnx").glob("*.onnx")) == sorted([a, c])
+    monkeypatch.setattr(runtime, "CACHE_BYTES", 1)
+    d = runtime.export(_trained(0), "predict", (torch.randn(4, 3, 8, 8),))
+    assert list((tmp_path / "onnx").glob("*.onnx")) == [d]
+    run = runtime.compiled(_trained(0), "predict", sizes[1])  # pruned: exported again
+    with torch.inference_mode():
+        torch.testing.assert_close(run(sizes[1]), _trained(0).predict(sizes[1]), atol=1e-5, rtol=0)
 
 
 def test_prepared_runs_onnx_on_the_cpu_and_eager_elsewhere(tmp_path: Path, monkeypatch) -> None:
