@@ -197,5 +197,6 @@ class LearnedPolicy:
             self._ahead.result()
             self._ahead = None
         if any(o.role == "obstacle" for o in world.scene.objects):
-            self._ahead = self._worker.submit(self._safety, x)
+            # its own copy: the loop may render the next frame into a buffer it reuses
+            self._ahead = self._worker.submit(self._safety, x.clone())
         return self._ahead

@@ -144,13 +144,11 @@ def _prune(new: Path) -> None:
     for f in new.parent.glob("*.onnx"):
         with contextlib.suppress(FileNotFoundError):
             st = f.stat()
-            files.append((st.st_mtime, st.st_size, f))
-    total = new.stat().st_size
-    for _, size, f in sorted(files, key=lambda t: t[0], reverse=True):
-        if f == new:
-            continue
+            files.append((f != new, -st.st_mtime, st.st_size, f))  # new first, then by use
+    total = 0
+    for other, _, size, f in sorted(files):
         total += size
-        if total > CACHE_BYTES:
+        if other and total > CACHE_BYTES:
             f.unlink(missing_ok=True)
 
 
