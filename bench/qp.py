@@ -189,7 +189,8 @@ def table(result: dict) -> str:
         lines += [
             f"  piqp inside the filter: the box alone, update {b['update_us']:.1f} us + solve "
             f"{b['solve_us']:.1f} us ({b['iterations_median']:.0f} interior-point iterations, "
-            f"default tolerances on the scaled problem); the filter's own checks ~{rest:.1f} us; "
+            "default tolerances on the scaled problem); the filter's own work (clip, checks, "
+            f"calls) ~{rest:.1f} us; "
             f"solved again with the 2 view rows in {100 * b['view_rows_needed']:.1f} % of the "
             f"problems ({b['with_view_rows_us']:.1f} us, "
             f"{b['with_view_rows_iterations']:.0f} iterations)",

@@ -133,8 +133,8 @@ class FilterProblem(NamedTuple):
 
     Its variable is the step in units of its own box, ``x = dq / scale``, and the cost and
     the view rows are normalised: every quantity is of order one, so piqp's default
-    tolerances give the step to ~1e-9 rad in 7 interior-point iterations, where the step in
-    radians (~1e-3) needed 1e-11 and 9.
+    tolerances give the step within a median 3e-8 rad of cvxopt's at 1e-11 (bench/qp.py) in
+    6-7 interior-point iterations, where the step in radians (~1e-3) needed 1e-11 and 9.
     """
 
     P: np.ndarray
@@ -204,12 +204,12 @@ class FilterResult(NamedTuple):
 class QPFilter:
     """Solves successive filter problems with piqp solvers, each set up once, then updated.
 
-    The view rows (eq. 8) bind in few steps (in 13 % of bench/qp.py's random states, in
-    hardly any of a servo's, whose target stays near the image centre), and piqp solves the
-    box alone in two thirds of the time. So each step is solved with the box alone first; if
-    that step already keeps the target inside the view box, it is the optimum with the view
-    rows too (the problem is strictly convex, and constraints the optimum satisfies do not move
-    it). Otherwise the problem is solved again with them.
+    The view rows (eq. 8) bind in few steps (in 13 % of bench/qp.py's random states, in none
+    of `control evaluate --sessions 10`'s learned or IBVS steps: a servo keeps its target near
+    the image centre), and piqp solves the box alone in two thirds of the time. So each step
+    is solved with the box alone first; if that step already keeps the target inside the view
+    box, it is the optimum with the view rows too (the problem is strictly convex, and
+    constraints the optimum satisfies do not move it). Otherwise it is solved again with them.
     """
 
     def __init__(self) -> None:
