@@ -132,27 +132,27 @@ def breakdown(cases: list[Case]) -> dict:
         return s
 
     scaled = [tuple(c.problem[:7]) for c in cases]
-    box = [(p[0], p[1], p[2][:0], p[3][:0], p[4][:0], p[5], p[6]) for p in scaled]
     upd, sol, fresh, its = [], [], [], []
-    warm = solver()
-    warm.setup(box[0][0], box[0][1], None, None, *box[0][2:])
+    warm = solver()  # the box alone, as QPFilter's first solve: no view rows set up
+    first = cases[0].problem
+    warm.setup(P=first.P, c=first.c, x_l=first.x_l, x_u=first.x_u)
     needed = 0
-    for p, full in zip(box, scaled, strict=True):
+    for p in (c.problem for c in cases):
         t0 = time.perf_counter()
-        warm.update(P=p[0], c=p[1], x_l=p[5], x_u=p[6])
+        warm.update(P=p.P, c=p.c, x_l=p.x_l, x_u=p.x_u)
         t1 = time.perf_counter()
         warm.solve()
         t2 = time.perf_counter()
         cold = solver()
-        cold.setup(full[0], full[1], None, None, *full[2:])
+        cold.setup(p.P, p.c, None, None, p.G, p.h_l, p.h_u, p.x_l, p.x_u)
         cold.solve()
         t3 = time.perf_counter()
         upd.append(t1 - t0)
         sol.append(t2 - t1)
         fresh.append(t3 - t2)
         its.append(warm.result.info.iter)
-        g = full[2] @ np.clip(warm.result.x, p[5], p[6])
-        needed += not bool(np.all((g >= full[3]) & (g <= full[4])))
+        g = p.G @ np.clip(warm.result.x, p.x_l, p.x_u)
+        needed += not bool(np.all((g >= p.h_l) & (g <= p.h_u)))
     radians = [_in_radians(c) for c in cases]
     old_us, old_its = _timed(solver(radians=True), radians)
     sparse_us, _ = _timed(solver(piqp.SparseSolver), scaled, sparse=True)

@@ -214,20 +214,18 @@ class QPFilter:
 
     def __init__(self) -> None:
         self._box, self._full = _solver(), _solver()
-        self._ready = {"box": False, "full": False}
+        self._ready: set[str] = set()
 
     def solve(self, problem: FilterProblem) -> FilterResult:
         """The optimal step, or a zero step with the reason when none is safe."""
         p = problem
         start = time.perf_counter()
         n = len(p.c)
-        status = self._run("box", p)
-        x = np.minimum(np.maximum(self._box.result.x, p.x_l), p.x_u)
         # The two view rows (u, v; build_filter_qp always writes both), as unpacked Python
         # floats: an array or a generator over the rows took 2-3 us of the filter's ~15.
         (lu, lv), (hu, hv) = p.h_l.tolist(), p.h_u.tolist()
-        if status == piqp.PIQP_SOLVED:
-            gu, gv = (p.G @ x).tolist()
+        if self._run("box", p) == piqp.PIQP_SOLVED:
+            x, gu, gv = _clipped(self._box, p)
             if lu <= gu <= hu and lv <= gv <= hv:
                 return FilterResult(x * p.scale, True, "solved", _ms(start))
         if (p.x_l > p.x_u).any():
@@ -238,10 +236,8 @@ class QPFilter:
         if status != piqp.PIQP_SOLVED:
             reason = f"infeasible: piqp status {status.name}"
             return FilterResult(np.zeros(n), False, reason, _ms(start))
-        # Clipped to its box, the step keeps the joint and step limits exactly; the view rows
-        # are then checked with a slack, the solver meeting them only to its tolerance.
-        x = np.minimum(np.maximum(self._full.result.x, p.x_l), p.x_u)
-        gu, gv = (p.G @ x).tolist()
+        # The view rows are met by the solver only to its tolerance: checked with a slack.
+        x, gu, gv = _clipped(self._full, p)
         tol = FEASIBILITY_TOL
         if not (lu - tol <= gu <= hu + tol and lv - tol <= gv <= hv + tol):
             reason = "solution breaks the field-of-view bound"
@@ -250,18 +246,21 @@ class QPFilter:
 
     def _run(self, which: str, p: FilterProblem) -> piqp.Status:
         """Update (or set up) the ``box`` solver, or the ``full`` one with the view rows; solve."""
-        if which == "box":
-            solver, rows = self._box, (np.zeros((0, len(p.c))), np.zeros(0), np.zeros(0))
-            update = {}  # the box solver has no rows to update
+        solver = self._box if which == "box" else self._full
+        rows = {"G": p.G, "h_l": p.h_l, "h_u": p.h_u} if which == "full" else {}
+        if which in self._ready:
+            solver.update(P=p.P, c=p.c, x_l=p.x_l, x_u=p.x_u, **rows)
         else:
-            solver, rows = self._full, (p.G, p.h_l, p.h_u)
-            update = {"G": p.G, "h_l": p.h_l, "h_u": p.h_u}
-        if self._ready[which]:
-            solver.update(P=p.P, c=p.c, x_l=p.x_l, x_u=p.x_u, **update)
-        else:
-            solver.setup(p.P, p.c, None, None, *rows, p.x_l, p.x_u)
-            self._ready[which] = True
+            solver.setup(P=p.P, c=p.c, x_l=p.x_l, x_u=p.x_u, **rows)
+            self._ready.add(which)
         return solver.solve()
+
+
+def _clipped(solver: piqp.DenseSolver, p: FilterProblem) -> tuple[np.ndarray, float, float]:
+    """The solver's step clipped to its box (so the joint and step limits hold exactly); u, v."""
+    x = np.minimum(np.maximum(solver.result.x, p.x_l), p.x_u)
+    gu, gv = (p.G @ x).tolist()
+    return x, gu, gv
 
 
 def _solver() -> piqp.DenseSolver:
