@@ -8,8 +8,9 @@ ONNX Runtime (the servo's runtime) and by OpenVINO (f32, and OpenVINO's default 
 this CPU); TorchScript's trace-and-freeze form (what the servo ran before; deprecated in the
 pinned torch) and eager PyTorch beside them. One thread each, the same inputs, taking turns in
 one loop, so the ratios to TorchScript hold on other machines. Each output is compared with
-eager's. Steps: the coarse step (encode the current image, compare with the goal: batch 1),
-the fine step (encode, compare both ways: batch 2), CNN_avoid's prediction. Targets (issue 18):
+eager's. Steps, each one call as the servo makes it: the coarse step (encode the current
+image, compare with the goal's features: batch 1), the fine step (encode, compare both ways:
+batch 2), CNN_avoid's prediction. Targets (issue 18):
 the chosen runtime's fine step <= 0.6x TorchScript's, outputs equal to eager's to 1e-5.
 OpenVINO needs ``pip install -e '.[runtimes]'`` (``make bench`` installs it); a runtime not
 installed is skipped.
@@ -77,56 +78,40 @@ def _openvino(path: Path, precision: str | None) -> Callable[..., np.ndarray]:
 
 
 def _steps(fine, avoid, image, goal) -> dict[str, dict[str, Callable[[], np.ndarray]]]:
-    """Every runtime's three steps, each a call returning a NumPy array."""
+    """Every runtime's three steps, each a call returning a NumPy array.
+
+    Each step is one method of the network, as the servo runs it (control/networks.py): the
+    current image and the goal's features in, Δx out.
+    """
     f, a = _inference_copy(fine), _inference_copy(avoid)
     with torch.inference_mode():
         g = f.encode(goal)
-    pair = (torch.cat([g, g]), torch.cat([g, g]))
-    torchscript = {
-        "encode": _freeze(f, "encode", image),
-        "one": _freeze(f, "compare", g, g),
-        "two": _freeze(f, "compare", *pair),
-        "avoid": _freeze(a, "predict", image),
+    methods = {
+        "coarse step": (f, "to_goal"),
+        "fine step": (f, "both_ways"),
+        "avoid": (a, "predict"),
     }
-    eager = {
-        "encode": f.encode,
-        "one": f.compare,
-        "two": f.compare,
-        "avoid": a.predict,
+    inputs = {"coarse step": (image, g), "fine step": (image, g), "avoid": (image,)}
+
+    def torch_step(fn: Callable[..., torch.Tensor], s: str) -> Callable[[], np.ndarray]:
+        def run() -> np.ndarray:
+            with torch.inference_mode():
+                return fn(*inputs[s]).numpy()
+
+        return run
+
+    runs = {
+        "eager": {s: torch_step(getattr(n, m), s) for s, (n, m) in methods.items()},
+        "torchscript": {
+            s: torch_step(_freeze(n, m, *inputs[s]), s) for s, (n, m) in methods.items()
+        },
     }
-
-    def torch_steps(m: dict) -> dict[str, Callable[[], np.ndarray]]:
-        def coarse() -> np.ndarray:
-            with torch.inference_mode():
-                return m["one"](m["encode"](image), g).numpy()
-
-        def fine_step() -> np.ndarray:
-            with torch.inference_mode():
-                c = m["encode"](image)
-                return m["two"](torch.cat([c, g]), torch.cat([g, c])).numpy()
-
-        def avoid_step() -> np.ndarray:
-            with torch.inference_mode():
-                return m["avoid"](image).numpy()
-
-        return dict(zip(STEPS, (coarse, fine_step, avoid_step), strict=True))
-
-    runs = {"eager": torch_steps(eager), "torchscript": torch_steps(torchscript)}
     folder = Path(tempfile.mkdtemp(prefix="twinservo-runtimes-"))
-
-    def model(net: torch.nn.Module, method: str, *inputs: torch.Tensor) -> Path:
-        """The graph the servo's runtime loads (control.runtime), as a file for both."""
-        path = folder / f"{type(net).__name__}_{method}_{len(inputs[0])}.onnx"
-        path.write_bytes(onnx_model(net, method, inputs))
-        return path
-
-    paths = {
-        "encode": model(f, "encode", image),
-        "one": model(f, "compare", g, g.clone()),
-        "two": model(f, "compare", *pair),
-        "avoid": model(a, "predict", image),
-    }
-    x, gn = image.numpy(), g.numpy()
+    paths = {}
+    for s, (n, m) in methods.items():  # the graphs the servo's runtime loads (control.runtime)
+        paths[s] = folder / f"{type(n).__name__}_{m}.onnx"
+        paths[s].write_bytes(onnx_model(n, m, inputs[s]))
+    arrays = {s: tuple(t.numpy() for t in x) for s, x in inputs.items()}
     makers: dict[str, Callable[[Path], Callable[..., np.ndarray]]] = {}
     if importlib.util.find_spec("onnxruntime"):
         makers["onnxruntime"] = _ort
@@ -134,17 +119,13 @@ def _steps(fine, avoid, image, goal) -> dict[str, dict[str, Callable[[], np.ndar
         makers["openvino f32"] = lambda p: _openvino(p, "f32")
         makers["openvino default"] = lambda p: _openvino(p, None)
     for name, make in makers.items():
-        m = {k: make(p) for k, p in paths.items()}
-
-        def coarse(m=m) -> np.ndarray:
-            return m["one"](m["encode"](x), gn)
-
-        def fine_step(m=m) -> np.ndarray:
-            c = m["encode"](x)
-            return m["two"](np.concatenate([c, gn]), np.concatenate([gn, c]))
-
-        runs[name] = dict(zip(STEPS, (coarse, fine_step, lambda m=m: m["avoid"](x)), strict=True))
+        runs[name] = {s: _bound(make(p), arrays[s]) for s, p in paths.items()}
     return runs
+
+
+def _bound(fn: Callable[..., np.ndarray], x: tuple[np.ndarray, ...]) -> Callable[[], np.ndarray]:
+    """``fn`` on ``x``, as a call of no arguments."""
+    return lambda: fn(*x)
 
 
 def table(result: dict) -> str:

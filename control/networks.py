@@ -181,6 +181,23 @@ class ApproachNet(nn.Module):
         corr = F.leaky_relu(correlation(f1, f2, self.config.max_displacement), 0.1)
         return self.head(torch.cat([corr, self.redirect(f1)], 1))
 
+    def to_goal(self, image: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """Normalised Δx from a (1, H, W, 3) uint8 image to the goal whose features are ``goal``.
+
+        :meth:`encode` and :meth:`compare` in one method, so that a servo step is one call of
+        the runtime: handing the features from one exported graph to another cost ONNX Runtime
+        0.2 ms of the fine step's 2.2 (bench/runtimes.py).
+        """
+        return self.compare(self.encode(image), goal)
+
+    def both_ways(self, image: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+        """(image → goal, goal → image) normalised Δx, shape (2, 6), as one call (:meth:`to_goal`).
+
+        The two comparisons run as a batch of two through the correlation and the head.
+        """
+        f = self.encode(image)
+        return self.compare(torch.cat([f, goal]), torch.cat([goal, f]))
+
     def forward(self, image_1: torch.Tensor, image_2: torch.Tensor) -> torch.Tensor:
         """Normalised Δx of two (B, H, W, 3) uint8 batches."""
         f1, f2 = self.encode(torch.cat([image_1, image_2])).chunk(2)
@@ -233,8 +250,9 @@ class SessionApproach:
     Each frame then costs one tower pass (the current image), not two. Read both ways, the
     current and the goal features go through the correlation and the head as a batch of two:
     (current → goal, goal → current), whose errors are partly independent (the learned
-    policy's fine step averages them, control/policy.py). Each part runs in the servo's
-    runtime, as :func:`session_avoid`.
+    policy's fine step averages them, control/policy.py). Each reading is one call of the
+    servo's runtime (:meth:`ApproachNet.to_goal`, :meth:`ApproachNet.both_ways`), as
+    :func:`session_avoid`.
     """
 
     def __init__(self, net: ApproachNet, device: str = "cpu") -> None:
@@ -243,9 +261,8 @@ class SessionApproach:
         with torch.inference_mode():
             f = net.encode(image)
         self._encode = prepared(net, "encode", image, device=device)
-        # Distinct example tensors: the exporter would make one input of an aliased pair.
-        self._one = prepared(net, "compare", f, f.clone(), device=device)
-        self._two = prepared(net, "compare", torch.cat([f, f]), torch.cat([f, f]), device=device)
+        self._one = prepared(net, "to_goal", image, f, device=device)
+        self._two = prepared(net, "both_ways", image, f, device=device)
         self._scale = net.scale.detach().cpu().clone()
         self._goal: torch.Tensor | None = None
 
@@ -257,13 +274,12 @@ class SessionApproach:
     @torch.inference_mode()
     def one_way(self, current: torch.Tensor) -> torch.Tensor:
         """Δx from the current image (a batch of one) to the goal [m, rad], shape (6,)."""
-        return self._one(self._encode(current), self._features_of_goal())[0] * self._scale
+        return self._one(current, self._features_of_goal())[0] * self._scale
 
     @torch.inference_mode()
     def both_ways(self, current: torch.Tensor) -> torch.Tensor:
         """(Δx current → goal, Δx goal → current) [m, rad], shape (2, 6)."""
-        f, g = self._encode(current), self._features_of_goal()
-        return self._two(torch.cat([f, g]), torch.cat([g, f])) * self._scale
+        return self._two(current, self._features_of_goal()) * self._scale
 
     def _features_of_goal(self) -> torch.Tensor:
         if self._goal is None:
