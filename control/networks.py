@@ -78,17 +78,38 @@ def correlation(f1: torch.Tensor, f2: torch.Tensor, d: int) -> torch.Tensor:
     """FlowNetC's correlation: (B, (2d+1)², H, W) channel means of f1 · shifted f2.
 
     Channel ``i (2d+1) + j`` holds ``mean_c f1[c, y, x] f2[c, y + i - d, x + j - d]`` (zero
-    outside f2). It is computed as one matrix product of every f1 position with every f2
-    position and a few zero positions, from which each position's window is gathered (a
-    displacement outside f2 reads a zero): a dozen times faster to train than 81 shifted
-    products (whose backward allocates a padded gradient per shift), at the cost of an
-    (H W) x (H W + z) matrix per sample, z <= 16 (0.16 MB at the cpu preset, 92 MB at the paper
-    preset: mind the batch size there). The zeros fill the product's rows to a multiple of 16
-    floats: with one zero (193 columns) the CPU's matrix products rounded differently from
-    run to run, and training was not repeatable to the last digit.
+    outside f2). It is computed from matrix products of f1's positions with f2's, from which
+    each position's window is gathered: a dozen times faster to train than 81 shifted products
+    (whose backward allocates a padded gradient per shift). Two forms compute the same sums,
+    and the one that multiplies fewer pairs runs: every position against every position
+    (:func:`_all_pairs`; the cpu preset's 12 x 16 map, where the window spans most rows) or each
+    row against its 2d+1 neighbouring rows (:func:`_row_bands`; the paper preset's 60 x 80 map
+    with d = 10: 42 % of the products, in a third of the time, 47 against 143 ms per image on
+    one core of the 2-core Xeon).
     """
     b, c, h, w = f1.shape
-    k, zeros = 2 * d + 1, 16 - (h * w) % 16
+    if (2 * d + 1) * (w + _zeros(w)) < h * w + _zeros(h * w):
+        return _row_bands(f1, f2, d)
+    return _all_pairs(f1, f2, d)
+
+
+def _zeros(n: int) -> int:
+    """Zero columns that fill a product's rows of ``n`` to a multiple of 16 floats.
+
+    With one zero (193 columns) the CPU's matrix products rounded differently from run to run,
+    and training was not repeatable to the last digit.
+    """
+    return 16 - n % 16
+
+
+def _all_pairs(f1: torch.Tensor, f2: torch.Tensor, d: int) -> torch.Tensor:
+    """:func:`correlation` from one (H W) x (H W + z) product per sample.
+
+    A displacement outside f2 reads one of the z zero columns. The product is 0.16 MB per
+    sample at the cpu preset.
+    """
+    b, c, h, w = f1.shape
+    k, zeros = 2 * d + 1, _zeros(h * w)
     y, x, s = (torch.arange(n, device=f1.device) for n in (h, w, k))
     rows = y.view(h, 1, 1, 1) + s.view(1, 1, k, 1) - d
     cols = x.view(1, w, 1, 1) + s.view(1, 1, 1, k) - d
@@ -97,6 +118,24 @@ def correlation(f1: torch.Tensor, f2: torch.Tensor, d: int) -> torch.Tensor:
     products = torch.bmm(f1.flatten(2).transpose(1, 2), F.pad(f2.flatten(2), (0, zeros)))
     gathered = products.gather(2, window.expand(b, -1, -1)) / c
     return gathered.transpose(1, 2).reshape(b, k * k, h, w)
+
+
+def _row_bands(f1: torch.Tensor, f2: torch.Tensor, d: int) -> torch.Tensor:
+    """:func:`correlation` from 2d+1 products per row: row y of f1 against row y + i - d of f2.
+
+    f2 is padded with d zero rows above and below and zero columns to the right, which a
+    displacement outside it reads. Each row offset's (H, W, W + z) product is gathered before
+    the next is computed: 1.8 MB per sample at the paper preset, against 92 MB for
+    :func:`_all_pairs`.
+    """
+    b, c, h, w = f1.shape
+    k, zeros = 2 * d + 1, _zeros(w)
+    a = f1.permute(0, 2, 3, 1).contiguous()  # (B, H, W, C)
+    padded = F.pad(f2, (0, zeros, d, d)).permute(0, 2, 1, 3).contiguous()  # (B, H+2d, C, W+z)
+    cols = torch.arange(w, device=f1.device).view(w, 1) + torch.arange(k, device=f1.device) - d
+    window = torch.where((cols >= 0) & (cols < w), cols, w).expand(b, h, w, k)
+    bands = [(a @ padded[:, i : i + h]).gather(3, window) for i in range(k)]  # (B, H, W, k) each
+    return torch.stack(bands, 3).reshape(b, h, w, k * k).permute(0, 3, 1, 2) / c
 
 
 def _to_input(images: torch.Tensor) -> torch.Tensor:

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import torch
 
+from control import networks
 from control.checkpoint import CheckpointError, load_network
 from control.networks import build_network, correlation, network_config
 from control.training import TrainConfig, TrainingError, evaluate, schedule, train
@@ -37,22 +38,35 @@ def test_correlation_finds_a_shift():
     assert (i - 3, j - 3) == (1, 2)
 
 
-def test_correlation_is_the_mean_of_shifted_products():
+@pytest.mark.parametrize("form", ["_all_pairs", "_row_bands"])
+@pytest.mark.parametrize("shape", [(2, 5, 6, 7), (2, 5, 20, 9)])
+def test_correlation_is_the_mean_of_shifted_products(form: str, shape: tuple) -> None:
     """Every channel, edges included, equals its definition: mean_c f1 · (f2 shifted, 0 outside)."""
     torch.manual_seed(1)
-    f1, f2, d = torch.randn(2, 5, 6, 7), torch.randn(2, 5, 6, 7), 2
+    (f1, f2), d, h, w = (torch.randn(shape) for _ in range(2)), 2, shape[2], shape[3]
     padded = torch.nn.functional.pad(f2, (d, d, d, d))
     expected = torch.stack(
         [
-            (f1 * padded[:, :, i : i + 6, j : j + 7]).mean(1)
+            (f1 * padded[:, :, i : i + h, j : j + w]).mean(1)
             for i in range(2 * d + 1)
             for j in range(2 * d + 1)
         ],
         1,
     )
-    torch.testing.assert_close(correlation(f1, f2, d), expected, atol=1e-6, rtol=0)
+    correlate = getattr(networks, form)
+    torch.testing.assert_close(correlate(f1, f2, d), expected, atol=1e-6, rtol=0)
     small = [torch.randn(1, 2, 3, 4, dtype=torch.float64, requires_grad=True) for _ in range(2)]
-    assert torch.autograd.gradcheck(lambda a, b: correlation(a, b, 1), small)
+    assert torch.autograd.gradcheck(lambda a, b: correlate(a, b, 1), small)
+
+
+def test_correlation_multiplies_the_fewest_pairs(monkeypatch) -> None:
+    """All pairs on the cpu preset's 12 x 16 map (d = 4), row bands on the paper's 60 x 80."""
+    used = []
+    for form in ("_all_pairs", "_row_bands"):
+        monkeypatch.setattr(networks, form, lambda *a, form=form: used.append(form))
+    for h, w, d in [(12, 16, 4), (60, 80, 10)]:
+        correlation(torch.zeros(1, 1, h, w), torch.zeros(1, 1, h, w), d)
+    assert used == ["_all_pairs", "_row_bands"]
 
 
 def test_cpu_preset_fits_the_shipping_budget():
