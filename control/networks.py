@@ -224,8 +224,8 @@ class ApproachNet(nn.Module):
         """Normalised Δx from a (1, H, W, 3) uint8 image to the goal whose features are ``goal``.
 
         :meth:`encode` and :meth:`compare` in one method, so that a servo step is one call of
-        the runtime: handing the features from one exported graph to another cost ONNX Runtime
-        0.2 ms of the fine step's 2.2 (bench/runtimes.py).
+        the runtime: handing the features from one exported graph to the next cost ONNX Runtime
+        0.18 ms of the fine step's 2.24 (the two forms timed taking turns on one core).
         """
         return self.compare(self.encode(image), goal)
 
@@ -292,16 +292,28 @@ class SessionApproach:
     policy's fine step averages them, control/policy.py). Each reading is one call of the
     servo's runtime (:meth:`ApproachNet.to_goal`, :meth:`ApproachNet.both_ways`), as
     :func:`session_avoid`.
+
+    Args:
+        net: a trained CNN_approach.
+        device: where it runs (:func:`control.runtime.prepared`).
+        readings: the readings to prepare, of ``one_way`` and ``both_ways``: each is an export
+            on a machine's first run and a runtime session in memory, and the learned policy's
+            coarse network reads one way only, its fine network both ways only.
     """
 
-    def __init__(self, net: ApproachNet, device: str = "cpu") -> None:
+    def __init__(
+        self,
+        net: ApproachNet,
+        device: str = "cpu",
+        readings: tuple[str, ...] = ("one_way", "both_ways"),
+    ) -> None:
         c, net = net.config, _inference_copy(net)
         image = torch.zeros(1, c.height, c.width, 3, dtype=torch.uint8)
         with torch.inference_mode():
             f = net.encode(image)
         self._encode = prepared(net, "encode", image, device=device)
-        self._one = prepared(net, "to_goal", image, f, device=device)
-        self._two = prepared(net, "both_ways", image, f, device=device)
+        methods = {"one_way": "to_goal", "both_ways": "both_ways"}
+        self._readings = {r: prepared(net, methods[r], image, f, device=device) for r in readings}
         self._scale = net.scale.detach().cpu().clone()
         self._goal: torch.Tensor | None = None
 
@@ -313,17 +325,19 @@ class SessionApproach:
     @torch.inference_mode()
     def one_way(self, current: torch.Tensor) -> torch.Tensor:
         """Δx from the current image (a batch of one) to the goal [m, rad], shape (6,)."""
-        return self._one(current, self._features_of_goal())[0] * self._scale
+        return self._read("one_way", current)[0]
 
     @torch.inference_mode()
     def both_ways(self, current: torch.Tensor) -> torch.Tensor:
         """(Δx current → goal, Δx goal → current) [m, rad], shape (2, 6)."""
-        return self._two(current, self._features_of_goal()) * self._scale
+        return self._read("both_ways", current)
 
-    def _features_of_goal(self) -> torch.Tensor:
+    def _read(self, reading: str, current: torch.Tensor) -> torch.Tensor:
+        if reading not in self._readings:
+            raise RuntimeError(f"SessionApproach: {reading} was not among the readings prepared")
         if self._goal is None:
             raise RuntimeError("SessionApproach: set_goal before reading an image")
-        return self._goal
+        return self._readings[reading](current, self._goal) * self._scale
 
 
 def build_network(config: NetworkConfig) -> ApproachNet | AvoidNet:

@@ -100,9 +100,9 @@ class LearnedPolicy:
         # One thread: the loop shares the cores with the renderer and the bus, and torch's
         # thread pool, oversubscribed, stalled iterations to 0.6 s (bench/networks.py).
         torch.set_num_threads(threads)
-        self._approach = SessionApproach(approach, device)
+        self._approach = SessionApproach(approach, device, ("one_way",))
         self._avoid = session_avoid(avoid, device)
-        self._fine = None if fine is None else SessionApproach(fine.eval(), device)
+        self._fine = None if fine is None else SessionApproach(fine.eval(), device, ("both_ways",))
         self._goal: np.ndarray | None = None  # the image the networks encoded
         self._near = False  # the fine network has the hand
         self._worker = ThreadPoolExecutor(1, thread_name_prefix="cnn-avoid")

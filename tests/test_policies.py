@@ -105,6 +105,11 @@ def test_session_network_matches_the_network(twin):
         )
         avoid = load_network(SHIPPED, "avoid")
         torch.testing.assert_close(session_avoid(avoid)(x), avoid.predict(x), atol=1e-6, rtol=0)
+    one_way = SessionApproach(net, readings=("one_way",))  # as the policy's coarse network
+    one_way.set_goal(goal)
+    assert torch.equal(one_way.one_way(x), session.one_way(x))
+    with pytest.raises(RuntimeError, match="both_ways was not among the readings prepared"):
+        one_way.both_ways(x)
 
 
 def test_cnn_avoid_runs_ahead_beside_cnn_approach_where_obstacles_are(twin):
