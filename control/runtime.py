@@ -19,13 +19,17 @@ preset), so the cache keeps the most recently used files within :data:`CACHE_BYT
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import copy
+import functools
 import hashlib
 import io
 import logging
 import os
+import shutil
 import sys
+import tempfile
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -96,19 +100,29 @@ def export(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) -> Pat
 
     Written under a temporary name and renamed, so an interrupted export leaves no file that a
     later session would load. A new file makes room for itself (:func:`_prune`); a file used
-    is marked as used now.
+    is marked as used now. A cache that cannot be written (a read-only home on a robot's
+    computer) is no reason to stop: the file goes to a temporary folder for this process,
+    with one line that says so.
     """
-    path = cache_dir() / f"{type(net).__name__}-{method}-{_key(net, method, inputs)}.onnx"
+    name = f"{type(net).__name__}-{method}-{_key(net, method, inputs)}.onnx"
+    path = cache_dir() / name
     if path.is_file():
         with contextlib.suppress(OSError):  # a read-only cache still serves its files
             os.utime(path)
         return path
-    path.parent.mkdir(parents=True, exist_ok=True)
     print(  # a few seconds without output would look like a hang
         f"exporting {type(net).__name__}.{method} for ONNX Runtime (once per machine) to {path}",
         file=sys.stderr,
     )
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    data = _exported(net, method, inputs)
+    try:
+        return _store(path, data)
+    except OSError as err:
+        return _store(_scratch(path.parent, err.strerror or str(err)) / name, data)
+
+
+def _exported(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) -> bytes:
+    """The unoptimised ONNX graph of ``net.method``, serialised."""
     quiet = logging.getLogger("torch.onnx")  # its notes on operators we do not use
     level = quiet.level
     quiet.setLevel(logging.ERROR)
@@ -124,13 +138,35 @@ def export(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) -> Pat
             program = torch.onnx.export(
                 _Method(net, method).eval(), inputs, dynamo=True, optimize=False
             )
-        tmp.write_bytes(program.model_proto.SerializeToString())
-        os.replace(tmp, path)
+        return program.model_proto.SerializeToString()
     finally:
         quiet.setLevel(level)
+
+
+def _store(path: Path, data: bytes) -> Path:
+    """``data`` written to ``path`` through a temporary name, then room made for it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
+    try:
+        tmp.write_bytes(data)
+        os.replace(tmp, path)
+    finally:
         tmp.unlink(missing_ok=True)
     _prune(path)
     return path
+
+
+@functools.cache
+def _scratch(cache: Path, reason: str) -> Path:
+    """A temporary folder for this process's exports, removed at exit; said once per cache."""
+    folder = Path(tempfile.mkdtemp(prefix="twinservo-onnx-"))
+    atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    print(
+        f"cannot write the export cache {cache} ({reason}): exports go to {folder} for this "
+        "run; set TWINSERVO_CACHE to a writable folder to keep them",
+        file=sys.stderr,
+    )
+    return folder
 
 
 def _prune(new: Path) -> None:

@@ -68,7 +68,7 @@ def test_a_failed_export_leaves_no_file(tmp_path: Path, monkeypatch) -> None:
     monkeypatch.setattr(torch.onnx, "export", boom)
     with pytest.raises(RuntimeError, match="exporter failed"):
         runtime.export(_trained(0), "predict", (torch.randn(1, 3, 8, 8),))
-    assert list((tmp_path / "onnx").iterdir()) == []
+    assert list(tmp_path.rglob("*")) == []
 
 
 def test_a_damaged_cache_file_is_exported_again(tmp_path: Path, monkeypatch) -> None:
@@ -81,6 +81,26 @@ def test_a_damaged_cache_file_is_exported_again(tmp_path: Path, monkeypatch) -> 
     with torch.inference_mode():
         torch.testing.assert_close(run(x), net.predict(x), atol=1e-5, rtol=0)
     assert path.stat().st_size > 1000
+
+
+def test_a_cache_that_cannot_be_written_falls_back_to_a_temporary_folder(
+    tmp_path: Path, monkeypatch, capsys
+) -> None:
+    """The servo still runs its own network; one line names the cache and the way out."""
+    blocker = tmp_path / "a-file"
+    blocker.write_text("not a folder")
+    monkeypatch.setenv("TWINSERVO_CACHE", str(blocker / "cache"))
+    runtime._scratch.cache_clear()
+    x, net = torch.randn(1, 3, 8, 8), _trained(5)
+    run = runtime.compiled(net, "predict", x)
+    runtime.compiled(net, "predict", x)  # exported again (nothing was kept): not said again
+    with torch.inference_mode():
+        torch.testing.assert_close(run(x), net.predict(x), atol=1e-5, rtol=0)
+    said = [line for line in capsys.readouterr().err.splitlines() if "cannot write" in line]
+    assert len(said) == 1 and str(blocker / "cache" / "onnx") in said[0]
+    assert "Not a directory" in said[0] and "TWINSERVO_CACHE" in said[0]
+    scratch = runtime._scratch(blocker / "cache" / "onnx", "Not a directory")
+    assert len(list(scratch.glob("*.onnx"))) == 1 and blocker.read_text() == "not a folder"
 
 
 def test_the_cache_keeps_the_most_recently_used_exports_within_its_budget(
