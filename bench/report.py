@@ -195,11 +195,13 @@ SECTIONS = [
         "optimised as the servo loads them, run by ONNX Runtime (the servo's runtime, "
         "control/runtime.py) and OpenVINO, beside TorchScript's trace-and-freeze (what the "
         "servo ran before; deprecated in the pinned torch) and eager PyTorch: one thread each, "
-        "the same inputs, taking turns in one loop, each output compared with eager's. "
-        "OpenVINO's default precision on a CPU with bfloat16 units is not float32, which its "
-        "error column shows; ONNX Runtime is the fastest runtime equal to eager to 1e-5. Both "
-        "run the graph the servo loads, whose convolutions take a multiple of 16 input "
-        "channels (zero channels added; ONNX Runtime's blocked layout needs it).",
+        "the same inputs, taking turns in one loop, each output compared with eager's. Each "
+        "step is one call, as the servo makes it: the current image and the goal's features in, "
+        "Δx out (CNN_approach's tower and comparison in one graph; TorchScript traced from the "
+        "same methods). OpenVINO's default precision on a CPU with bfloat16 units is not "
+        "float32, which its error column shows; ONNX Runtime is the fastest runtime equal to "
+        "eager to 1e-5. Both run the graph the servo loads, whose convolutions take a multiple "
+        "of 16 input channels (zero channels added; ONNX Runtime's blocked layout needs it).",
     ),
     (
         "The QP: piqp against cvxopt",
