@@ -193,15 +193,17 @@ SECTIONS = [
         "`.venv/bin/python bench/runtimes.py` (OpenVINO after `pip install -e '.[runtimes]'`)",
         "The shipped fine CNN_approach and CNN_avoid exported through `torch.export` and "
         "optimised as the servo loads them, run by ONNX Runtime (the servo's runtime, "
-        "control/runtime.py) and OpenVINO, beside TorchScript's trace-and-freeze (what the "
-        "servo ran before; deprecated in the pinned torch) and eager PyTorch: one thread each, "
-        "the same inputs, taking turns in one loop, each output compared with eager's. Each "
-        "step is one call, as the servo makes it: the current image and the goal's features in, "
-        "Δx out (CNN_approach's tower and comparison in one graph; TorchScript traced from the "
-        "same methods). OpenVINO's default precision on a CPU with bfloat16 units is not "
-        "float32, which its error column shows; ONNX Runtime is the fastest runtime equal to "
-        "eager to 1e-5. Both run the graph the servo loads, whose convolutions take a multiple "
-        "of 16 input channels (zero channels added; ONNX Runtime's blocked layout needs it).",
+        "control/runtime.py) and OpenVINO; `torch.export`'s own program run as a module and "
+        "compiled ahead of time by AOTInductor (weights frozen in; it needs a C++ compiler); "
+        "beside them TorchScript's trace-and-freeze (what the servo ran before; deprecated in "
+        "the pinned torch) and eager PyTorch: one thread each, the same inputs, taking turns in "
+        "one loop, each output compared with eager's. Each step is one call, as the servo makes "
+        "it: the current image and the goal's features in, Δx out (CNN_approach's tower and "
+        "comparison in one graph; TorchScript traced from the same methods). OpenVINO's default "
+        "precision on a CPU with bfloat16 units is not float32, which its error column shows; "
+        "ONNX Runtime is the fastest runtime equal to eager to 1e-5. ONNX Runtime and OpenVINO "
+        "run the graph the servo loads, whose convolutions take a multiple of 16 input channels "
+        "(zero channels added; ONNX Runtime's blocked layout needs it).",
     ),
     (
         "The QP: piqp against cvxopt",

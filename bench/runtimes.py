@@ -5,8 +5,10 @@ Usage: .venv/bin/python bench/runtimes.py [--repeats 300] [--json bench/results/
 The shipped CNN_approach (fine) and CNN_avoid, exported by ``torch.export`` (the ONNX exporter,
 ``dynamo=True``) and optimised as the servo's runtime loads them (control/runtime.py), run by
 ONNX Runtime (the servo's runtime) and by OpenVINO (f32, and OpenVINO's default precision on
-this CPU); TorchScript's trace-and-freeze form (what the servo ran before; deprecated in the
-pinned torch) and eager PyTorch beside them. One thread each, the same inputs, taking turns in
+this CPU); ``torch.export``'s own program, run as a module and compiled ahead of time by
+AOTInductor (weights frozen in; where it compiles: it needs a C++ compiler); TorchScript's
+trace-and-freeze form (what the servo ran before; deprecated in the pinned torch) and eager
+PyTorch beside them. One thread each, the same inputs, taking turns in
 one loop, so the ratios to TorchScript hold on other machines. Each output is compared with
 eager's. Steps, each one call as the servo makes it: the coarse step (encode the current
 image, compare with the goal's features: batch 1), the fine step (encode, compare both ways:
@@ -77,8 +79,10 @@ def _openvino(path: Path, precision: str | None) -> Callable[..., np.ndarray]:
     return lambda *x: request.infer(list(x))[0]
 
 
-def _steps(fine, avoid, image, goal) -> dict[str, dict[str, Callable[[], np.ndarray]]]:
-    """Every runtime's three steps, each a call returning a NumPy array.
+def _steps(fine, avoid, image, goal) -> tuple[dict[str, dict[str, Callable]], dict[str, float]]:
+    """Every runtime's three steps, each a call returning a NumPy array, and compile times.
+
+    The second dict: seconds per graph of each runtime compiled ahead of time.
 
     Each step is one method of the network, as the servo runs it (control/networks.py): the
     current image and the goal's features in, Δx out.
@@ -107,6 +111,16 @@ def _steps(fine, avoid, image, goal) -> dict[str, dict[str, Callable[[], np.ndar
         },
     }
     folder = Path(tempfile.mkdtemp(prefix="twinservo-runtimes-"))
+    programs = {s: _program(n, m, inputs[s]) for s, (n, m) in methods.items()}
+    compile_s: dict[str, float] = {}
+    runs["torch.export"] = {s: torch_step(p.module(), s) for s, p in programs.items()}
+    try:
+        started = time.perf_counter()
+        compiled = {s: _aoti(p, folder / f"{s.replace(' ', '_')}.pt2") for s, p in programs.items()}
+        compile_s = {"aotinductor": (time.perf_counter() - started) / len(programs)}
+        runs["aotinductor"] = {s: torch_step(fn, s) for s, fn in compiled.items()}
+    except Exception as err:  # noqa: BLE001 - "where it compiles here": say why it did not
+        print(f"aotinductor skipped: {type(err).__name__}: {str(err).splitlines()[0]}")
     paths = {}
     for s, (n, m) in methods.items():  # the graphs the servo's runtime loads (control.runtime)
         paths[s] = folder / f"{type(n).__name__}_{m}.onnx"
@@ -120,7 +134,23 @@ def _steps(fine, avoid, image, goal) -> dict[str, dict[str, Callable[[], np.ndar
         makers["openvino default"] = lambda p: _openvino(p, None)
     for name, make in makers.items():
         runs[name] = {s: _bound(make(p), arrays[s]) for s, p in paths.items()}
-    return runs
+    return runs, compile_s
+
+
+def _program(net: torch.nn.Module, method: str, inputs: tuple) -> torch.export.ExportedProgram:
+    """``torch.export``'s program of ``net.method`` (eval mode, no autograd)."""
+    with torch.no_grad():
+        return torch.export.export(_Method(net, method).eval(), inputs)
+
+
+def _aoti(program: torch.export.ExportedProgram, path: Path) -> Callable[..., torch.Tensor]:
+    """AOTInductor's ahead-of-time compiled form of ``program`` (weights frozen in: faster here).
+
+    Inductor writes C++ and builds it with the machine's compiler (gcc here).
+    """
+    with torch._inductor.config.patch(freezing=True):
+        package = torch._inductor.aoti_compile_and_package(program, package_path=str(path))
+    return torch._inductor.aoti_load_package(package)
 
 
 def _bound(fn: Callable[..., np.ndarray], x: tuple[np.ndarray, ...]) -> Callable[[], np.ndarray]:
@@ -147,6 +177,8 @@ def table(result: dict) -> str:
         f"  equal to eager within {EQUAL:g}: "
         + ", ".join(n for n, r in rows.items() if all(r[s]["max_diff"] <= EQUAL for s in STEPS))
     )
+    for name, seconds in result.get("compile_s_per_graph", {}).items():
+        lines.append(f"  {name}: {seconds:.0f} s to compile each graph ahead of time")
     lines.append(f"  target: the servo's runtime ({SERVO}) fine step <= 0.6x TorchScript's")
     return "\n".join(lines)
 
@@ -166,7 +198,7 @@ def main() -> None:
         torch.from_numpy(rng.integers(0, 256, (1, c.height, c.width, 3), dtype=np.uint8))
         for _ in range(2)
     )
-    runs = _steps(fine, avoid, image, goal)
+    runs, compile_s = _steps(fine, avoid, image, goal)
     reference = {s: fn() for s, fn in runs["eager"].items()}
     times: dict[str, dict[str, list[float]]] = {n: {s: [] for s in STEPS} for n in runs}
     for _ in range(10):
@@ -182,6 +214,7 @@ def main() -> None:
     result = {
         "benchmark": "runtimes",
         "repeats": args.repeats,
+        "compile_s_per_graph": compile_s,
         "versions": {
             m: __import__(m).__version__
             for m in ("torch", "onnxruntime", "openvino")

@@ -1,10 +1,12 @@
 """The servo's inference runtime: ONNX Runtime, on networks exported through ``torch.export``.
 
 Chosen by measurement (``bench/runtimes.py``: the same exported networks in ONNX Runtime and
-OpenVINO against TorchScript's trace-and-freeze and eager PyTorch, taking turns in one loop):
-ONNX Runtime is the fastest runtime whose outputs equal eager PyTorch's to 1e-5 (OpenVINO's
-default precision on a bfloat16 CPU is not float32), and TorchScript's tracing and freezing
-are deprecated in the pinned torch.
+OpenVINO, ``torch.export``'s program compiled by AOTInductor, TorchScript's trace-and-freeze
+and eager PyTorch, taking turns in one loop): ONNX Runtime is the fastest runtime whose
+outputs equal eager PyTorch's to 1e-5 (OpenVINO's default precision on a bfloat16 CPU is not
+float32; AOTInductor ran the fine step in 0.91x TorchScript's time against ONNX Runtime's
+0.68x, after a compile of seconds per graph), and TorchScript's tracing and freezing are
+deprecated in the pinned torch.
 
 Exporting a network method takes a few seconds, so each export is kept in a cache folder
 (``$TWINSERVO_CACHE``, default ``~/.cache/twinservo``), named by a hash of the architecture
