@@ -51,10 +51,13 @@ def _freeze(net: torch.nn.Module, method: str, *inputs: torch.Tensor) -> torch.j
     """TorchScript's trace-and-freeze (BatchNorm folded) of a channels-last copy of ``net``.
 
     The form the servo ran before ONNX Runtime, at its fastest; deprecated in the pinned torch.
+    The tracer's note that the correlation's choice of form is fixed in the trace is silenced:
+    the input shapes are fixed too.
     """
     net = copy.deepcopy(net).to(memory_format=torch.channels_last)
     with torch.inference_mode(), warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
         return torch.jit.freeze(torch.jit.trace(_Method(net, method).eval(), inputs))
 
 
@@ -148,7 +151,8 @@ def _aoti(program: torch.export.ExportedProgram, path: Path) -> Callable[..., to
 
     Inductor writes C++ and builds it with the machine's compiler (gcc here).
     """
-    with torch._inductor.config.patch(freezing=True):
+    with torch._inductor.config.patch(freezing=True), warnings.catch_warnings():
+        warnings.simplefilter("ignore", FutureWarning)  # torch's own use of its pytree API
         package = torch._inductor.aoti_compile_and_package(program, package_path=str(path))
     return torch._inductor.aoti_load_package(package)
 
