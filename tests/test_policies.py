@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 import torch
 
+from control import networks
 from control.checkpoint import SHIPPED, CheckpointError, load_network, to_batch
 from control.config import ServoConfig
 from control.ibvs import IBVSPolicy, cross_corners
@@ -88,6 +89,23 @@ def test_learned_estimates_near_the_goal(twin):
     assert g.shape == (180,) and 0 <= g.min() and g.max() <= 1
 
 
+def _reads_as_the_network(
+    session: SessionApproach, net: ApproachNet, x: torch.Tensor, goal: torch.Tensor
+) -> torch.Tensor:
+    """Asserts the session's readings, one way and both ways, are the network's to 1e-6.
+
+    Returns the network's Δx from ``x`` to ``goal``.
+    """
+    session.set_goal(goal)
+    with torch.inference_mode():
+        forward, backward = net.predict(x, goal)[0], net.predict(goal, x)[0]
+        torch.testing.assert_close(session.one_way(x), forward, atol=1e-6, rtol=0)
+        torch.testing.assert_close(
+            session.both_ways(x), torch.stack([forward, backward]), atol=1e-6, rtol=0
+        )
+    return forward
+
+
 def test_session_network_matches_the_network(twin):
     """The servo's runtime: goal encoded once, one way, both ways, and CNN_avoid: eager to 1e-6."""
     net = load_network(SHIPPED, "approach", "approach_fine")
@@ -96,20 +114,38 @@ def test_session_network_matches_the_network(twin):
     x, goal = to_batch(current), to_batch(twin[-1])
     with pytest.raises(RuntimeError, match="set_goal"):
         session.one_way(x)
-    session.set_goal(goal)
+    _reads_as_the_network(session, net, x, goal)
+    avoid = load_network(SHIPPED, "avoid")
     with torch.inference_mode():
-        forward, backward = net.predict(x, goal)[0], net.predict(goal, x)[0]
-        torch.testing.assert_close(session.one_way(x), forward, atol=1e-6, rtol=0)
-        torch.testing.assert_close(
-            session.both_ways(x), torch.stack([forward, backward]), atol=1e-6, rtol=0
-        )
-        avoid = load_network(SHIPPED, "avoid")
         torch.testing.assert_close(session_avoid(avoid)(x), avoid.predict(x), atol=1e-6, rtol=0)
     one_way = SessionApproach(net, readings=("one_way",))  # as the policy's coarse network
     one_way.set_goal(goal)
     assert torch.equal(one_way.one_way(x), session.one_way(x))
     with pytest.raises(RuntimeError, match="both_ways was not among the readings prepared"):
         one_way.both_ways(x)
+
+
+def test_a_network_on_row_bands_runs_in_the_runtime_as_in_torch(tmp_path, monkeypatch):
+    """A map tall enough for the row-band correlation (the paper preset's form): eager's Δx."""
+    monkeypatch.setenv("TWINSERVO_CACHE", str(tmp_path))
+    bands, row_bands = [], networks._row_bands
+
+    def spied(*args: torch.Tensor | int) -> torch.Tensor:
+        bands.append(args)
+        return row_bands(*args)
+
+    monkeypatch.setattr(networks, "_row_bands", spied)
+    torch.manual_seed(0)
+    config = network_config(
+        "approach", width=256, height=192, channels=4, fc=16, max_displacement=2
+    )
+    net = ApproachNet(config).eval()
+    rng = np.random.default_rng(0)
+    x, goal = (
+        torch.from_numpy(rng.integers(0, 256, (1, 192, 256, 3), dtype=np.uint8)) for _ in "ab"
+    )
+    forward = _reads_as_the_network(SessionApproach(net), net, x, goal)
+    assert bands and forward.abs().max() > 1e-3
 
 
 def test_cnn_avoid_runs_ahead_beside_cnn_approach_where_obstacles_are(twin):

@@ -239,39 +239,3 @@ def test_the_learned_policy_on_cuda_gives_the_cpu_step() -> None:
     (cpu_dx, cpu_g), (gpu_dx, gpu_g) = _policy_step("cpu"), _policy_step("cuda")
     np.testing.assert_allclose(gpu_dx, cpu_dx, atol=1e-4)
     np.testing.assert_allclose(gpu_g, cpu_g, atol=1e-4)
-
-
-def test_a_network_on_row_bands_runs_in_the_runtime_as_in_torch(
-    tmp_path: Path, monkeypatch
-) -> None:
-    """A map tall enough for the row-band correlation (the paper preset's form): eager's Δx."""
-    import numpy as np
-
-    from control import networks
-
-    monkeypatch.setenv("TWINSERVO_CACHE", str(tmp_path))
-    bands, row_bands = [], networks._row_bands
-
-    def spied(*args: torch.Tensor | int) -> torch.Tensor:
-        bands.append(args)
-        return row_bands(*args)
-
-    monkeypatch.setattr(networks, "_row_bands", spied)
-    torch.manual_seed(0)
-    config = networks.network_config(
-        "approach", width=256, height=192, channels=4, fc=16, max_displacement=2
-    )
-    net = networks.ApproachNet(config).eval()
-    rng = np.random.default_rng(0)
-    x, goal = (
-        torch.from_numpy(rng.integers(0, 256, (1, 192, 256, 3), dtype=np.uint8)) for _ in "ab"
-    )
-    session = networks.SessionApproach(net)
-    session.set_goal(goal)
-    with torch.inference_mode():
-        forward, backward = net.predict(x, goal)[0], net.predict(goal, x)[0]
-        torch.testing.assert_close(session.one_way(x), forward, atol=1e-6, rtol=0)
-        torch.testing.assert_close(
-            session.both_ways(x), torch.stack([forward, backward]), atol=1e-6, rtol=0
-        )
-    assert bands and forward.abs().max() > 1e-3
