@@ -21,7 +21,8 @@ Usage: .venv/bin/python bench/networks.py [--model control/weights/cpu]
   eager (both images through CNN_approach, then CNN_avoid), and the learned policy's two kinds
   of step in the servo's runtime (ONNX Runtime), the goal encoded once: the coarse network one
   way + CNN_avoid, the fine one both ways + CNN_avoid, CNN_avoid after CNN_approach or beside
-  it on a second thread (as the policy runs it where there are obstacles).
+  it on a second thread (as the policy runs it where there are obstacles; with one torch
+  thread, as the policy sets it).
 """
 
 from __future__ import annotations
@@ -134,7 +135,11 @@ def inference_ms(model: Path, threads: int) -> dict[str, float]:
     when the model has ``approach_fine``, the fine one both ways, each with CNN_avoid after it
     and, as the learned policy runs them in a scene with obstacles, beside it (``avoid
     beside``: CNN_avoid on a worker thread). The steps take turns within one loop, so a slow
-    spell of the machine slows them alike.
+    spell of the machine slows them alike. ``threads`` is torch's (the runtime's sessions take
+    one thread each, as the policy runs them): with more than one the steps with CNN_avoid
+    beside are left out, because torch's pool, still spinning after eager's step, took the
+    second core from CNN_avoid's worker (2.0-2.4 ms for the coarse step beside it, against
+    1.5 with one torch thread), which the policy, at one torch thread, never meets.
     """
     torch.set_num_threads(threads)
     v, coarse = load_network(model, "avoid"), load_network(model, "approach")
@@ -160,6 +165,8 @@ def inference_ms(model: Path, threads: int) -> dict[str, float]:
         fine.set_goal(goal)
         steps["fine step"] = lambda: (fine.both_ways(x), fv(x))
         steps["fine step, avoid beside"] = lambda: beside(lambda: fine.both_ways(x))
+    if threads > 1:
+        steps = {name: step for name, step in steps.items() if "beside" not in name}
     times: dict[str, list[float]] = {name: [] for name in steps}
     with torch.inference_mode():
         for i in range(220):
