@@ -8,12 +8,12 @@ ONNX Runtime (the servo's runtime) and by OpenVINO (f32, and OpenVINO's default 
 this CPU); ``torch.export``'s own program, run as a module and compiled ahead of time by
 AOTInductor (weights frozen in; where it compiles: it needs a C++ compiler); TorchScript's
 trace-and-freeze form (what the servo ran before; deprecated in the pinned torch) and eager
-PyTorch beside them. One thread each, the same inputs, taking turns in
-one loop, so the ratios to TorchScript hold on other machines. Each output is compared with
-eager's. Steps, each one call as the servo makes it: the coarse step (encode the current
-image, compare with the goal's features: batch 1), the fine step (encode, compare both ways:
-batch 2), CNN_avoid's prediction. Targets (issue 18):
-the chosen runtime's fine step <= 0.6x TorchScript's, outputs equal to eager's to 1e-5.
+PyTorch beside them. One thread each, the same inputs, taking turns in one loop, so the
+ratios to TorchScript hold on other machines. Each output is compared with eager's. Steps,
+each one call as the servo makes it: the coarse step (encode the current image, compare with
+the goal's features: batch 1), the fine step (encode, compare both ways: batch 2), CNN_avoid's
+prediction. Targets (issue 18): the chosen runtime's fine step <= 0.6x TorchScript's, outputs
+equal to eager's to 1e-5.
 OpenVINO needs ``pip install -e '.[runtimes]'`` (``make bench`` installs it); a runtime not
 installed is skipped.
 """
@@ -85,10 +85,9 @@ def _openvino(path: Path, precision: str | None) -> Callable[..., np.ndarray]:
 def _steps(fine, avoid, image, goal) -> tuple[dict[str, dict[str, Callable]], dict[str, float]]:
     """Every runtime's three steps, each a call returning a NumPy array, and compile times.
 
-    The second dict: seconds per graph of each runtime compiled ahead of time.
-
     Each step is one method of the network, as the servo runs it (control/networks.py): the
-    current image and the goal's features in, Δx out.
+    current image and the goal's features in, Δx out. The second dict holds the seconds per
+    graph of each runtime that compiles ahead of time.
     """
     f, a = _inference_copy(fine), _inference_copy(avoid)
     with torch.inference_mode():
@@ -123,7 +122,8 @@ def _steps(fine, avoid, image, goal) -> tuple[dict[str, dict[str, Callable]], di
         compile_s = {"aotinductor": (time.perf_counter() - started) / len(programs)}
         runs["aotinductor"] = {s: torch_step(fn, s) for s, fn in compiled.items()}
     except Exception as err:  # noqa: BLE001 - "where it compiles here": say why it did not
-        print(f"aotinductor skipped: {type(err).__name__}: {str(err).splitlines()[0]}")
+        first_line = str(err).partition("\n")[0]
+        print(f"aotinductor skipped: {type(err).__name__}: {first_line}")
     paths = {}
     for s, (n, m) in methods.items():  # the graphs the servo's runtime loads (control.runtime)
         paths[s] = folder / f"{type(n).__name__}_{m}.onnx"
