@@ -24,7 +24,6 @@ from __future__ import annotations
 import atexit
 import contextlib
 import copy
-import functools
 import hashlib
 import io
 import logging
@@ -107,7 +106,8 @@ def export(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) -> Pat
     with one line that says so.
     """
     name = f"{type(net).__name__}-{method}-{_key(net, method, inputs)}.onnx"
-    path = cache_dir() / name
+    cache = cache_dir()
+    path = _FALLBACK.get(cache, cache) / name
     if path.is_file():
         with contextlib.suppress(OSError):  # a read-only cache still serves its files
             os.utime(path)
@@ -120,7 +120,9 @@ def export(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) -> Pat
     try:
         return _store(path, data)
     except OSError as err:
-        return _store(_scratch(path.parent, err.strerror or str(err)) / name, data)
+        if cache in _FALLBACK:  # the temporary folder itself failed: nowhere left to write
+            raise
+        return _store(_fall_back(cache, err.strerror or str(err)) / name, data)
 
 
 def _exported(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) -> bytes:
@@ -158,11 +160,16 @@ def _store(path: Path, data: bytes) -> Path:
     return path
 
 
-@functools.cache
-def _scratch(cache: Path, reason: str) -> Path:
-    """A temporary folder for this process's exports, removed at exit; said once per cache."""
+#: Caches that could not be written, each with the temporary folder that serves this process
+#: instead (:func:`_fall_back`), so later exports neither retry the cache nor export again.
+_FALLBACK: dict[Path, Path] = {}
+
+
+def _fall_back(cache: Path, reason: str) -> Path:
+    """A temporary folder for this process's exports in place of ``cache``, removed at exit."""
     folder = Path(tempfile.mkdtemp(prefix="twinservo-onnx-"))
     atexit.register(shutil.rmtree, folder, ignore_errors=True)
+    _FALLBACK[cache] = folder
     print(
         f"cannot write the export cache {cache} ({reason}): exports go to {folder} for this "
         "run; set TWINSERVO_CACHE to a writable folder to keep them",

@@ -90,16 +90,18 @@ def test_a_cache_that_cannot_be_written_falls_back_to_a_temporary_folder(
     blocker = tmp_path / "a-file"
     blocker.write_text("not a folder")
     monkeypatch.setenv("TWINSERVO_CACHE", str(blocker / "cache"))
-    runtime._scratch.cache_clear()
+    monkeypatch.setattr(runtime, "_FALLBACK", {})
     x, net = torch.randn(1, 3, 8, 8), _trained(5)
     run = runtime.compiled(net, "predict", x)
-    runtime.compiled(net, "predict", x)  # exported again (nothing was kept): not said again
+    runtime.compiled(net, "predict", x)  # served from the temporary folder: not exported again
     with torch.inference_mode():
         torch.testing.assert_close(run(x), net.predict(x), atol=1e-5, rtol=0)
-    said = [line for line in capsys.readouterr().err.splitlines() if "cannot write" in line]
+    err = capsys.readouterr().err
+    assert err.count("exporting") == 1
+    said = [line for line in err.splitlines() if "cannot write" in line]
     assert len(said) == 1 and str(blocker / "cache" / "onnx") in said[0]
     assert "Not a directory" in said[0] and "TWINSERVO_CACHE" in said[0]
-    scratch = runtime._scratch(blocker / "cache" / "onnx", "Not a directory")
+    scratch = runtime._FALLBACK[blocker / "cache" / "onnx"]
     assert len(list(scratch.glob("*.onnx"))) == 1 and blocker.read_text() == "not a folder"
 
 
