@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -126,8 +127,12 @@ def stream_approach(
     path: list[np.ndarray],
     config: ServoConfig,
     max_steps: int = 400,
+    on_step: Callable[[ApproachTick], None] | None = None,
 ) -> list[ApproachTick]:
     """Follow ``path`` on ``driver``, one QP-filtered step per ``config.period``.
+
+    ``on_step`` receives each step as soon as it is commanded, so that a pick stopped during
+    the approach still has the steps the arm took.
 
     Raises:
         ApproachError: the twin sees a contact at a measured state, or the steps run out.
@@ -156,5 +161,7 @@ def stream_approach(
         command = q + res.dq
         driver.send_command(ARM_JOINTS, command, config.period)
         ticks.append(ApproachTick(tuple(q), tuple(command)))
+        if on_step is not None:
+            on_step(ticks[-1])
         driver.advance(config.period)
     raise ApproachError(f"approach: not at the servo's start after {max_steps} steps")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 import sys
 from pathlib import Path
 from typing import Annotated, NoReturn
@@ -113,7 +114,8 @@ def servo(
     starting from its current joint state (the networks were trained on Range 1 starts: from
     elsewhere, use `control pick`, which approaches first).
     Exits 0 on convergence, 1 when the run stopped (contact, infeasible QP, step limit, driver
-    lost), 2 on bad input.
+    lost), 2 on bad input, 130 on Ctrl-C or SIGTERM (the arm told to hold, the run folder
+    written with the iterations so far).
 
     Examples:
         control servo --driver mock
@@ -151,10 +153,13 @@ def servo(
             flush=True,
         )
 
+    _interruptible()
     try:
         result, rrd = servo_run(run, seed, record, progress)
     except (PerceptionError, TwinError, TelemetryError, DriverError, ValueError) as err:
         _fail(str(err))
+    except KeyboardInterrupt:
+        _stop("interrupted while the arm was not moving", 130)
     last = result.ticks[-1] if result.ticks else None
     if last is not None:
         print(
@@ -165,8 +170,7 @@ def servo(
     if rrd is not None:
         print(f"telemetry: {rrd} (open with: rerun {rrd})")
     if result.status != "converged":
-        print(f"error: {result.reason}", file=sys.stderr)
-        raise typer.Exit(1)
+        _stop(result.reason, 130 if result.status == "interrupted" else 1)
 
 
 @app.command()
@@ -193,7 +197,8 @@ def pick(
     home pose (goInitial); with --connect, the pick starts from the connected arm's joint
     state. The twin's physics copy predicts the grasp before the hand closes; that prediction
     is the verdict. Exits 0 on a predicted grasp, 1 when the pick stopped (approach blocked,
-    servo stopped, grasp slipped, driver lost), 2 on bad input.
+    servo stopped, grasp slipped, driver lost), 2 on bad input, 130 on Ctrl-C or SIGTERM (the
+    arm told to hold, the run folder written with every step so far).
 
     Examples:
         control pick --driver mock
@@ -222,15 +227,17 @@ def pick(
             flush=True,
         )
 
+    _interruptible()
     try:
         result = pick_run(run, effort, print, progress)
     except (PerceptionError, TwinError, TelemetryError, DriverError, ValueError) as err:
         _fail(str(err))
+    except KeyboardInterrupt:
+        _stop("interrupted while the arm was not moving", 130)
     print(f"{result.status}: {result.reason}; robot time {result.robot_seconds:.1f} s")
     print(f"run folder: {out}")
     if result.status != "grasped":
-        print(f"error: {result.reason}", file=sys.stderr)
-        raise typer.Exit(1)
+        _stop(result.reason, 130 if result.status == "interrupted" else 1)
 
 
 @app.command(name="calibrate-hand")
@@ -604,8 +611,17 @@ def _run(scene, out, driver, connect, bus, config, make_policy, rerun, extra):
 
 
 def _fail(message: str) -> NoReturn:
+    _stop(message, 2)
+
+
+def _stop(message: str, code: int) -> NoReturn:
     print(f"error: {message}", file=sys.stderr)
-    raise typer.Exit(2)
+    raise typer.Exit(code)
+
+
+def _interruptible() -> None:
+    """SIGTERM (a supervisor, ``kill``) stops a run as Ctrl-C does, not mid-step without a word."""
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
 
 
 if __name__ == "__main__":

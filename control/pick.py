@@ -3,7 +3,9 @@
 Every motion goes to the driver as position commands, one per servo period, through the
 driver's safety clamp; the hand through ``send_hand``. The twin's physics copy predicts whether
 the grasp holds before the hand closes (:func:`control.grasp.predict`); on a real robot that
-prediction is what is reported, since no sensor here sees the object in the hand.
+prediction is what is reported, since no sensor here sees the object in the hand. Ctrl-C in
+any phase tells the arm to hold and raises :class:`control.servo.Interrupted` with the pick so
+far.
 """
 
 from __future__ import annotations
@@ -24,7 +26,7 @@ from twin.kinematics import ArmKinematics
 from twin.robot import ARM_JOINTS
 from twin.world import World
 
-from .approach import plan_approach, stream_approach
+from .approach import ApproachTick, plan_approach, stream_approach
 from .config import ServoConfig
 from .grasp import (
     CLOSE_SECONDS,
@@ -37,7 +39,7 @@ from .grasp import (
     predict,
 )
 from .run_folder import PhaseRow
-from .servo import ServoLoop, ServoResult
+from .servo import Interrupted, ServoLoop, ServoResult, hold_after_interrupt
 from .tick import Tick
 
 
@@ -45,7 +47,7 @@ class PickResult(NamedTuple):
     """How a pick ended."""
 
     status: str  # grasped | approach-blocked | servo-stopped | grasp-blocked | contact | slipped
-    #            | driver-lost
+    #            | driver-lost | interrupted
     reason: str
     servo: ServoResult | None
     verdict: GraspVerdict | None
@@ -103,20 +105,34 @@ def run_pick(
             passes a scene perturbed like perception's errors.
         say: receives one line per phase.
         on_tick: receives each servo iteration.
+
+    Raises:
+        Interrupted: Ctrl-C, with the pick so far (status "interrupted"); the arm was told to
+            hold.
     """
     phases: list[tuple[str, Tick | PhaseRow]] = []
     period, motion = config.period, 0.0
+    phase, servo, verdict = "approach", None, None
 
-    def stream(phase: str, targets: list[np.ndarray], hand_mm: float) -> None:
+    def approached(t: ApproachTick) -> None:
         nonlocal motion
+        k = len(phases)  # the approach is the first phase
+        phases.append(("approach", PhaseRow(k, t.q, t.command, HAND_OPEN * 1000)))
+        world.set_arm(np.array(t.q))
+        loop.telemetry.phase_step(len(phases), world, "approach")
+        motion += period
+
+    def stream(name: str, targets: list[np.ndarray], hand_mm: float) -> None:
+        nonlocal motion, phase
+        phase = name
         for k, target in enumerate(targets):
             q = driver.read_state()
             _follow(world, driver, q)
             if hit := _unexpected_contact(world):
-                raise _Stopped(f"{phase}: {hit}")
-            loop.telemetry.phase_step(len(phases), world, phase)
+                raise _Stopped(f"{name}: {hit}")
+            loop.telemetry.phase_step(len(phases), world, name)
             applied = driver.send_command(ARM_JOINTS, target, period)
-            phases.append((phase, PhaseRow(k, tuple(q), tuple(applied.position), hand_mm)))
+            phases.append((name, PhaseRow(k, tuple(q), tuple(applied.position), hand_mm)))
             driver.advance(period)
             motion += period
 
@@ -125,25 +141,20 @@ def run_pick(
         driver.send_hand(HAND_OPEN, 100.0)
         try:
             path = plan_approach(world, kin, q_now, q_start)
-            ticks = stream_approach(driver, world, kin, path, config)
+            ticks = stream_approach(driver, world, kin, path, config, on_step=approached)
         except TwinError as err:
             return PickResult("approach-blocked", str(err), None, None, phases, motion)
-        hand_mm = HAND_OPEN * 1000
-        for k, t in enumerate(ticks):
-            phases.append(("approach", PhaseRow(k, t.q, t.command, hand_mm)))
-            world.set_arm(np.array(t.q))
-            loop.telemetry.phase_step(len(phases), world, "approach")
-        motion += len(ticks) * period
         say(
             f"approach: {len(path) - 1} segment(s), {len(ticks)} steps, {len(ticks) * period:.2f} s"
         )
+        phase = "servo"
         servo = loop.run(driver, on_tick=on_tick)
         phases += [("servo", t) for t in servo.ticks]
         motion += len(servo.ticks) * period
         say(f"servo: {servo.status}, {servo.reason}")
         if servo.status != "converged":
             return PickResult("servo-stopped", servo.reason, servo, None, phases, motion)
-        q_end = driver.read_state()
+        phase, q_end = "grasp check in the twin", driver.read_state()
         try:
             plan = plan_grasp(world, kin, q_end, effort)
         except TwinError as err:
@@ -169,6 +180,18 @@ def run_pick(
     except _Stopped as err:
         return PickResult("contact", str(err), servo, verdict, phases, motion)
     except DriverError as err:
-        return PickResult("driver-lost", str(err), None, None, phases, motion)
+        return PickResult("driver-lost", str(err), servo, verdict, phases, motion)
+    except Interrupted as stop:  # in the servo, which told the arm to hold
+        servo = stop.result
+        phases += [("servo", t) for t in servo.ticks]
+        motion += len(servo.ticks) * period
+        raise Interrupted(
+            PickResult("interrupted", servo.reason, servo, None, phases, motion)
+        ) from stop
+    except KeyboardInterrupt as err:
+        reason = f"stopped by the user during the {phase}; {hold_after_interrupt(driver)}"
+        raise Interrupted(
+            PickResult("interrupted", reason, servo, verdict, phases, motion)
+        ) from err
     status = "grasped" if verdict.grasped else "slipped"
     return PickResult(status, verdict.reason, servo, verdict, phases, motion)

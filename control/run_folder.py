@@ -107,7 +107,7 @@ def write_run(
     out: Path,
     config: ServoConfig,
     extra: dict,
-    result: ServoResult,
+    result: ServoResult | None,
     goal_image: np.ndarray,
     phases: list[tuple[str, Tick | PhaseRow]] | None = None,
 ) -> None:
@@ -117,17 +117,20 @@ def write_run(
         out: the folder (replaced file by file).
         config: the servo's configuration, written to config.json.
         extra: more of config.json (scene, policy, driver, ...).
-        result: the servo's result (its images, iterations and status).
+        result: the servo's result (its images, iterations and status); None for a pick
+            that stopped before the servo (its phases are still written).
         goal_image: the goal image the servo matched.
         phases: a pick's steps in order, each with its phase name (servo rows are its Ticks);
             None for a servo run.
     """
     with staged_folder(out) as stage:
-        summary = {
-            "status": result.status,
-            "reason": result.reason,
-            "iterations": len(result.ticks),
-        }
+        summary = None
+        if result is not None:
+            summary = {
+                "status": result.status,
+                "reason": result.reason,
+                "iterations": len(result.ticks),
+            }
         (stage / "config.json").write_text(
             json.dumps({"servo": config.model_dump(), **extra, "result": summary}, indent=2) + "\n"
         )
@@ -142,12 +145,9 @@ def write_run(
                 for phase, r in phases:
                     hand = r.hand_mm if isinstance(r, PhaseRow) else hand
                     w.writerow(_phase_row(phase, r, hand))
-        for name, img in (
-            ("first.png", result.first_image),
-            ("goal.png", goal_image),
-            ("final.png", result.final_image),
-        ):
+        first, final = (None, None) if result is None else (result.first_image, result.final_image)
+        for name, img in (("first.png", first), ("goal.png", goal_image), ("final.png", final)):
             if img is not None:
                 Image.fromarray(img).save(stage / name)
-        if result.ticks:
+        if result is not None and result.ticks:
             _plot(result.ticks, stage / "pose_error.png")

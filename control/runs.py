@@ -33,7 +33,7 @@ from .embedded import embedded_mock
 from .pick import PickResult, run_pick
 from .policy_types import Policy
 from .run_folder import write_run
-from .servo import ServoLoop, ServoResult
+from .servo import Interrupted, ServoLoop, ServoResult
 from .session import match_robot, outside_range_1, prepare_session, servo_from
 from .telemetry import servo_blueprint
 from .tick import Tick
@@ -107,6 +107,8 @@ def servo_run(
     ``seed``; a connected driver's arm starts where it is, with a warning on stderr when that
     is outside the networks' start range.
 
+    Ctrl-C ends the run with status "interrupted", its folder written with the steps so far.
+
     Raises:
         perception.PerceptionError, twin.errors.TwinError, DriverError: bad input, a refused
             scene or a lost driver; nothing half-written.
@@ -123,7 +125,10 @@ def servo_run(
             with _connected(run, start, record) as arm:
                 if loop is None:
                     loop = _from_the_robot(run, world, arm, telemetry)
-                result = loop.run(arm, on_tick=on_tick)
+                try:
+                    result = loop.run(arm, on_tick=on_tick)
+                except Interrupted as stop:
+                    result = stop.result
         finally:
             if loop is not None:
                 loop.close()
@@ -153,7 +158,9 @@ def pick_run(
 ) -> PickResult:
     """The whole pick; writes the run folder (ticks of every phase) and ``pick.json``.
 
-    The embedded mock starts at HIRO's home pose; a connected arm where it is.
+    The embedded mock starts at HIRO's home pose; a connected arm where it is. As in
+    :func:`servo_run`, Ctrl-C ends it "interrupted" with its folder written, as does any other
+    stop after the pick began.
 
     Raises:
         as :func:`servo_run`.
@@ -167,16 +174,16 @@ def pick_run(
                 start, loop = prepare_session(
                     world, kin, run.make_policy, run.config, None, telemetry
                 )
-                result = run_pick(
-                    world, kin, loop, start, arm, run.config, effort, say=say, on_tick=on_tick
-                )
+                try:
+                    result = run_pick(
+                        world, kin, loop, start, arm, run.config, effort, say=say, on_tick=on_tick
+                    )
+                except Interrupted as stop:
+                    result = stop.result
         finally:
             if loop is not None:
                 loop.close()
-        if result.servo is not None:
-            write_run(
-                run.out, run.config, run.summary(), result.servo, loop.goal_image, result.phases
-            )
+        write_run(run.out, run.config, run.summary(), result.servo, loop.goal_image, result.phases)
         verdict = result.verdict._asdict() if result.verdict else None
         write_json(
             run.out / "pick.json",

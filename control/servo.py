@@ -3,7 +3,8 @@
 The real robot has no wrist camera: the twin renders the view from the measured joint state
 (paper §3.1). The loop stops on convergence (image close to the goal and the step small), on a
 contact between the robot and the table or an obstacle, on an infeasible QP, or at the step
-limit, and always says which.
+limit, and always says which. Ctrl-C stops it too: the arm is told to hold, and the run so far
+travels with the interrupt (:class:`Interrupted`) so that the caller can still write it.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import NamedTuple
 import numpy as np
 
 from drivers.base import Driver
-from drivers.errors import DriverLost
+from drivers.errors import DriverError, DriverLost
 from perception.geometry import rotvec
 from twin.avoid import hand_clearance
 from twin.camera import MJ_TO_CV, CameraRenderer, project
@@ -39,11 +40,38 @@ CV_TWIST = np.kron(np.eye(2), MJ_TO_CV)  # MuJoCo-camera twist -> OpenCV-camera 
 class ServoResult(NamedTuple):
     """How a run ended."""
 
-    status: str  # converged | step-limit | contact | qp-infeasible | driver-lost
+    status: str  # converged | step-limit | contact | qp-infeasible | driver-lost | interrupted
     reason: str
     ticks: list[Tick]
     first_image: np.ndarray
     final_image: np.ndarray
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C during a run (SIGTERM too, in ``control servo`` and ``pick``), with the run so far.
+
+    Still a KeyboardInterrupt, so that what writes no run folder (the evaluation protocol)
+    stops as before; a run's writer catches it and keeps the steps a real robot took.
+
+    Args:
+        result: the run until then, its status "interrupted" (a ServoResult or a PickResult).
+    """
+
+    def __init__(self, result: NamedTuple) -> None:
+        super().__init__(result.reason)
+        self.result = result
+
+
+def hold_after_interrupt(driver: Driver) -> str:
+    """Tell the arm to stop where it is; what became of that, for the run's reason.
+
+    The driver's watchdog holds the arm anyway once commands stop; this holds it at once.
+    """
+    try:
+        driver.hold()
+    except DriverError as err:
+        return f"no hold could be sent ({err})"
+    return "the arm was told to hold where it is"
 
 
 def stalled(remaining: list[float], window: int, progress: float) -> bool:
@@ -142,6 +170,9 @@ class ServoLoop:
             driver: anything with ``read_state``, ``send_command`` and ``advance`` (the
                 in-process mock, or :class:`drivers.client.BusDriver` over zenoh).
             on_tick: called with each :class:`Tick` (progress lines, telemetry).
+
+        Raises:
+            Interrupted: Ctrl-C; the arm was told to hold, the ticks so far are its result's.
         """
         cfg, world = self.config, self.world
         threshold = cfg.threshold
@@ -149,106 +180,111 @@ class ServoLoop:
         remaining: list[float] = []  # |v_g,xyz| per step: the policy's own distance to go
         best = (np.inf, 0)  # the closest image match so far, and its iteration
         first = final = None
-        for it in range(cfg.max_iterations):
-            t0 = time.perf_counter()
-            try:
-                q = driver.read_state()
-            except DriverLost as err:
-                return ServoResult("driver-lost", str(err), ticks, first, final)
-            world.set_arm(q)
-            contacts = world.robot_contacts()
-            if contacts:
-                robot, other, depth = contacts[0]
-                return ServoResult(
-                    "contact",
-                    f"{robot} touches {other} ({depth * 1000:.1f} mm deep)",
-                    ticks,
-                    first,
-                    final,
-                )
-            t1 = time.perf_counter()
-            image = self.camera.rgb(world.data)
-            first = image if first is None else first
-            final = image
-            t2 = time.perf_counter()
-            out = self.policy.act(image, self.goal_image, world)
-            t3 = time.perf_counter()
-            med, safety = self.mediated(out.v_g, out.safety, threshold)
-            threshold = med.threshold
-            remaining.append(float(np.linalg.norm(out.v_g[:3])))
-            if stalled(remaining, cfg.stall_window, cfg.stall_progress):
-                threshold += cfg.epsilon  # eq. (3)'s relaxation, for a deadlock it cannot see
-            cam = world.camera_pose()
-            u, v, depth = project(self.reference, cam, self.camera.intrinsics)[0]
-            J = self.kin.jacobian(q, local=True)
-            problem = build_filter_qp(
-                med.v,
-                J,
-                self.limits.bounds(q),
-                self.step.bounds(),
-                self.fov.constraint(np.array([u, v]), depth, CV_TWIST @ J),
-            )
-            res = self.qp.solve(problem)
-            t4 = time.perf_counter()
-            command = q + res.dq
-            if res.ok:
+        try:
+            for it in range(cfg.max_iterations):
+                t0 = time.perf_counter()
                 try:
-                    driver.send_command(ARM_JOINTS, command, cfg.period)
+                    q = driver.read_state()
                 except DriverLost as err:
                     return ServoResult("driver-lost", str(err), ticks, first, final)
-            t5 = time.perf_counter()
-            err_p, err_r = pose_error(cam, self.goal_pose)
-            twist = J @ res.dq
-            diff = float(np.abs(image.astype(np.int16) - self.goal_image).mean())
-            tick = Tick(
-                it,
-                tuple(err_p * 1000),
-                tuple(np.degrees(err_r)),
-                float(np.linalg.norm(twist[:3]) * 1000),
-                float(np.degrees(np.linalg.norm(twist[3:]))),
-                diff,
-                threshold,
-                res.reason,
-                tuple(q),
-                tuple(command),
-                (t2 - t1) * 1000,
-                (t3 - t2) * 1000,
-                (t4 - t3) * 1000,
-                (t1 - t0 + t5 - t4) * 1000,
+                world.set_arm(q)
+                contacts = world.robot_contacts()
+                if contacts:
+                    robot, other, depth = contacts[0]
+                    return ServoResult(
+                        "contact",
+                        f"{robot} touches {other} ({depth * 1000:.1f} mm deep)",
+                        ticks,
+                        first,
+                        final,
+                    )
+                t1 = time.perf_counter()
+                image = self.camera.rgb(world.data)
+                first = image if first is None else first
+                final = image
+                t2 = time.perf_counter()
+                out = self.policy.act(image, self.goal_image, world)
+                t3 = time.perf_counter()
+                med, safety = self.mediated(out.v_g, out.safety, threshold)
+                threshold = med.threshold
+                remaining.append(float(np.linalg.norm(out.v_g[:3])))
+                if stalled(remaining, cfg.stall_window, cfg.stall_progress):
+                    threshold += cfg.epsilon  # eq. (3)'s relaxation, for a deadlock it cannot see
+                cam = world.camera_pose()
+                u, v, depth = project(self.reference, cam, self.camera.intrinsics)[0]
+                J = self.kin.jacobian(q, local=True)
+                problem = build_filter_qp(
+                    med.v,
+                    J,
+                    self.limits.bounds(q),
+                    self.step.bounds(),
+                    self.fov.constraint(np.array([u, v]), depth, CV_TWIST @ J),
+                )
+                res = self.qp.solve(problem)
+                t4 = time.perf_counter()
+                command = q + res.dq
+                if res.ok:
+                    try:
+                        driver.send_command(ARM_JOINTS, command, cfg.period)
+                    except DriverLost as err:
+                        return ServoResult("driver-lost", str(err), ticks, first, final)
+                t5 = time.perf_counter()
+                err_p, err_r = pose_error(cam, self.goal_pose)
+                twist = J @ res.dq
+                diff = float(np.abs(image.astype(np.int16) - self.goal_image).mean())
+                tick = Tick(
+                    it,
+                    tuple(err_p * 1000),
+                    tuple(np.degrees(err_r)),
+                    float(np.linalg.norm(twist[:3]) * 1000),
+                    float(np.degrees(np.linalg.norm(twist[3:]))),
+                    diff,
+                    threshold,
+                    res.reason,
+                    tuple(q),
+                    tuple(command),
+                    (t2 - t1) * 1000,
+                    (t3 - t2) * 1000,
+                    (t4 - t3) * 1000,
+                    (t1 - t0 + t5 - t4) * 1000,
+                )
+                t6 = time.perf_counter()
+                g_max = sphere_points()[med.point] if med.point >= 0 else None
+                self.telemetry.tick(it, world, image, tick, med.v, safety, g_max)
+                tick = tick._replace(telemetry_ms=(time.perf_counter() - t6) * 1000)
+                ticks.append(tick)
+                if on_tick is not None:
+                    on_tick(tick)
+                if not res.ok:
+                    return ServoResult("qp-infeasible", res.reason, ticks, first, final)
+                if (
+                    np.linalg.norm(twist[:3]) < cfg.stop_translation
+                    and np.linalg.norm(twist[3:]) < cfg.stop_rotation
+                    and diff < cfg.stop_image
+                ):
+                    return ServoResult(
+                        "converged", f"converged in {it + 1} iterations", ticks, first, final
+                    )
+                best = min(best, (diff, it))
+                settled = cfg.settle_window and it - best[1] >= cfg.settle_window
+                if settled and diff < cfg.stop_image:
+                    return ServoResult(
+                        "converged",
+                        f"settled in {it + 1} iterations: the image matches and came no closer in "
+                        f"{cfg.settle_window}",
+                        ticks,
+                        first,
+                        final,
+                    )
+                driver.advance(cfg.period)
+            return ServoResult(
+                "step-limit",
+                f"not converged after {cfg.max_iterations} iterations",
+                ticks,
+                first,
+                final,
             )
-            t6 = time.perf_counter()
-            g_max = sphere_points()[med.point] if med.point >= 0 else None
-            self.telemetry.tick(it, world, image, tick, med.v, safety, g_max)
-            tick = tick._replace(telemetry_ms=(time.perf_counter() - t6) * 1000)
-            ticks.append(tick)
-            if on_tick is not None:
-                on_tick(tick)
-            if not res.ok:
-                return ServoResult("qp-infeasible", res.reason, ticks, first, final)
-            if (
-                np.linalg.norm(twist[:3]) < cfg.stop_translation
-                and np.linalg.norm(twist[3:]) < cfg.stop_rotation
-                and diff < cfg.stop_image
-            ):
-                return ServoResult(
-                    "converged", f"converged in {it + 1} iterations", ticks, first, final
-                )
-            best = min(best, (diff, it))
-            settled = cfg.settle_window and it - best[1] >= cfg.settle_window
-            if settled and diff < cfg.stop_image:
-                return ServoResult(
-                    "converged",
-                    f"settled in {it + 1} iterations: the image matches and came no closer in "
-                    f"{cfg.settle_window}",
-                    ticks,
-                    first,
-                    final,
-                )
-            driver.advance(cfg.period)
-        return ServoResult(
-            "step-limit",
-            f"not converged after {cfg.max_iterations} iterations",
-            ticks,
-            first,
-            final,
-        )
+        except KeyboardInterrupt as err:
+            held = hold_after_interrupt(driver)
+            reason = f"stopped by the user at servo iteration {len(ticks)}; {held}"
+            raise Interrupted(ServoResult("interrupted", reason, ticks, first, final)) from err

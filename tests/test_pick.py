@@ -15,6 +15,7 @@ from control.config import ServoConfig
 from control.embedded import free_loopback_endpoint
 from control.policy import OraclePolicy
 from control.session import prepare_session
+from drivers.errors import DriverLost
 from drivers.limits import LARM_HOME
 from drivers.mock import MockDriver
 from perception import scene_from_dict
@@ -186,3 +187,94 @@ def test_only_the_fingers_on_the_target_are_an_expected_contact() -> None:
     world.set_arm(solve_ik(kin, low, seeds=[q]).q)
     assert "touches target" in _unexpected_contact(world)
     assert not _unexpected_contact(world).startswith("lhand")
+
+
+class _StopsWhileClosing(MockDriver):
+    """The mock arm, with ``error`` raised at its third state read after the hand closed."""
+
+    def __init__(self, q, error: BaseException) -> None:
+        super().__init__(q)
+        self.error, self.closed_reads, self.holds = error, -1, 0
+
+    def send_hand(self, width: float, effort: float):
+        if effort < 100 and self.closed_reads < 0:
+            self.closed_reads = 0
+        return super().send_hand(width, effort)
+
+    def read_state(self):
+        if self.closed_reads >= 0:
+            self.closed_reads += 1
+            if self.closed_reads == 3:
+                raise self.error
+        return super().read_state()
+
+    def hold(self) -> None:
+        self.holds += 1
+        super().hold()
+
+
+@pytest.mark.parametrize("error", [KeyboardInterrupt(), DriverLost("the bridge went away")])
+def test_a_pick_stopped_while_closing_keeps_every_step_so_far(error: BaseException) -> None:
+    """Ctrl-C holds the arm and raises the pick so far; a lost driver returns it, servo kept."""
+    from control.pick import run_pick
+    from control.servo import Interrupted
+
+    world = World(scene_from_dict(BASE))
+    kin = ArmKinematics(locked=world.data.qpos.copy())
+    q0, loop = prepare_session(world, kin, OraclePolicy, CONFIG, None)
+    try:
+        with _StopsWhileClosing(np.array(LARM_HOME), error) as arm:
+            if isinstance(error, KeyboardInterrupt):
+                with pytest.raises(Interrupted) as stop:
+                    run_pick(world, kin, loop, q0, arm, CONFIG)
+                result = stop.value.result
+            else:
+                result = run_pick(world, kin, loop, q0, arm, CONFIG)
+    finally:
+        loop.close()
+    order = [p for p, _ in itertools.groupby(p for p, _ in result.phases)]
+    assert order == ["approach", "servo", "preshape", "descend", "close"]
+    assert result.servo is not None and result.servo.status == "converged"
+    assert result.robot_seconds == pytest.approx(len(result.phases) * CONFIG.period)
+    if isinstance(error, KeyboardInterrupt):
+        assert result.status == "interrupted" and arm.holds == 1
+        assert result.reason.startswith("stopped by the user during the close; the arm was told")
+    else:
+        assert result.status == "driver-lost" and result.reason == "the bridge went away"
+
+
+def test_sigterm_during_the_servo_exits_130_with_the_run_written(tmp_path: Path) -> None:
+    """``control pick`` stopped as a supervisor stops it: one line, exit 130, every step kept."""
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    from .conftest import ROOT
+
+    out = tmp_path / "pick"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "control.cli", "pick", "--out", str(out), "--rerun", "off"],
+        cwd=ROOT,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    printed = []
+    for line in proc.stdout:
+        printed.append(line)
+        if line.startswith("servo   1 "):
+            proc.send_signal(signal.SIGTERM)
+            break
+    stdout, stderr = proc.communicate(timeout=60)
+    printed += stdout.splitlines(keepends=True)
+    assert proc.returncode == 130, stderr
+    assert stderr.startswith("error: stopped by the user at servo iteration ")
+    assert len(stderr.strip().splitlines()) == 1
+    assert json.loads((out / "pick.json").read_text())["status"] == "interrupted"
+    rows = list(csv.DictReader((out / "ticks.csv").open()))
+    assert [p for p, _ in itertools.groupby(r["phase"] for r in rows)] == ["approach", "servo"]
+    servo_lines = sum(line.startswith("servo ") and "error" in line for line in printed)
+    # a row is written before its line is printed: the signal may fall between the two
+    assert servo_lines <= sum(r["phase"] == "servo" for r in rows) <= servo_lines + 1

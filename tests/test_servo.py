@@ -265,3 +265,42 @@ def test_a_jittering_policy_settles_instead_of_running_out(target_only) -> None:
     settled = results[10]
     assert settled.status == "converged" and settled.reason.startswith("settled in")
     assert len(settled.ticks) < 60 and np.linalg.norm(settled.ticks[-1].error_mm) < 1.0
+
+
+def test_ctrl_c_holds_the_arm_and_keeps_the_iterations_so_far(target_only) -> None:
+    """Ctrl-C in the loop: the arm is told to hold, and the ticks travel with the interrupt."""
+    from control.policy import OraclePolicy
+    from control.servo import Interrupted, ServoLoop
+    from twin.goal import goal_pose
+    from twin.kinematics import ArmKinematics
+
+    class Interrupting(MockDriver):
+        reads = holds = 0
+
+        def read_state(self):
+            self.reads += 1
+            if self.reads == 4:
+                raise KeyboardInterrupt
+            return super().read_state()
+
+        def hold(self) -> None:
+            self.holds += 1
+            super().hold()
+
+    world = World(target_only)
+    kin = ArmKinematics()
+    goal = goal_pose(world, kin)
+    loop = ServoLoop(
+        world, kin, OraclePolicy(goal.camera_pose), goal.q, goal.camera_pose, ServoConfig()
+    )
+    start = goal.q + np.radians([3.0, -3.0, 3.0, 0.0, 0.0, 0.0])
+    try:
+        with Interrupting(start) as arm, pytest.raises(Interrupted) as stop:
+            loop.run(arm)
+    finally:
+        loop.close()
+    r = stop.value.result
+    assert isinstance(stop.value, KeyboardInterrupt)  # what writes no run still stops
+    assert r.status == "interrupted" and "servo iteration 3" in r.reason
+    assert len(r.ticks) == 3 and r.final_image is not None and arm.holds == 1
+    np.testing.assert_array_equal(arm._target, arm.position)  # the hold: it stays where it is
