@@ -59,6 +59,16 @@ class NetworkConfig(BaseModel):
     )
     label_scale: list[float] | None = Field(None, description="[m, m, m, rad, rad, rad]")
 
+    @property
+    def architecture(self) -> dict:
+        """What an exported graph depends on (:mod:`control.runtime`): all but ``label_scale``.
+
+        The label scale is the value of a buffer, swapped into a graph like every weight, so a
+        fine-tuned network (whose labels spread less) or one trained on other data runs the
+        graph exported for any network of its shape.
+        """
+        return self.model_dump(exclude={"label_scale"})
+
 
 def network_config(task: str, preset: str = "cpu", **overrides) -> NetworkConfig:
     """The config of a preset, with any field overridden."""

@@ -10,13 +10,14 @@ deprecated in the pinned torch.
 
 Exporting a network method takes a few seconds, so each export is kept in a cache folder
 (``$TWINSERVO_CACHE``, default ``~/.cache/twinservo``), named by a hash of the architecture
-(the config, every parameter's name and shape, the source files of its module classes), the
-method, the input shapes and the torch version, not of the weights: the exporter keeps each
-parameter and buffer as an initializer named after it, and a session puts its own network's
-values into them. The first session of an architecture on a machine pays for the export;
-later ones, trained or not, load the graph in milliseconds. Every other architecture, input
-shape or edit of a network's code is another file (7 MB at the cpu preset, 72 MB at the paper
-preset), so the cache keeps the most recently used files within :data:`CACHE_BYTES`.
+(the config's ``architecture``, every parameter's name and shape, the source files of its
+module classes), the method, the input shapes and the torch version, not of the weights (nor
+of the label scale, a buffer): the exporter keeps each parameter and buffer as an initializer
+named after it, and a session puts its own network's values into them. The first session of
+an architecture on a machine pays for the export; later ones, trained or not, load the graph
+in milliseconds. Every other architecture, input shape or edit of a network's code is another
+file (7 MB at the cpu preset, 72 MB at the paper preset), so the cache keeps the most recently
+used files within :data:`CACHE_BYTES`.
 """
 
 from __future__ import annotations
@@ -65,7 +66,8 @@ def cache_dir() -> Path:
 def _key(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) -> str:
     """A hash of everything the exported graph depends on but the weights' values."""
     h = hashlib.sha256(f"{type(net).__name__}.{method} torch {torch.__version__}".encode())
-    h.update(repr(getattr(net, "config", None)).encode())
+    config = getattr(net, "config", None)
+    h.update(repr(getattr(config, "architecture", config)).encode())
     for t in inputs:
         h.update(f"{tuple(t.shape)} {t.dtype}".encode())
     for name, value in net.state_dict().items():

@@ -241,3 +241,33 @@ def test_the_learned_policy_on_cuda_gives_the_cpu_step() -> None:
     (cpu_dx, cpu_g), (gpu_dx, gpu_g) = _policy_step("cpu"), _policy_step("cuda")
     np.testing.assert_allclose(gpu_dx, cpu_dx, atol=1e-4)
     np.testing.assert_allclose(gpu_g, cpu_g, atol=1e-4)
+
+
+def test_networks_that_differ_in_label_scale_share_their_graphs(
+    tmp_path: Path, monkeypatch
+) -> None:
+    """One export per method for the coarse and the fine CNN_approach, each its own scale.
+
+    They share an architecture; the fine network's labels spread less.
+    """
+    from control.networks import ApproachNet, SessionApproach, network_config
+
+    monkeypatch.setenv("TWINSERVO_CACHE", str(tmp_path))
+
+    def net(scale: float) -> ApproachNet:
+        torch.manual_seed(0)  # the same weights: only the scale differs
+        return ApproachNet(network_config("approach", label_scale=[scale] * 6)).eval()
+
+    coarse, fine = net(0.02), net(0.007)
+    images = torch.randint(0, 256, (2, 1, 96, 128, 3), dtype=torch.uint8)
+    readings = []
+    for net in (coarse, fine):
+        session = SessionApproach(net, readings=("one_way",))
+        session.set_goal(images[1])
+        readings.append(session.one_way(images[0]))
+        with torch.inference_mode():
+            torch.testing.assert_close(
+                readings[-1], net.predict(images[0], images[1])[0], atol=1e-5, rtol=0
+            )
+    assert len(list((tmp_path / "onnx").glob("*.onnx"))) == 2  # encode and to_goal, once each
+    torch.testing.assert_close(readings[0] / 0.02, readings[1] / 0.007, atol=1e-5, rtol=1e-4)
