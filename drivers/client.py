@@ -57,6 +57,7 @@ class BusDriver(SessionDriver):
         self._body: dict[str, float] = {}
         self.kind = "unknown"
         self._used_stamp = 0
+        self._dropped = ""  # why the states since the last good one were not taken
         self._cond = threading.Condition()
 
     def _on_state(self, sample: zenoh.Sample) -> None:
@@ -66,16 +67,21 @@ class BusDriver(SessionDriver):
             arm = msg.position[[index[n] for n in self.joint_names]]
         except (MalformedMessage, KeyError):
             return
+        if not np.isfinite(arm).all():  # never a state to servo or command from
+            self._dropped = f"non-finite arm positions {arm.tolist()}"
+            return
         fingers = (
             msg.position[[index[n] for n in HAND_JOINTS]]
             if all(n in index for n in HAND_JOINTS)
             else None
         )
+        if fingers is not None and not np.isfinite(fingers).all():
+            fingers = None  # the driver's NaN: it does not know them
         mine = set(self.joint_names) | set(HAND_JOINTS)
         body = {n: float(v) for n, v in zip(msg.names, msg.position, strict=True) if n not in mine}
         with self._cond:
             self._state, self._state_time = msg, time.monotonic()
-            self._arm, self._fingers, self._body = arm, fingers, body
+            self._arm, self._fingers, self._body, self._dropped = arm, fingers, body, ""
             self._cond.notify_all()
 
     def _on_driver(self, sample: zenoh.Sample) -> None:
@@ -138,7 +144,8 @@ class BusDriver(SessionDriver):
                 why = (
                     "its liveliness token disappeared"
                     if not self._driver_alive
-                    else (f"no joint state for {silent:.1f} s")
+                    else f"no joint state for {silent:.1f} s"
+                    + (f" (the last one dropped: {self._dropped})" if self._dropped else "")
                 )
                 raise DriverLost(f"driver at {self.cfg.endpoint} lost: {why}")
             assert self._state is not None and self._arm is not None

@@ -82,13 +82,15 @@ class HiroDriver(SessionDriver):
         self._body: dict[str, float] = {}
         self._t = 0.0
         self._cond = threading.Condition()
-        self.last_error: str | None = None
+        self.last_error: str | None = None  # why the states since the last good one were dropped
 
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
             msg = decode_state(sample.payload.to_bytes(), self.cfg.distro)
             index = {n: i for i, n in enumerate(msg.names)}
             q = np.array([msg.position[index[n]] for n in self.joint_names])
+            if not np.isfinite(q).all():
+                raise MalformedMessage(f"non-finite left-arm positions {q.tolist()}")
         except (MalformedMessage, KeyError) as err:
             self.last_error = f"bad joint state from the robot: {err}"
             return
@@ -97,10 +99,13 @@ class HiroDriver(SessionDriver):
             if all(n in index for n in HAND_JOINTS)
             else None
         )
+        if fingers is not None and not np.isfinite(fingers).all():
+            fingers = None  # unknown, as when the bridge sends none
         mine = set(self.joint_names) | set(HAND_JOINTS)
         body = {n: float(v) for n, v in zip(msg.names, msg.position, strict=True) if n not in mine}
         with self._cond:
             self._q, self._t, self._fingers, self._body = q, time.monotonic(), fingers, body
+            self.last_error = None
             self._cond.notify_all()
 
     def connect(self) -> None:
@@ -144,7 +149,10 @@ class HiroDriver(SessionDriver):
         self.require_connected()
         with self._cond:
             if time.monotonic() - self._t > self.cfg.state_timeout:
-                raise DriverLost(f"no joint state from the robot for {self.cfg.state_timeout} s")
+                raise DriverLost(
+                    f"no joint state from the robot for {self.cfg.state_timeout} s"
+                    + (f" ({self.last_error})" if self.last_error else "")
+                )
             assert self._q is not None
             return self._q.copy()
 

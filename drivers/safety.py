@@ -2,7 +2,8 @@
 
 It trusts nothing upstream: names and count must match the driver's joints, values must be
 finite, and the target is clamped to the driver's own position limits and to what the velocity
-caps allow in ``dt``. What was clipped is reported, never silently applied.
+caps allow in ``dt`` from the measured position, which must be finite too (a NaN there would
+let any target through). What was clipped is reported, never silently applied.
 """
 
 from __future__ import annotations
@@ -57,9 +58,15 @@ def clamp_command(
         dt: time the command has to be reached in [s]; bounds the step by the velocity caps.
 
     Raises:
-        CommandRejected: wrong names or count, or a non-finite value.
+        CommandRejected: wrong names or count, a non-finite value, or a measured position that
+            is not finite (no step from it can be bounded).
     """
     validate_command(names, target, limits)
+    unknown = [j.name for j, now in zip(limits, current, strict=True) if not math.isfinite(now)]
+    if unknown:
+        raise CommandRejected(
+            f"measured position of {', '.join(unknown)} is not finite: no step can be bounded"
+        )
     out, clipped = [], []
     for j, goal, now in zip(limits, target, current, strict=True):
         step = j.velocity * dt

@@ -256,3 +256,25 @@ def test_zenoh_defaults_are_loopback_and_a_short_lease() -> None:
     assert conf.get_json("scouting/multicast/enabled") == "false"
     assert conf.get_json("transport/link/tx/lease") == "1000"
     assert isinstance(conf, zenoh.Config)
+
+
+def test_the_controller_never_takes_an_arm_state_that_is_not_finite() -> None:
+    """A state with a NaN arm joint is dropped and named; NaN fingers (unknown) read as None."""
+    from types import SimpleNamespace
+
+    from drivers.hand import HAND_JOINTS
+    from drivers.protocol import encode_state
+
+    def sample(q: np.ndarray, fingers: np.ndarray):
+        names, position = list(NAMES) + list(HAND_JOINTS), np.concatenate([q, fingers])
+        raw = encode_state(names, position, np.zeros(10), time.time_ns(), "jazzy")
+        return SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: raw))
+
+    arm = BusDriver(BusConfig())
+    bad = HOME.copy()
+    bad[2] = math.nan
+    arm._on_state(sample(bad, np.zeros(4)))
+    assert arm._arm is None and "non-finite arm positions" in arm._dropped
+    arm._on_state(sample(HOME, np.full(4, math.nan)))
+    np.testing.assert_array_equal(arm._arm, HOME)
+    assert arm.read_hand() is None and arm._dropped == ""

@@ -137,6 +137,28 @@ def test_the_driver_clamps_before_anything_leaves(robot) -> None:
     assert np.all(np.abs(pos - HOME) <= steps + 1e-12)
 
 
+def test_a_robot_state_that_is_not_finite_is_never_taken(robot) -> None:
+    """A NaN arm joint from the bridge: the state is dropped and named; commands stay bounded.
+
+    The driver keeps the last good state until the timeout, then reports the robot lost with
+    what was wrong; a state with NaN fingers only leaves the fingers unknown.
+    """
+    cfg = HiroConfig(endpoint=robot.endpoint, distro=robot.distro, state_timeout=0.3)
+    with HiroDriver(cfg) as arm:
+        good = arm.read_state()
+        robot.q[10] = np.nan  # LARM_JOINT1
+        time.sleep(0.1)
+        np.testing.assert_allclose(arm.read_state(), good)  # the last good one, still fresh
+        assert "non-finite left-arm positions" in arm.last_error
+        time.sleep(0.4)
+        with pytest.raises(DriverLost, match="non-finite left-arm positions"):
+            arm.read_state()
+        robot.q[10] = good[1]
+        time.sleep(0.1)
+        np.testing.assert_allclose(arm.read_state(), good)
+        assert arm.last_error is None
+
+
 def test_the_full_chain_controller_driver_robot() -> None:
     """BusDriver -> drivers serve (HIRO driver) -> bridge: the robot moves and reports back."""
     robot = FakeRobot("jazzy")

@@ -74,6 +74,16 @@ def test_mock_rejects_bad_commands_and_use_before_connect() -> None:
         np.testing.assert_array_equal(arm.read_state(), before)
 
 
+def test_a_measured_position_that_is_not_finite_bounds_no_step() -> None:
+    """With NaN as the measured position the velocity cap would pass any target: refused."""
+    from drivers.safety import clamp_command
+
+    now = [0.0, -0.5, -1.0, 0.0, 0.0, 0.0]
+    now[3] = math.nan
+    with pytest.raises(CommandRejected, match="measured position of LARM_JOINT3 is not finite"):
+        clamp_command(NAMES, [0.0, -0.5, -1.0, 1.5, 0.0, 0.0], now, LARM_LIMITS, 0.08)
+
+
 def test_stall_detector_needs_real_progress() -> None:
     """Shrinking by less than 10 % over the window counts as stalled; steady halving does not."""
     from control.servo import stalled
