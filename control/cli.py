@@ -288,6 +288,7 @@ def calibrate_hand_command(
         _fail(f"--squares {squares!r} / board: {err}")
     bus = _bus(connect, user, distro)
     serials: list[str | None] = []
+    _interruptible()
 
     def grab():
         frame, sn = read_live(serial)
@@ -304,6 +305,8 @@ def calibrate_hand_command(
         save_calibration(cal, out)
     except (PerceptionError, TwinError, DriverError, ValueError) as err:
         _fail(str(err))
+    except KeyboardInterrupt:
+        _stop(f"stopped by the user: {out} not written; the driver holds the arm as it leaves", 130)
     t = cal.world_T_camera[:3, 3]
     print(
         f"{out}: camera at ({t[0]:.4f}, {t[1]:.4f}, {t[2]:.4f}) m in WAIST from {cal.frames} poses"
