@@ -25,6 +25,7 @@ class Precision(StrEnum):
 
     float32 = "float32"
     bfloat16 = "bfloat16"  # autocast: about 2x the speed on a CPU with bfloat16 units
+    auto = "auto"  # bfloat16 where the device has bfloat16 units, else float32
 
 
 class Device(StrEnum):

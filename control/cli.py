@@ -433,7 +433,8 @@ def train(
         Precision,
         typer.Option(
             help="bfloat16: the steps' arithmetic in bfloat16 (about 2x faster on a CPU with "
-            "bfloat16 units); the weights, validation and the exported model stay float32"
+            "bfloat16 units, about 12x slower on one without); auto: bfloat16 where the device "
+            "has them; the weights, validation and the exported model stay float32"
         ),
     ] = Precision.float32,
     nproc: Annotated[
@@ -470,8 +471,14 @@ def train(
 
     from .distributed import from_environment, spawn
     from .train_job import run
-    from .training import TrainConfig
+    from .training import TrainConfig, has_bfloat16_units, resolved_precision
 
+    if precision == Precision.bfloat16 and not has_bfloat16_units(device.value):
+        print(
+            f"warning: --precision bfloat16 on a {device.value} without bfloat16 units is "
+            "emulated, about 12x slower than float32 (--precision auto takes float32 here)",
+            file=sys.stderr,
+        )
     try:
         config = TrainConfig(
             task=network,
@@ -485,7 +492,7 @@ def train(
             seed=seed,
             init=None if init is None else str(init),
             swap=swap,
-            precision=precision,
+            precision=resolved_precision(precision, device.value),
         )
     except ValidationError as err:
         e = err.errors()[0]

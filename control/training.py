@@ -41,6 +41,25 @@ from .distributed import current, global_batchnorm, my_share
 from .networks import ApproachNet, AvoidNet, NetworkConfig, build_network, network_config
 
 
+def has_bfloat16_units(device: str) -> bool:
+    """Whether ``device`` computes in bfloat16 natively (autocast then pays off).
+
+    A CPU needs AVX512-BF16 or AMX (torch's own checks): without them autocast emulates the
+    type, and a CNN_approach step took 58 ms per pair in bfloat16 against 5.0 ms in float32
+    on an AVX2 AMD EPYC (1.7-1.8 against 3.4-3.5 ms on a Xeon with AMX).
+    """
+    if device.startswith("cuda"):
+        return torch.cuda.is_available() and torch.cuda.is_bf16_supported()
+    return bool(torch.cpu._is_avx512_bf16_supported() or torch.cpu._is_amx_tile_supported())
+
+
+def resolved_precision(precision: str, device: str) -> str:
+    """``auto`` as bfloat16 where ``device`` has bfloat16 units, else float32; others as given."""
+    if precision != "auto":
+        return precision
+    return "bfloat16" if has_bfloat16_units(device) else "float32"
+
+
 class TrainingError(Exception):
     """Training cannot start or resume (bad data, a checkpoint of other settings)."""
 

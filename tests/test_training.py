@@ -409,3 +409,36 @@ def test_the_gpu_benchmark_runs_its_whole_path_on_the_cpu(tmp_path: Path) -> Non
     assert result["servo_ms_device"] > 0 and result["data_s"] > 0
     assert math.isfinite(result["curve"][0]["val"]["position_mm"])
     assert (tmp_path / "w" / "train" / "curve.png").stat().st_size > 1000
+
+
+@pytest.mark.parametrize(
+    ("avx512_bf16", "amx", "expected"),
+    [(True, False, "bfloat16"), (False, True, "bfloat16"), (False, False, "float32")],
+)
+def test_auto_precision_takes_bfloat16_only_where_the_cpu_has_its_units(
+    monkeypatch, avx512_bf16: bool, amx: bool, expected: str
+) -> None:
+    """Emulated bfloat16 was 12x slower than float32 on an AVX2 CPU: auto takes float32 there."""
+    from control.training import resolved_precision
+
+    monkeypatch.setattr(torch.cpu, "_is_avx512_bf16_supported", lambda: avx512_bf16)
+    monkeypatch.setattr(torch.cpu, "_is_amx_tile_supported", lambda: amx)
+    assert resolved_precision("auto", "cpu") == expected
+    assert resolved_precision("float32", "cpu") == "float32"
+    assert resolved_precision("bfloat16", "cpu") == "bfloat16"  # asked for: as asked
+
+
+def test_bfloat16_on_a_cpu_without_its_units_is_warned_of(tmp_path: Path) -> None:
+    """One warning line before anything runs (here the missing data ends the run, exit 2)."""
+    from control.training import has_bfloat16_units
+
+    from .conftest import run_control
+
+    proc = run_control(
+        "train", "approach", "--data", str(tmp_path / "none"), "--precision", "bfloat16"
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    warned = lines[0].startswith("warning: --precision bfloat16 on a cpu without bfloat16 units")
+    assert warned == (not has_bfloat16_units("cpu"))
+    assert lines[-1].startswith("error: ") and "none" in lines[-1]
