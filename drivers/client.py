@@ -2,6 +2,9 @@
 
 It has the same methods the servo loop uses on the in-process mock (``read_state``,
 ``send_command``, ``send_hand``, ``advance``), so the loop does not know which one it drives.
+The driver judges a command's age by its own clock against the stamp this host's clock put on
+it, so the two clocks must agree: :meth:`BusDriver.connect` refuses a driver whose states are
+stamped more than :data:`CLOCK_TOLERANCE_S` from this host's now.
 It holds the controller's liveliness token and its node's tokens in rmw_zenoh's graph (so
 ``ros2 node list`` shows it and its samples carry the GIDs ROS tools report), and raises
 :class:`DriverLost` when the driver's token vanishes or its joint states stop for longer than
@@ -19,7 +22,7 @@ import zenoh
 
 from .base import SessionDriver
 from .bus import BusConfig, open_session
-from .errors import DriverLost, MalformedMessage
+from .errors import DriverError, DriverLost, MalformedMessage
 from .graph import Node
 from .hand import HAND_JOINTS, HandCommand, validate_hand
 from .limits import LARM_LIMITS
@@ -34,6 +37,12 @@ from .protocol import (
     encode_hand,
 )
 from .safety import Clamped
+
+#: Largest difference between the driver's newest state stamp and this host's clock, the wire's
+#: latency included [s]. The driver drops commands stamped more than 0.25 s before its own now
+#: (``drivers serve``): with its clock ahead of ours it would drop every one and the arm would
+#: not move; behind, it would take commands older than that.
+CLOCK_TOLERANCE_S = 0.1
 
 
 class BusDriver(SessionDriver):
@@ -94,6 +103,7 @@ class BusDriver(SessionDriver):
 
         Raises:
             DriverLost: no state within ``timeout_s``.
+            DriverError: the driver's clock and this host's are too far apart.
         """
         cfg = self.cfg
         self._session = open_session(cfg, listen=False)
@@ -130,6 +140,27 @@ class BusDriver(SessionDriver):
         for reply in s.liveliness().get(cfg.kind_key("*"), timeout=self.timeout_s):
             if reply.ok is not None and str(reply.ok.key_expr).startswith(prefix):
                 self.kind = str(reply.ok.key_expr)[len(prefix) :]
+        try:
+            self._check_clock()
+        except DriverError:
+            self.disconnect()
+            raise
+
+    def _check_clock(self) -> None:
+        """Refuse a driver whose newest state is stamped too far from this host's now.
+
+        Raises:
+            DriverError: more than :data:`CLOCK_TOLERANCE_S` apart, saying by how much.
+        """
+        with self._cond:
+            lag = (time.time_ns() - self._state.stamp_ns) / 1e9
+        if abs(lag) > CLOCK_TOLERANCE_S:
+            raise DriverError(
+                f"the driver at {self.cfg.endpoint} stamps its joint states {abs(lag):.2f} s "
+                f"{'behind' if lag > 0 else 'ahead of'} this host's clock; it judges a "
+                "command's age across the two clocks (0.25 s at most), so synchronise them "
+                "(chrony or NTP)"
+            )
 
     def read_state(self) -> np.ndarray:
         """The newest joint positions [rad].

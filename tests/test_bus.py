@@ -258,17 +258,22 @@ def test_zenoh_defaults_are_loopback_and_a_short_lease() -> None:
     assert isinstance(conf, zenoh.Config)
 
 
-def test_the_controller_never_takes_an_arm_state_that_is_not_finite() -> None:
-    """A state with a NaN arm joint is dropped and named; NaN fingers (unknown) read as None."""
+def _state_sample(q: np.ndarray, fingers: np.ndarray, stamp_ns: int | None = None):
+    """A joint-state sample as the bus delivers it (arm, then fingers)."""
     from types import SimpleNamespace
 
     from drivers.hand import HAND_JOINTS
     from drivers.protocol import encode_state
 
-    def sample(q: np.ndarray, fingers: np.ndarray):
-        names, position = list(NAMES) + list(HAND_JOINTS), np.concatenate([q, fingers])
-        raw = encode_state(names, position, np.zeros(10), time.time_ns(), "jazzy")
-        return SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: raw))
+    names, position = list(NAMES) + list(HAND_JOINTS), np.concatenate([q, fingers])
+    stamp = time.time_ns() if stamp_ns is None else stamp_ns
+    raw = encode_state(names, position, np.zeros(10), stamp, "jazzy")
+    return SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: raw))
+
+
+def test_the_controller_never_takes_an_arm_state_that_is_not_finite() -> None:
+    """A state with a NaN arm joint is dropped and named; NaN fingers (unknown) read as None."""
+    sample = _state_sample
 
     arm = BusDriver(BusConfig())
     bad = HOME.copy()
@@ -278,3 +283,17 @@ def test_the_controller_never_takes_an_arm_state_that_is_not_finite() -> None:
     arm._on_state(sample(HOME, np.full(4, math.nan)))
     np.testing.assert_array_equal(arm._arm, HOME)
     assert arm.read_hand() is None and arm._dropped == ""
+
+
+@pytest.mark.parametrize(("offset_s", "side"), [(0.5, "ahead of"), (-0.5, "behind"), (0.0, None)])
+def test_a_driver_whose_clock_is_off_is_refused(offset_s: float, side: str | None) -> None:
+    """States stamped 0.5 s from this host's now: its stale-command check would misjudge."""
+    from drivers.errors import DriverError
+
+    arm = BusDriver(BusConfig())
+    arm._on_state(_state_sample(HOME, np.zeros(4), time.time_ns() + int(offset_s * 1e9)))
+    if side is None:
+        arm._check_clock()
+        return
+    with pytest.raises(DriverError, match=f"0.5. s {side} this host's clock"):
+        arm._check_clock()
