@@ -306,7 +306,7 @@ def calibrate_hand_command(
     except (PerceptionError, TwinError, DriverError, ValueError) as err:
         _fail(str(err))
     except KeyboardInterrupt:
-        _stop(f"stopped by the user: {out} not written; the driver holds the arm as it leaves", 130)
+        _stop(f"stopped by the user: {out} not written; the driver holds the arm as we leave", 130)
     t = cal.world_T_camera[:3, 3]
     print(
         f"{out}: camera at ({t[0]:.4f}, {t[1]:.4f}, {t[2]:.4f}) m in WAIST from {cal.frames} poses"
