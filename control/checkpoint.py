@@ -60,12 +60,18 @@ def load_network(folder: Path, task: str, stem: str | None = None) -> ApproachNe
         raise CheckpointError(f"{meta_path}: holds a {config.task} network, not {task}")
     net = build_network(config)
     try:
-        net.load_state_dict({k: v.float() for k, v in load_file(str(weights_path)).items()})
+        state = {k: v.float() for k, v in load_file(str(weights_path)).items()}
+        net.load_state_dict(state)
     except FileNotFoundError:
         raise CheckpointError(f"{weights_path}: not found") from None
     except Exception as err:  # safetensors raises its own errors; torch raises RuntimeError
         reason = str(err).splitlines()[0]
         raise CheckpointError(f"{weights_path}: does not fit {meta_path} ({reason})") from None
+    # A NaN weight (a diverged run, a damaged file) would reach the loop as a NaN step, which
+    # the QP can only refuse without saying why.
+    if bad := [k for k, v in state.items() if not torch.isfinite(v).all()]:
+        more = f" and {len(bad) - 1} more" if len(bad) > 1 else ""
+        raise CheckpointError(f"{weights_path}: non-finite values in {bad[0]}{more}")
     net.eval()
     return net
 

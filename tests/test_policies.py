@@ -259,6 +259,22 @@ def test_factory_names_what_is_wrong(tmp_path: Path):
     assert policy_factory("oracle") is OraclePolicy
 
 
+def test_a_model_with_non_finite_weights_is_refused_naming_the_tensor(tmp_path: Path):
+    """A NaN weight would reach the loop as a NaN step: refused at load, naming the file."""
+    import shutil
+
+    from safetensors.torch import load_file, save_file
+
+    for name in ("avoid.json", "avoid.safetensors"):
+        shutil.copy(SHIPPED / name, tmp_path / name)
+    weights = load_file(str(tmp_path / "avoid.safetensors"))
+    weights["head.fc.0.weight"][3, 7] = float("nan")
+    save_file(weights, str(tmp_path / "avoid.safetensors"))
+    with pytest.raises(CheckpointError, match=r"avoid.safetensors: non-finite values in head.fc.0"):
+        load_network(tmp_path, "avoid")
+    assert {p.dtype for p in load_network(SHIPPED, "avoid").parameters()} == {torch.float32}
+
+
 def _two_way(dx) -> np.ndarray:
     """The policy's fine step for a network that reads ``dx`` both ways."""
     dx = np.asarray(dx, dtype=float)
