@@ -67,6 +67,7 @@ class BusDriver(SessionDriver):
         self.kind = "unknown"
         self._used_stamp = 0
         self._dropped = ""  # why the states since the last good one were not taken
+        self._sent_ns: int | None = None  # the newest state's source time (its attachment)
         self._cond = threading.Condition()
 
     def _on_state(self, sample: zenoh.Sample) -> None:
@@ -88,9 +89,15 @@ class BusDriver(SessionDriver):
             fingers = None  # the driver's NaN: it does not know them
         mine = set(self.joint_names) | set(HAND_JOINTS)
         body = {n: float(v) for n, v in zip(msg.names, msg.position, strict=True) if n not in mine}
+        raw = sample.attachment.to_bytes() if sample.attachment is not None else None
+        try:
+            sent = Attachment.unpack(raw).stamp_ns
+        except MalformedMessage:
+            sent = None  # a publisher without rmw_zenoh's attachment: its clock is unknown
         with self._cond:
             self._state, self._state_time = msg, time.monotonic()
             self._arm, self._fingers, self._body, self._dropped = arm, fingers, body, ""
+            self._sent_ns = sent
             self._cond.notify_all()
 
     def _on_driver(self, sample: zenoh.Sample) -> None:
@@ -147,13 +154,20 @@ class BusDriver(SessionDriver):
             raise
 
     def _check_clock(self) -> None:
-        """Refuse a driver whose newest state is stamped too far from this host's now.
+        """Refuse a driver whose newest state was sent too far from this host's now.
+
+        The state's source time (its attachment's, the stamp the driver's clock puts on what
+        it sends, as ours does on commands), not the message's header: a replayed recording
+        keeps its states' headers and stamps their attachments anew.
 
         Raises:
             DriverError: more than :data:`CLOCK_TOLERANCE_S` apart, saying by how much.
         """
         with self._cond:
-            lag = (time.time_ns() - self._state.stamp_ns) / 1e9
+            sent = self._sent_ns
+        if sent is None:
+            return
+        lag = (time.time_ns() - sent) / 1e9
         if abs(lag) > CLOCK_TOLERANCE_S:
             raise DriverError(
                 f"the driver at {self.cfg.endpoint} stamps its joint states {abs(lag):.2f} s "

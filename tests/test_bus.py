@@ -267,8 +267,12 @@ def _state_sample(q: np.ndarray, fingers: np.ndarray, stamp_ns: int | None = Non
 
     names, position = list(NAMES) + list(HAND_JOINTS), np.concatenate([q, fingers])
     stamp = time.time_ns() if stamp_ns is None else stamp_ns
-    raw = encode_state(names, position, np.zeros(10), stamp, "jazzy")
-    return SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: raw))
+    raw = encode_state(names, position, np.zeros(10), 0, "jazzy")  # a header as replayed
+    att = Attachment(0, stamp, bytes(16)).pack()
+    return SimpleNamespace(
+        payload=SimpleNamespace(to_bytes=lambda: raw),
+        attachment=SimpleNamespace(to_bytes=lambda: att),
+    )
 
 
 def test_the_controller_never_takes_an_arm_state_that_is_not_finite() -> None:
@@ -287,7 +291,11 @@ def test_the_controller_never_takes_an_arm_state_that_is_not_finite() -> None:
 
 @pytest.mark.parametrize(("offset_s", "side"), [(0.5, "ahead of"), (-0.5, "behind"), (0.0, None)])
 def test_a_driver_whose_clock_is_off_is_refused(offset_s: float, side: str | None) -> None:
-    """States stamped 0.5 s from this host's now: its stale-command check would misjudge."""
+    """States sent 0.5 s from this host's now: its stale-command check would misjudge.
+
+    Judged by the states' attachments (their source time), not their headers (here 0, as a
+    replayed recording's are old).
+    """
     from drivers.errors import DriverError
 
     arm = BusDriver(BusConfig())
