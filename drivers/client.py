@@ -73,22 +73,12 @@ class BusDriver(SessionDriver):
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
             msg = decode_state(sample.payload.to_bytes(), self.cfg.distro)
-            index = {n: i for i, n in enumerate(msg.names)}
-            arm = msg.position[[index[n] for n in self.joint_names]]
+            arm, fingers, body = msg.split(self.joint_names, HAND_JOINTS)
         except (MalformedMessage, KeyError):
             return
         if not np.isfinite(arm).all():  # never a state to servo or command from
             self._dropped = f"non-finite arm positions {arm.tolist()}"
             return
-        fingers = (
-            msg.position[[index[n] for n in HAND_JOINTS]]
-            if all(n in index for n in HAND_JOINTS)
-            else None
-        )
-        if fingers is not None and not np.isfinite(fingers).all():
-            fingers = None  # the driver's NaN: it does not know them
-        mine = set(self.joint_names) | set(HAND_JOINTS)
-        body = {n: float(v) for n, v in zip(msg.names, msg.position, strict=True) if n not in mine}
         raw = sample.attachment.to_bytes() if sample.attachment is not None else None
         try:
             sent = Attachment.unpack(raw).stamp_ns

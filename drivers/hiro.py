@@ -87,22 +87,12 @@ class HiroDriver(SessionDriver):
     def _on_state(self, sample: zenoh.Sample) -> None:
         try:
             msg = decode_state(sample.payload.to_bytes(), self.cfg.distro)
-            index = {n: i for i, n in enumerate(msg.names)}
-            q = np.array([msg.position[index[n]] for n in self.joint_names])
+            q, fingers, body = msg.split(self.joint_names, HAND_JOINTS)
             if not np.isfinite(q).all():
                 raise MalformedMessage(f"non-finite left-arm positions {q.tolist()}")
         except (MalformedMessage, KeyError) as err:
             self.last_error = f"bad joint state from the robot: {err}"
             return
-        fingers = (
-            np.array([msg.position[index[n]] for n in HAND_JOINTS])
-            if all(n in index for n in HAND_JOINTS)
-            else None
-        )
-        if fingers is not None and not np.isfinite(fingers).all():
-            fingers = None  # unknown, as when the bridge sends none
-        mine = set(self.joint_names) | set(HAND_JOINTS)
-        body = {n: float(v) for n, v in zip(msg.names, msg.position, strict=True) if n not in mine}
         with self._cond:
             self._q, self._t, self._fingers, self._body = q, time.monotonic(), fingers, body
             self.last_error = None

@@ -143,6 +143,29 @@ class JointStateMsg(NamedTuple):
     velocity: np.ndarray  # [rad/s]
     stamp_ns: int
 
+    def split(
+        self, arm: Sequence[str], hand: Sequence[str]
+    ) -> tuple[np.ndarray, np.ndarray | None, dict[str, float]]:
+        """The ``arm`` joints' positions in that order, the ``hand``'s, and every other joint's.
+
+        The hand's are None when the state lacks one of them or one is not finite (a driver
+        that does not know its fingers sends NaN). The arm's are returned as they are: what a
+        non-finite arm position means is the caller's to say.
+
+        Raises:
+            KeyError: an ``arm`` joint the state does not carry.
+        """
+        index = {n: i for i, n in enumerate(self.names)}
+        positions = self.position[[index[n] for n in arm]]
+        fingers = None
+        if all(n in index for n in hand):
+            fingers = self.position[[index[n] for n in hand]]
+            if not np.isfinite(fingers).all():
+                fingers = None
+        mine = set(arm) | set(hand)
+        pairs = zip(self.names, self.position, strict=True)
+        return positions, fingers, {n: float(v) for n, v in pairs if n not in mine}
+
 
 class CommandMsg(NamedTuple):
     """A decoded position command (the single point of a JointTrajectory)."""
