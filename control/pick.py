@@ -110,20 +110,21 @@ def run_pick(
         Interrupted: Ctrl-C, with the pick so far (status "interrupted"); the arm was told to
             hold.
     """
-    phases: list[tuple[str, Tick | PhaseRow]] = []
-    period, motion = config.period, 0.0
+    phases: list[tuple[str, Tick | PhaseRow]] = []  # one per commanded servo period
+    period = config.period
     phase, servo, verdict = "approach", None, None
 
+    def ended(status: str, reason: str) -> PickResult:  # the pick as far as it came
+        return PickResult(status, reason, servo, verdict, phases, len(phases) * period)
+
     def approached(t: ApproachTick) -> None:
-        nonlocal motion
         k = len(phases)  # the approach is the first phase
         phases.append(("approach", PhaseRow(k, t.q, t.command, HAND_OPEN * 1000)))
         world.set_arm(np.array(t.q))
         loop.telemetry.phase_step(len(phases), world, "approach")
-        motion += period
 
     def stream(name: str, targets: list[np.ndarray], hand_mm: float) -> None:
-        nonlocal motion, phase
+        nonlocal phase
         phase = name
         for k, target in enumerate(targets):
             q = driver.read_state()
@@ -134,7 +135,6 @@ def run_pick(
             applied = driver.send_command(ARM_JOINTS, target, period)
             phases.append((name, PhaseRow(k, tuple(q), tuple(applied.position), hand_mm)))
             driver.advance(period)
-            motion += period
 
     try:
         q_now = driver.read_state()
@@ -143,26 +143,25 @@ def run_pick(
             path = plan_approach(world, kin, q_now, q_start)
             ticks = stream_approach(driver, world, kin, path, config, on_step=approached)
         except TwinError as err:
-            return PickResult("approach-blocked", str(err), None, None, phases, motion)
+            return ended("approach-blocked", str(err))
         say(
             f"approach: {len(path) - 1} segment(s), {len(ticks)} steps, {len(ticks) * period:.2f} s"
         )
         phase = "servo"
         servo = loop.run(driver, on_tick=on_tick)
         phases += [("servo", t) for t in servo.ticks]
-        motion += len(servo.ticks) * period
         say(f"servo: {servo.status}, {servo.reason}")
         if servo.status != "converged":
-            return PickResult("servo-stopped", servo.reason, servo, None, phases, motion)
+            return ended("servo-stopped", servo.reason)
         phase, q_end = "grasp check in the twin", driver.read_state()
         try:
             plan = plan_grasp(world, kin, q_end, effort)
         except TwinError as err:
-            return PickResult("grasp-blocked", str(err), servo, None, phases, motion)
+            return ended("grasp-blocked", str(err))
         verdict = predict(truth or world.scene, plan)
         say(f"twin physics predicts: {verdict.reason}")
         if verdict.collisions:  # never command a motion the twin sees hit something
-            return PickResult("grasp-blocked", verdict.reason, servo, verdict, phases, motion)
+            return ended("grasp-blocked", verdict.reason)
         driver.send_hand(plan.open_width, 100.0)
         hand_mm = plan.open_width * 1000
         stream("preshape", [q_end] * _hold_steps(PRESHAPE_SECONDS, period), hand_mm)
@@ -178,20 +177,15 @@ def run_pick(
         stream("hold", [plan.lift[-1]] * _hold_steps(HOLD_SECONDS, period), hand_mm)
         say(f"hold: {HOLD_SECONDS:.1f} s")
     except _Stopped as err:
-        return PickResult("contact", str(err), servo, verdict, phases, motion)
+        return ended("contact", str(err))
     except DriverError as err:
-        return PickResult("driver-lost", str(err), servo, verdict, phases, motion)
+        return ended("driver-lost", str(err))
     except Interrupted as stop:  # in the servo, which told the arm to hold
         servo = stop.result
         phases += [("servo", t) for t in servo.ticks]
-        motion += len(servo.ticks) * period
-        raise Interrupted(
-            PickResult("interrupted", servo.reason, servo, None, phases, motion)
-        ) from stop
+        raise Interrupted(ended("interrupted", servo.reason)) from stop
     except KeyboardInterrupt as err:
         reason = f"stopped by the user during the {phase}; {hold_after_interrupt(driver)}"
-        raise Interrupted(
-            PickResult("interrupted", reason, servo, verdict, phases, motion)
-        ) from err
+        raise Interrupted(ended("interrupted", reason)) from err
     status = "grasped" if verdict.grasped else "slipped"
-    return PickResult(status, verdict.reason, servo, verdict, phases, motion)
+    return ended(status, verdict.reason)
