@@ -46,6 +46,8 @@ from onnx import numpy_helper
 from onnxscript import optimizer
 from torch import nn
 
+from perception.files import replacing
+
 #: ONNX Runtime runs a CPU convolution in its blocked channel layout (NCHWc) only when its input
 #: channels are a multiple of the SIMD block (16 floats with AVX-512, 8 with AVX2); any other
 #: takes a slower generic path. CNN_approach's first head convolution (81 correlation and 16
@@ -151,13 +153,8 @@ def _exported(net: nn.Module, method: str, inputs: tuple[torch.Tensor, ...]) -> 
 
 def _store(path: Path, data: bytes) -> Path:
     """``data`` written to ``path`` through a temporary name, then room made for it."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.partial")
-    try:
+    with replacing(path) as tmp:
         tmp.write_bytes(data)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
     _prune(path)
     return path
 
@@ -189,6 +186,8 @@ def _prune(new: Path) -> None:
     """
     files = []
     for f in new.parent.glob("*.onnx"):
+        if f.name.startswith("."):  # another process's export, not yet renamed into place
+            continue
         with contextlib.suppress(FileNotFoundError):
             st = f.stat()
             files.append((f != new, -st.st_mtime, st.st_size, f))  # new first, then by use

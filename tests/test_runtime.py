@@ -40,7 +40,7 @@ def test_one_export_serves_networks_of_other_weights(tmp_path: Path, monkeypatch
     a, b = _trained(0), _trained(1)
     run_a, run_b = runtime.compiled(a, "predict", x), runtime.compiled(b, "predict", x)
     assert len(list((tmp_path / "onnx").glob("*.onnx"))) == 1
-    assert not list((tmp_path / "onnx").glob(".*partial"))
+    assert not list((tmp_path / "onnx").glob(".*partial*"))
     with torch.inference_mode():
         torch.testing.assert_close(run_a(x), a.predict(x), atol=1e-5, rtol=0)
         torch.testing.assert_close(run_b(x), b.predict(x), atol=1e-5, rtol=0)
@@ -120,8 +120,11 @@ def test_the_cache_keeps_the_most_recently_used_exports_within_its_budget(
     c = runtime.export(_trained(0), "predict", (sizes[2],))
     assert sorted((tmp_path / "onnx").glob("*.onnx")) == sorted([a, c])
     monkeypatch.setattr(runtime, "CACHE_BYTES", 1)
+    writing = tmp_path / "onnx" / ".another.4242.partial.onnx"  # another process's export
+    writing.write_bytes(b"0" * 64)
     d = runtime.export(_trained(0), "predict", (torch.randn(4, 3, 8, 8),))
-    assert list((tmp_path / "onnx").glob("*.onnx")) == [d]
+    assert sorted((tmp_path / "onnx").glob("*.onnx")) == sorted([d, writing])
+    writing.unlink()
     run = runtime.compiled(_trained(0), "predict", sizes[1])  # pruned: exported again
     with torch.inference_mode():
         torch.testing.assert_close(run(sizes[1]), _trained(0).predict(sizes[1]), atol=1e-5, rtol=0)
