@@ -185,6 +185,12 @@ def pick(
     effort: Annotated[
         float, typer.Option(min=1, max=100, help="hand effort of the close [%]")
     ] = 60.0,  # control.grasp.GRASP_EFFORT
+    open_hand: Annotated[
+        bool,
+        typer.Option(
+            "--open-hand", help="open the hand at the start even when it may hold something"
+        ),
+    ] = False,
     user: UserOpt = None,
     distro: DistroOpt = "jazzy",
     rerun: Annotated[
@@ -196,9 +202,11 @@ def pick(
     Without --connect a mock driver runs embedded on a free loopback port, its arm at HIRO's
     home pose (goInitial); with --connect, the pick starts from the connected arm's joint
     state. The twin's physics copy predicts the grasp before the hand closes; that prediction
-    is the verdict. Exits 0 on a predicted grasp, 1 when the pick stopped (approach blocked,
-    servo stopped, grasp slipped, driver lost), 2 on bad input, 130 on Ctrl-C or SIGTERM (the
-    arm told to hold, the run folder written with every step so far).
+    is the verdict. The hand opens first; fingers resting short of both stops may hold
+    something (the last pick's object), so then the pick sends nothing and stops, unless
+    --open-hand. Exits 0 on a predicted grasp, 1 when the pick stopped (hand occupied,
+    approach blocked, servo stopped, grasp slipped, driver lost), 2 on bad input, 130 on
+    Ctrl-C or SIGTERM (the arm told to hold, the run folder written with every step so far).
 
     Examples:
         control pick --driver mock
@@ -229,7 +237,7 @@ def pick(
 
     _interruptible()
     try:
-        result = pick_run(run, effort, print, progress)
+        result = pick_run(run, effort, print, progress, open_hand)
     except (PerceptionError, TwinError, TelemetryError, DriverError, ValueError) as err:
         _fail(str(err))
     except KeyboardInterrupt:

@@ -18,7 +18,7 @@ import numpy as np
 
 from drivers.base import Driver
 from drivers.errors import DriverError
-from drivers.hand import HAND_OPEN
+from drivers.hand import HAND_OPEN, STROKE, width_of
 from perception import Scene
 from twin.errors import TwinError
 from twin.grasp import FINGER_GEOMS
@@ -46,8 +46,8 @@ from .tick import Tick
 class PickResult(NamedTuple):
     """How a pick ended."""
 
-    status: str  # grasped | approach-blocked | servo-stopped | grasp-blocked | contact | slipped
-    #            | driver-lost | interrupted
+    status: str  # grasped | hand-occupied | approach-blocked | servo-stopped | grasp-blocked
+    #            | contact | slipped | driver-lost | interrupted
     reason: str
     servo: ServoResult | None
     verdict: GraspVerdict | None
@@ -75,6 +75,24 @@ def _unexpected_contact(world: World) -> str:
     return ""
 
 
+#: Fingers this near a stop [m] rest there: nothing between them (hand.py's stroke).
+AT_STOP = 0.003
+
+
+def held_width(driver: Driver) -> float | None:
+    """The pad gap [m] when the fingers rest between their stops, else None.
+
+    Fingers that stopped short of both stops are closed on something (or were left at a
+    pre-grasp width): opening them would drop what they hold. None too when the driver
+    reports no finger joints, since then nothing is known.
+    """
+    fingers = driver.read_hand()
+    if fingers is None:
+        return None
+    width = width_of(float(fingers[0]))
+    return width if STROKE[0] + AT_STOP < width < STROKE[1] - AT_STOP else None
+
+
 def _hold_steps(seconds: float, period: float) -> int:
     return max(1, math.ceil(seconds / period - 1e-9))
 
@@ -90,8 +108,13 @@ def run_pick(
     truth: Scene | None = None,
     say: Callable[[str], None] = lambda _: None,
     on_tick: Callable[[Tick], None] | None = None,
+    open_hand: bool = False,
 ) -> PickResult:
     """Pick the scene's target with ``driver``, from wherever the arm is now.
+
+    The hand opens first. Fingers resting between their stops may hold something (the last
+    pick's object, 50 mm up), which would fall: then nothing is sent and the pick ends
+    ``hand-occupied``, unless ``open_hand``.
 
     Args:
         world: the twin (its target is the object to pick).
@@ -105,6 +128,7 @@ def run_pick(
             passes a scene perturbed like perception's errors.
         say: receives one line per phase.
         on_tick: receives each servo iteration.
+        open_hand: open the hand even when it may hold something.
 
     Raises:
         Interrupted: Ctrl-C, with the pick so far (status "interrupted"); the arm was told to
@@ -137,6 +161,13 @@ def run_pick(
             driver.advance(period)
 
     try:
+        if not open_hand and (held := held_width(driver)) is not None:
+            return ended(
+                "hand-occupied",
+                f"the fingers rest at {held * 1000:.0f} mm, short of both stops: the hand may "
+                "hold something, which opening it would drop; take it out of the hand, or "
+                "pass --open-hand",
+            )
         q_now = driver.read_state()
         driver.send_hand(HAND_OPEN, 100.0)
         try:

@@ -155,12 +155,13 @@ def pick_run(
     effort: float,
     say: Callable[[str], None],
     on_tick: Callable[[Tick], None],
+    open_hand: bool = False,
 ) -> PickResult:
     """The whole pick; writes the run folder (ticks of every phase) and ``pick.json``.
 
     The embedded mock starts at HIRO's home pose; a connected arm where it is. As in
     :func:`servo_run`, Ctrl-C ends it "interrupted" with its folder written, as does any other
-    stop after the pick began.
+    stop after the pick began. ``open_hand`` as :func:`control.pick.run_pick`'s.
 
     Raises:
         as :func:`servo_run`.
@@ -176,7 +177,16 @@ def pick_run(
                 )
                 try:
                     result = run_pick(
-                        world, kin, loop, start, arm, run.config, effort, say=say, on_tick=on_tick
+                        world,
+                        kin,
+                        loop,
+                        start,
+                        arm,
+                        run.config,
+                        effort,
+                        say=say,
+                        on_tick=on_tick,
+                        open_hand=open_hand,
                     )
                 except Interrupted as stop:
                     result = stop.result

@@ -243,6 +243,39 @@ def test_a_pick_stopped_while_closing_keeps_every_step_so_far(error: BaseExcepti
         assert result.status == "driver-lost" and result.reason == "the bridge went away"
 
 
+@pytest.mark.parametrize(("width", "held"), [(0.100, False), (0.0, False), (0.045, True)])
+def test_a_hand_resting_between_its_stops_is_not_opened(width: float, held: bool) -> None:
+    """Fingers at 45 mm may hold something: the pick sends nothing, unless told to open.
+
+    Open (at the open stop) or closed on nothing (at the closed stop), the pick goes on.
+    """
+    from control.pick import held_width, run_pick
+
+    class NoFingers(MockDriver):
+        def read_hand(self) -> None:  # a driver that reports no finger joints: nothing known
+            return None
+
+    with MockDriver(LARM_HOME, hand=width) as arm, NoFingers(LARM_HOME, hand=width) as blind:
+        assert (held_width(arm) is not None) == held
+        assert held_width(blind) is None
+    if not held:
+        return
+    world = World(scene_from_dict(BASE))
+    kin = ArmKinematics(locked=world.data.qpos.copy())
+    q0, loop = prepare_session(world, kin, OraclePolicy, CONFIG, None)
+    try:
+        with MockDriver(LARM_HOME, hand=width) as arm:
+            result = run_pick(world, kin, loop, q0, arm, CONFIG)
+            assert result.status == "hand-occupied" and result.phases == []
+            assert result.reason.startswith("the fingers rest at 45 mm")
+            assert arm.hand_command.width == width  # nothing was sent
+            np.testing.assert_array_equal(arm.read_state(), LARM_HOME)
+            result = run_pick(world, kin, loop, q0, arm, CONFIG, open_hand=True)
+    finally:
+        loop.close()
+    assert result.status == "grasped", result.reason
+
+
 def test_sigterm_during_the_servo_exits_130_with_the_run_written(tmp_path: Path) -> None:
     """``control pick`` stopped as a supervisor stops it: one line, exit 130, every step kept."""
     import os
