@@ -29,6 +29,7 @@ bench: setup
 	$(VENV)/python bench/perception.py
 	$(VENV)/python bench/cell.py
 	$(VENV)/python bench/servo.py --policy learned
+	$(VENV)/python bench/servo.py --policy learned --paced
 	$(VENV)/python bench/servo.py --policy oracle
 	$(VENV)/python bench/servo.py --preset paper
 	$(VENV)/python bench/qp.py

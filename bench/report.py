@@ -164,13 +164,16 @@ SECTIONS = [
     ),
     (
         "The servo loop: time per iteration by stage",
-        ["servo_learned", "servo_oracle", "servo_paper"],
-        "`.venv/bin/python bench/servo.py --policy learned|oracle` (`--preset paper`: 640x480 "
-        "renders and paper-sized, untrained networks)",
+        ["servo_learned", "servo_learned_paced", "servo_oracle", "servo_paper"],
+        "`.venv/bin/python bench/servo.py --policy learned|oracle` (`--paced`: each period "
+        "slept; `--preset paper`: 640x480 renders and paper-sized, untrained networks)",
         "10 sessions from seeded Range 1 starts on the target-only scene, telemetry saved. "
         "The mock arm runs in process and is paced as the robot is: over the bus the loop "
         "sleeps its period while the arm moves and the telemetry worker logs the tick, so here "
-        "it waits for the worker there too (not counted). "
+        "it waits for the worker there too (not counted). With `--paced` it sleeps the period "
+        "as well, as the loop does over the bus, so each iteration starts as on the robot, "
+        "after the CPU idled for the arm's 80 ms: that is the compute a run folder's "
+        "`ticks.csv` shows on the robot. "
         "With no obstacle no step needs G, so CNN_avoid does not run here (the evaluation's "
         "0-3 obstacles time the steps where it does). The stages of one table are timed in "
         "the same run, so their shares hold on other machines; tables of different runs "

@@ -1,7 +1,8 @@
 """Servo loop: time per iteration by stage, telemetry cost and .rrd size.
 
 Usage: .venv/bin/python bench/servo.py [--policy learned|oracle|ibvs] [--sessions 10]
-       [--preset cpu|paper] [--device cpu|cuda] [--json bench/results/servo_POLICY.json]
+       [--preset cpu|paper] [--device cpu|cuda] [--paced]
+       [--json bench/results/servo_POLICY[_paced].json]
 
 ``--preset paper`` times the paper's sizes instead: 640x480 renders and FlowNet-sized networks
 (untrained weights: the time, not the motion, is measured) for a few iterations per session.
@@ -12,6 +13,10 @@ is (:class:`PacedMock`), telemetry saved to a temporary .rrd. With no obstacle n
 G, so CNN_avoid never runs here; `control evaluate` (0-3 obstacles) times the steps where it
 does. Compute time per iteration = render + policy + QP + I/O (the paper: 1.2 s on a GPU);
 telemetry is reported beside it. Target: median <= 5 ms, telemetry <= 1 ms.
+
+``--paced`` also sleeps each period, as the loop does over the bus (``BusDriver.advance``), so
+every iteration starts as on the robot: after the CPU idled for the arm's 80 ms, its caches
+given to whatever else ran. Its compute is what a run folder's ticks.csv shows on the robot.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ from __future__ import annotations
 import argparse
 import sys
 import tempfile
+import time
 from collections.abc import Callable
 from pathlib import Path
 
@@ -69,17 +75,24 @@ class PacedMock(MockDriver):
     worker's hold on the GIL that only back-to-back iterations cause (0.3 ms of I/O).
     """
 
-    def __init__(self, initial: np.ndarray, telemetry) -> None:
+    def __init__(self, initial: np.ndarray, telemetry, sleep: bool = False) -> None:
         super().__init__(initial)
-        self._telemetry = telemetry
+        self._telemetry, self._sleep = telemetry, sleep
 
     def advance(self, duration: float) -> None:
-        """Move the arm, then wait for the telemetry as the period's sleep would."""
+        """Move the arm, then wait for the telemetry as the period's sleep would.
+
+        With ``sleep``, the period is slept too, as over the bus.
+        """
         super().advance(duration)
+        if self._sleep:
+            time.sleep(duration)
         self._telemetry.flush()
 
 
-def session(seed: int, tmp: Path, make_policy, config: ServoConfig) -> dict:
+def session(
+    seed: int, tmp: Path, make_policy, config: ServoConfig, paced: bool = False
+) -> dict:
     """One session; per-iteration timings and the .rrd size."""
     world = World(load_scene(SCENE))
     kin = ArmKinematics(locked=world.data.qpos.copy())
@@ -90,7 +103,7 @@ def session(seed: int, tmp: Path, make_policy, config: ServoConfig) -> dict:
             world, kin, make_policy(goal.camera_pose), goal.q, goal.camera_pose, config, tel
         )
         q0 = random_start(world, kin, goal.camera_pose, np.random.default_rng(seed), loop)
-        with PacedMock(q0, tel) as arm:
+        with PacedMock(q0, tel, paced) as arm:
             result = loop.run(arm)
         loop.close()
     ticks = result.ticks
@@ -140,10 +153,13 @@ def main() -> None:
     parser.add_argument("--json", type=Path)
     parser.add_argument("--model", type=Path, default=SHIPPED, help="learned: model folder")
     parser.add_argument("--device", default="cpu", help="learned: where the networks run")
+    parser.add_argument("--paced", action="store_true", help="sleep each period, as over the bus")
     args = parser.parse_args()
     name = f"servo_{args.policy}" if args.preset == "cpu" else "servo_paper"
     if args.device != "cpu":
         name += f"_{args.device}"
+    if args.paced:
+        name += "_paced"
     out = args.json or ROOT / "bench" / "results" / f"{name}.json"
     if args.preset == "paper":
         config = ServoConfig.for_policy("learned", width=640, height=480, max_iterations=5)
@@ -155,8 +171,12 @@ def main() -> None:
         label = f"{args.policy} policy"
     if args.device != "cpu":
         label += f", networks on {args.device}"
+    if args.paced:
+        label += ", each period slept as over the bus"
     with tempfile.TemporaryDirectory() as tmp:
-        rows = [session(s, Path(tmp), make_policy, config) for s in range(args.sessions)]
+        rows = [
+            session(s, Path(tmp), make_policy, config, args.paced) for s in range(args.sessions)
+        ]
     stages = {
         k: np.concatenate([r["stages"][k] for r in rows])
         for k in ("render", "policy", "qp", "io", "telemetry")
@@ -171,6 +191,7 @@ def main() -> None:
         "policy": args.policy if args.preset == "cpu" else "learned (untrained, paper preset)",
         "preset": args.preset,
         "device": args.device,
+        "paced": args.paced,
         "iterations": its,
         "ms_median": {k: float(np.median(v)) for k, v in stages.items()},
         "ms_p90": {k: float(np.percentile(v, 90)) for k, v in stages.items()},
