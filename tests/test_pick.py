@@ -276,6 +276,29 @@ def test_a_hand_resting_between_its_stops_is_not_opened(width: float, held: bool
     assert result.status == "grasped", result.reason
 
 
+def test_pick_against_a_hand_left_holding_sends_nothing(tmp_path: Path) -> None:
+    """Over the bus: a controller left the fingers at 45 mm; `control pick` stops, exit 1."""
+    from drivers.bus import bus_config
+    from drivers.client import BusDriver
+    from drivers.hand import proximal_angle
+
+    endpoint, out, angle = free_loopback_endpoint(), tmp_path / "pick", proximal_angle(0.045)
+    with driver_process(endpoint):
+        with BusDriver(bus_config(endpoint=endpoint)) as before:
+            before.send_hand(0.045, 50.0)
+            while (fingers := before.read_hand()) is None or abs(fingers[0] - angle) > 1e-4:
+                before.advance(0.05)
+            q = before.read_state()
+        proc = run_control("pick", "--connect", endpoint, "--out", str(out), "--rerun", "off")
+        with BusDriver(bus_config(endpoint=endpoint)) as after:
+            np.testing.assert_array_equal(after.read_state(), q)  # the arm was not moved
+            assert abs(after.read_hand()[0] - angle) < 1e-4  # nor the hand opened
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    assert proc.stderr.startswith("error: the fingers rest at 45 mm")
+    assert "--open-hand" in proc.stderr
+    assert json.loads((out / "pick.json").read_text())["status"] == "hand-occupied"
+
+
 def test_sigterm_during_the_servo_exits_130_with_the_run_written(tmp_path: Path) -> None:
     """``control pick`` stopped as a supervisor stops it: one line, exit 130, every step kept."""
     import os
