@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # The cpu model from nothing: the twin's data sets, the coarse and fine CNN_approach, CNN_avoid,
 # then `control export`. Two schedules on the same data (docs/training.md has their timings and
-# held-out errors): the default one-hour one (50 min on a 2-core Xeon with bfloat16 units),
-# and RECIPE=shipped, the longer schedule control/weights/cpu was trained with. The steps run
-# in bfloat16 where the CPU has bfloat16 units (AVX512-BF16 or AMX), else in float32
-# (PRECISION=auto; set PRECISION=float32 or bfloat16 to choose). Every step resumes: rerun
-# the script after an interruption and it continues where it stopped.
+# held-out errors): the default one-hour one (50 min on a 2-core Xeon with bfloat16 units, about
+# 2.2 h on a 2-core AMD EPYC without them), and RECIPE=shipped, the longer schedule
+# control/weights/cpu was trained with. The steps run in bfloat16 where the CPU has bfloat16
+# units (AVX512-BF16 or AMX), else in float32 (PRECISION=auto; set PRECISION=float32 or
+# bfloat16 to choose). Every step resumes: rerun the script after an interruption and it
+# continues where it stopped.
 #
 #   bash scripts/train_cpu_model.sh [MODEL_DIR]     # default: control/weights/cpu
 set -euo pipefail
