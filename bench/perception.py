@@ -95,6 +95,30 @@ def fixture_errors(folder: Path) -> dict:
     }
 
 
+def sequence(folder: Path, repeats: int) -> dict:
+    """The camera-motion check on a sequence: time per registered frame, the bump's estimate.
+
+    The ``cloud+motion`` stage of the whole sequence, less its clouds' own time (the stage of
+    the first frame alone), per frame after the first.
+    """
+    bump = json.loads((folder / "truth.json").read_text())["bump"]
+    frames = load_folder(folder)
+    per_frame, moved = [], []
+    for _ in range(repeats):
+        alone = perceive_frames(frames[:1], None, str(folder)).timings_ms["cloud+motion"]
+        p = perceive_frames(frames, None, str(folder))
+        per_frame.append((p.timings_ms["cloud+motion"] - len(frames) * alone) / (len(frames) - 1))
+        moved = [m for m in p.motions if m.frame >= bump["from_frame"]]
+    return {
+        "frames": len(frames),
+        "ms_per_registered_frame": float(np.median(per_frame)),
+        "bump_mm": 1000 * bump["translation_m"],
+        "bump_deg": bump["rotation_deg"],
+        "estimated_mm": [m.translation_mm for m in moved],
+        "estimated_deg": [m.rotation_deg for m in moved],
+    }
+
+
 def real_frames(tmp: Path) -> list[dict]:
     """IoU and size on the 6-DOF GraspNet demo frames."""
     rows = []
@@ -161,11 +185,18 @@ def _frames(title: str, rows: list[dict], describe) -> list[str]:
 
 def table(result: dict) -> str:
     """The printed tables of a result."""
-    med, p90 = result["timings_ms"], result["timings_ms_p90"]
+    med, p90, seq = result["timings_ms"], result["timings_ms_p90"], result["sequence"]
+    est = ", ".join(
+        f"{mm:.2f} mm / {deg:.2f} deg"
+        for mm, deg in zip(seq["estimated_mm"], seq["estimated_deg"], strict=True)
+    )
     lines = [
         f"perception time per 640x480 frame, median over {result['frames_timed']} runs (ms)",
         *(f"  {s:>14} {med[s]:7.1f}  (p90 {p90[s]:6.1f})" for s in med),
         "  target: total <= 50 ms per frame on one core",
+        f"\ncamera motion in a sequence (bump_sequence, {seq['frames']} frames): "
+        f"{seq['ms_per_registered_frame']:.1f} ms per frame registered; the bump "
+        f"({seq['bump_mm']:g} mm / {seq['bump_deg']:g} deg) estimated {est}",
         "\naccuracy on fixtures (worst object): tolerances 5 mm, 5 mm, 3 deg, 1 deg",
         f"  {'fixture':>17} {'objects':>7} {'kinds':>5} {'size mm':>8} {'pos mm':>7} "
         f"{'yaw deg':>7} {'normal':>6}",
@@ -211,6 +242,7 @@ def main() -> None:
             for s in STAGES:
                 timings[s].append(t[s])
     acc = {f.name: fixture_errors(f) for f in fixtures}
+    seq = sequence(ROOT / "fixtures" / "rgbd" / "bump_sequence", args.repeats)
     with tempfile.TemporaryDirectory() as tmp:
         real = real_frames(Path(tmp))
         clutter = clutter_frames(Path(tmp))
@@ -219,6 +251,7 @@ def main() -> None:
         "frames_timed": len(single) * args.repeats,
         "timings_ms": {s: float(np.median(v)) for s, v in timings.items()},
         "timings_ms_p90": {s: float(np.percentile(v, 90)) for s, v in timings.items()},
+        "sequence": seq,
         "fixtures": acc,
         "real_frames": real,
         "clutter_frames": clutter,

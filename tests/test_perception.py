@@ -7,8 +7,12 @@ import math
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
-from perception.pipeline import perceive
+from perception.cloud import transform
+from perception.motion import register_sequence
+from perception.pipeline import PerceptionConfig, _keep, _stride, perceive
+from perception.rgbd import load_folder
 
 from .conftest import ROOT
 
@@ -134,6 +138,29 @@ def test_camera_bump_is_detected_and_estimated() -> None:
             assert abs(m.translation_mm - 1000 * bump["translation_m"]) < 2.0
             assert abs(m.rotation_deg - bump["rotation_deg"]) < 0.2
     assert any("camera moved" in n for n in p.notes)
+
+
+def test_a_camera_knocked_further_frame_by_frame_is_followed() -> None:
+    """10 mm and 1° more at every frame, to 40 mm / 4°: each within 1 mm and 0.1°.
+
+    Registered from the unmoved pose, the fourth frame (40 mm) fell into a wrong minimum
+    (10 mm): each frame starts from the pose of the one before.
+    """
+    frames = load_folder(FIXTURES / "bump_sequence")[:2]
+    cfg = PerceptionConfig()
+    reference, seen = (_keep(f, _stride(f, cfg), cfg, None, None) for f in frames)
+    moves = []
+    for k in range(1, 5):
+        move = np.eye(4)
+        move[:3, :3] = Rotation.from_euler("y", k, degrees=True).as_matrix()
+        move[:3, 3] = [0.01 * k, 0.0, 0.0]
+        moves.append(move)
+    motions = register_sequence([reference, *(transform(np.linalg.inv(m), seen) for m in moves)])
+    for m, move in zip(motions[1:], moves, strict=True):
+        assert m.moved
+        assert np.linalg.norm(m.T_ref_frame[:3, 3] - move[:3, 3]) < 0.001
+        rest = Rotation.from_matrix(move[:3, :3].T @ m.T_ref_frame[:3, :3]).magnitude()
+        assert math.degrees(rest) < 0.1
 
 
 def _open_cup(centre, radius: float, height: float, camera: np.ndarray) -> np.ndarray:
