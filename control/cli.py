@@ -242,7 +242,10 @@ def pick(
         _fail(str(err))
     except KeyboardInterrupt:
         _stop("interrupted while the arm was not moving", 130)
-    print(f"{result.status}: {result.reason}; robot time {result.robot_seconds:.1f} s")
+    print(
+        f"{result.status}: {result.reason}; robot time {result.robot_seconds:.1f} s "
+        f"(wall {result.wall_seconds:.1f} s)"
+    )
     print(f"run folder: {out}")
     if result.status != "grasped":
         _stop(result.reason, 130 if result.status == "interrupted" else 1)

@@ -11,6 +11,7 @@ far.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -53,6 +54,7 @@ class PickResult(NamedTuple):
     verdict: GraspVerdict | None
     phases: list[tuple[str, Tick | PhaseRow]]
     robot_seconds: float  # commanded motion time, all phases
+    wall_seconds: float  # from the pick's start to its end: motion, compute and planning
 
 
 def _follow(world: World, driver: Driver, q: np.ndarray) -> None:
@@ -137,9 +139,11 @@ def run_pick(
     phases: list[tuple[str, Tick | PhaseRow]] = []  # one per commanded servo period
     period = config.period
     phase, servo, verdict = "approach", None, None
+    started = time.monotonic()
 
     def ended(status: str, reason: str) -> PickResult:  # the pick as far as it came
-        return PickResult(status, reason, servo, verdict, phases, len(phases) * period)
+        robot = len(phases) * period
+        return PickResult(status, reason, servo, verdict, phases, robot, time.monotonic() - started)
 
     def approached(t: ApproachTick) -> None:
         k = len(phases)  # the approach is the first phase

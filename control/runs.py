@@ -201,6 +201,7 @@ def pick_run(
                 "status": result.status,
                 "reason": result.reason,
                 "robot_seconds": result.robot_seconds,
+                "wall_seconds": round(result.wall_seconds, 3),
                 "verdict": verdict,
             },
         )

@@ -109,6 +109,8 @@ def _check_pick(proc, out: Path) -> None:
     assert result["status"] == "grasped"
     assert result["verdict"]["rise_mm"] >= 45 and result["verdict"]["slip_mm"] < 5
     assert result["robot_seconds"] < 15
+    # over the bus every commanded step is waited for, so the wall clock is never shorter
+    assert result["wall_seconds"] >= result["robot_seconds"]
     rows = list(csv.DictReader((out / "ticks.csv").open()))
     order = [p for p, _ in itertools.groupby(r["phase"] for r in rows)]
     assert order == ["approach", "servo", "preshape", "descend", "close", "lift", "hold"]
