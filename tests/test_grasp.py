@@ -5,12 +5,15 @@ from __future__ import annotations
 import json
 import math
 
+import mujoco
 import numpy as np
 import pytest
 
 from control.grasp import GraspError, plan_grasp, predict
+from drivers.hand import HAND_OPEN, finger_angles
 from perception import Scene, scene_from_dict
 from twin.goal import goal_pose
+from twin.grasp import FINGER_GEOMS, GraspPhysics
 from twin.ik import solve_ik
 from twin.kinematics import ArmKinematics
 from twin.world import World
@@ -84,6 +87,43 @@ def test_a_weak_close_is_reported_as_a_drop() -> None:
     assert not v.grasped
     assert v.rise_mm < 45 or v.slip_mm > 5
     assert v.reason.startswith(("dropped", "slipped"))
+
+
+def _move_with_a_forward_pass_per_step(ph: GraspPhysics, q_to: np.ndarray, seconds: float):
+    """The reference for :meth:`GraspPhysics.move`: each step pinned, then a forward pass."""
+    q_from, steps = ph.arm_q, round(seconds / ph.model.opt.timestep)
+    arm = np.searchsorted(ph._fixed_qpos, ph._arm_qpos)
+    for k in range(1, steps + 1):
+        ph._pose[arm] = q_from + (q_to - q_from) * k / steps
+        ph.data.qvel[ph._fixed_dof] = 0.0
+        ph.data.qvel[ph._arm_dof] = (q_to - q_from) / seconds
+        mujoco.mj_step(ph.model, ph.data)
+        ph.data.qpos[ph._fixed_qpos] = ph._pose
+        mujoco.mj_forward(ph.model, ph.data)
+        ph._record_collisions()
+
+
+def test_a_hand_driven_through_the_target_collides_as_checked_at_every_step() -> None:
+    """Contacts, object and arm as with a forward pass after every physics step.
+
+    80 mm straight down from the pre-grasp pose in 1 s, then held 0.1 s: the palm and the
+    fingers hit the target and the table.
+    """
+    scene = target_scene("box", 0.045, 0.1, 0.04)
+    world, kin, q = at_goal(scene)
+    pose = kin.pose(q)
+    pose[2, 3] -= 0.08
+    low = solve_ik(kin, pose, seeds=[q]).q
+    fingers = np.array(finger_angles(HAND_OPEN))
+    ph, reference = GraspPhysics(scene, q, fingers), GraspPhysics(scene, q, fingers)
+    for q_to, seconds in ((low, 1.0), (low, 0.1)):
+        ph.move(q_to, seconds)
+        _move_with_a_forward_pass_per_step(reference, q_to, seconds)
+        assert ph.collisions == reference.collisions
+        np.testing.assert_array_equal(ph.object_pose(), reference.object_pose())
+        np.testing.assert_array_equal(ph.arm_q, reference.arm_q)
+    assert {c.other for c in ph.collisions} == {"target", "table"}
+    assert any(c.robot not in FINGER_GEOMS for c in ph.collisions)  # the palm reaches it too
 
 
 def test_an_approach_that_would_push_the_target_is_refused() -> None:

@@ -152,7 +152,13 @@ class GraspPhysics:
         self.model.actuator_forcelimited[self._finger_act] = 1
 
     def move(self, q_to: np.ndarray, duration: float) -> None:
-        """Move the arm linearly in joint space to ``q_to`` [rad] over ``duration`` [s]."""
+        """Move the arm linearly in joint space to ``q_to`` [rad] over ``duration`` [s].
+
+        Every state the path passes through is checked for collisions once: a step's own
+        forward pass finds the contacts of the state the step before left (the arm pinned to
+        the path), and one forward pass after the last step those of the end. A forward pass
+        after every step found the same contacts and took two fifths of a grasp's prediction.
+        """
         q_from = self.arm_q
         steps = max(1, round(duration / self.model.opt.timestep))
         velocity = (np.asarray(q_to) - q_from) / (steps * self.model.opt.timestep)
@@ -162,10 +168,12 @@ class GraspPhysics:
             self.data.qvel[self._fixed_dof] = 0.0
             self.data.qvel[self._arm_dof] = velocity
             mujoco.mj_step(self.model, self.data)
+            if k > 1:  # the state step k - 1 left; the move's start was its caller's end
+                self._record_collisions()
             self.data.qpos[self._fixed_qpos] = self._pose
-            mujoco.mj_forward(self.model, self.data)
-            self._record_collisions()
             self.time += self.model.opt.timestep
+        mujoco.mj_forward(self.model, self.data)  # the end: poses and contacts for the reads
+        self._record_collisions()
 
     def wait(self, duration: float) -> None:
         """Let ``duration`` [s] pass with the arm still."""
