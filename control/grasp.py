@@ -233,8 +233,9 @@ def _in_hand(ph: GraspPhysics) -> np.ndarray:
 def predict(scene: Scene, plan: GraspPlan) -> GraspVerdict:
     """Run ``plan`` in a physics copy of ``scene`` (the twin's, or a perturbed truth)."""
     ph = GraspPhysics(scene, plan.descend[0], np.array(finger_angles(HAND_OPEN)))
-    ph.set_fingers(np.array(finger_angles(plan.open_width)), 100.0)
-    ph.wait(PRESHAPE_SECONDS)
+    if plan.open_width != HAND_OPEN:  # the hand is open at the start: the pick waits otherwise
+        ph.set_fingers(np.array(finger_angles(plan.open_width)), 100.0)
+        ph.wait(PRESHAPE_SECONDS)
     for q in plan.descend[1:]:
         ph.move(q, plan.step_seconds)
     ph.set_fingers(np.array(finger_angles(plan.close_width)), plan.effort)

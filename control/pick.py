@@ -95,6 +95,17 @@ def held_width(driver: Driver) -> float | None:
     return width if STROKE[0] + AT_STOP < width < STROKE[1] - AT_STOP else None
 
 
+def at_width(driver: Driver, width: float) -> bool:
+    """Whether the fingers measure ``width`` [m] (the open stop, for a width beyond it).
+
+    False when the driver reports no finger joints: then the hand is given its time.
+    """
+    fingers = driver.read_hand()
+    if fingers is None:
+        return False
+    return abs(width_of(float(fingers[0])) - min(width, STROKE[1])) <= AT_STOP
+
+
 def _hold_steps(seconds: float, period: float) -> int:
     return max(1, math.ceil(seconds / period - 1e-9))
 
@@ -116,7 +127,9 @@ def run_pick(
 
     The hand opens first. Fingers resting between their stops may hold something (the last
     pick's object, 50 mm up), which would fall: then nothing is sent and the pick ends
-    ``hand-occupied``, unless ``open_hand``.
+    ``hand-occupied``, unless ``open_hand``. Before the final approach the arm waits
+    PRESHAPE_SECONDS for the fingers to reach the grasp's pre-grasp width, unless they measure
+    it already (open since the start, the usual grasp: 0.4 s less per pick).
 
     Args:
         world: the twin (its target is the object to pick).
@@ -199,8 +212,11 @@ def run_pick(
             return ended("grasp-blocked", verdict.reason)
         driver.send_hand(plan.open_width, 100.0)
         hand_mm = plan.open_width * 1000
-        stream("preshape", [q_end] * _hold_steps(PRESHAPE_SECONDS, period), hand_mm)
-        say(f"preshape: hand to {hand_mm:.0f} mm")
+        if at_width(driver, plan.open_width):  # open since the start: nothing to wait for
+            say("preshape: none, the fingers are at the pre-grasp width already")
+        else:
+            stream("preshape", [q_end] * _hold_steps(PRESHAPE_SECONDS, period), hand_mm)
+            say(f"preshape: hand to {hand_mm:.0f} mm")
         stream("descend", plan.descend[1:], hand_mm)
         say(f"descend: {plan.depth * 1000:.1f} mm in {len(plan.descend) - 1} steps")
         driver.send_hand(plan.close_width, plan.effort)

@@ -113,11 +113,12 @@ def _check_pick(proc, out: Path) -> None:
     assert result["wall_seconds"] >= result["robot_seconds"]
     rows = list(csv.DictReader((out / "ticks.csv").open()))
     order = [p for p, _ in itertools.groupby(r["phase"] for r in rows)]
-    assert order == ["approach", "servo", "preshape", "descend", "close", "lift", "hold"]
+    # the mock's fingers opened during the approach: no preshape to wait for
+    assert order == ["approach", "servo", "descend", "close", "lift", "hold"]
     for line in (
         "approach:",
         "servo: converged",
-        "preshape:",
+        "preshape: none, the fingers are at the pre-grasp width already",
         "descend:",
         "close:",
         "lift:",
@@ -235,7 +236,7 @@ def test_a_pick_stopped_while_closing_keeps_every_step_so_far(error: BaseExcepti
     finally:
         loop.close()
     order = [p for p, _ in itertools.groupby(p for p, _ in result.phases)]
-    assert order == ["approach", "servo", "preshape", "descend", "close"]
+    assert order == ["approach", "servo", "descend", "close"]
     assert result.servo is not None and result.servo.status == "converged"
     assert result.robot_seconds == pytest.approx(len(result.phases) * CONFIG.period)
     if isinstance(error, KeyboardInterrupt):
@@ -336,3 +337,35 @@ def test_sigterm_during_the_servo_exits_130_with_the_run_written(tmp_path: Path)
     servo_lines = sum(line.startswith("servo ") and "error" in line for line in printed)
     # a row is written before its line is printed: the signal may fall between the two
     assert servo_lines <= sum(r["phase"] == "servo" for r in rows) <= servo_lines + 1
+
+
+def test_the_arm_waits_for_the_preshape_only_while_the_fingers_are_not_there() -> None:
+    """The arm holds PRESHAPE_SECONDS (0.4 s) only for fingers short of the width or unknown.
+
+    Open since the start, the usual grasp's fingers need no preshape.
+    """
+    from control.grasp import PRESHAPE_SECONDS
+    from control.pick import at_width, run_pick
+    from drivers.hand import HAND_OPEN
+
+    class NoFingers(MockDriver):  # a driver that reports no finger joints
+        def read_hand(self) -> None:
+            return None
+
+    with MockDriver(LARM_HOME) as open_, MockDriver(LARM_HOME, hand=0.06) as mid:
+        assert at_width(open_, HAND_OPEN)  # 100 mm asked, the open stop (93.9 mm) reached
+        assert not at_width(open_, 0.084) and not at_width(mid, HAND_OPEN)
+        assert at_width(mid, 0.062) and not at_width(mid, 0.064)  # within 3 mm
+    waits = {}
+    for name, arm in (("open", MockDriver(LARM_HOME)), ("unknown", NoFingers(LARM_HOME))):
+        world = World(scene_from_dict(BASE))  # each its own twin: a pick leaves the hand closed
+        kin = ArmKinematics(locked=world.data.qpos.copy())
+        q0, loop = prepare_session(world, kin, OraclePolicy, CONFIG, None)
+        try:
+            with arm:
+                result = run_pick(world, kin, loop, q0, arm, CONFIG)
+        finally:
+            loop.close()
+        assert result.status == "grasped", result.reason
+        waits[name] = sum(phase == "preshape" for phase, _ in result.phases)
+    assert waits == {"open": 0, "unknown": round(PRESHAPE_SECONDS / CONFIG.period)}
