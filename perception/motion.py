@@ -40,8 +40,8 @@ def register_sequence(
 
     Each frame starts from the pose of the one before: a bumped camera stays where the bump
     left it, so the frames after a bump converge in a few iterations, not again from the
-    unmoved pose. Each frame is downsampled to 20 mm against the 5 mm map. Against frames at
-    10 mm from the unmoved pose, on the bump fixture (10 mm and 1° from frame 2 on):
+    unmoved pose. Each frame is downsampled to 20 mm against the 5 mm map. Against 10 mm
+    frames each started from the unmoved pose, on the bump fixture (10 mm and 1° from frame 2):
     - its 4 frames: 27 against 165 ms per frame registered;
     - 16 frames (the bumped two repeated): 12 against 185 ms;
     - the bump estimated at 9.7-9.9 mm and 0.91-0.93°, against 10.0-10.3 mm and 0.95-0.97°.
