@@ -9,7 +9,10 @@ grasps; the grasp is judged in a physics world whose objects are off the twin's 
 (mm in a random horizontal direction, deg of yaw, sizes up to mm). 3 mm / 1.2 deg rounds up the
 perception benchmark's worst fixture error (2.7 mm, 1.2 deg). The paper's real robot grasped
 20/20. Targets: 40/40 grasped with the twin exact, >= 38/40 at the measured error, 0 collisions
-in approach, servo and lift, the pick under 15 s of robot time.
+in approach, servo and lift, the pick under 15 s of robot time. ``compute s`` is the pick's wall
+time with the mock arm in process, which moves at once: the compute and planning the real arm
+stands still for (the servo's images and steps, the approach and grasp plans, the twin's grasp
+physics), beside the robot time of its motion.
 """
 
 from __future__ import annotations
@@ -33,12 +36,13 @@ from control.policies import policy_factory  # noqa: E402
 def table(result: dict) -> str:
     """The printed table of a result."""
     head = f"{'policy':<9}{'error':>14}{'grasped':>10}{'servo ok':>10}{'approach':>10}"
-    lines = [head + f"{'collisions':>12}{'pick s':>8}"]
+    lines = [head + f"{'collisions':>12}{'pick s':>8}{'compute s':>11}"]
     for r in result["rows"]:
         lines.append(
             f"{r['policy']:<9}{r['error_mm']:>6g} mm {r['error_deg']:>3g}°"
             f"{r['grasped']:>6}/{r['sessions']:<3}{r['converged']:>7}/{r['sessions']:<3}"
             f"{r['approach_collisions']:>9}{r['collisions']:>12}{r['pick_seconds_median']:>8.1f}"
+            f"{r['compute_seconds_median']:>11.2f}"
         )
     paper = result["paper_real_robot"]
     lines.append(f"{'paper':<9}{'real robot':>14}{paper['grasped']:>7}/{paper['attempts']}")

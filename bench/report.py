@@ -158,9 +158,11 @@ SECTIONS = [
         "`control evaluate --task pick` for each policy, with the physics world exact and with "
         "its objects off the twin's (moved horizontally, turned, their sizes off: the "
         "perception benchmark's worst fixture error rounded up). Every session starts at HIRO's "
-        "home pose: approach, servo, preshape, descend, close, lift, hold; the grasp is judged "
-        "in the twin's physics. `pick s` is the median robot time of the whole pick at the "
-        "80 ms servo period.",
+        "home pose: approach, servo, preshape (where the fingers are not at the pre-grasp "
+        "width yet), descend, close, lift, hold; the grasp is judged in the twin's physics. "
+        "`pick s` is the median robot time of the whole pick at the 80 ms servo period; "
+        "`compute s` the median wall time of the pick with the mock arm in process, which "
+        "moves at once: the compute and planning a real arm stands still for.",
     ),
     (
         "The servo loop: time per iteration by stage",

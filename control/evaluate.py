@@ -207,6 +207,8 @@ def run_pick_session(
             "approach_collision": pick.status == "approach-blocked" and "touches" in pick.reason,
             "grasped": pick.status == "grasped",
             "pick_seconds": pick.robot_seconds,
+            # the mock in process moves at once: the wall time is what the arm waits for
+            "compute_seconds": pick.wall_seconds,
         }
     raise TwinError(f"session {index}: no usable scene and start in 20 draws")
 
@@ -260,6 +262,7 @@ def evaluate(
             "grasped": sum(r["grasped"] for r in rows),
             "approach_collisions": sum(r["approach_collision"] for r in rows),
             "pick_seconds_median": float(np.median([r["pick_seconds"] for r in rows])),
+            "compute_seconds_median": float(np.median([r["compute_seconds"] for r in rows])),
             "perception_error": list(error),
         }
     return {"per_session": rows, "summary": summary}

@@ -130,6 +130,18 @@ def test_evaluation_protocol_reports_table_1(tmp_path) -> None:
     assert "paper mean" in table(s, "oracle")
 
 
+def test_the_pick_protocol_reports_robot_and_compute_time() -> None:
+    """Two picks from home: grasped, the compute the arm waits for under half the motion.
+
+    The mock in process moves at once, so a pick's wall time is its compute and planning.
+    """
+    from control.evaluate import evaluate
+
+    s = evaluate(2, 0, ServoConfig.for_policy("oracle"), task="pick")["summary"]
+    assert s["grasped"] == 2 and s["collisions"] == 0
+    assert 0 < s["compute_seconds_median"] < 0.5 * s["pick_seconds_median"]
+
+
 def test_a_lost_driver_stops_the_loop_with_the_reason(target_only) -> None:
     """When the driver vanishes mid-run the loop ends as driver-lost, keeping the ticks so far."""
     from control.policy import OraclePolicy
