@@ -396,7 +396,8 @@ def evaluate(
         print(
             f"pick from home at perception error {error[0]:g} mm / {error[1]:g} deg: grasped "
             f"{s['grasped']}/{s['sessions']} (paper, real robot: 20/20), approach collisions "
-            f"{s['approach_collisions']}, robot time median {s['pick_seconds_median']:.1f} s"
+            f"{s['approach_collisions']}, robot time median {s['pick_seconds_median']:.1f} s, "
+            f"compute the arm waits for {s['compute_seconds_median']:.2f} s"
         )
     if json_out is not None:
         write_json(
