@@ -81,6 +81,12 @@ def _unexpected_contact(world: World) -> str:
 AT_STOP = 0.003
 
 
+def _pad_gap(driver: Driver) -> float | None:
+    """The pad gap the fingers measure [m], or None when the driver reports no finger joints."""
+    fingers = driver.read_hand()
+    return None if fingers is None else width_of(float(fingers[0]))
+
+
 def held_width(driver: Driver) -> float | None:
     """The pad gap [m] when the fingers rest between their stops, else None.
 
@@ -88,10 +94,9 @@ def held_width(driver: Driver) -> float | None:
     pre-grasp width): opening them would drop what they hold. None too when the driver
     reports no finger joints, since then nothing is known.
     """
-    fingers = driver.read_hand()
-    if fingers is None:
+    width = _pad_gap(driver)
+    if width is None:
         return None
-    width = width_of(float(fingers[0]))
     return width if STROKE[0] + AT_STOP < width < STROKE[1] - AT_STOP else None
 
 
@@ -100,10 +105,8 @@ def at_width(driver: Driver, width: float) -> bool:
 
     False when the driver reports no finger joints: then the hand is given its time.
     """
-    fingers = driver.read_hand()
-    if fingers is None:
-        return False
-    return abs(width_of(float(fingers[0])) - min(width, STROKE[1])) <= AT_STOP
+    gap = _pad_gap(driver)
+    return gap is not None and abs(gap - min(width, STROKE[1])) <= AT_STOP
 
 
 def _hold_steps(seconds: float, period: float) -> int:
