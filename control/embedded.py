@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Iterator, Sequence
+from typing import Any
 from contextlib import contextmanager
 
 from drivers.bus import BusConfig
@@ -23,16 +24,17 @@ def free_loopback_endpoint() -> str:
 
 @contextmanager
 def embedded_mock(
-    initial: Sequence[float], cfg: BusConfig, noise: float = 0.0
+    initial: Sequence[float], cfg: BusConfig, noise: float = 0.0, **server: Any
 ) -> Iterator[DriverServer]:
     """Serve a mock arm starting at ``initial`` on ``cfg.endpoint`` until the block ends.
 
     ``noise`` is the mock's measurement noise [rad] (encoder-level: 5e-4 rad moves the hand
-    about 0.3 mm).
+    about 0.3 mm); ``server`` goes to :class:`drivers.server.DriverServer` (a test shifts its
+    clock).
     """
     stop, ready = threading.Event(), threading.Event()
     with MockDriver(initial, noise=noise) as arm:
-        server = DriverServer(arm, cfg)
+        server = DriverServer(arm, cfg, **server)
         thread = threading.Thread(target=server.serve, args=(stop, ready), daemon=True)
         thread.start()
         if not ready.wait(10.0):

@@ -9,7 +9,8 @@ with its own limits, and :func:`drivers.hand.validate_hand` to every hand comman
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 from enum import StrEnum
 
 import numpy as np
@@ -94,6 +95,18 @@ class Driver(ABC):
     @abstractmethod
     def advance(self, duration: float) -> None:
         """Let ``duration`` seconds pass (simulated by the mock, real elsewhere)."""
+
+    @contextmanager
+    def keep_alive(self, period: float) -> Iterator[None]:
+        """Keep the arm commanded where it stands while the controller computes.
+
+        Nothing to do in process: only a driver behind a watchdog (the bus) needs it.
+        """
+        yield
+
+    def command_faults(self) -> dict[str, int]:
+        """The controller's commands the driver dropped, by reason; none in process."""
+        return {}
 
     def __enter__(self):
         self.connect()

@@ -77,6 +77,14 @@ class BusConfig(BaseModel):
         """Liveliness token of a role."""
         return "/".join(p for p in (str(self.domain), self.namespace, "alive", role) if p)
 
+    def controller_key(self, zid: str) -> str:
+        """Liveliness token of the controller whose zenoh session is ``zid`` (``*``: any)."""
+        return f"{self.alive_key('controller')}/{zid}"
+
+    def status_key(self) -> str:
+        """The driver's queryable: its clock, who holds the arm, what it dropped."""
+        return "/".join(p for p in (str(self.domain), self.namespace, "driver", "status") if p)
+
     def kind_key(self, kind: str) -> str:
         """Liveliness token naming what the driver drives (``*`` matches any)."""
         return f"{self.alive_key('driver')}-kind/{kind}"

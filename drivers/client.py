@@ -3,8 +3,9 @@
 It has the same methods the servo loop uses on the in-process mock (``read_state``,
 ``send_command``, ``send_hand``, ``advance``), so the loop does not know which one it drives.
 The driver judges a command's age by its own clock against the stamp this host's clock put on
-it, so the two clocks must agree: :meth:`BusDriver.connect` refuses a driver whose states are
-stamped more than :data:`CLOCK_TOLERANCE_S` from this host's now.
+it, so the two clocks must agree: :meth:`BusDriver.connect` measures the offset
+(:mod:`drivers.clock`) and refuses a driver whose clock is for certain more than
+:data:`CLOCK_TOLERANCE_S` off, and a driver whose arm another controller holds.
 It holds the controller's liveliness token and its node's tokens in rmw_zenoh's graph (so
 ``ros2 node list`` shows it and its samples carry the GIDs ROS tools report), and raises
 :class:`DriverLost` when the driver's token vanishes or its joint states stop for longer than
@@ -13,16 +14,19 @@ It holds the controller's liveliness token and its node's tokens in rmw_zenoh's 
 
 from __future__ import annotations
 
+import json
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
 
 import numpy as np
 import zenoh
 
 from .base import SessionDriver
 from .bus import BusConfig, open_session
-from .errors import DriverError, DriverLost, MalformedMessage
+from .clock import ClockOffset, offset_interval
+from .errors import ArmBusy, DriverError, DriverLost, MalformedMessage
 from .graph import Node
 from .hand import HAND_JOINTS, HandCommand, validate_hand
 from .limits import LARM_LIMITS
@@ -43,6 +47,8 @@ from .safety import Clamped
 #: (``drivers serve``): with its clock ahead of ours it would drop every one and the arm would
 #: not move; behind, it would take commands older than that.
 CLOCK_TOLERANCE_S = 0.1
+#: Status queries and joint states that bound the clock offset at connect.
+CLOCK_SAMPLES = 20
 
 
 class BusDriver(SessionDriver):
@@ -60,14 +66,18 @@ class BusDriver(SessionDriver):
         self._state: JointStateMsg | None = None
         self._state_time = 0.0
         self._driver_alive = False
-        self._seq = self._hand_seq = 0
+        self._seq = self._hand_seq = 0  # the last sent; rmw_zenoh's publishers number from 1
+        self._send = threading.Lock()  # the keep-alive thread sends too
+        self._last_target: tuple[tuple[str, ...], tuple[float, ...]] | None = None
+        self._stamps: list[tuple[int, int]] = []  # (sent by the driver, received here) [ns]
+        self.clock: ClockOffset | None = None  # measured at connect
+        self.zid = ""
         self._arm: np.ndarray | None = None
         self._fingers: np.ndarray | None = None
         self._body: dict[str, float] = {}
         self.kind = "unknown"
         self._used_stamp = 0
         self._dropped = ""  # why the states since the last good one were not taken
-        self._sent_ns: int | None = None  # the newest state's source time (its attachment)
         self._cond = threading.Condition()
 
     def _on_state(self, sample: zenoh.Sample) -> None:
@@ -81,13 +91,15 @@ class BusDriver(SessionDriver):
             return
         raw = sample.attachment.to_bytes() if sample.attachment is not None else None
         try:
-            sent = Attachment.unpack(raw).stamp_ns
+            sent: int | None = Attachment.unpack(raw).stamp_ns
         except MalformedMessage:
             sent = None  # a publisher without rmw_zenoh's attachment: its clock is unknown
+        received = time.time_ns()
         with self._cond:
             self._state, self._state_time = msg, time.monotonic()
             self._arm, self._fingers, self._body, self._dropped = arm, fingers, body, ""
-            self._sent_ns = sent
+            if sent is not None and len(self._stamps) < 10 * CLOCK_SAMPLES:
+                self._stamps.append((sent, received))
             self._cond.notify_all()
 
     def _on_driver(self, sample: zenoh.Sample) -> None:
@@ -100,18 +112,20 @@ class BusDriver(SessionDriver):
 
         Raises:
             DriverLost: no state within ``timeout_s``.
+            ArmBusy: another controller holds the arm.
             DriverError: the driver's clock and this host's are too far apart.
         """
         cfg = self.cfg
         self._session = open_session(cfg, listen=False)
         s = self._session
+        self.zid = str(s.info.zid())
         node = Node(s, cfg, "controller")
         self.gid = node.endpoint("MP", COMMAND_TOPIC).gid
         self.hand_gid = node.endpoint("MP", HAND_TOPIC).gid
         node.endpoint("MS", STATE_TOPIC)
         entities = [
             node,
-            s.liveliness().declare_token(cfg.alive_key("controller")),
+            s.liveliness().declare_token(cfg.controller_key(self.zid)),
             s.declare_subscriber(cfg.state_key, self._on_state),
             s.liveliness().declare_subscriber(
                 cfg.alive_key("driver"), self._on_driver, history=True
@@ -138,33 +152,101 @@ class BusDriver(SessionDriver):
             if reply.ok is not None and str(reply.ok.key_expr).startswith(prefix):
                 self.kind = str(reply.ok.key_expr)[len(prefix) :]
         try:
+            self._claim()
             self._check_clock()
         except DriverError:
             self.disconnect()
             raise
 
-    def _check_clock(self) -> None:
-        """Refuse a driver whose newest state was sent too far from this host's now.
+    def status(self) -> dict | None:
+        """The driver's status for this controller, or None from a driver without one.
 
-        The state's source time (its attachment's, the stamp the driver's clock puts on what
-        it sends, as ours does on commands), not the message's header: a replayed recording
-        keeps its states' headers and stamps their attachments anew.
+        Its ``clock_ns``, ``holder`` (the zenoh session holding the arm), ``holder_name``,
+        ``gids`` (this controller's publishers as the driver knows them) and ``counts`` (this
+        controller's commands the driver dropped, by reason): :mod:`drivers.server`.
+        """
+        if self._session is None:
+            return None
+        replies = self._session.get(
+            f"{self.cfg.status_key()}?session={self.zid}", timeout=self.timeout_s
+        )
+        for reply in replies:
+            if reply.ok is not None:
+                try:
+                    return json.loads(reply.ok.payload.to_bytes())
+                except ValueError:
+                    return None
+        return None
+
+    def _claim(self) -> None:
+        """Wait until the driver has this controller as the arm's holder and knows its GIDs.
 
         Raises:
-            DriverError: more than :data:`CLOCK_TOLERANCE_S` apart, saying by how much.
+            ArmBusy: another controller holds the arm (it passes on only once that one's tokens
+                are gone).
         """
+        deadline = time.monotonic() + self.timeout_s
+        while True:
+            status = self.status()
+            if status is None:  # a driver without the queryable: nothing to claim
+                return
+            if status.get("holder") == self.zid and self.gid.hex() in status.get("gids", ()):
+                return
+            other = status.get("holder")
+            if other not in (None, self.zid) or time.monotonic() > deadline:
+                raise ArmBusy(
+                    f"the arm at {self.cfg.endpoint} is held by {status.get('holder_name')}: "
+                    "one controller at a time; stop that one first"
+                    if other not in (None, self.zid)
+                    else f"the driver at {self.cfg.endpoint} did not register this controller "
+                    f"within {self.timeout_s:.1f} s"
+                )
+            time.sleep(0.01)
+
+    def measure_clock(self) -> ClockOffset:
+        """Bound the driver's clock offset from the states so far and CLOCK_SAMPLES probes."""
+        probes = []
+        for _ in range(CLOCK_SAMPLES):
+            t0 = time.time_ns()
+            status = self.status()
+            t1 = time.time_ns()
+            if status is None:
+                break
+            probes.append((t0, int(status["clock_ns"]), t1))
         with self._cond:
-            sent = self._sent_ns
-        if sent is None:
-            return
-        lag = (time.time_ns() - sent) / 1e9
-        if abs(lag) > CLOCK_TOLERANCE_S:
+            if not probes:  # then at least CLOCK_SAMPLES states
+                self._cond.wait_for(lambda: len(self._stamps) >= CLOCK_SAMPLES, self.timeout_s)
+            states = list(self._stamps)
+        try:
+            return offset_interval(states, probes)
+        except ValueError as err:
+            raise DriverError(f"the driver at {self.cfg.endpoint}: {err}") from None
+
+    def _check_clock(self) -> None:
+        """Refuse a driver whose clock is for certain more than CLOCK_TOLERANCE_S off ours.
+
+        The states' source times (their attachments', which the driver's clock stamps; a
+        replayed recording keeps its headers and stamps the attachments anew) and the status
+        queries bound the offset (:mod:`drivers.clock`); the result is kept in :attr:`clock`
+        for the run folder.
+
+        Raises:
+            DriverError: the offset's whole interval beyond the tolerance, with the estimate.
+        """
+        self.clock = self.measure_clock()
+        if self.clock.beyond(CLOCK_TOLERANCE_S):
+            lag = -self.clock.estimate
             raise DriverError(
-                f"the driver at {self.cfg.endpoint} stamps its joint states {abs(lag):.2f} s "
-                f"{'behind' if lag > 0 else 'ahead of'} this host's clock; it judges a "
-                "command's age across the two clocks (0.25 s at most), so synchronise them "
-                "(chrony or NTP)"
+                f"the driver at {self.cfg.endpoint} has a clock {abs(lag):.2f} s "
+                f"{'behind' if lag > 0 else 'ahead of'} this host's (measured offset "
+                f"{self.clock.describe()}); it judges a command's age across the two clocks "
+                "(0.25 s at most), so synchronise them (chrony or NTP)"
             )
+
+    def command_faults(self) -> dict[str, int]:
+        """This controller's commands the driver dropped so far, by reason (empty: none known)."""
+        status = self.status()
+        return {} if status is None else {k: int(v) for k, v in status["counts"].items()}
 
     def read_state(self) -> np.ndarray:
         """The newest joint positions [rad].
@@ -202,11 +284,10 @@ class BusDriver(SessionDriver):
         self.require_connected()
         cmd = validate_hand(width, effort)
         payload = encode_hand(cmd.width, cmd.effort, self.cfg.distro)
-        stamp = time.time_ns()
-        self._hand_pub.put(
-            payload, attachment=Attachment(self._hand_seq, stamp, self.hand_gid).pack()
-        )
-        self._hand_seq += 1
+        with self._send:
+            self._hand_seq += 1
+            att = Attachment(self._hand_seq, time.time_ns(), self.hand_gid)
+            self._hand_pub.put(payload, attachment=att.pack())
         return cmd
 
     def send_command(self, names: Sequence[str], position: Sequence[float], dt: float) -> Clamped:
@@ -215,10 +296,42 @@ class BusDriver(SessionDriver):
         The remote driver clamps it; what it applied shows in the next joint states.
         """
         self.require_connected()
-        payload = encode_command(names, position, dt, self._used_stamp, self.cfg.distro)
-        self._pub.put(payload, attachment=Attachment(self._seq, time.time_ns(), self.gid).pack())
-        self._seq += 1
-        return Clamped(tuple(float(p) for p in position), ())
+        target = tuple(float(p) for p in position)
+        payload = encode_command(names, target, dt, self._used_stamp, self.cfg.distro)
+        with self._send:
+            self._seq += 1
+            self._pub.put(
+                payload, attachment=Attachment(self._seq, time.time_ns(), self.gid).pack()
+            )
+            self._last_target = (tuple(names), target)
+        return Clamped(target, ())
+
+    @contextmanager
+    def keep_alive(self, period: float) -> Iterator[None]:
+        """While the controller computes, repeat its last target every ``period`` [s].
+
+        The arm stands where it was told to stand, and the driver's watchdog sees commands: a
+        normal pause for planning or prediction is then no fault, and the watchdog's holds mean
+        faults. Before any target was sent there is nothing to repeat (the driver holds anyway).
+        """
+        stop = threading.Event()
+
+        def repeat() -> None:
+            while not stop.wait(period):
+                last = self._last_target
+                if last is not None and self.is_connected:
+                    try:
+                        self.send_command(last[0], last[1], period)
+                    except DriverError:
+                        return
+
+        thread = threading.Thread(target=repeat, name="keep-alive", daemon=True)
+        thread.start()
+        try:
+            yield
+        finally:
+            stop.set()
+            thread.join()
 
     def hold(self) -> None:
         """Command the last measured position."""

@@ -19,3 +19,7 @@ class MalformedMessage(DriverError):
 
 class DriverLost(DriverError, ConnectionError):
     """The driver stopped answering (its token vanished or its states stopped)."""
+
+
+class ArmBusy(DriverError):
+    """Another controller holds the arm: the driver takes commands from one at a time."""

@@ -6,7 +6,8 @@ and every sample carries rmw_zenoh's 33-byte attachment (int64 LE sequence numbe
 source timestamp [ns since the epoch], uint8 GID length 16, 16-byte GID), so a ROS 2 node on
 rmw_zenoh reads the traffic as ordinary topics.
 
-- ``larm_controller/command``: trajectory_msgs/msg/JointTrajectory, one point, controller to driver;
+- ``larm_controller/command``: trajectory_msgs/msg/JointTrajectory, controller to driver: one
+  point (a streamed setpoint) or several (a trajectory to follow);
 - ``lhand_controller/command``: control_msgs/msg/GripperCommand, controller to driver: the pad
   gap in metres (``position``, ROS's unit) and the effort in percent of the hand servos' torque
   (``max_effort``, HIRO's unit); the attachment's stamp and sequence make it stale-checkable;
@@ -167,13 +168,29 @@ class JointStateMsg(NamedTuple):
         return positions, fingers, {n: float(v) for n, v in pairs if n not in mine}
 
 
-class CommandMsg(NamedTuple):
-    """A decoded position command (the single point of a JointTrajectory)."""
+class TrajectoryPoint(NamedTuple):
+    """One point of a JointTrajectory."""
 
-    names: tuple[str, ...]
     position: np.ndarray  # [rad]
     time_from_start: float  # [s]
+
+
+class CommandMsg(NamedTuple):
+    """A decoded position command: a JointTrajectory of one or more points."""
+
+    names: tuple[str, ...]
+    points: tuple[TrajectoryPoint, ...]
     stamp_ns: int  # stamp of the state the command was computed from
+
+    @property
+    def position(self) -> np.ndarray:
+        """The last point's positions [rad]: where the command ends."""
+        return self.points[-1].position
+
+    @property
+    def time_from_start(self) -> float:
+        """The last point's time [s]: how long the command lasts."""
+        return self.points[-1].time_from_start
 
 
 def _header(ts, stamp_ns: int, distro: str):
@@ -222,19 +239,34 @@ def encode_command(
     distro: str = "jazzy",
 ) -> bytes:
     """CDR bytes of a trajectory_msgs/msg/JointTrajectory with one point."""
+    return encode_trajectory(names, [(position, time_from_start)], stamp_ns, distro)
+
+
+def encode_trajectory(
+    names: Sequence[str],
+    points: Sequence[tuple[Sequence[float], float]],
+    stamp_ns: int,
+    distro: str = "jazzy",
+) -> bytes:
+    """CDR bytes of a trajectory_msgs/msg/JointTrajectory: (positions [rad], time [s]) points."""
     ts = typestore(distro)
-    sec = int(time_from_start)
-    point = ts.types["trajectory_msgs/msg/JointTrajectoryPoint"](
-        positions=np.asarray(position, dtype=np.float64),
-        velocities=np.zeros(0),
-        accelerations=np.zeros(0),
-        effort=np.zeros(0),
-        time_from_start=ts.types["builtin_interfaces/msg/Duration"](
-            sec=sec, nanosec=int(round((time_from_start - sec) * 1e9))
-        ),
-    )
+
+    def point(position: Sequence[float], time_from_start: float):
+        sec = int(time_from_start)
+        return ts.types["trajectory_msgs/msg/JointTrajectoryPoint"](
+            positions=np.asarray(position, dtype=np.float64),
+            velocities=np.zeros(0),
+            accelerations=np.zeros(0),
+            effort=np.zeros(0),
+            time_from_start=ts.types["builtin_interfaces/msg/Duration"](
+                sec=sec, nanosec=int(round((time_from_start - sec) * 1e9))
+            ),
+        )
+
     msg = ts.types[JOINT_TRAJECTORY](
-        header=_header(ts, stamp_ns, distro), joint_names=list(names), points=[point]
+        header=_header(ts, stamp_ns, distro),
+        joint_names=list(names),
+        points=[point(p, t) for p, t in points],
     )
     return _serialize(msg, JOINT_TRAJECTORY, distro)
 
@@ -259,20 +291,31 @@ def decode_state(raw: bytes, distro: str = "jazzy") -> JointStateMsg:
     )
 
 
+#: The largest command the driver decodes [bytes]: about a thousand points of seven joints.
+#: Decoding a 20 MB message would hold the driver's interpreter for tens of milliseconds, long
+#: enough to stall the joint-state stream.
+MAX_COMMAND_BYTES = 256 * 1024
+
+
 def decode_command(raw: bytes, distro: str = "jazzy") -> CommandMsg:
-    """Parse a one-point JointTrajectory; raises MalformedMessage otherwise."""
-    m = _decode(raw, JOINT_TRAJECTORY, distro)
-    if len(m.points) != 1:
-        raise MalformedMessage(f"JointTrajectory: expected 1 point, got {len(m.points)}")
-    p = m.points[0]
-    if len(p.positions) != len(m.joint_names):
+    """Parse a JointTrajectory of one or more points; raises MalformedMessage otherwise."""
+    if len(raw) > MAX_COMMAND_BYTES:
         raise MalformedMessage(
-            f"JointTrajectory: {len(m.joint_names)} joints, {len(p.positions)} positions"
+            f"JointTrajectory: {len(raw)} bytes, more than the {MAX_COMMAND_BYTES} accepted"
         )
-    tfs = int(p.time_from_start.sec) + int(p.time_from_start.nanosec) * 1e-9
-    return CommandMsg(
-        tuple(m.joint_names), np.asarray(p.positions, dtype=float), tfs, _stamp(m.header)
-    )
+    m = _decode(raw, JOINT_TRAJECTORY, distro)
+    if not m.points:
+        raise MalformedMessage("JointTrajectory: no points")
+    points = []
+    for k, p in enumerate(m.points):
+        if len(p.positions) != len(m.joint_names):
+            raise MalformedMessage(
+                f"JointTrajectory point {k}: {len(m.joint_names)} joints, "
+                f"{len(p.positions)} positions"
+            )
+        tfs = int(p.time_from_start.sec) + int(p.time_from_start.nanosec) * 1e-9
+        points.append(TrajectoryPoint(np.asarray(p.positions, dtype=float), tfs))
+    return CommandMsg(tuple(m.joint_names), tuple(points), _stamp(m.header))
 
 
 def encode_hand(width: float, effort: float, distro: str = "jazzy") -> bytes:

@@ -26,6 +26,8 @@ from .bus import BusConfig, Role, open_session
 from .errors import DriverError
 from .graph import Node
 from .protocol import (
+    COMMAND_TOPIC,
+    HAND_TOPIC,
     JOINT_STATE,
     JOINT_TRAJECTORY,
     TOPIC_TYPES,
@@ -181,22 +183,47 @@ def replay(
         raise ValueError(f"speed must be > 0, got {speed}")
     samples = [s for s in read_recording(path) if keys is None or keys in s.key]
     with open_session(cfg, listen=listen) as session:
-        token = session.liveliness().declare_token(cfg.alive_key(role)) if role else None
+        zid = str(session.info.zid())
+        token = None
+        if role == "controller":
+            token = session.liveliness().declare_token(cfg.controller_key(zid))
+        elif role is not None:
+            token = session.liveliness().declare_token(cfg.alive_key(role))
+        node, gids = _publisher_tokens(session, cfg) if role == "controller" else (None, {})
         pubs = {
             k: session.declare_publisher(k, encoding=zenoh.Encoding.APPLICATION_CDR)
             for k in {s.key for s in samples}
         }
         time.sleep(0.2)  # let the subscribers' declarations reach us
         start, t0 = time.monotonic(), samples[0].log_time_ns if samples else 0
+        numbers: dict[str, int] = {}
         for s in samples:
             due = start + (s.log_time_ns - t0) / 1e9 / speed
             time.sleep(max(0.0, due - time.monotonic()))
             att = None
             if s.attachment is not None:
                 a = Attachment.unpack(s.attachment)
+                if s.key in gids:  # as `ros2 bag play` does: our publisher, numbered from 1
+                    numbers[s.key] = numbers.get(s.key, 0) + 1
+                    a = Attachment(numbers[s.key], a.stamp_ns, gids[s.key])
                 att = Attachment(a.sequence, time.time_ns(), a.gid).pack()
             pubs[s.key].put(s.payload, attachment=att)
         time.sleep(TAIL_S)  # the driver finishes the last command before the token goes
+        if node is not None:
+            node.undeclare()
         if token is not None:
             token.undeclare()
     return len(samples)
+
+
+def _publisher_tokens(session: zenoh.Session, cfg: BusConfig) -> tuple[Node, dict[str, bytes]]:
+    """A replaying controller's graph tokens: its command publishers' GIDs, by data key.
+
+    The driver takes commands only from the publishers of the controller holding the arm, so a
+    replay into a driver republishes the recorded commands as its own, as ``ros2 bag play``
+    does.
+    """
+    node = Node(session, cfg, "replay")
+    arm = node.endpoint("MP", COMMAND_TOPIC).gid
+    hand = node.endpoint("MP", HAND_TOPIC).gid
+    return node, {cfg.command_key: arm, cfg.hand_key: hand}

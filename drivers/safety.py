@@ -75,3 +75,91 @@ def clamp_command(
             clipped.append(j.name)
         out.append(value)
     return Clamped(tuple(out), tuple(clipped))
+
+
+#: The longest a one-point command may take [s]: a streamed setpoint is a step of a few servo
+#: periods. A longer one would stretch the watchdog's "no command" window with it.
+MAX_STEP_S = 0.5
+#: The longest trajectory accepted [s].
+MAX_TRAJECTORY_S = 60.0
+#: How far the first point of a trajectory may lie beyond what the velocity caps reach from
+#: the arm's setpoint in its time [rad] (MoveIt's default start-state tolerance).
+START_TOLERANCE = 0.01
+
+
+def check_step_time(time_from_start: float) -> None:
+    """Refuse a one-point command whose time is negative, not finite or over MAX_STEP_S.
+
+    Raises:
+        CommandRejected: naming the time.
+    """
+    if not 0.0 <= time_from_start <= MAX_STEP_S:
+        raise CommandRejected(
+            f"time_from_start {time_from_start:g} s outside 0-{MAX_STEP_S:g} s for one point"
+        )
+
+
+def check_trajectory(
+    names: Sequence[str],
+    points: Sequence[tuple[Sequence[float], float]],
+    limits: Sequence[JointLimit],
+) -> None:
+    """Refuse a multi-point trajectory unless every point is one the arm can follow.
+
+    Each point is the driver's joints with finite values inside the position limits (a
+    trajectory is followed as given, never clipped into another path); times strictly increase
+    from above zero up to MAX_TRAJECTORY_S; between consecutive points no joint moves faster
+    than its velocity cap. The first point's reach from the arm is :func:`check_start`'s.
+
+    Raises:
+        CommandRejected: the first bad point and why; one bad point rejects the whole trajectory.
+    """
+    previous: tuple[Sequence[float], float] | None = None
+    for k, (position, t) in enumerate(points):
+        try:
+            validate_command(names, position, limits)
+        except CommandRejected as err:
+            raise CommandRejected(f"point {k}: {err}") from None
+        if not (math.isfinite(t) and 0.0 <= t <= MAX_TRAJECTORY_S):
+            raise CommandRejected(
+                f"point {k}: time_from_start {t:g} s outside 0-{MAX_TRAJECTORY_S:g} s"
+            )
+        outside = [
+            j.name for j, v in zip(limits, position, strict=True) if not j.lower <= v <= j.upper
+        ]
+        if outside:
+            raise CommandRejected(f"point {k}: {', '.join(outside)} outside the position limits")
+        if previous is not None:
+            before, t0 = previous
+            if t <= t0:
+                raise CommandRejected(f"point {k}: time_from_start {t:g} s not after {t0:g} s")
+            fast = [
+                f"{j.name} {abs(b - a) / (t - t0):.2f} > {j.velocity:.2f} rad/s"
+                for j, a, b in zip(limits, before, position, strict=True)
+                if abs(b - a) > j.velocity * (t - t0) * (1 + 1e-9)
+            ]
+            if fast:
+                raise CommandRejected(f"point {k}: over the velocity cap: {', '.join(fast)}")
+        previous = (position, t)
+
+
+def check_start(
+    first: Sequence[float],
+    time_from_start: float,
+    current: Sequence[float],
+    limits: Sequence[JointLimit],
+) -> None:
+    """Refuse a trajectory whose first point the arm cannot reach from ``current`` in its time.
+
+    Raises:
+        CommandRejected: naming the joints and how far they are.
+    """
+    far = [
+        f"{j.name} {abs(goal - now):.3f} rad"
+        for j, goal, now in zip(limits, first, current, strict=True)
+        if abs(goal - now) > j.velocity * time_from_start + START_TOLERANCE
+    ]
+    if far:
+        raise CommandRejected(
+            f"point 0 not reachable in {time_from_start:g} s from the arm: {', '.join(far)}"
+        )

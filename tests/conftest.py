@@ -104,3 +104,51 @@ def production(tmp_path: Path):
     cfg = BusConfig(endpoint=endpoint, zenoh_config=conf)
     with embedded_mock(np.array(LARM_HOME), cfg) as server:
         yield endpoint, server
+
+
+class RawController:
+    """A controller that publishes hand-made commands (sequence numbers and stamps of its choosing).
+
+    It announces itself as our controller does (its liveliness token and its node's publisher
+    tokens in rmw_zenoh's graph), so the driver lets it hold the arm; ``gid`` and ``hand_gid``
+    are its publishers' GIDs.
+    """
+
+    def __init__(self, cfg, name: str = "raw_controller") -> None:
+        from drivers.bus import open_session
+        from drivers.graph import Node
+        from drivers.protocol import COMMAND_TOPIC, HAND_TOPIC
+
+        self.cfg = cfg
+        self.session = open_session(cfg, listen=False)
+        self.zid = str(self.session.info.zid())
+        self.node = Node(self.session, cfg, name)
+        self.gid = self.node.endpoint("MP", COMMAND_TOPIC).gid
+        self.hand_gid = self.node.endpoint("MP", HAND_TOPIC).gid
+        self.token = self.session.liveliness().declare_token(cfg.controller_key(self.zid))
+        self.pub = self.session.declare_publisher(cfg.command_key)
+        self.hand_pub = self.session.declare_publisher(cfg.hand_key)
+
+    def put(self, seq: int, q, stamp_ns: int | None = None, time_from_start: float = 0.08):
+        """Publish a one-point command."""
+        from drivers.protocol import encode_command
+
+        self.put_raw(seq, encode_command(self.names, q, time_from_start, 0), stamp_ns)
+
+    def put_raw(self, seq: int, payload: bytes, stamp_ns: int | None = None) -> None:
+        """Publish ``payload`` on the command key with our attachment."""
+        import time
+
+        from drivers.protocol import Attachment
+
+        stamp = time.time_ns() if stamp_ns is None else stamp_ns
+        self.pub.put(payload, attachment=Attachment(seq, stamp, self.gid).pack())
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        from drivers.limits import LARM_LIMITS
+
+        return tuple(j.name for j in LARM_LIMITS)
+
+    def close(self) -> None:
+        self.session.close()

@@ -24,7 +24,7 @@ from drivers.mock import MockDriver
 from drivers.protocol import Attachment, encode_command
 from drivers.server import DriverServer
 
-from .conftest import ROOT, driver_process
+from .conftest import ROOT, RawController, driver_process
 
 NAMES = tuple(j.name for j in LARM_LIMITS)
 LOWER = np.array([j.lower for j in LARM_LIMITS])
@@ -39,25 +39,6 @@ def wait_for(predicate, timeout: float = 2.0) -> float:
         assert time.monotonic() - start < timeout, "timed out"
         time.sleep(0.002)
     return time.monotonic() - start
-
-
-class RawController:
-    """A controller that publishes hand-made commands (sequence numbers of its choosing)."""
-
-    def __init__(self, cfg: BusConfig) -> None:
-        self.session = open_session(cfg, listen=False)
-        self.token = self.session.liveliness().declare_token(cfg.alive_key("controller"))
-        self.pub = self.session.declare_publisher(cfg.command_key)
-        self.gid = os.urandom(16)
-
-    def put(self, seq: int, q, stamp_ns: int | None = None) -> None:
-        stamp = time.time_ns() if stamp_ns is None else stamp_ns
-        self.pub.put(
-            encode_command(NAMES, q, 0.08, 0), attachment=Attachment(seq, stamp, self.gid).pack()
-        )
-
-    def close(self) -> None:
-        self.session.close()
 
 
 @pytest.fixture
@@ -91,27 +72,24 @@ def test_stale_command_is_dropped(bus) -> None:
 
 def test_limit_and_speed_are_clamped_and_reported(bus) -> None:
     """A target beyond the limits is clipped to what the limits and caps allow, and counted."""
-    cfg, server, ctl = bus
-    with BusDriver(cfg) as client:
-        ctl.put(1, UPPER + 1.0)
-        wait_for(lambda: server.stats["clipped"] == 1)
-        time.sleep(0.05)
-        q = client.read_state()
-    assert np.all(q <= UPPER + 1e-12)
+    _, server, ctl = bus
+    ctl.put(1, UPPER + 1.0)
+    wait_for(lambda: server.stats["clipped"] == 1)
+    time.sleep(0.05)
+    assert np.all(server.driver.read_state() <= UPPER + 1e-12)
 
 
 def test_non_finite_command_is_rejected_and_the_arm_stays(bus) -> None:
     """NaN or inf anywhere: dropped, counted, arm unmoved."""
-    cfg, server, ctl = bus
-    with BusDriver(cfg) as client:
-        before = client.read_state()
-        for seq, bad in enumerate((math.nan, math.inf, -math.inf), start=1):
-            q = HOME.copy()
-            q[seq] = bad
-            ctl.put(seq, q)
-        wait_for(lambda: server.stats["rejected"] == 3)
-        time.sleep(0.05)
-        np.testing.assert_allclose(client.read_state(), before, atol=1e-12)
+    _, server, ctl = bus
+    before = server.driver.read_state()
+    for seq, bad in enumerate((math.nan, math.inf, -math.inf), start=1):
+        q = HOME.copy()
+        q[seq] = bad
+        ctl.put(seq, q)
+    wait_for(lambda: server.stats["rejected"] == 3)
+    time.sleep(0.05)
+    np.testing.assert_allclose(server.driver.read_state(), before, atol=1e-12)
 
 
 def test_watchdog_holds_100ms_after_the_last_command_was_due(bus) -> None:
@@ -134,21 +112,20 @@ def test_late_commands_of_a_normal_run_never_trip_the_watchdog(bus) -> None:
 
     The arm moves by interpolated steps, never one jump per command.
     """
-    cfg, server, ctl = bus
+    _, server, ctl = bus
     rng = np.random.default_rng(0)
-    with BusDriver(cfg) as client:
-        q, seen = HOME.copy(), []
-        for seq in range(1, 31):
-            q = q - 0.004
-            ctl.put(seq, q)
-            end = time.monotonic() + rng.uniform(0.08, 0.15)
-            while time.monotonic() < end:
-                seen.append(client.read_state())
-                time.sleep(0.005)
-        assert server.stats["held"] == 0 and server.stats["applied"] == 30
-        steps = np.abs(np.diff(np.array(seen), axis=0)).max(axis=1)
-        assert steps.max() < 0.004 * 0.6  # a command's 4 mrad arrive in several state steps
-        wait_for(lambda: np.abs(client.read_state() - q).max() < 1e-4)
+    q, seen = HOME.copy(), []
+    for seq in range(1, 31):
+        q = q - 0.004
+        ctl.put(seq, q)
+        end = time.monotonic() + rng.uniform(0.08, 0.15)
+        while time.monotonic() < end:
+            seen.append(server.driver.read_state())
+            time.sleep(0.005)
+    assert server.stats["held"] == 0 and server.stats["applied"] == 30
+    steps = np.abs(np.diff(np.array(seen), axis=0)).max(axis=1)
+    assert steps.max() < 0.004 * 0.6  # a command's 4 mrad arrive in several state steps
+    wait_for(lambda: np.abs(server.driver.read_state() - q).max() < 1e-4)
 
 
 @settings(max_examples=1000, deadline=None, suppress_health_check=[HealthCheck.too_slow])
@@ -289,19 +266,55 @@ def test_the_controller_never_takes_an_arm_state_that_is_not_finite() -> None:
     assert arm.read_hand() is None and arm._dropped == ""
 
 
-@pytest.mark.parametrize(("offset_s", "side"), [(0.5, "ahead of"), (-0.5, "behind"), (0.0, None)])
-def test_a_driver_whose_clock_is_off_is_refused(offset_s: float, side: str | None) -> None:
-    """States sent 0.5 s from this host's now: its stale-command check would misjudge.
+@pytest.mark.parametrize("shift_s", [0.3, -0.3])
+def test_a_driver_whose_clock_is_off_is_refused_with_the_measured_offset(shift_s: float) -> None:
+    """A driver whose clock runs 0.3 s ahead or behind is refused, the offset measured.
 
-    Judged by the states' attachments (their source time), not their headers (here 0, as a
-    replayed recording's are old).
+    The message gives the estimate within 0.05 s of the true shift: the status probes bound it
+    from both sides, whatever the delays on the way.
     """
     from drivers.errors import DriverError
 
-    arm = BusDriver(BusConfig())
-    arm._on_state(_state_sample(HOME, np.zeros(4), time.time_ns() + int(offset_s * 1e9)))
-    if side is None:
-        arm._check_clock()
-        return
-    with pytest.raises(DriverError, match=f"0.5. s {side} this host's clock"):
-        arm._check_clock()
+    cfg = BusConfig(endpoint=free_loopback_endpoint())
+    shift = int(shift_s * 1e9)
+    with embedded_mock(HOME, cfg, clock_ns=lambda: time.time_ns() + shift):
+        with pytest.raises(DriverError) as err:
+            BusDriver(cfg).connect()
+    side = "ahead of" if shift_s > 0 else "behind"
+    assert f"0.30 s {side} this host's" in str(err.value)
+    measured = float(str(err.value).split("measured offset ")[1].split(" s")[0])
+    assert measured == pytest.approx(shift_s, abs=0.05)
+
+
+def test_a_driver_on_this_hosts_clock_is_measured_and_kept() -> None:
+    """The same host's clock: offset within a few ms, bounded from both sides, kept for the run."""
+    cfg = BusConfig(endpoint=free_loopback_endpoint())
+    with embedded_mock(HOME, cfg), BusDriver(cfg) as client:
+        clock = client.clock
+    assert clock is not None and clock.samples >= 20
+    assert clock.low <= 0.0 <= clock.high
+    assert abs(clock.estimate) < 0.02
+
+
+def test_the_offset_interval_holds_whatever_the_delays() -> None:
+    """Delays of 0-200 ms on every exchange: the interval still holds the true offset (+0.3 s).
+
+    One old state alone (the connect's former check) would have read a 0.2 s delay as a clock
+    0.2 s behind; the interval cannot.
+    """
+    from drivers.clock import offset_interval
+
+    rng = np.random.default_rng(3)
+    offset, t = 300_000_000, 10**18
+    states, probes = [], []
+    for _ in range(25):
+        t += 10_000_000
+        delay = int(rng.uniform(0, 2e8))
+        states.append((t + offset, t + delay))  # sent by the driver's clock, received by ours
+        up, down = int(rng.uniform(0, 2e8)), int(rng.uniform(0, 2e8))
+        probes.append((t, t + up + offset, t + up + down))
+    got = offset_interval(states, probes)
+    assert got.low <= 0.3 <= got.high
+    assert got.beyond(0.1) and not got.beyond(0.35)
+    with pytest.raises(ValueError, match="a clock stepped"):
+        offset_interval([(t + 2 * 10**9, t)], [(t, t, t + 1000)])

@@ -199,7 +199,7 @@ def test_the_driver_joins_an_existing_router_and_still_serves() -> None:
             while not server.applied and time.monotonic() < deadline:
                 time.sleep(0.01)
             names = {e.node for e in read_graph(router, 0)}
-        assert server.applied == [0]
+        assert server.applied == [1]
         assert names == {"driver", "controller"}
 
 
@@ -234,7 +234,7 @@ def test_production_acl_lets_only_the_controller_announce_a_command_publisher(pr
             c.read_state()
             seen = read_graph(c._session, 0)
         observer_kinds = {e.kind for e in seen if e.node == "ros_arm_commander"}
-        watched = set(server._controllers)
+        watched = set(server._tokens)
         for t in tokens:
             t.undeclare()
     assert observer_kinds == {"NN", "MS"}
@@ -299,7 +299,7 @@ def test_a_publisher_of_another_type_hash_is_no_controller() -> None:
     """A command publisher whose type hash is not the bus's is no controller.
 
     A Humble node (TypeHashNotSupported) on a Jazzy bus puts on another key: its token is not
-    presence, so a command beside it is applied and then held.
+    presence, so it holds no arm and a command beside it is dropped.
     """
     cfg = BusConfig(endpoint=free_loopback_endpoint())
     with embedded_mock(HOME, cfg) as server, open_session(cfg, listen=False) as s:
@@ -313,8 +313,8 @@ def test_a_publisher_of_another_type_hash_is_no_controller() -> None:
         time.sleep(0.3)
         for t in tokens:
             t.undeclare()
-    assert server.applied == [0]
-    assert server.stats["held: controller gone"] == 1
+    assert server.applied == []
+    assert server.stats["not-holder"] == 1 and server.holder is None
 
 
 def test_graph_command_logs_in_behind_the_production_acl(production, monkeypatch) -> None:

@@ -138,16 +138,18 @@ def test_hand_command_over_the_bus_moves_the_fingers_and_bad_ones_are_dropped() 
         settled = client.read_hand()
         session = open_session(cfg, listen=False)
         pub = session.declare_publisher(cfg.hand_key)
-        gid = b"h" * 16
-        pub.put(encode_hand(0.2, 40), attachment=Attachment(0, time.time_ns(), gid).pack())
-        pub.put(encode_hand(0.02, 40), attachment=Attachment(1, time.time_ns() - 10**9, gid).pack())
-        pub.put(b"\x00\x01", attachment=Attachment(2, time.time_ns(), gid).pack())
-        pub.put(encode_hand(0.02, math.nan), attachment=Attachment(3, time.time_ns(), gid).pack())
-        wait_for(lambda: sum(v for k, v in server.stats.items() if k.startswith("hand-")) >= 5)
+        gid = client.hand_gid  # a publisher with the controller's GID: checked as its own
+        pub.put(encode_hand(0.2, 40), attachment=Attachment(10, time.time_ns(), gid).pack())
+        pub.put(encode_hand(0.02, 40), attachment=Attachment(11, time.time_ns() - 10**9, gid).pack())
+        pub.put(b"\x00\x01", attachment=Attachment(12, time.time_ns(), gid).pack())
+        pub.put(encode_hand(0.02, math.nan), attachment=Attachment(13, time.time_ns(), gid).pack())
+        pub.put(encode_hand(0.02, 40), attachment=Attachment(14, time.time_ns(), b"h" * 16).pack())
+        wait_for(lambda: sum(v for k, v in server.stats.items() if k.startswith("hand-")) >= 6)
         time.sleep(0.2)
         session.close()
         assert server.stats["hand-rejected"] == 2
         assert server.stats["hand-stale"] == 1
         assert server.stats["hand-malformed"] == 1
         assert server.stats["hand-applied"] == 1
+        assert server.stats["hand-not-holder"] == 1
         np.testing.assert_allclose(client.read_hand(), settled, atol=1e-6)

@@ -62,7 +62,7 @@ def test_replayed_commands_drive_a_fresh_mock_to_the_same_final_state() -> None:
         assert n == len(commands)
         time.sleep(0.3)
         final = server.driver.read_state()
-    assert server.applied == [a.sequence for _, a in commands]
+    assert server.applied == list(range(1, len(commands) + 1))  # renumbered as its own
     np.testing.assert_allclose(final, _arm(states[-1]), atol=1e-4)
 
 

@@ -14,20 +14,20 @@ from drivers.errors import DriverLost
 from drivers.limits import LARM_HOME
 from drivers.protocol import Attachment, decode_state, encode_command
 
+from .conftest import RawController
+
 HOME = np.array(LARM_HOME)
 NAMES = tuple(f"LARM_JOINT{i}" for i in range(6))
 
 
 def _raw_put(cfg: BusConfig, seq: int) -> None:
-    with open_session(cfg, listen=False) as s:
-        token = s.liveliness().declare_token(cfg.alive_key("controller"))
-        s.put(
-            cfg.command_key,
-            encode_command(NAMES, HOME + 0.02, 0.08, 0),
-            attachment=Attachment(seq, time.time_ns(), os.urandom(16)).pack(),
-        )
+    ctl = RawController(cfg)
+    try:
+        time.sleep(0.2)  # the driver sees its tokens (where the access list lets them through)
+        ctl.put(seq, HOME + 0.02)
         time.sleep(0.2)
-        token.undeclare()
+    finally:
+        ctl.close()
 
 
 def test_no_credentials_get_no_session(production) -> None:
@@ -61,7 +61,7 @@ def test_controller_credentials_command_and_read_states(production) -> None:
         deadline = time.monotonic() + 1.0
         while not server.applied and time.monotonic() < deadline:
             time.sleep(0.01)
-    assert server.applied == [0]
+    assert server.applied == [1]
 
 
 def test_wrong_password_is_refused(production) -> None:
