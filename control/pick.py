@@ -3,9 +3,13 @@
 Every motion goes to the driver as position commands, one per servo period, through the
 driver's safety clamp; the hand through ``send_hand``. The twin's physics copy predicts whether
 the grasp holds before the hand closes (:func:`control.grasp.predict`); on a real robot that
-prediction is what is reported, since no sensor here sees the object in the hand. Ctrl-C in
-any phase tells the arm to hold and raises :class:`control.servo.Interrupted` with the pick so
-far.
+prediction is what is reported, since no sensor here sees the object in the hand. At the end
+of every phase the pick checks that the arm did what it was told: the measured joints where the
+phase left them (within :data:`ARM_TOLERANCE`) and none of its commands dropped by the driver;
+otherwise it stops ``arm-fault``, never ``grasped``. While it plans or predicts, the driver is
+kept commanded where the arm stands (:meth:`drivers.base.Driver.keep_alive`), so a normal pick
+never trips the driver's watchdog. Ctrl-C in any phase tells the arm to hold and raises
+:class:`control.servo.Interrupted` with the pick so far.
 """
 
 from __future__ import annotations
@@ -48,7 +52,7 @@ class PickResult(NamedTuple):
     """How a pick ended."""
 
     status: str  # grasped | hand-occupied | approach-blocked | servo-stopped | grasp-blocked
-    #            | contact | slipped | driver-lost | interrupted
+    #            | contact | slipped | arm-fault | driver-lost | interrupted
     reason: str
     servo: ServoResult | None
     verdict: GraspVerdict | None
@@ -66,6 +70,50 @@ def _follow(world: World, driver: Driver, q: np.ndarray) -> None:
 
 class _Stopped(Exception):
     """A measured state the twin sees touching something it must not."""
+
+
+class _ArmFault(Exception):
+    """The arm is not where the pick told it to be, or the driver dropped its commands."""
+
+
+#: How far the measured joints may be from the phase's last commanded step at its end [rad].
+#: The arm is then somewhere on its last step (it was given one period for it, and a converged
+#: servo sends its last one without waiting); measured against that step, the mock's tracking
+#: lag over the bus leaves at most 0.6 mrad at a pick's phase ends. 0.003 rad (about 1 mm at the
+#: hand) leaves room for a real arm's servo error while a step the arm never made is caught.
+ARM_TOLERANCE = 0.003
+
+
+def step_error(q: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
+    """Per joint, how far ``q`` is from the nearest point of the step ``start`` to ``end``."""
+    alphas = np.linspace(0.0, 1.0, 21)[:, None]
+    along = start + alphas * (end - start)
+    best = int(np.abs(along - q).max(axis=1).argmin())
+    return np.abs(along[best] - q)
+
+
+def check_arm(
+    driver: Driver, phase: str, step: tuple[np.ndarray, np.ndarray] | None, before: dict[str, int]
+) -> None:
+    """Stop unless the arm measures a point of its last ``step`` and no new command was dropped.
+
+    Raises:
+        _ArmFault: naming the joint and its error, or the dropped commands and why.
+    """
+    faults = driver.command_faults()
+    new = {k: n - before.get(k, 0) for k, n in faults.items() if n > before.get(k, 0)}
+    if new:
+        dropped = ", ".join(f"{n} {k}" for k, n in sorted(new.items()))
+        raise _ArmFault(f"{phase}: the driver dropped commands of this pick ({dropped})")
+    if step is None:
+        return
+    error = step_error(driver.read_state(), *step)
+    if error.max() > ARM_TOLERANCE:
+        j = int(error.argmax())
+        raise _ArmFault(
+            f"{phase}: the arm is {error[j]:.4f} rad from its commanded path on "
+            f"{ARM_JOINTS[j]} (tolerance {ARM_TOLERANCE} rad): it did not follow the commands"
+        )
 
 
 def _unexpected_contact(world: World) -> str:
@@ -179,6 +227,12 @@ def run_pick(
             applied = driver.send_command(ARM_JOINTS, target, period)
             phases.append((name, PhaseRow(k, tuple(q), tuple(applied.position), hand_mm)))
             driver.advance(period)
+        check_arm(driver, name, last_step(name), faults)
+
+    def last_step(name: str) -> tuple[np.ndarray, np.ndarray] | None:
+        """A phase's last commanded step: from where the arm measured to its target."""
+        rows = [row for n, row in phases if n == name]
+        return (np.asarray(rows[-1].q), np.asarray(rows[-1].command)) if rows else None
 
     try:
         if not open_hand and (held := held_width(driver)) is not None:
@@ -188,13 +242,16 @@ def run_pick(
                 "hold something, which opening it would drop; take it out of the hand, or "
                 "pass --open-hand",
             )
+        faults = driver.command_faults()
         q_now = driver.read_state()
         driver.send_hand(HAND_OPEN, 100.0)
         try:
-            path = plan_approach(world, kin, q_now, q_start)
+            with driver.keep_alive(period):
+                path = plan_approach(world, kin, q_now, q_start)
             ticks = stream_approach(driver, world, kin, path, config, on_step=approached)
         except TwinError as err:
             return ended("approach-blocked", str(err))
+        check_arm(driver, "approach", last_step("approach"), faults)
         say(
             f"approach: {len(path) - 1} segment(s), {len(ticks)} steps, {len(ticks) * period:.2f} s"
         )
@@ -204,12 +261,14 @@ def run_pick(
         say(f"servo: {servo.status}, {servo.reason}")
         if servo.status != "converged":
             return ended("servo-stopped", servo.reason)
+        check_arm(driver, "servo", last_step("servo"), faults)
         phase, q_end = "grasp check in the twin", driver.read_state()
         try:
-            plan = plan_grasp(world, kin, q_end, effort)
+            with driver.keep_alive(period):
+                plan = plan_grasp(world, kin, q_end, effort)
+                verdict = predict(truth or world.scene, plan)
         except TwinError as err:
             return ended("grasp-blocked", str(err))
-        verdict = predict(truth or world.scene, plan)
         say(f"twin physics predicts: {verdict.reason}")
         if verdict.collisions:  # never command a motion the twin sees hit something
             return ended("grasp-blocked", verdict.reason)
@@ -232,6 +291,8 @@ def run_pick(
         say(f"hold: {HOLD_SECONDS:.1f} s")
     except _Stopped as err:
         return ended("contact", str(err))
+    except _ArmFault as err:
+        return ended("arm-fault", str(err))
     except DriverError as err:
         return ended("driver-lost", str(err))
     except Interrupted as stop:  # in the servo, which told the arm to hold

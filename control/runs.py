@@ -90,6 +90,8 @@ def _connected(run: Run, start: np.ndarray | None, record: Path | None) -> Itera
     recorder = Recorder(run.bus, record) if record else contextlib.nullcontext()
     with server, recorder, BusDriver(run.bus) as arm:
         check_kind(run.driver, arm)
+        if arm.clock is not None:  # config.json keeps the offset measured at connect
+            run.extra["driver_clock"] = arm.clock.as_dict()
         yield arm
         if record:
             time.sleep(RECORD_SETTLE_S)

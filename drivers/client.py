@@ -71,6 +71,7 @@ class BusDriver(SessionDriver):
         self._last_target: tuple[tuple[str, ...], tuple[float, ...]] | None = None
         self._stamps: list[tuple[int, int]] = []  # (sent by the driver, received here) [ns]
         self.clock: ClockOffset | None = None  # measured at connect
+        self.clock_ns = time.time_ns  # stamps the commands (a test steps it)
         self.zid = ""
         self._arm: np.ndarray | None = None
         self._fingers: np.ndarray | None = None
@@ -286,7 +287,7 @@ class BusDriver(SessionDriver):
         payload = encode_hand(cmd.width, cmd.effort, self.cfg.distro)
         with self._send:
             self._hand_seq += 1
-            att = Attachment(self._hand_seq, time.time_ns(), self.hand_gid)
+            att = Attachment(self._hand_seq, self.clock_ns(), self.hand_gid)
             self._hand_pub.put(payload, attachment=att.pack())
         return cmd
 
@@ -301,7 +302,7 @@ class BusDriver(SessionDriver):
         with self._send:
             self._seq += 1
             self._pub.put(
-                payload, attachment=Attachment(self._seq, time.time_ns(), self.gid).pack()
+                payload, attachment=Attachment(self._seq, self.clock_ns(), self.gid).pack()
             )
             self._last_target = (tuple(names), target)
         return Clamped(target, ())

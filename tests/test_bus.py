@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import os
 import signal
 import subprocess
 import sys
@@ -16,7 +15,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from control.embedded import embedded_mock, free_loopback_endpoint
-from drivers.bus import BusConfig, open_session
+from drivers.bus import BusConfig
 from drivers.client import BusDriver
 from drivers.errors import DriverLost
 from drivers.limits import LARM_HOME, LARM_LIMITS

@@ -140,7 +140,9 @@ def test_hand_command_over_the_bus_moves_the_fingers_and_bad_ones_are_dropped() 
         pub = session.declare_publisher(cfg.hand_key)
         gid = client.hand_gid  # a publisher with the controller's GID: checked as its own
         pub.put(encode_hand(0.2, 40), attachment=Attachment(10, time.time_ns(), gid).pack())
-        pub.put(encode_hand(0.02, 40), attachment=Attachment(11, time.time_ns() - 10**9, gid).pack())
+        pub.put(
+            encode_hand(0.02, 40), attachment=Attachment(11, time.time_ns() - 10**9, gid).pack()
+        )
         pub.put(b"\x00\x01", attachment=Attachment(12, time.time_ns(), gid).pack())
         pub.put(encode_hand(0.02, math.nan), attachment=Attachment(13, time.time_ns(), gid).pack())
         pub.put(encode_hand(0.02, 40), attachment=Attachment(14, time.time_ns(), b"h" * 16).pack())

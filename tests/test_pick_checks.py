@@ -1,0 +1,97 @@
+"""The pick checks that the arm did what it said: dropped commands and unmade steps stop it."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from control.config import ServoConfig
+from control.embedded import embedded_mock, free_loopback_endpoint
+from control.pick import ARM_TOLERANCE, _ArmFault, check_arm, run_pick
+from control.policy import OraclePolicy
+from control.session import prepare_session
+from drivers.bus import BusConfig, open_session
+from drivers.client import BusDriver
+from drivers.limits import LARM_HOME
+from drivers.mock import MockDriver
+from drivers.protocol import Attachment, encode_command
+from perception import scene_from_dict
+from twin.kinematics import ArmKinematics
+from twin.robot import ARM_JOINTS
+from twin.world import World
+
+from .test_grasp import BASE
+
+CONFIG = ServoConfig.for_policy("oracle")
+HOME = np.array(LARM_HOME)
+
+
+def _pick_over_the_bus(disturb) -> tuple:
+    """An oracle pick against an embedded mock over zenoh; ``disturb(arm, line)`` sees each line.
+
+    Returns the pick's result and the driver's stats.
+    """
+    cfg = BusConfig(endpoint=free_loopback_endpoint())
+    world = World(scene_from_dict(BASE))
+    with embedded_mock(HOME, cfg) as server, BusDriver(cfg) as arm:
+        kin = ArmKinematics(locked=world.data.qpos.copy())
+        q0, loop = prepare_session(world, kin, OraclePolicy, CONFIG, None)
+        try:
+            result = run_pick(world, kin, loop, q0, arm, CONFIG, say=lambda s: disturb(arm, s))
+        finally:
+            loop.close()
+        return result, dict(server.stats)
+
+
+def test_a_normal_pick_over_the_bus_never_trips_the_watchdog() -> None:
+    """Planning and the grasp's prediction pause the commands: kept alive, 0 watchdog holds."""
+    result, stats = _pick_over_the_bus(lambda arm, line: None)
+    assert result.status == "grasped", result.reason
+    assert stats.get("held", 0) == 0
+    assert not any(k in stats for k in ("stale", "duplicate", "out-of-order", "sequence-jump"))
+
+
+def test_a_forged_sequence_number_stops_the_pick_not_grasped() -> None:
+    """A command forged with the controller's GID and sequence 2^62 after the servo: arm-fault."""
+
+    def forge(arm: BusDriver, line: str) -> None:
+        if line.startswith("servo:"):
+            with open_session(arm.cfg, listen=False) as s:
+                s.put(
+                    arm.cfg.command_key,
+                    encode_command(ARM_JOINTS, HOME, 0.08, 0),
+                    attachment=Attachment(2**62, time.time_ns(), arm.gid).pack(),
+                )
+                time.sleep(0.1)
+
+    result, stats = _pick_over_the_bus(forge)
+    assert stats["sequence-jump"] == 1
+    assert result.status == "arm-fault", result.reason
+    assert "1 sequence-jump" in result.reason
+
+
+def test_a_controller_clock_stepped_back_stops_the_pick_not_grasped() -> None:
+    """This host's clock steps back 1 s before the descent: its commands are stale, arm-fault."""
+
+    def step_back(arm: BusDriver, line: str) -> None:
+        if line.startswith("twin physics predicts"):
+            arm.clock_ns = lambda: time.time_ns() - 1_000_000_000
+
+    result, stats = _pick_over_the_bus(step_back)
+    assert stats.get("stale", 0) > 0, (result, stats)
+    assert result.status == "arm-fault", result.reason
+    assert "stale" in result.reason
+
+
+def test_an_arm_that_did_not_make_its_step_is_a_fault() -> None:
+    """A step sent but never made (no time passed) is caught; made, it passes."""
+    with MockDriver(HOME) as arm:
+        target = HOME + np.array([0.0, 0.0, 4 * ARM_TOLERANCE, 0.0, 0.0, 0.0])
+        arm.send_command(ARM_JOINTS, target, 0.08)
+        with pytest.raises(_ArmFault, match="0.0120 rad from its commanded path on LARM_JOINT2"):
+            check_arm(arm, "lift", (target, target), {})
+        check_arm(arm, "lift", (HOME, target), {})  # still at its start: on the step
+        arm.advance(0.5)
+        check_arm(arm, "lift", (target, target), {})
