@@ -609,7 +609,8 @@ def _check_driver_option(driver: str, connect: str | None) -> None:
 def _bus(endpoint: str | None, user: str | None, distro: str):
     """The bus to a driver at ``endpoint`` (None: an embedded mock's), logged in as ``user``.
 
-    Exits 2 on a ``distro`` the bus does not know.
+    Its ROS domain is ``ROS_DOMAIN_ID`` when set, as for any ROS 2 node. Exits 2 on a
+    ``distro`` the bus does not know or a domain that is not one.
     """
     import os
 
@@ -619,10 +620,15 @@ def _bus(endpoint: str | None, user: str | None, distro: str):
 
     endpoint = endpoint or free_loopback_endpoint()
     password = os.environ.get("TWINSERVO_ZENOH_PASSWORD") if user else None
+    domain = os.environ.get("ROS_DOMAIN_ID", "0").strip() or "0"
+    if not domain.isdigit():
+        _fail(f"ROS_DOMAIN_ID: {domain!r} is not a domain number (0-232)")
     try:
-        return bus_config(endpoint=endpoint, user=user, password=password, distro=distro)
+        return bus_config(
+            endpoint=endpoint, user=user, password=password, distro=distro, domain=int(domain)
+        )
     except ValueError as err:
-        _fail(f"--{err}")
+        _fail(f"ROS_DOMAIN_ID: {err}" if str(err).startswith("domain") else f"--{err}")
 
 
 def _run(scene, out, driver, connect, bus, config, make_policy, rerun, extra):

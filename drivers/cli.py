@@ -23,6 +23,9 @@ DistroOpt = Annotated[
     str, typer.Option(help="ROS 2 distro of the ROS nodes on the bus: humble, jazzy, kilted")
 ]
 EndpointOpt = Annotated[str, typer.Option(help="the driver's (or its router's) endpoint")]
+DomainOpt = Annotated[
+    int, typer.Option(envvar="ROS_DOMAIN_ID", help="ROS_DOMAIN_ID of the keys and the graph")
+]
 
 
 def _bus(**fields: object):
@@ -77,6 +80,7 @@ def serve(
         "tcp/127.0.0.1:7447"
     ),
     namespace: Annotated[str, typer.Option(help="ROS namespace of the keys")] = "hiro",
+    domain: DomainOpt = 0,
     rate: Annotated[float, typer.Option(help="state rate [Hz]")] = 100.0,
     watchdog: Annotated[
         float, typer.Option(help="hold after this long without a command [s]")
@@ -113,6 +117,7 @@ def serve(
         drivers serve --driver mock
         drivers serve --driver mock --endpoint tcp/127.0.0.1:7450 --noise 0.0005
         drivers serve --driver mock --connect tcp/127.0.0.1:7447 --distro humble
+        ROS_DOMAIN_ID=7 drivers serve --driver mock
     """
     import logging
     import os
@@ -129,6 +134,7 @@ def serve(
     cfg = _bus(
         endpoint=endpoint,
         namespace=namespace,
+        domain=domain,
         zenoh_config=zenoh_config,
         connect=connect,
         distro=distro,
@@ -172,6 +178,7 @@ def record(
     out: Annotated[Path, typer.Option(help=".mcap file to write")],
     endpoint: EndpointOpt = "tcp/127.0.0.1:7447",
     namespace: Annotated[str, typer.Option(help="ROS namespace of the keys")] = "hiro",
+    domain: DomainOpt = 0,
     duration: Annotated[float | None, typer.Option(help="stop after this long [s]")] = None,
     distro: DistroOpt = "jazzy",
 ) -> None:
@@ -189,7 +196,7 @@ def record(
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
-    cfg = _bus(endpoint=endpoint, namespace=namespace, distro=distro)
+    cfg = _bus(endpoint=endpoint, namespace=namespace, domain=domain, distro=distro)
     with Recorder(cfg, out) as rec:
         print(f"recording {rec.cfg.root_key()} from {endpoint} into {out}", flush=True)
         stop.wait(duration)
@@ -202,6 +209,7 @@ def replay(
     speed: Annotated[float, typer.Option(help="playback speed factor")] = 1.0,
     endpoint: Annotated[str, typer.Option(help="zenoh endpoint")] = "tcp/127.0.0.1:7447",
     namespace: Annotated[str, typer.Option(help="ROS namespace of the keys")] = "hiro",
+    domain: DomainOpt = 0,
     keys: Annotated[str | None, typer.Option(help="only keys containing this text")] = None,
     role: Annotated[ReplayRole | None, typer.Option(help="hold this liveliness token")] = None,
     listen: Annotated[bool, typer.Option(help="listen on the endpoint (stand in for a driver)")] = (
@@ -222,7 +230,7 @@ def replay(
         print(f"error: --speed {speed}: must be > 0", file=sys.stderr)
         raise typer.Exit(2)
     try:
-        cfg = _bus(endpoint=endpoint, namespace=namespace, distro=distro)
+        cfg = _bus(endpoint=endpoint, namespace=namespace, domain=domain, distro=distro)
         n = run_replay(file, cfg, speed, keys, role, listen)
     except DriverError as err:
         print(f"error: {err}", file=sys.stderr)
@@ -233,26 +241,34 @@ def replay(
 @app.command()
 def graph(
     endpoint: EndpointOpt = "tcp/127.0.0.1:7447",
-    domain: Annotated[int, typer.Option(help="ROS_DOMAIN_ID")] = 0,
+    domain: DomainOpt = 0,
     timeout: Annotated[float, typer.Option(help="wait this long for the tokens [s]")] = 1.0,
     user: Annotated[
         str | None, typer.Option(help="zenoh login (password from $TWINSERVO_ZENOH_PASSWORD)")
     ] = None,
+    services: Annotated[
+        bool, typer.Option(help="list the services too, as `ros2 service list -t`")
+    ] = False,
+    include_hidden: Annotated[
+        bool, typer.Option(help="show hidden names (a part starting with '_'), as ros2's flag")
+    ] = False,
 ) -> None:
     """Print the ROS 2 graph on the bus, as `ros2 node list` and `ros2 topic list -t` show it.
 
     Read from rmw_zenoh's liveliness tokens: our processes and any ROS 2 node on rmw_zenoh.
-    Exits 1 when no driver or router answers at the endpoint.
+    Services are listed apart (--services), never as topics; hidden nodes and topics only
+    with --include-hidden. Exits 1 when no driver or router answers at the endpoint.
 
     Examples:
         drivers graph
+        drivers graph --services --include-hidden
         drivers graph --endpoint tcp/192.168.128.10:7447 --user observer
     """
     import os
 
     from .bus import open_session
     from .errors import DriverError
-    from .graph import KINDS, read_graph, ros_type
+    from .graph import KINDS, is_hidden, read_graph, ros_type, service_type
 
     password = os.environ.get("TWINSERVO_ZENOH_PASSWORD") if user else None
     cfg = _bus(endpoint=endpoint, domain=domain, user=user, password=password)
@@ -262,22 +278,30 @@ def graph(
     except DriverError as err:
         print(f"error: {err}", file=sys.stderr)
         raise typer.Exit(1) from None
+    entities = [e for e in entities if include_hidden or not is_hidden(e)]
+    endpoints = [e for e in entities if e.kind in ("MP", "MS")]
     nodes = sorted({f"{e.namespace.rstrip('/')}/{e.node}" for e in entities})
     topics: dict[str, set[str]] = {}
-    for e in entities:
-        if e.topic:
-            topics.setdefault(e.topic, set()).add(ros_type(e.dds_type))
+    for e in endpoints:
+        topics.setdefault(e.topic, set()).add(ros_type(e.dds_type))
     print("nodes:")
     for n in nodes:
         print(f"  {n}")
     print("topics:")
     for t, types in sorted(topics.items()):
         print(f"  {t} [{', '.join(sorted(types))}]")
+    if services:
+        found: dict[str, set[str]] = {}
+        for e in entities:
+            if e.kind in ("SS", "SC"):
+                found.setdefault(e.topic, set()).add(service_type(e.dds_type))
+        print("services:")
+        for t, types in sorted(found.items()):
+            print(f"  {t} [{', '.join(sorted(types))}]")
     print("endpoints (as `ros2 topic info -v`):")
-    for e in entities:
-        if e.topic:
-            node = f"{e.namespace.rstrip('/')}/{e.node}"
-            print(f"  {e.topic}: {KINDS[e.kind]} of {node}, gid {e.gid.hex()}, qos {e.qos}")
+    for e in endpoints:
+        node = f"{e.namespace.rstrip('/')}/{e.node}"
+        print(f"  {e.topic}: {KINDS[e.kind]} of {node}, gid {e.gid.hex()}, qos {e.qos}")
 
 
 if __name__ == "__main__":

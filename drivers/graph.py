@@ -68,6 +68,17 @@ def ros_type(dds: str) -> str:
     return f"{pkg}/{kind}/{name.removesuffix('_')}"
 
 
+def service_type(dds: str) -> str:
+    """A service's request or reply type as ``ros2 service list -t`` shows it: ``pkg/srv/Name``."""
+    return ros_type(dds).removesuffix("_Request").removesuffix("_Response")
+
+
+def is_hidden(entity: Entity) -> bool:
+    """Whether ros2's CLI hides it by default: a part of its node or topic starts with '_'."""
+    names = (entity.namespace, entity.node, entity.topic)
+    return any(part.startswith("_") for name in names for part in name.split("/"))
+
+
 class Entity(NamedTuple):
     """One node, publisher or subscription of rmw_zenoh's graph."""
 

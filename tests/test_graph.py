@@ -12,6 +12,9 @@ namespace and node name with '/' mangled to '%', then topic, type, type hash and
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -26,6 +29,8 @@ from drivers.errors import DriverLost, MalformedMessage
 from drivers.graph import Entity, gid, qos_chunk, read_graph
 from drivers.limits import LARM_HOME
 from drivers.protocol import Attachment, encode_command
+
+from .conftest import EXAMPLE_SCENE, ROOT, run_control
 
 HOME = np.array(LARM_HOME)
 NAMES = tuple(f"LARM_JOINT{i}" for i in range(6))
@@ -338,3 +343,74 @@ def test_graph_command_logs_in_behind_the_production_acl(production, monkeypatch
         "example_interfaces/srv/AddTwoInts_Request"
     )
     assert ros_type("odd_type") == "odd_type"
+
+
+def test_graph_lists_services_apart_and_hides_hidden_names_as_ros2_does() -> None:
+    """A service server's token is a service, not a topic; a '_' name shows only when asked."""
+    from typer.testing import CliRunner
+
+    from drivers.cli import app
+
+    cfg = BusConfig(endpoint=free_loopback_endpoint())
+    with embedded_mock(HOME, cfg), open_session(cfg, listen=False) as s:
+        zid = str(s.info.zid())
+        node = Entity(0, zid, 0, 0, "NN", "/", "param_node")
+        srv = node._replace(
+            entity_id=1, kind="SS", topic="/param_node/get_parameters",
+            dds_type="rcl_interfaces::srv::dds_::GetParameters_Request_",
+            type_hash="RIHS01_" + "0" * 64, qos="::,:,:,:,,",
+        )  # fmt: skip
+        hidden = Entity(0, zid, 1, 1, "NN", "/", "_ros2cli_daemon")
+        tokens = [s.liveliness().declare_token(e.token()) for e in (node, srv, hidden)]
+        time.sleep(0.2)
+        plain = CliRunner().invoke(app, ["graph", "--endpoint", cfg.endpoint])
+        full = CliRunner().invoke(
+            app, ["graph", "--endpoint", cfg.endpoint, "--services", "--include-hidden"]
+        )
+        for t in tokens:
+            t.undeclare()
+    assert plain.exit_code == 0 and full.exit_code == 0, plain.output + full.output
+    assert "get_parameters" not in plain.output and "_ros2cli_daemon" not in plain.output
+    assert "services:" not in plain.output
+    assert "services:\n  /param_node/get_parameters [rcl_interfaces/srv/GetParameters]\n" in (
+        full.output
+    )
+    assert "  /_ros2cli_daemon\n" in full.output
+    topics = full.output.split("topics:")[1].split("services:")[0]
+    assert "get_parameters" not in topics
+
+
+def test_domain_7_end_to_end_from_ros_domain_id(monkeypatch) -> None:
+    """ROS_DOMAIN_ID=7: `drivers serve` keys and graph in domain 7, a pick's controller too.
+
+    The driver's command key starts with 7/, `drivers graph` finds it there and not in 0, and
+    `control pick --connect` (domain from the same variable) picks with it.
+    """
+    from typer.testing import CliRunner
+
+    from drivers.cli import app
+
+    endpoint = free_loopback_endpoint()
+    env = {**os.environ, "ROS_DOMAIN_ID": "7"}
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "drivers.cli", "serve", "--endpoint", endpoint],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    try:
+        line = proc.stdout.readline()
+        assert "commands on 7/hiro/larm_controller/command/" in line, line
+        monkeypatch.setenv("ROS_DOMAIN_ID", "7")
+        seven = CliRunner().invoke(app, ["graph", "--endpoint", endpoint])
+        zero = CliRunner().invoke(app, ["graph", "--endpoint", endpoint, "--domain", "0"])
+        servo = run_control(
+            "pick", "--driver", "mock", "--connect", endpoint, "--policy", "oracle",
+            "--scene", str(EXAMPLE_SCENE), "--out", str(ROOT / "runs" / "test-domain-7"),
+            env={"ROS_DOMAIN_ID": "7"},
+        )  # fmt: skip
+    finally:
+        proc.kill()
+        proc.wait(10)
+    assert "  /hiro/driver\n" in seven.output
+    assert "/hiro/driver" not in zero.output
+    assert servo.returncode == 0, servo.stderr
+    assert "grasped" in servo.stdout

@@ -107,3 +107,28 @@ def test_no_login_puts_joint_states_or_an_observer_commands(production) -> None:
     assert not any(np.allclose(q, forged) for q in states)
     assert server.applied == []
     assert server.stats["hand-applied"] == 1
+
+
+def test_an_observer_cannot_declare_presence_tokens(production) -> None:
+    """An observer's controller and driver-kind tokens never reach anyone; the controller's do.
+
+    Such tokens would let an observer hold the arm (the first controller present holds it) or
+    pose as a driver of another kind, which makes every controller refuse to start.
+    """
+    endpoint, server = production
+    observer = BusConfig(endpoint=endpoint, user="observer", password="o-secret")
+    controller = BusConfig(endpoint=endpoint, user="controller", password="c-secret")
+    with open_session(observer, listen=False) as s:
+        zid = str(s.info.zid())
+        forged = [
+            s.liveliness().declare_token(observer.controller_key(zid)),
+            s.liveliness().declare_token(observer.kind_key("hiro")),
+        ]
+        time.sleep(0.3)
+        assert server.holder is None and not server._tokens
+        with BusDriver(controller) as client:
+            assert client.kind == "mock"  # the observer's "hiro" token never reached it
+            assert server.holder == client.zid
+            assert client.clock is not None and client.clock.high < 1.0  # the status answered
+        for t in forged:
+            t.undeclare()
