@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from .errors import PerceptionError
 from .files import write_json
@@ -37,7 +37,7 @@ class CalibrationFileError(PerceptionError):
 class Calibration(BaseModel):
     """One camera-to-robot calibration."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
 
     version: Literal[1] = 1
     method: Literal["table", "eye-to-hand"]
@@ -52,6 +52,14 @@ class Calibration(BaseModel):
     plane_mm: float | None = Field(None, description="depth on the board vs its plane (median)")
     frames: int = Field(ge=1)
     date: dt.datetime
+
+    @field_validator("date")
+    @classmethod
+    def _not_in_the_future(cls, v: dt.datetime) -> dt.datetime:
+        now = dt.datetime.now(v.tzinfo) if v.tzinfo else dt.datetime.now()
+        if v > now + dt.timedelta(days=1):
+            raise ValueError("in the future: this host's clock or the file is wrong")
+        return v
 
     @property
     def world_T_camera(self) -> np.ndarray:
@@ -85,12 +93,18 @@ class Calibration(BaseModel):
             )
         return out
 
-    def check_camera(self, camera: CameraInfo, origin: str) -> None:
-        """Refuse frames of another resolution or pinhole than the one calibrated.
+    def check_camera(self, camera: CameraInfo, origin: str, serial: str | None = None) -> None:
+        """Refuse frames of another camera, resolution or pinhole than the one calibrated.
 
         Raises:
-            CalibrationFileError: the frames' intrinsics differ by more than 0.5 px.
+            CalibrationFileError: the frames' camera has another serial number (where both are
+                known), or intrinsics that differ by more than 0.5 px.
         """
+        if self.serial and serial and self.serial != serial:
+            raise CalibrationFileError(
+                f"{origin}: the frames come from camera {serial}, the calibration is of camera "
+                f"{self.serial}: calibrate this camera (twin calibrate)"
+            )
         mine = self.camera
         a = np.array([mine.width, mine.height, mine.fx, mine.fy, mine.cx, mine.cy])
         b = np.array([camera.width, camera.height, camera.fx, camera.fy, camera.cx, camera.cy])

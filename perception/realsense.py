@@ -93,6 +93,10 @@ class _Convert:
     """SDK framesets of one pipeline to checked RGB-D frames: the path every source shares."""
 
     def __init__(self, profile: rs.pipeline_profile, origin: str, filtered: bool) -> None:
+        """Raises FrameError when the source lacks a depth or a colour stream."""
+        for stream in (rs.stream.depth, rs.stream.color):
+            if not any(p.stream_type() == stream for p in profile.get_streams()):
+                raise FrameError(f"{origin}: has no {stream.name} stream (depth and colour needed)")
         scale = profile.get_device().first_depth_sensor().get_depth_scale()
         d_prof = profile.get_stream(rs.stream.depth).as_video_stream_profile()
         c_prof = profile.get_stream(rs.stream.color).as_video_stream_profile()

@@ -307,3 +307,57 @@ def test_a_bumped_camera_is_noticed_and_recorded_beside_the_calibration(tmp_path
         [dt.datetime.fromisoformat(b) for b in json.loads(bumps.read_text())["bumps"]]
     )
     assert any("bump" in w for w in later)
+
+
+@pytest.mark.parametrize(
+    ("change", "message"),
+    [
+        ({"date": "2099-01-01T00:00:00+00:00"}, 'date = "2099-01-01T00:00:00+00:00": in the future'),
+        ({"plane_mm": float("nan")}, "plane_mm"),
+        ({"residual_mm": float("nan")}, "residual_mm"),
+    ],
+)
+def test_a_calibration_from_the_future_or_with_nan_is_refused(tmp_path, change, message) -> None:
+    """A date in 2099 or a NaN anywhere: one line naming the file and the field, not accepted."""
+    import datetime as dt
+    import json
+
+    from perception.calibration import CalibrationFileError, load_calibration
+
+    good = Calibration(
+        method="table",
+        camera=CAMERA.model_copy(update={"T_world_camera": np.eye(4).tolist()}),
+        residual_mm=0.5,
+        residual_deg=0.05,
+        reprojection_px=0.1,
+        frames=1,
+        date=dt.datetime(2026, 1, 1, tzinfo=dt.UTC),
+    )
+    path = tmp_path / "calibration.json"
+    path.write_text(json.dumps({**good.model_dump(mode="json"), **change}))
+    with pytest.raises(CalibrationFileError) as err:
+        load_calibration(path)
+    assert str(err.value).startswith(str(path)) and message in str(err.value)
+    assert "\n" not in str(err.value)
+
+
+def test_another_cameras_calibration_is_refused() -> None:
+    """Frames of camera B with camera A's calibration: refused naming both serials."""
+    import datetime as dt
+
+    from perception.calibration import CalibrationFileError
+
+    cal = Calibration(
+        method="table",
+        camera=CAMERA.model_copy(update={"T_world_camera": np.eye(4).tolist()}),
+        serial="123456789012",
+        residual_mm=0.5,
+        residual_deg=0.05,
+        reprojection_px=0.1,
+        frames=1,
+        date=dt.datetime(2026, 1, 1, tzinfo=dt.UTC),
+    )
+    cal.check_camera(CAMERA, "rec.db3", "123456789012")
+    cal.check_camera(CAMERA, "folder", None)  # a folder of frames names no camera
+    with pytest.raises(CalibrationFileError, match="camera 987654321098, the calibration is of"):
+        cal.check_camera(CAMERA, "rec.db3", "987654321098")

@@ -98,3 +98,53 @@ def test_an_sdk_crash_in_playback_is_one_line_not_the_callers_end(tmp_path, monk
     with pytest.raises(FrameError, match=r"x\.db3: the RealSense SDK crashed reading it \(3"):
         realsense.read_recording(rec)
     assert len(list(tmp_path.glob("attempt-*"))) == realsense.PLAYBACK_ATTEMPTS
+
+
+@pytest.mark.parametrize("only", ["depth", "color"])
+def test_a_recording_of_one_stream_is_one_line(tmp_path: Path, only: str) -> None:
+    """A recording with colour alone or depth alone: one line naming the file and the stream."""
+    import gc
+
+    import numpy as np
+    import pyrealsense2 as rs
+
+    path = tmp_path / f"{only}.db3"
+    stream = rs.stream.depth if only == "depth" else rs.stream.color
+    fmt, bpp = (rs.format.z16, 2) if only == "depth" else (rs.format.rgb8, 3)
+
+    def record() -> None:
+        device = rs.software_device()
+        device.register_info(rs.camera_info.serial_number, "software")
+        sensor = device.add_sensor(only)
+        intr = rs.intrinsics()
+        intr.width, intr.height, intr.fx, intr.fy, intr.ppx, intr.ppy = 64, 48, 50, 50, 32, 24
+        intr.model = rs.distortion.none
+        vs = rs.video_stream()
+        vs.type, vs.index, vs.uid, vs.width, vs.height, vs.fps = stream, 0, 0, 64, 48, 30
+        vs.bpp, vs.fmt, vs.intrinsics = bpp, fmt, intr
+        prof = sensor.add_video_stream(vs)
+        if only == "depth":
+            sensor.add_read_only_option(rs.option.depth_units, 0.001)
+        recorder = rs.recorder(str(path), device)
+        sync = rs.syncer()
+        sensor.open(prof)
+        sensor.start(sync)
+        img = np.zeros(
+            (48, 64) if only == "depth" else (48, 64, 3), np.uint16 if bpp == 2 else np.uint8
+        )
+        for i in range(3):
+            sw = rs.software_video_frame()
+            sw.pixels, sw.bpp, sw.stride = img, bpp, 64 * bpp
+            sw.timestamp, sw.domain, sw.frame_number = i * 33.3, rs.timestamp_domain.system_time, i
+            sw.profile = prof.as_video_stream_profile()
+            sensor.on_video_frame(sw)
+        sensor.stop()
+        sensor.close()
+        del recorder
+
+    record()
+    gc.collect()
+    with pytest.raises(FrameError) as err:
+        read_recording(path)
+    missing = "color" if only == "depth" else "depth"
+    assert str(err.value) == f"{path}: has no {missing} stream (depth and colour needed)"

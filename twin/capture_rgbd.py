@@ -108,7 +108,7 @@ def perceive_source(
     notes: list[str] = []
     pose = None
     if calibration is not None:
-        calibration.check_camera(frame.camera, source.origin)
+        calibration.check_camera(frame.camera, source.origin, source.serial)
         pose = calibration.world_T_camera
     elif frame.camera.T_world_camera is not None:
         pose = np.asarray(frame.camera.T_world_camera)
