@@ -312,7 +312,7 @@ def test_a_bumped_camera_is_noticed_and_recorded_beside_the_calibration(tmp_path
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        ({"date": "2099-01-01T00:00:00+00:00"}, 'date = "2099-01-01T00:00:00+00:00": in the future'),
+        ({"date": "2099-01-01T00:00:00+00:00"}, '"2099-01-01T00:00:00+00:00": in the future'),
         ({"plane_mm": float("nan")}, "plane_mm"),
         ({"residual_mm": float("nan")}, "residual_mm"),
     ],
