@@ -648,8 +648,22 @@ def _stop(message: str, code: int) -> NoReturn:
 
 
 def _interruptible() -> None:
-    """SIGTERM (a supervisor, ``kill``) stops a run as Ctrl-C does, not mid-step without a word."""
-    signal.signal(signal.SIGTERM, signal.default_int_handler)
+    """SIGTERM (a supervisor, ``kill``) stops a run as Ctrl-C does, not mid-step without a word.
+
+    Only the first signal stops it: a second one (a supervisor that repeats itself, Ctrl-C
+    pressed twice) while the arm is told to hold and the run folder written would cut both
+    short, so it is said and ignored. SIGKILL still ends the process at once.
+    """
+    received = []
+
+    def stop(signum: int, frame: object) -> None:
+        received.append(signum)
+        if len(received) == 1:
+            raise KeyboardInterrupt
+        print("stopping: the arm was told to hold; writing the run folder", file=sys.stderr)
+
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGINT, stop)
 
 
 if __name__ == "__main__":

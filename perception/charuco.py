@@ -23,13 +23,13 @@ from typing import NamedTuple
 
 import cv2
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
 from scipy.spatial.transform import Rotation
 
 from .calibration import Calibration
 from .errors import PerceptionError
 from .rgbd import RGBDFrame
-from .scene import CameraInfo
+from .scene import CameraInfo, format_error
 
 
 class CalibrationError(PerceptionError):
@@ -46,6 +46,26 @@ class BoardSpec(BaseModel):
     marker: float = Field(0.03, gt=0, description="ArUco marker side [m]")
     dictionary: str = Field("DICT_4X4_50", description="cv2.aruco predefined dictionary")
 
+    @model_validator(mode="after")
+    def _printable(self) -> BoardSpec:
+        """What OpenCV would refuse with a traceback, said in one line."""
+        nx, ny = self.squares
+        if nx < 2 or ny < 2:
+            raise ValueError(f"squares {nx},{ny}: at least 2 along each side")
+        if self.marker >= self.square:
+            raise ValueError(
+                f"marker {self.marker:g} m: must be smaller than the square ({self.square:g} m)"
+            )
+        if not self.dictionary.startswith("DICT_") or not hasattr(cv2.aruco, self.dictionary):
+            raise ValueError(f"dictionary {self.dictionary!r}: not an OpenCV ArUco dictionary")
+        size = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary)).bytesList
+        if nx * ny // 2 > len(size):
+            raise ValueError(
+                f"squares {nx},{ny}: {nx * ny // 2} markers, more than {self.dictionary}'s "
+                f"{len(size)}"
+            )
+        return self
+
     def board(self) -> cv2.aruco.CharucoBoard:
         """The OpenCV board."""
         d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
@@ -60,6 +80,18 @@ class BoardSpec(BaseModel):
         """(H, W) uint8 print of the board, no margin (for a printer or a twin texture)."""
         w, h = (s * pixels_per_square for s in self.squares)
         return self.board().generateImage((w, h), marginSize=0)
+
+
+def board_spec(squares: tuple[int, int], square: float, marker: float) -> BoardSpec:
+    """A board from command-line values.
+
+    Raises:
+        ValueError: one line naming the bad value.
+    """
+    try:
+        return BoardSpec(squares=squares, square=square, marker=marker)
+    except ValidationError as err:
+        raise ValueError(format_error("board", err)) from None
 
 
 class BoardView(NamedTuple):

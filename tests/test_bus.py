@@ -317,3 +317,26 @@ def test_the_offset_interval_holds_whatever_the_delays() -> None:
     assert got.beyond(0.1) and not got.beyond(0.35)
     with pytest.raises(ValueError, match="a clock stepped"):
         offset_interval([(t + 2 * 10**9, t)], [(t, t, t + 1000)])
+
+
+def test_ten_connects_pass_beside_two_cpu_bound_processes() -> None:
+    """Two busy processes on this 2-core machine: 10 connects in a row, none refused.
+
+    The old check compared one state's age with the tolerance, and a busy machine's queues
+    made a healthy driver on the same host look 0.11 s behind.
+    """
+    burn = "import time\nend = time.time() + 60\nwhile time.time() < end: pass\n"
+    burners = [subprocess.Popen([sys.executable, "-c", burn]) for _ in range(2)]
+    cfg = BusConfig(endpoint=free_loopback_endpoint())
+    try:
+        with embedded_mock(HOME, cfg):
+            offsets = []
+            for _ in range(10):
+                with BusDriver(cfg, timeout_s=5.0) as client:
+                    offsets.append(client.clock)
+    finally:
+        for p in burners:
+            p.kill()
+            p.wait()
+    assert len(offsets) == 10
+    assert all(c.low <= 0.0 <= c.high and abs(c.estimate) < 0.1 for c in offsets)

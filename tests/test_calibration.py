@@ -361,3 +361,36 @@ def test_another_cameras_calibration_is_refused() -> None:
     cal.check_camera(CAMERA, "folder", None)  # a folder of frames names no camera
     with pytest.raises(CalibrationFileError, match="camera 987654321098, the calibration is of"):
         cal.check_camera(CAMERA, "rec.db3", "987654321098")
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["board", "--squares", "0,0"], "error: board: squares 0,0: at least 2 along each side"),
+        (["board", "--squares", "20,20"], "200 markers, more than DICT_4X4_50's 50"),
+        (["board", "--marker", "0.05"], "marker 0.05 m: must be smaller than the square (0.04 m)"),
+        (["board", "--dpi", "0"], "Invalid value for '--dpi'"),
+        (
+            [
+                "calibrate",
+                "--rgbd",
+                "fixtures/rgbd/target_obstacles",
+                "--board-origin",
+                "0.28,0.22,0",
+                "--marker",
+                "0.05",
+            ],
+            "marker 0.05 m: must be smaller than the square",
+        ),
+    ],
+)
+def test_a_board_opencv_cannot_make_is_one_line_exit_2(tmp_path, args, message) -> None:
+    """What OpenCV would refuse with a traceback: one line naming the value, exit 2."""
+    from typer.testing import CliRunner
+
+    from twin.cli import app
+
+    result = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "out")])
+    assert result.exit_code == 2, result.output
+    assert message in result.output and "Traceback" not in result.output
+    assert not (tmp_path / "out").exists()

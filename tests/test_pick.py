@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import itertools
 import json
+import time
 from pathlib import Path
 
 import numpy as np
@@ -302,8 +303,13 @@ def test_pick_against_a_hand_left_holding_sends_nothing(tmp_path: Path) -> None:
     assert json.loads((out / "pick.json").read_text())["status"] == "hand-occupied"
 
 
-def test_sigterm_during_the_servo_exits_130_with_the_run_written(tmp_path: Path) -> None:
-    """``control pick`` stopped as a supervisor stops it: one line, exit 130, every step kept."""
+@pytest.mark.parametrize("signals", [1, 2])
+def test_sigterm_during_the_servo_exits_130_with_the_run_written(tmp_path: Path, signals) -> None:
+    """``control pick`` stopped as a supervisor stops it: one line, exit 130, every step kept.
+
+    A second SIGTERM right after the first (a supervisor repeating itself) is said and ignored:
+    the run folder is still written.
+    """
     import os
     import signal
     import subprocess
@@ -325,12 +331,16 @@ def test_sigterm_during_the_servo_exits_130_with_the_run_written(tmp_path: Path)
         printed.append(line)
         if line.startswith("servo   1 "):
             proc.send_signal(signal.SIGTERM)
+            if signals == 2:
+                time.sleep(0.02)
+                proc.send_signal(signal.SIGTERM)
             break
     stdout, stderr = proc.communicate(timeout=60)
     printed += stdout.splitlines(keepends=True)
     assert proc.returncode == 130, stderr
-    assert stderr.startswith("error: stopped by the user at servo iteration ")
-    assert len(stderr.strip().splitlines()) == 1
+    lines = [ln for ln in stderr.strip().splitlines() if not ln.startswith("stopping: ")]
+    assert lines[0].startswith("error: stopped by the user at servo iteration ")
+    assert len(lines) == 1, stderr
     assert json.loads((out / "pick.json").read_text())["status"] == "interrupted"
     rows = list(csv.DictReader((out / "ticks.csv").open()))
     assert [p for p, _ in itertools.groupby(r["phase"] for r in rows)] == ["approach", "servo"]

@@ -353,8 +353,8 @@ def calibrate(
     from perception import PerceptionError
     from perception.calibration import save_calibration
     from perception.charuco import (
-        BoardSpec,
         board_on_table,
+        board_spec,
         calibrate_table,
         table_calibration_record,
     )
@@ -364,7 +364,7 @@ def calibrate(
     x, y, yaw = _floats(board_origin, 3, "--board-origin")
     nx, ny = (int(v) for v in _floats(squares, 2, "--squares"))
     try:
-        spec = BoardSpec(squares=(nx, ny), square=square, marker=marker)
+        spec = board_spec((nx, ny), square, marker)
         choice, folders = _sources(rgbd, realsense, serial, recording)
         if len(folders) != 1:
             raise ValueError(f"--rgbd {rgbd}: give one scene folder, not {len(folders)}")
@@ -395,13 +395,16 @@ def board(
     squares: Annotated[str, typer.Option(help="board squares along x,y")] = "7,5",
     square: Annotated[float, typer.Option(help="square side [m]")] = 0.04,
     marker: Annotated[float, typer.Option(help="marker side [m]")] = 0.03,
-    dpi: Annotated[int, typer.Option(help="print resolution")] = 300,
+    dpi: Annotated[int, typer.Option(help="print resolution", min=72, max=2400)] = 300,
 ) -> None:
     """Write the ChArUco board `twin calibrate` expects, to print at its true size."""
-    from perception.charuco import BoardSpec
+    from perception.charuco import board_spec
 
     nx, ny = (int(v) for v in _floats(squares, 2, "--squares"))
-    spec = BoardSpec(squares=(nx, ny), square=square, marker=marker)
+    try:
+        spec = board_spec((nx, ny), square, marker)
+    except ValueError as err:
+        _fail(str(err))
     px = round(square / 0.0254 * dpi)
     from PIL import Image
 
