@@ -295,7 +295,11 @@ class DriverServer:
         return self.holder is not None
 
     def status(self, session: str | None) -> dict:
-        """What the status queryable answers ``session``: clock, holder, its dropped commands."""
+        """What the status queryable answers ``session``: clock, holder, its dropped commands.
+
+        ``stats`` are the driver's counters of everything (applied, held by reason, dropped by
+        reason), for a supervisor or a soak.
+        """
         with self._lock:
             holder = self.holder
             counts = dict(self.session_stats.get(session or "", {}))
@@ -306,7 +310,7 @@ class DriverServer:
             "holder_name": self.holder_name(holder) if holder else "",
             "gids": mine,
             "counts": counts,
-            "held": int(self.stats["held"]),
+            "stats": {k: int(v) for k, v in self.stats.items()},
         }
 
     def _on_status(self, query: zenoh.Query) -> None:

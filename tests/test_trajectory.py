@@ -175,3 +175,21 @@ def test_a_second_controller_is_refused_naming_who_holds_the_arm(bus) -> None:
     finally:
         second.close()
     assert server.applied == [2]
+
+
+def test_a_20_mb_command_is_dropped_unread(monkeypatch) -> None:
+    """20 MB on the command key: dropped as malformed by its size, never decoded."""
+    import drivers.protocol as protocol
+    from drivers.mock import MockDriver
+    from drivers.server import DriverServer
+
+    decoded = []
+    monkeypatch.setattr(protocol, "_decode", lambda *a: decoded.append(a))
+    arm = MockDriver(HOME)
+    arm.connect()
+    server = DriverServer(arm, BusConfig())
+    gid = bytes(16)
+    server._gids[gid] = server.holder = "session"
+    why = server.receive(b"\x00" * (20 * 1024 * 1024), Attachment(1, time.time_ns(), gid).pack())
+    assert why == "malformed" and decoded == []
+    assert server.session_stats["session"]["malformed"] == 1
