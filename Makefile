@@ -37,4 +37,5 @@ bench: setup
 	$(VENV)/pip install -q -e '.[runtimes]' && $(VENV)/python bench/runtimes.py
 	$(VENV)/python bench/evaluate.py
 	$(VENV)/python bench/pick.py
+	$(VENV)/python bench/soak.py --picks 50
 	$(VENV)/python bench/report.py

@@ -243,6 +243,16 @@ SECTIONS = [
         "100 Hz loop.",
     ),
     (
+        "Picks back to back over the bus",
+        ["soak"],
+        "`.venv/bin/python bench/soak.py --picks 50`",
+        "`control pick --connect` (the shipped networks, the example scene) again and again "
+        "against `drivers serve --driver mock` as its own process, each pick from where the last "
+        "left the arm; per 10 picks the driver's own counters: its watchdog's \"no command\" "
+        "holds (a normal pick has none), the \"controller gone\" holds (one per pick, as the "
+        "controller leaves), the commands it dropped, and both processes' resident memory.",
+    ),
+    (
         "The real cell: recordings, calibration, HD frames",
         ["cell"],
         "`.venv/bin/python bench/cell.py`",

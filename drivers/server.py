@@ -242,7 +242,10 @@ class DriverServer:
                 return
             if e.kind == "NN":
                 with self._lock:
-                    self._nodes.setdefault(e.zid, e.node)
+                    if sample.kind == zenoh.SampleKind.PUT:
+                        self._nodes.setdefault(e.zid, e.node)
+                    else:
+                        self._nodes.pop(e.zid, None)
                 return
             if e.kind != "MP" or (e.topic, e.dds_type, e.type_hash) not in (
                 self._command,

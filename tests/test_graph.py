@@ -380,7 +380,7 @@ def test_graph_lists_services_apart_and_hides_hidden_names_as_ros2_does() -> Non
     assert "get_parameters" not in topics
 
 
-def test_domain_7_end_to_end_from_ros_domain_id(monkeypatch) -> None:
+def test_domain_7_end_to_end_from_ros_domain_id(monkeypatch, tmp_path) -> None:
     """ROS_DOMAIN_ID=7: `drivers serve` keys and graph in domain 7, a pick's controller too.
 
     The driver's command key starts with 7/, `drivers graph` finds it there and not in 0, and
@@ -404,7 +404,7 @@ def test_domain_7_end_to_end_from_ros_domain_id(monkeypatch) -> None:
         zero = CliRunner().invoke(app, ["graph", "--endpoint", endpoint, "--domain", "0"])
         servo = run_control(
             "pick", "--driver", "mock", "--connect", endpoint, "--policy", "oracle",
-            "--scene", str(EXAMPLE_SCENE), "--out", str(ROOT / "runs" / "test-domain-7"),
+            "--scene", str(EXAMPLE_SCENE), "--out", str(tmp_path / "pick"),
             env={"ROS_DOMAIN_ID": "7"},
         )  # fmt: skip
     finally:

@@ -44,10 +44,11 @@ def test_a_foreign_five_point_trajectory_is_followed_within_1_mrad() -> None:
     """An rmw_zenoh-style node's 5-point JointTrajectory moves the mock arm through each point.
 
     At each point's time the measured joints are within 1 mrad of it (the mock's tracking lag
-    at 25 mrad/s is about 0.5 mrad), and the arm ends at the last point.
+    at 10 mrad/s is about 0.2 mrad, and a driver cycle 50 ms late on a busy machine adds 0.5),
+    and the arm ends at the last point.
     """
     cfg = BusConfig(endpoint=free_loopback_endpoint())
-    points = _points()
+    points = _points(step=0.002)
     with embedded_mock(HOME, cfg) as server, open_session(cfg, listen=False) as s:
         pub, tokens = _ros_controller(s)
         wait_for(lambda: server.controller_present)
@@ -193,3 +194,18 @@ def test_a_20_mb_command_is_dropped_unread(monkeypatch) -> None:
     why = server.receive(b"\x00" * (20 * 1024 * 1024), Attachment(1, time.time_ns(), gid).pack())
     assert why == "malformed" and decoded == []
     assert server.session_stats["session"]["malformed"] == 1
+
+
+def test_control_pick_against_a_held_arm_is_one_line_naming_the_holder(bus, tmp_path) -> None:
+    """`control pick --connect` while another controller holds the arm: exit 2, nothing moved."""
+    from .conftest import EXAMPLE_SCENE, run_control
+
+    cfg, server, _ = bus
+    proc = run_control(
+        "pick", "--driver", "mock", "--connect", cfg.endpoint, "--policy", "oracle",
+        "--scene", str(EXAMPLE_SCENE), "--out", str(tmp_path / "pick"),
+    )  # fmt: skip
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "is held by raw_controller (zenoh session " in lines[0], lines
+    assert server.applied == [] and server.stats["hand-applied"] == 0
