@@ -148,3 +148,32 @@ def test_a_recording_of_one_stream_is_one_line(tmp_path: Path, only: str) -> Non
         read_recording(path)
     missing = "color" if only == "depth" else "depth"
     assert str(err.value) == f"{path}: has no {missing} stream (depth and colour needed)"
+
+
+def test_capture_with_another_cameras_calibration_is_refused(tmp_path: Path) -> None:
+    """A recording of camera 111 with camera 222's calibration: one line naming both, exit 2."""
+    import datetime as dt
+
+    from perception.calibration import Calibration, save_calibration
+
+    folder = FIXTURES / "target_obstacles"
+    frames = load_folder(folder)
+    pose = json.loads((folder / "truth.json").read_text())["T_world_camera"]
+    recording = record_frames(frames, tmp_path / "table.db3", "111111111111")
+    calibration = tmp_path / "calibration.json"
+    camera = frames[0].camera.model_copy(update={"T_world_camera": pose})
+    save_calibration(
+        Calibration(
+            method="table", camera=camera, serial="222222222222", residual_mm=0.3,
+            residual_deg=0.02, reprojection_px=0.1, frames=1, date=dt.datetime.now(dt.UTC),
+        ),  # fmt: skip
+        calibration,
+    )
+    proc = run_twin(
+        "capture", "--recording", str(recording), "--calibration", str(calibration),
+        "--out", str(tmp_path / "cap"),
+    )  # fmt: skip
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "camera 111111111111, the calibration is of camera 2222" in lines[0]
+    assert not (tmp_path / "cap").exists()
