@@ -78,20 +78,6 @@ class _Segment(NamedTuple):
         return np.array([np.interp(t, self.times, col) for col in self.points.T])
 
 
-#: What the driver counts against the controller holding the arm when it drops one of its
-#: commands: the pick reads these (through the status queryable) to know the arm did not miss
-#: a step.
-COMMAND_FAULTS = (
-    "malformed",
-    "rejected",
-    "duplicate",
-    "out-of-order",
-    "sequence-jump",
-    "stale",
-    "future",
-)
-
-
 class DriverServer:
     """Bridges the bus and one driver.
 
