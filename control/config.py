@@ -57,17 +57,14 @@ class ServoConfig(BaseModel):
         return cls(**(POLICY_DEFAULTS.get(policy, {}) | overrides))
 
 
-#: Per-policy departures from the field defaults (measured by ``control evaluate``, tuned on
-#: ``--seed 1`` and reported on ``--seed 0``). The learned policy takes steps of up to 25 mm:
-#: from a Range 1 start 150 mm away the 10 mm cap alone set the pace (26 iterations against 19);
-#: the oracle, whose stop thresholds sit near zero, settles slower with long steps. It commands
-#: 70 % of v_g per step: on ``--seed 1`` 17.5 iterations against 20 at 50 %, and no less
-#: accurate (0.36 mm against 0.45); 80 % took 18.5. With v_g unmediated near a clear goal
-#: (``clear_margin``) it took 15 on ``--seed 1``; eq. (3)'s epsilon at 0.15 instead of 0.1
-#: frees the detours around an obstacle sooner: 14, with no collision and the same accuracy.
-#: A model without the fine network (the data-size curve's) jitters by 0.3-0.7 mm a step near
-#: the goal, above the stop thresholds: it settles when the image has stopped improving for 10
-#: steps (``settle_window``) rather than running out of iterations.
+#: Per-policy departures from the field defaults, chosen with ``control evaluate --seed 1`` and
+#: reported on ``--seed 0``. The learned policy takes steps of up to 25 mm (from a Range 1 start
+#: 150 mm away a 10 mm cap alone would set the pace), commands 70 % of v_g per step, leaves v_g
+#: unmediated near a clear goal (``clear_margin``) and relaxes eq. (3) by 0.15 a step, which frees
+#: detours around an obstacle sooner; it settles when the image has stopped improving for 10
+#: steps (``settle_window``), since a model without the fine network jitters by 0.3-0.7 mm a step
+#: near the goal, above the stop thresholds. The oracle, whose stop thresholds sit near zero,
+#: keeps the default step.
 POLICY_DEFAULTS: dict[str, dict] = {
     "learned": {
         "gain": 0.7,

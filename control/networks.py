@@ -94,8 +94,7 @@ def correlation(f1: torch.Tensor, f2: torch.Tensor, d: int) -> torch.Tensor:
     and the one that multiplies fewer pairs runs: every position against every position
     (:func:`_all_pairs`; the cpu preset's 12 x 16 map, where the window spans most rows) or each
     row against its 2d+1 neighbouring rows (:func:`_row_bands`; the paper preset's 60 x 80 map
-    with d = 10: 42 % of the products, in a third of the time, 47 against 143 ms per image on
-    one core of the 2-core Xeon).
+    with d = 10: 42 % of the products).
     """
     b, c, h, w = f1.shape
     if (2 * d + 1) * (w + _zeros(w)) < h * w + _zeros(h * w):
@@ -234,8 +233,8 @@ class ApproachNet(nn.Module):
         """Normalised Δx from a (1, H, W, 3) uint8 image to the goal whose features are ``goal``.
 
         :meth:`encode` and :meth:`compare` in one method, so that a servo step is one call of
-        the runtime: handing the features from one exported graph to the next cost ONNX Runtime
-        0.18 ms of the fine step's 2.24 (the two forms timed taking turns on one core).
+        the runtime: handing the features from one exported graph to the next would add a copy
+        between two ONNX Runtime sessions to every step.
         """
         return self.compare(self.encode(image), goal)
 

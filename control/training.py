@@ -11,7 +11,7 @@ An output folder holds:
 - ``checkpoint.safetensors`` and ``checkpoint.json``: weights, optimiser moments and the
   progress after the last finished epoch (what ``--resume`` reads);
 - ``<task>.safetensors`` and ``<task>.json``: the best weights by validation error and their
-  config, data and metrics (what :func:`control.models.load_network` reads);
+  config, data and metrics (what :func:`control.checkpoint.load_network` reads);
 - ``curve.png``: training loss and validation error per epoch.
 """
 

@@ -40,11 +40,9 @@ def register_sequence(
 
     Each frame starts from the pose of the one before: a bumped camera stays where the bump
     left it, so the frames after a bump converge in a few iterations, not again from the
-    unmoved pose. Each frame is downsampled to 20 mm against the 5 mm map. Against 10 mm
-    frames each started from the unmoved pose, on the bump fixture (10 mm and 1° from frame 2):
-    - its 4 frames: 27 against 165 ms per frame registered;
-    - 16 frames (the bumped two repeated): 12 against 185 ms;
-    - the bump estimated at 9.7-9.9 mm and 0.91-0.93°, against 10.0-10.3 mm and 0.95-0.97°.
+    unmoved pose, and a camera knocked further at every frame is followed rather than lost.
+    Each frame is downsampled to 20 mm against the 5 mm map: coarse frames on a fine map keep
+    the registration fast (``bench/perception.py`` times the bump fixture's sequence).
     """
     voxel_map = VoxelHashMap(map_voxel, 3.0, 20)
     voxel_map.add_points(voxel_down_sample(clouds[0], map_voxel))

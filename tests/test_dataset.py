@@ -21,6 +21,8 @@ from twin.pose import apply_difference, pose_difference
 from twin.shards import DatasetError, open_shards, shard_dir
 from twin.world import World
 
+from .conftest import ROOT
+
 SIZE, SHARD = 8, 4
 
 
@@ -218,3 +220,31 @@ def test_cli_errors(tmp_path):
     assert r.returncode == 2 and "approach data has sets A, B, C, heldout" in r.stderr
     r = _twin("dataset", "walk", "--out", str(tmp_path / "x"))
     assert r.returncode == 2 and "'walk' is not one of 'approach', 'avoid'" in r.stderr
+
+
+def test_ray_from_an_interpreter_path_with_a_space_refuses_at_once(tmp_path):
+    """The venv reached through a folder with a space: --ray is one line and exit 2 at once.
+
+    Ray's local workers never start from such an interpreter; before, the command hung until
+    killed. The process pool from the same interpreter still works.
+    """
+    venv = Path(sys.prefix)
+    spaced = tmp_path / "with space"
+    (spaced / "bin").mkdir(parents=True)
+    (spaced / "lib").symlink_to(venv / "lib")
+    (spaced / "pyvenv.cfg").write_text((venv / "pyvenv.cfg").read_text())
+    (spaced / "bin" / "python").symlink_to(venv / "bin" / "python")
+    args = ("dataset", "approach", "--set", "B", "--size", str(SHARD), "--shard-size", str(SHARD))
+    run = [str(spaced / "bin" / "python"), "-m", "twin.cli", *args]
+    r = subprocess.run(
+        [*run, "--out", str(tmp_path / "ray"), "--ray"],
+        capture_output=True, text=True, timeout=60, cwd=ROOT,
+    )  # fmt: skip
+    assert r.returncode == 2, r.stderr
+    assert r.stderr.count("\n") == 1 and "interpreter whose path has a space" in r.stderr
+    assert not (tmp_path / "ray").exists()
+    r = subprocess.run(
+        [*run, "--out", str(tmp_path / "pool")], capture_output=True, text=True, timeout=120,
+        cwd=ROOT,
+    )  # fmt: skip
+    assert r.returncode == 0, r.stderr

@@ -483,7 +483,7 @@ def dataset(
 
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
 
-    from .dataset import DEFAULT_SIZES, generate, plan
+    from .dataset import DEFAULT_SIZES, check_ray, generate, plan
     from .errors import TwinError
     from .shards import location
 
@@ -499,7 +499,9 @@ def dataset(
         _fail(f"--shard-size {shard_size}: must be positive")
     width, height = _size(preset, None)
     total = size or DEFAULT_SIZES.get(chosen, 0)
+    address = ray_address or ("local" if ray else None)
     try:
+        check_ray(address)
         tasks = plan(location(out), chosen, total, seed, width, height, shard_size)
     except TwinError as err:
         _fail(str(err))
@@ -513,7 +515,6 @@ def dataset(
     )
     with Progress(*columns) as bar:
         job = bar.add_task(f"set {chosen} ({width}x{height})", total=total, completed=done)
-        address = ray_address or ("local" if ray else None)
         try:
             generate(tasks, n_workers, lambda n: bar.advance(job, n), address)
         except ImportError:

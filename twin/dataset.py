@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 import multiprocessing
 import os
+import sys
 from collections.abc import Callable
 from typing import NamedTuple
 
@@ -379,10 +380,26 @@ def generate(
             on_shard(n)
 
 
+def check_ray(address: str | None) -> None:
+    """Refuse, before anything is written, a Ray instance this host cannot start.
+
+    Raises:
+        DatasetError: a local instance from an interpreter whose path has a space, whose
+            workers Ray cannot start (it would hang until killed).
+    """
+    if address == "local" and " " in sys.executable:
+        raise DatasetError(
+            f"--ray: Ray's local workers do not start from an interpreter whose path has a "
+            f"space ({sys.executable}); use the process pool (--workers N without --ray), or "
+            "a checkout or venv in a path without spaces"
+        )
+
+
 def _generate_on_ray(
     tasks: list[ShardTask], workers: int, on_shard: Callable[[int], None], address: str
 ) -> None:
     """Each shard a Ray task of one CPU; the progress is fed as tasks finish."""
+    check_ray(address)
     import ray
 
     local = address == "local"
