@@ -38,6 +38,10 @@ class ApproachError(TwinError):
     """No collision-free approach, or contact while moving."""
 
 
+class ApproachContact(ApproachError):
+    """The twin sees the arm touching something: at its start, its goal, or a measured state."""
+
+
 def _segment_free(world: World, a: np.ndarray, b: np.ndarray) -> bool:
     n = max(1, int(np.ceil(np.abs(b - a).max() / CHECK_STEP)))
     for k in range(n + 1):
@@ -92,7 +96,8 @@ def plan_approach(
     """Joint waypoints from ``q_from`` to ``q_to``, every segment collision-free in the twin.
 
     Raises:
-        ApproachError: the start or the end touches something, or no path was found.
+        ApproachContact: the start or the end touches something.
+        ApproachError: no path was found.
     """
     home = world.arm_q
     try:
@@ -100,7 +105,7 @@ def plan_approach(
             world.set_arm(q)
             if hit := world.robot_contacts():
                 robot, other, d = hit[0]
-                raise ApproachError(f"{name} touches: {robot} on {other} ({d * 1000:.1f} mm)")
+                raise ApproachContact(f"{name} touches: {robot} on {other} ({d * 1000:.1f} mm)")
         if _segment_free(world, q_from, q_to):
             return [np.asarray(q_from, float), np.asarray(q_to, float)]
         path = _rrt(world, kin, np.asarray(q_from, float), np.asarray(q_to, float), seed)
@@ -135,7 +140,8 @@ def stream_approach(
     the approach still has the steps the arm took.
 
     Raises:
-        ApproachError: the twin sees a contact at a measured state, or the steps run out.
+        ApproachContact: the twin sees a contact at a measured state.
+        ApproachError: the QP has no step, or the steps run out.
         DriverLost: the driver stopped answering.
     """
     limits = JointLimits(kin.lower, kin.upper, config.joint_margin)
@@ -148,7 +154,7 @@ def stream_approach(
         world.set_arm(q)
         if hit := world.robot_contacts():
             robot, other, d = hit[0]
-            raise ApproachError(f"approach: {robot} touches {other} ({d * 1000:.1f} mm deep)")
+            raise ApproachContact(f"approach: {robot} touches {other} ({d * 1000:.1f} mm deep)")
         while index < len(path) - 1 and np.abs(path[index] - q).max() < step.max_step.min():
             index += 1
         if index == len(path) - 1 and np.abs(path[-1] - q).max() < ARRIVED:

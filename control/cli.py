@@ -131,6 +131,7 @@ def servo(
 
     from .checkpoint import SHIPPED
     from .runs import servo_run
+    from .servo import ServoStatus
 
     _check_driver_option(driver, connect)
     if connect is not None and seed is not None:
@@ -169,8 +170,8 @@ def servo(
     print(f"run folder: {out}")
     if rrd is not None:
         print(f"telemetry: {rrd} (open with: rerun {rrd})")
-    if result.status != "converged":
-        _stop(result.reason, 130 if result.status == "interrupted" else 1)
+    if result.status != ServoStatus.converged:
+        _stop(result.reason, 130 if result.status == ServoStatus.interrupted else 1)
 
 
 @app.command()
@@ -220,6 +221,7 @@ def pick(
     from twin.errors import TwinError
     from twin.telemetry import TelemetryError
 
+    from .pick import PickStatus
     from .runs import pick_run
 
     _check_driver_option(driver, connect)
@@ -247,8 +249,8 @@ def pick(
         f"(wall {result.wall_seconds:.1f} s)"
     )
     print(f"run folder: {out}")
-    if result.status != "grasped":
-        _stop(result.reason, 130 if result.status == "interrupted" else 1)
+    if result.status != PickStatus.grasped:
+        _stop(result.reason, 130 if result.status == PickStatus.interrupted else 1)
 
 
 @app.command(name="calibrate-hand")

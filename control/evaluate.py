@@ -36,10 +36,10 @@ from twin.world import World
 
 from .config import ServoConfig
 from .embedded import embedded_mock, free_loopback_endpoint
-from .pick import run_pick
+from .pick import PickStatus, run_pick
 from .policy import OraclePolicy
 from .policy_types import Policy
-from .servo import ServoLoop
+from .servo import ServoLoop, ServoStatus
 from .session import prepare_session
 
 PAPER = {
@@ -111,7 +111,7 @@ def _servo_row(index: int, world: World, loop: ServoLoop, result, config: ServoC
         "iterations": len(ticks),
         "ms_per_iteration": float(np.median(compute)) if compute else float("nan"),
         "motion_ms": len(ticks) * config.period * 1000,
-        "collision": result is not None and result.status == "contact",
+        "collision": result is not None and result.status == ServoStatus.contact,
         "fov_violations": fov,
         "joint_limit_violations": limits,
     }
@@ -204,8 +204,8 @@ def run_pick_session(
             "pick_status": pick.status,
             "reason": pick.reason,
             "collision": row["collision"] or bool(pick.verdict and pick.verdict.collisions),
-            "approach_collision": pick.status == "approach-blocked" and "touches" in pick.reason,
-            "grasped": pick.status == "grasped",
+            "approach_collision": pick.status == PickStatus.approach_contact,
+            "grasped": pick.status == PickStatus.grasped,
             "pick_seconds": pick.robot_seconds,
             # the mock in process moves at once: the wall time is what the arm waits for
             "compute_seconds": pick.wall_seconds,
@@ -219,7 +219,7 @@ def summarise(rows: list[dict]) -> dict:
     mean, std = err.mean(axis=0), err.std(axis=0)
     return {
         "sessions": len(rows),
-        "converged": sum(r["status"] == "converged" for r in rows),
+        "converged": sum(r["status"] == ServoStatus.converged for r in rows),
         "mean": dict(zip(AXES, mean.tolist(), strict=True)),
         "std": dict(zip(AXES, std.tolist(), strict=True)),
         "position_error_mm": float(np.linalg.norm(mean[:3])),

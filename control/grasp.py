@@ -15,6 +15,7 @@ the object must rise with the hand by at least 45 mm and not slip in the fingers
 from __future__ import annotations
 
 import itertools
+from enum import StrEnum
 from typing import NamedTuple
 
 import mujoco
@@ -215,10 +216,20 @@ def _lines(
     return descend, lift, depth
 
 
+class GraspOutcome(StrEnum):
+    """What the physics saw: what decisions read (the verdict's reason only describes it)."""
+
+    held = "held"
+    collision = "collision"
+    dropped = "dropped"
+    slipped = "slipped"
+
+
 class GraspVerdict(NamedTuple):
     """What the twin's physics says of a grasp."""
 
-    grasped: bool
+    grasped: bool  # the outcome is held
+    outcome: GraspOutcome
     reason: str
     rise_mm: float  # object's rise from closed to the end of the hold
     slip_mm: float  # largest move of the object in the hand after closing
@@ -249,12 +260,23 @@ def predict(scene: Scene, plan: GraspPlan) -> GraspVerdict:
     touching = ph.finger_contacts()
     if ph.collisions:
         c = ph.collisions[0]
+        outcome = GraspOutcome.collision
         reason = f"collision: {c.robot} touches {c.other} ({c.depth * 1000:.1f} mm deep)"
     elif touching < 2 or rise < MIN_RISE:
+        outcome = GraspOutcome.dropped
         reason = f"dropped: the object rose {rise * 1000:.1f} mm (needs {MIN_RISE * 1000:.0f})"
     elif slip > MAX_SLIP:
+        outcome = GraspOutcome.slipped
         reason = f"slipped {slip * 1000:.1f} mm in the hand (limit {MAX_SLIP * 1000:.0f})"
     else:
+        outcome = GraspOutcome.held
         reason = f"held: rose {rise * 1000:.1f} mm with the hand, slipped {slip * 1000:.1f} mm"
-    ok = reason.startswith("held")
-    return GraspVerdict(ok, reason, rise * 1000, slip * 1000, len(ph.collisions), ph.time)
+    return GraspVerdict(
+        outcome == GraspOutcome.held,
+        outcome,
+        reason,
+        rise * 1000,
+        slip * 1000,
+        len(ph.collisions),
+        ph.time,
+    )

@@ -17,12 +17,13 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from enum import StrEnum
 from typing import NamedTuple
 
 import numpy as np
 
 from drivers.base import Driver
-from drivers.errors import DriverError
+from drivers.errors import DriverError, DriverLost
 from drivers.hand import HAND_OPEN, STROKE, width_of
 from perception import Scene
 from twin.errors import TwinError
@@ -31,7 +32,7 @@ from twin.kinematics import ArmKinematics
 from twin.robot import ARM_JOINTS
 from twin.world import World
 
-from .approach import ApproachTick, plan_approach, stream_approach
+from .approach import ApproachContact, ApproachTick, plan_approach, stream_approach
 from .config import ServoConfig
 from .grasp import (
     CLOSE_SECONDS,
@@ -44,15 +45,31 @@ from .grasp import (
     predict,
 )
 from .run_folder import PhaseRow
-from .servo import Interrupted, ServoLoop, ServoResult, hold_after_interrupt
+from .servo import Interrupted, ServoLoop, ServoResult, ServoStatus, hold_after_interrupt
 from .tick import Tick
+
+
+class PickStatus(StrEnum):
+    """How a pick ended: what decisions read (the reason only describes it)."""
+
+    grasped = "grasped"
+    hand_occupied = "hand-occupied"
+    approach_blocked = "approach-blocked"  # no path: nothing touched
+    approach_contact = "approach-contact"  # the twin saw the arm touching on the approach
+    servo_stopped = "servo-stopped"
+    grasp_blocked = "grasp-blocked"
+    contact = "contact"
+    slipped = "slipped"
+    arm_fault = "arm-fault"
+    driver_lost = "driver-lost"
+    driver_error = "driver-error"  # the driver refused a command: it is there, and said why
+    interrupted = "interrupted"
 
 
 class PickResult(NamedTuple):
     """How a pick ended."""
 
-    status: str  # grasped | hand-occupied | approach-blocked | servo-stopped | grasp-blocked
-    #            | contact | slipped | arm-fault | driver-lost | interrupted
+    status: PickStatus
     reason: str
     servo: ServoResult | None
     verdict: GraspVerdict | None
@@ -205,7 +222,7 @@ def run_pick(
     phase, servo, verdict = "approach", None, None
     started = time.monotonic()
 
-    def ended(status: str, reason: str) -> PickResult:  # the pick as far as it came
+    def ended(status: PickStatus, reason: str) -> PickResult:  # the pick as far as it came
         robot = len(phases) * period
         return PickResult(status, reason, servo, verdict, phases, robot, time.monotonic() - started)
 
@@ -237,7 +254,7 @@ def run_pick(
     try:
         if not open_hand and (held := held_width(driver)) is not None:
             return ended(
-                "hand-occupied",
+                PickStatus.hand_occupied,
                 f"the fingers rest at {held * 1000:.0f} mm, short of both stops: the hand may "
                 "hold something, which opening it would drop; take it out of the hand, or "
                 "pass --open-hand",
@@ -249,8 +266,10 @@ def run_pick(
             with driver.keep_alive(period):
                 path = plan_approach(world, kin, q_now, q_start)
             ticks = stream_approach(driver, world, kin, path, config, on_step=approached)
+        except ApproachContact as err:
+            return ended(PickStatus.approach_contact, str(err))
         except TwinError as err:
-            return ended("approach-blocked", str(err))
+            return ended(PickStatus.approach_blocked, str(err))
         check_arm(driver, "approach", last_step("approach"), faults)
         say(
             f"approach: {len(path) - 1} segment(s), {len(ticks)} steps, {len(ticks) * period:.2f} s"
@@ -259,8 +278,8 @@ def run_pick(
         servo = loop.run(driver, on_tick=on_tick)
         phases += [("servo", t) for t in servo.ticks]
         say(f"servo: {servo.status}, {servo.reason}")
-        if servo.status != "converged":
-            return ended("servo-stopped", servo.reason)
+        if servo.status != ServoStatus.converged:
+            return ended(PickStatus.servo_stopped, servo.reason)
         check_arm(driver, "servo", last_step("servo"), faults)
         phase, q_end = "grasp check in the twin", driver.read_state()
         try:
@@ -268,10 +287,10 @@ def run_pick(
                 plan = plan_grasp(world, kin, q_end, effort)
                 verdict = predict(truth or world.scene, plan)
         except TwinError as err:
-            return ended("grasp-blocked", str(err))
+            return ended(PickStatus.grasp_blocked, str(err))
         say(f"twin physics predicts: {verdict.reason}")
         if verdict.collisions:  # never command a motion the twin sees hit something
-            return ended("grasp-blocked", verdict.reason)
+            return ended(PickStatus.grasp_blocked, verdict.reason)
         driver.send_hand(plan.open_width, 100.0)
         hand_mm = plan.open_width * 1000
         if at_width(driver, plan.open_width):  # open since the start: nothing to wait for
@@ -290,17 +309,19 @@ def run_pick(
         stream("hold", [plan.lift[-1]] * _hold_steps(HOLD_SECONDS, period), hand_mm)
         say(f"hold: {HOLD_SECONDS:.1f} s")
     except _Stopped as err:
-        return ended("contact", str(err))
+        return ended(PickStatus.contact, str(err))
     except _ArmFault as err:
-        return ended("arm-fault", str(err))
-    except DriverError as err:
-        return ended("driver-lost", str(err))
+        return ended(PickStatus.arm_fault, str(err))
+    except DriverLost as err:
+        return ended(PickStatus.driver_lost, str(err))
+    except DriverError as err:  # a refused command: the driver is there and said why
+        return ended(PickStatus.driver_error, str(err))
     except Interrupted as stop:  # in the servo, which told the arm to hold
         servo = stop.result
         phases += [("servo", t) for t in servo.ticks]
-        raise Interrupted(ended("interrupted", servo.reason)) from stop
+        raise Interrupted(ended(PickStatus.interrupted, servo.reason)) from stop
     except KeyboardInterrupt as err:
         reason = f"stopped by the user during the {phase}; {hold_after_interrupt(driver)}"
-        raise Interrupted(ended("interrupted", reason)) from err
-    status = "grasped" if verdict.grasped else "slipped"
+        raise Interrupted(ended(PickStatus.interrupted, reason)) from err
+    status = PickStatus.grasped if verdict.grasped else PickStatus.slipped
     return ended(status, verdict.reason)

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable
+from enum import StrEnum
 from typing import NamedTuple
 
 import numpy as np
@@ -37,10 +38,21 @@ from .tick import Tick
 CV_TWIST = np.kron(np.eye(2), MJ_TO_CV)  # MuJoCo-camera twist -> OpenCV-camera twist
 
 
+class ServoStatus(StrEnum):
+    """How a servo run ended: what decisions read (the reason only describes it)."""
+
+    converged = "converged"
+    step_limit = "step-limit"
+    contact = "contact"
+    qp_infeasible = "qp-infeasible"
+    driver_lost = "driver-lost"
+    interrupted = "interrupted"
+
+
 class ServoResult(NamedTuple):
     """How a run ended."""
 
-    status: str  # converged | step-limit | contact | qp-infeasible | driver-lost | interrupted
+    status: ServoStatus
     reason: str
     ticks: list[Tick]
     first_image: np.ndarray
@@ -186,13 +198,13 @@ class ServoLoop:
                 try:
                     q = driver.read_state()
                 except DriverLost as err:
-                    return ServoResult("driver-lost", str(err), ticks, first, final)
+                    return ServoResult(ServoStatus.driver_lost, str(err), ticks, first, final)
                 world.set_arm(q)
                 contacts = world.robot_contacts()
                 if contacts:
                     robot, other, depth = contacts[0]
                     return ServoResult(
-                        "contact",
+                        ServoStatus.contact,
                         f"{robot} touches {other} ({depth * 1000:.1f} mm deep)",
                         ticks,
                         first,
@@ -227,7 +239,7 @@ class ServoLoop:
                     try:
                         driver.send_command(ARM_JOINTS, command, cfg.period)
                     except DriverLost as err:
-                        return ServoResult("driver-lost", str(err), ticks, first, final)
+                        return ServoResult(ServoStatus.driver_lost, str(err), ticks, first, final)
                 t5 = time.perf_counter()
                 err_p, err_r = pose_error(cam, self.goal_pose)
                 twist = J @ res.dq
@@ -256,20 +268,24 @@ class ServoLoop:
                 if on_tick is not None:
                     on_tick(tick)
                 if not res.ok:
-                    return ServoResult("qp-infeasible", res.reason, ticks, first, final)
+                    return ServoResult(ServoStatus.qp_infeasible, res.reason, ticks, first, final)
                 if (
                     np.linalg.norm(twist[:3]) < cfg.stop_translation
                     and np.linalg.norm(twist[3:]) < cfg.stop_rotation
                     and diff < cfg.stop_image
                 ):
                     return ServoResult(
-                        "converged", f"converged in {it + 1} iterations", ticks, first, final
+                        ServoStatus.converged,
+                        f"converged in {it + 1} iterations",
+                        ticks,
+                        first,
+                        final,
                     )
                 best = min(best, (diff, it))
                 settled = cfg.settle_window and it - best[1] >= cfg.settle_window
                 if settled and diff < cfg.stop_image:
                     return ServoResult(
-                        "converged",
+                        ServoStatus.converged,
                         f"settled in {it + 1} iterations: the image matches and came no closer in "
                         f"{cfg.settle_window}",
                         ticks,
@@ -278,7 +294,7 @@ class ServoLoop:
                     )
                 driver.advance(cfg.period)
             return ServoResult(
-                "step-limit",
+                ServoStatus.step_limit,
                 f"not converged after {cfg.max_iterations} iterations",
                 ticks,
                 first,
@@ -287,4 +303,6 @@ class ServoLoop:
         except KeyboardInterrupt as err:
             held = hold_after_interrupt(driver)
             reason = f"stopped by the user at servo iteration {len(ticks)}; {held}"
-            raise Interrupted(ServoResult("interrupted", reason, ticks, first, final)) from err
+            raise Interrupted(
+                ServoResult(ServoStatus.interrupted, reason, ticks, first, final)
+            ) from err

@@ -9,7 +9,7 @@ import mujoco
 import numpy as np
 import pytest
 
-from control.grasp import GraspError, plan_grasp, predict
+from control.grasp import GraspError, GraspOutcome, plan_grasp, predict
 from drivers.hand import HAND_OPEN, finger_angles
 from perception import Scene, scene_from_dict
 from twin.goal import goal_pose
@@ -65,7 +65,7 @@ def test_closing_at_the_goal_lifts_and_holds(shape) -> None:
     plan = plan_grasp(world, kin, q)
     assert plan.depth > 0.02  # the pre-grasp pose alone leaves the pads above the target
     v = predict(scene, plan)
-    assert v.grasped, v.reason
+    assert v.grasped and v.outcome == GraspOutcome.held, v.reason
     assert v.rise_mm >= 45 and v.slip_mm < 5 and v.collisions == 0
 
 
@@ -86,7 +86,8 @@ def test_a_weak_close_is_reported_as_a_drop() -> None:
     v = predict(scene, plan_grasp(world, kin, q, effort=2.0))
     assert not v.grasped
     assert v.rise_mm < 45 or v.slip_mm > 5
-    assert v.reason.startswith(("dropped", "slipped"))
+    # the outcome the pick decides by follows from the numbers, not from the reason's words
+    assert v.outcome == (GraspOutcome.dropped if v.rise_mm < 45 else GraspOutcome.slipped)
 
 
 def _move_with_a_forward_pass_per_step(ph: GraspPhysics, q_to: np.ndarray, seconds: float):

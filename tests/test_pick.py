@@ -379,3 +379,39 @@ def test_the_arm_waits_for_the_preshape_only_while_the_fingers_are_not_there() -
         assert result.status == "grasped", result.reason
         waits[name] = sum(phase == "preshape" for phase, _ in result.phases)
     assert waits == {"open": 0, "unknown": round(PRESHAPE_SECONDS / CONFIG.period)}
+
+
+def test_a_pick_whose_arm_starts_in_contact_is_an_approach_contact() -> None:
+    """A pillar around the hand at home: approach-contact, not a blocked plan; nothing sent.
+
+    The evaluation counts approach collisions by this status, not by the reason's words.
+    """
+    from control.pick import PickStatus, run_pick
+
+    world = World(scene_from_dict(BASE))
+    world.set_arm(np.array(LARM_HOME))
+    hand = world.camera_pose()[:3, 3]
+    d = json.loads(json.dumps(BASE))
+    d["objects"][0]["position"][:2] = [0.5, -0.05]  # the target away from under the hand
+    top = d["table"]["height"]
+    height = hand[2] - top + 0.03  # a pillar from the table to just above the wrist camera
+    d["objects"].append(
+        {
+            "id": "block",
+            "kind": "box",
+            "role": "obstacle",
+            "size": [0.12, 0.12, height],
+            "position": [hand[0], hand[1], top + height / 2],
+            "quaternion": [1, 0, 0, 0],
+        }
+    )
+    world = World(scene_from_dict(d))
+    kin = ArmKinematics(locked=world.data.qpos.copy())
+    q0, loop = prepare_session(World(scene_from_dict(BASE)), kin, OraclePolicy, CONFIG, None)
+    try:
+        with MockDriver(LARM_HOME) as arm:
+            result = run_pick(world, kin, loop, q0, arm, CONFIG)
+    finally:
+        loop.close()
+    assert result.status == PickStatus.approach_contact, result.reason
+    assert "touches" in result.reason and result.phases == []

@@ -164,8 +164,14 @@ def test_capture_with_another_cameras_calibration_is_refused(tmp_path: Path) -> 
     camera = frames[0].camera.model_copy(update={"T_world_camera": pose})
     save_calibration(
         Calibration(
-            method="table", camera=camera, serial="222222222222", residual_mm=0.3,
-            residual_deg=0.02, reprojection_px=0.1, frames=1, date=dt.datetime.now(dt.UTC),
+            method="table",
+            camera=camera,
+            serial="222222222222",
+            residual_mm=0.3,
+            residual_deg=0.02,
+            reprojection_px=0.1,
+            frames=1,
+            date=dt.datetime.now(dt.UTC),
         ),  # fmt: skip
         calibration,
     )
