@@ -1,9 +1,11 @@
 """The driver interface every robot backend implements.
 
 The servo loop and ``drivers serve`` only use these methods, so the in-process mock, the HIRO
-driver and the bus proxy are interchangeable. ``send_command`` returns what was actually
-applied after the safety clamp; each implementation applies :func:`drivers.safety.clamp_command`
-with its own limits, and :func:`drivers.hand.validate_hand` to every hand command.
+driver and the bus proxy are interchangeable. ``send_command`` is the base class's own: it
+applies :func:`drivers.safety.clamp_command` with the driver's limits from where its arm is, then
+hands the clamped target to the implementation's ``_execute``, and returns what it executed. A
+subclass cannot skip the clamp: defining ``send_command`` is refused when the class is made.
+Every hand command goes through :func:`drivers.hand.validate_hand`.
 """
 
 from __future__ import annotations
@@ -18,7 +20,7 @@ import numpy as np
 from .errors import NotConnectedError
 from .hand import HandCommand
 from .limits import LARM_LIMITS, JointLimit
-from .safety import Clamped
+from .safety import Clamped, clamp_command
 
 
 class DriverKind(StrEnum):
@@ -42,6 +44,14 @@ class Driver(ABC):
         self.limits = tuple(limits)
         self.joint_names = tuple(j.name for j in self.limits)
 
+    def __init_subclass__(cls, **kwargs: object) -> None:
+        super().__init_subclass__(**kwargs)
+        if "send_command" in vars(cls):
+            raise TypeError(
+                f"{cls.__name__} defines send_command: a driver implements _execute, and the "
+                "safety clamp in Driver.send_command is not its to skip"
+            )
+
     @abstractmethod
     def connect(self) -> None:
         """Start talking to the arm."""
@@ -64,9 +74,28 @@ class Driver(ABC):
     def read_state(self) -> np.ndarray:
         """Measured joint positions [rad], in ``joint_names`` order."""
 
-    @abstractmethod
     def send_command(self, names: Sequence[str], position: Sequence[float], dt: float) -> Clamped:
-        """Execute a position target to be reached within ``dt`` [s]; returns what was applied."""
+        """Clamp a position target to this driver's limits and caps, then execute it in ``dt`` [s].
+
+        The step is bounded from :meth:`_clamp_origin` (where the arm is). Returns what was
+        executed and which joints were clipped.
+
+        Raises:
+            CommandRejected: wrong joint names or count, a non-finite value, or an arm
+                position that is not finite.
+        """
+        self.require_connected()
+        applied = clamp_command(names, position, self._clamp_origin(), self.limits, dt)
+        self._execute(applied.position, dt)
+        return applied
+
+    @abstractmethod
+    def _clamp_origin(self) -> Sequence[float]:
+        """Where the arm is [rad]: what the velocity caps bound a step from."""
+
+    @abstractmethod
+    def _execute(self, position: tuple[float, ...], dt: float) -> None:
+        """Move towards ``position`` [rad], already clamped, to be reached within ``dt`` [s]."""
 
     @abstractmethod
     def send_hand(self, width: float, effort: float) -> HandCommand:

@@ -17,7 +17,7 @@ from __future__ import annotations
 import json
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from contextlib import contextmanager
 
 import numpy as np
@@ -40,7 +40,6 @@ from .protocol import (
     encode_command,
     encode_hand,
 )
-from .safety import Clamped
 
 #: Largest difference between the driver's newest state stamp and this host's clock, the wire's
 #: latency included [s]. The driver drops commands stamped more than 0.25 s before its own now
@@ -291,21 +290,25 @@ class BusDriver(SessionDriver):
             self._hand_pub.put(payload, attachment=att.pack())
         return cmd
 
-    def send_command(self, names: Sequence[str], position: Sequence[float], dt: float) -> Clamped:
-        """Publish a position target, stamped with the state it was computed from.
+    def _clamp_origin(self) -> np.ndarray:
+        """The newest measured arm (without taking it as the state a command is computed from)."""
+        with self._cond:
+            assert self._arm is not None  # connect waited for a state
+            return self._arm.copy()
 
-        The remote driver clamps it; what it applied shows in the next joint states.
+    def _execute(self, position: tuple[float, ...], dt: float) -> None:
+        """Publish the clamped target, stamped with the state it was computed from.
+
+        The remote driver clamps it again with its own limits; where the arm went shows in the
+        next joint states.
         """
-        self.require_connected()
-        target = tuple(float(p) for p in position)
-        payload = encode_command(names, target, dt, self._used_stamp, self.cfg.distro)
+        payload = encode_command(self.joint_names, position, dt, self._used_stamp, self.cfg.distro)
         with self._send:
             self._seq += 1
             self._pub.put(
                 payload, attachment=Attachment(self._seq, self.clock_ns(), self.gid).pack()
             )
-            self._last_target = (tuple(names), target)
-        return Clamped(target, ())
+            self._last_target = (self.joint_names, position)
 
     @contextmanager
     def keep_alive(self, period: float) -> Iterator[None]:

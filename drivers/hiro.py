@@ -38,7 +38,6 @@ from .errors import DriverLost, MalformedMessage
 from .hand import HAND_JOINTS, HandCommand, validate_hand
 from .limits import LARM_LIMITS, JointLimit
 from .protocol import decode_state, encode_command, encode_hand
-from .safety import Clamped, clamp_command
 
 
 class HiroConfig(BaseModel):
@@ -152,11 +151,13 @@ class HiroDriver(SessionDriver):
         )
         self._pub.put(payload)
 
-    def send_command(self, names: Sequence[str], position: Sequence[float], dt: float) -> Clamped:
-        """Clamp to this driver's limits and caps, then send it as a one-point trajectory."""
-        applied = clamp_command(names, position, self.read_state(), self.limits, dt)
-        self._publish(applied.position, dt)
-        return applied
+    def _clamp_origin(self) -> np.ndarray:
+        """The robot's measured arm."""
+        return self.read_state()
+
+    def _execute(self, position: tuple[float, ...], dt: float) -> None:
+        """Send the clamped target as a one-point trajectory."""
+        self._publish(position, dt)
 
     def send_hand(self, width: float, effort: float) -> HandCommand:
         """Check a hand command and send it to the robot PC's hand relay."""

@@ -17,7 +17,6 @@ import numpy as np
 from .base import Driver
 from .hand import FINGER_VELOCITY, HAND_OPEN, HandCommand, proximal_angle, validate_hand
 from .limits import LARM_LIMITS, JointLimit
-from .safety import Clamped, clamp_command
 
 
 class MockDriver(Driver):
@@ -85,12 +84,13 @@ class MockDriver(Driver):
             else self._q.copy()
         )
 
-    def send_command(self, names: Sequence[str], position: Sequence[float], dt: float) -> Clamped:
-        """Clamp and accept a position target to reach within ``dt`` [s]; returns what applies."""
-        self.require_connected()
-        applied = clamp_command(names, position, self._q, self.limits, dt)
-        self._target = np.array(applied.position)
-        return applied
+    def _clamp_origin(self) -> np.ndarray:
+        """The simulated arm's true position."""
+        return self._q
+
+    def _execute(self, position: tuple[float, ...], dt: float) -> None:
+        """Track ``position`` from the next :meth:`advance` on."""
+        self._target = np.array(position)
 
     def send_hand(self, width: float, effort: float) -> HandCommand:
         """Validate a hand command and start the fingers towards it."""

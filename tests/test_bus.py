@@ -340,3 +340,31 @@ def test_ten_connects_pass_beside_two_cpu_bound_processes() -> None:
             p.wait()
     assert len(offsets) == 10
     assert all(c.low <= 0.0 <= c.high and abs(c.estimate) < 0.1 for c in offsets)
+
+
+def test_no_driver_can_skip_the_clamp() -> None:
+    """A driver class of its own send_command is refused when the class is made."""
+    from drivers.base import Driver
+
+    with pytest.raises(TypeError, match="defines send_command"):
+
+        class Reckless(MockDriver):
+            def send_command(self, names, position, dt):
+                return super().send_command(names, position, dt)
+
+    assert Driver.send_command is MockDriver.send_command
+
+
+def test_over_the_bus_what_is_sent_is_what_the_clamp_allows() -> None:
+    """A target past the upper limits: the controller sends, and records, the clamped target.
+
+    Within the limits and one velocity-capped step of the measured arm, never the request.
+    """
+    cfg = BusConfig(endpoint=free_loopback_endpoint())
+    caps = np.array([j.velocity for j in LARM_LIMITS])
+    with embedded_mock(HOME, cfg) as server, BusDriver(cfg) as client:
+        q = client.read_state()
+        sent = np.array(client.send_command(NAMES, UPPER + 1.0, 0.08).position)
+        wait_for(lambda: server.stats["applied"] == 1)
+    assert np.all(sent <= UPPER) and np.all(np.abs(sent - q) <= caps * 0.08 + 1e-12)
+    assert not np.allclose(sent, UPPER + 1.0)
