@@ -157,7 +157,7 @@ def servo(
     _interruptible()
     try:
         result, rrd = servo_run(run, seed, record, progress)
-    except (PerceptionError, TwinError, TelemetryError, DriverError, ValueError) as err:
+    except (PerceptionError, TwinError, TelemetryError, DriverError) as err:
         _fail(str(err))
     except KeyboardInterrupt:
         _stop("interrupted while the arm was not moving", 130)
@@ -240,7 +240,7 @@ def pick(
     _interruptible()
     try:
         result = pick_run(run, effort, print, progress, open_hand)
-    except (PerceptionError, TwinError, TelemetryError, DriverError, ValueError) as err:
+    except (PerceptionError, TwinError, TelemetryError, DriverError) as err:
         _fail(str(err))
     except KeyboardInterrupt:
         _stop("interrupted while the arm was not moving", 130)

@@ -87,3 +87,25 @@ def test_servo_against_a_separate_driver_process(tmp_path: Path) -> None:
         driver.terminate()
         out, _ = driver.communicate(timeout=10)
     assert driver.returncode == 0 and "stopped:" in out
+
+
+def test_a_bug_during_a_run_is_not_called_bad_input(tmp_path: Path, monkeypatch) -> None:
+    """A ValueError from inside the loop (a shape mismatch) is a bug, not bad input: exit 1.
+
+    Before, any ValueError during a run was reported as bad input with exit 2. An unknown
+    --rerun mode still is bad input.
+    """
+    from typer.testing import CliRunner
+
+    import control.servo
+    from control.cli import app
+
+    def broken(current, goal):
+        raise ValueError("operands could not be broadcast together with shapes (3,) (4,)")
+
+    monkeypatch.setattr(control.servo, "pose_error", broken)
+    out = tmp_path / "run"
+    result = CliRunner().invoke(app, ["servo", "--policy", "oracle", "--out", str(out)])
+    assert result.exit_code == 1 and isinstance(result.exception, ValueError), result.output
+    bad = CliRunner().invoke(app, ["servo", "--rerun", "sideways", "--out", str(out)])
+    assert bad.exit_code == 2 and "--rerun 'sideways': use spawn" in bad.output

@@ -55,13 +55,13 @@ def open_stream(mode: str, run_dir: Path, app: str) -> Stream | None:
     server a viewer connects to); ``spawn`` (a viewer, where there is a display).
 
     Raises:
-        TelemetryError: spawn without a display, or the rerun CLI missing for serve.
-        ValueError: an unknown mode.
+        TelemetryError: an unknown mode, spawn without a display, or the rerun CLI missing for
+            serve.
     """
     if mode == "off":
         return None
     if mode not in ("save", "serve", "spawn") and not mode.endswith(".rrd"):
-        raise ValueError(f"--rerun {mode!r}: use spawn, serve, save, FILE.rrd or off")
+        raise TelemetryError(f"--rerun {mode!r}: use spawn, serve, save, FILE.rrd or off")
     import rerun as rr
 
     rec = rr.RecordingStream(f"twinservo_{app}", recording_id=f"{app}-{time.time_ns()}")
