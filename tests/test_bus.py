@@ -368,3 +368,26 @@ def test_over_the_bus_what_is_sent_is_what_the_clamp_allows() -> None:
         wait_for(lambda: server.stats["applied"] == 1)
     assert np.all(sent <= UPPER) and np.all(np.abs(sent - q) <= caps * 0.08 + 1e-12)
     assert not np.allclose(sent, UPPER + 1.0)
+
+
+def test_over_the_bus_no_setpoint_outruns_the_arms_velocity_limits(bus, arm_kinematics) -> None:
+    """A target 0.3 rad away on every joint in one 80 ms command: no setpoint outruns the arm.
+
+    Each 10 ms setpoint the driver gives the arm lies within the model's velocity limits of
+    where the arm was (the twin's limits: the driver's own copy is what is under test).
+    """
+    _, server, ctl = bus
+    steps = []
+    execute = server.driver._execute
+
+    def spy(position, dt):
+        steps.append((server.driver.position, np.array(position), dt))
+        execute(position, dt)
+
+    server.driver._execute = spy
+    ctl.put(1, HOME - 0.3)
+    wait_for(lambda: server.applied == [1])
+    time.sleep(0.3)
+    assert len(steps) > 10
+    for before, target, dt in steps:
+        assert np.all(np.abs(target - before) <= arm_kinematics.velocity * dt * (1 + 1e-9))

@@ -33,8 +33,14 @@ def _cvxopt(problem):
 
 
 def test_1000_random_states_stay_inside_limits_and_view(arm_kinematics) -> None:
-    """Random states and commands, many pushing into a limit: every step is feasible, optimal."""
+    """Random states and commands, many pushing into a limit: every step is feasible, optimal.
+
+    Judged against the arm's own limits (the model's, 20 mrad inside each) and half its
+    velocity over 0.1 s, not against the bounds the filter computed from them.
+    """
     kin = arm_kinematics
+    inner_lower, inner_upper = kin.lower + 0.02, kin.upper - 0.02
+    max_step = kin.velocity * 0.1 * 0.5
     limits = JointLimits(kin.lower, kin.upper, 0.02)
     step = StepLimit(kin.velocity, 0.1, 0.5)
     fov = FieldOfView(K, 0.05)
@@ -43,10 +49,10 @@ def test_1000_random_states_stay_inside_limits_and_view(arm_kinematics) -> None:
     solved = 0
     differences, excess = [], []
     for i in range(1000):
-        q = rng.uniform(limits.lower, limits.upper)
+        q = rng.uniform(inner_lower, inner_upper)
         if i % 4 == 0:  # park one joint on its margin and push into it
             j = rng.integers(6)
-            q[j] = limits.upper[j] if rng.random() < 0.5 else limits.lower[j]
+            q[j] = inner_upper[j] if rng.random() < 0.5 else inner_lower[j]
         J = kin.jacobian(q, local=True)
         v = rng.normal(0, 0.05, 6) * (5.0 if i % 4 == 0 else 1.0)
         e = rng.uniform(fov.box.lower, fov.box.upper)
@@ -54,8 +60,9 @@ def test_1000_random_states_stay_inside_limits_and_view(arm_kinematics) -> None:
         problem = build_filter_qp(v, J, limits.bounds(q), step.bounds(), view)
         res = qp.solve(problem)
         q_next = q + res.dq
-        assert np.all(q_next >= limits.lower - 1e-9) and np.all(q_next <= limits.upper + 1e-9)
-        assert np.all(np.abs(res.dq) <= step.max_step + 1e-9)
+        # exactly inside (to rounding): the solver's own tolerance is not the robot's
+        assert np.all(q_next >= inner_lower - 1e-12) and np.all(q_next <= inner_upper + 1e-12)
+        assert np.all(np.abs(res.dq) <= max_step * (1 + 1e-12))
         e_next = e + view.G @ res.dq
         assert np.all(e_next >= fov.box.lower - 1e-6) and np.all(e_next <= fov.box.upper + 1e-6)
         if res.ok:

@@ -209,3 +209,22 @@ def test_control_pick_against_a_held_arm_is_one_line_naming_the_holder(bus, tmp_
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "is held by raw_controller (zenoh session " in lines[0], lines
     assert server.applied == [] and server.stats["hand-applied"] == 0
+
+
+def test_a_controller_that_leaves_mid_trajectory_is_held_at_once(bus) -> None:
+    """Its tokens gone 0.3 s into a 3 s trajectory: held long before the trajectory's end.
+
+    The "no command" watchdog alone would have waited for the end; the hold is the presence
+    check's ("controller gone").
+    """
+    _, server, ctl = bus
+    ctl.put_raw(1, encode_trajectory(NAMES, _points(n=10, step=0.003, dt=0.3), 0))
+    wait_for(lambda: server.applied == [1])
+    time.sleep(0.3)
+    left = time.monotonic()
+    ctl.close()
+    wait_for(lambda: server.stats["held: controller gone"] == 1, timeout=2.0)
+    assert time.monotonic() - left < 1.5  # the trajectory had 2.7 s to go
+    q = server.driver.read_state()
+    time.sleep(0.2)
+    np.testing.assert_allclose(server.driver.read_state(), q, atol=1e-6)
