@@ -106,6 +106,31 @@ def production(tmp_path: Path):
         yield endpoint, server
 
 
+@pytest.fixture
+def bus():
+    """A mock driver on a free loopback port and a :class:`RawController` holding its arm.
+
+    Yields (bus config, the driver's server, the controller).
+    """
+    import time
+
+    import numpy as np
+
+    from control.embedded import embedded_mock, free_loopback_endpoint
+    from drivers.bus import BusConfig
+    from drivers.limits import LARM_HOME
+
+    cfg = BusConfig(endpoint=free_loopback_endpoint())
+    with embedded_mock(np.array(LARM_HOME), cfg) as server:
+        ctl = RawController(cfg)
+        deadline = time.monotonic() + 5.0
+        while not server.controller_present:
+            assert time.monotonic() < deadline, "the driver never saw the controller"
+            time.sleep(0.002)
+        yield cfg, server, ctl
+        ctl.close()
+
+
 class RawController:
     """A controller that publishes hand-made commands (sequence numbers and stamps of its choosing).
 

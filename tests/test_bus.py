@@ -23,7 +23,7 @@ from drivers.mock import MockDriver
 from drivers.protocol import Attachment, encode_command
 from drivers.server import DriverServer
 
-from .conftest import ROOT, RawController, driver_process
+from .conftest import ROOT, driver_process
 
 NAMES = tuple(j.name for j in LARM_LIMITS)
 LOWER = np.array([j.lower for j in LARM_LIMITS])
@@ -38,16 +38,6 @@ def wait_for(predicate, timeout: float = 2.0) -> float:
         assert time.monotonic() - start < timeout, "timed out"
         time.sleep(0.002)
     return time.monotonic() - start
-
-
-@pytest.fixture
-def bus():
-    cfg = BusConfig(endpoint=free_loopback_endpoint())
-    with embedded_mock(HOME, cfg) as server:
-        ctl = RawController(cfg)
-        wait_for(lambda: server.controller_present)
-        yield cfg, server, ctl
-        ctl.close()
 
 
 def test_out_of_order_and_duplicate_commands_are_dropped(bus) -> None:

@@ -192,19 +192,29 @@ def test_no_board_is_one_line_exit_2(tmp_path: Path) -> None:
     assert not out.exists()
 
 
+def _table_calibration(**fields) -> Calibration:
+    """A table calibration of CAMERA at the identity pose, dated 2026-01-01, with ``fields``."""
+    import datetime as dt
+
+    return Calibration(
+        **{
+            "method": "table",
+            "camera": CAMERA.model_copy(update={"T_world_camera": np.eye(4).tolist()}),
+            "residual_mm": 0.5,
+            "residual_deg": 0.05,
+            "reprojection_px": 0.1,
+            "frames": 1,
+            "date": dt.datetime(2026, 1, 1, tzinfo=dt.UTC),
+            **fields,
+        }
+    )
+
+
 def test_calibration_warnings_for_poor_and_stale() -> None:
     """A poor residual and a camera bump after the date are both said."""
     import datetime as dt
 
-    cal = Calibration(
-        method="table",
-        camera=CAMERA.model_copy(update={"T_world_camera": np.eye(4).tolist()}),
-        residual_mm=3.0,
-        residual_deg=0.05,
-        reprojection_px=0.1,
-        frames=1,
-        date=dt.datetime(2026, 1, 1, tzinfo=dt.UTC),
-    )
+    cal = _table_calibration(residual_mm=3.0)
     bump = dt.datetime(2026, 2, 1, tzinfo=dt.UTC)
     w = cal.warnings([bump])
     assert len(w) == 2 and "3.00 mm" in w[0] and "predates the camera bump" in w[1]
@@ -319,20 +329,11 @@ def test_a_bumped_camera_is_noticed_and_recorded_beside_the_calibration(tmp_path
 )
 def test_a_calibration_from_the_future_or_with_nan_is_refused(tmp_path, change, message) -> None:
     """A date in 2099 or a NaN anywhere: one line naming the file and the field, not accepted."""
-    import datetime as dt
     import json
 
     from perception.calibration import CalibrationFileError, load_calibration
 
-    good = Calibration(
-        method="table",
-        camera=CAMERA.model_copy(update={"T_world_camera": np.eye(4).tolist()}),
-        residual_mm=0.5,
-        residual_deg=0.05,
-        reprojection_px=0.1,
-        frames=1,
-        date=dt.datetime(2026, 1, 1, tzinfo=dt.UTC),
-    )
+    good = _table_calibration()
     path = tmp_path / "calibration.json"
     path.write_text(json.dumps({**good.model_dump(mode="json"), **change}))
     with pytest.raises(CalibrationFileError) as err:
@@ -343,20 +344,9 @@ def test_a_calibration_from_the_future_or_with_nan_is_refused(tmp_path, change, 
 
 def test_another_cameras_calibration_is_refused() -> None:
     """Frames of camera B with camera A's calibration: refused naming both serials."""
-    import datetime as dt
-
     from perception.calibration import CalibrationFileError
 
-    cal = Calibration(
-        method="table",
-        camera=CAMERA.model_copy(update={"T_world_camera": np.eye(4).tolist()}),
-        serial="123456789012",
-        residual_mm=0.5,
-        residual_deg=0.05,
-        reprojection_px=0.1,
-        frames=1,
-        date=dt.datetime(2026, 1, 1, tzinfo=dt.UTC),
-    )
+    cal = _table_calibration(serial="123456789012")
     cal.check_camera(CAMERA, "rec.db3", "123456789012")
     cal.check_camera(CAMERA, "folder", None)  # a folder of frames names no camera
     with pytest.raises(CalibrationFileError, match="camera 987654321098, the calibration is of"):

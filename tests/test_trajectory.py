@@ -24,16 +24,6 @@ HOME = np.array(LARM_HOME)
 CAPS = np.array([j.velocity for j in LARM_LIMITS])
 
 
-@pytest.fixture
-def bus():
-    cfg = BusConfig(endpoint=free_loopback_endpoint())
-    with embedded_mock(HOME, cfg) as server:
-        ctl = RawController(cfg)
-        wait_for(lambda: server.controller_present)
-        yield cfg, server, ctl
-        ctl.close()
-
-
 def _points(n: int = 5, step: float = 0.005, dt: float = 0.2) -> list[tuple[np.ndarray, float]]:
     """``n`` points moving joints 0-2 by ``step`` rad each ``dt`` s (0.025 rad/s by default)."""
     direction = np.array([1.0, -1.0, 1.0, 0.0, 0.0, 0.0])
