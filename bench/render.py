@@ -21,6 +21,7 @@ import numpy as np  # noqa: E402
 from bench.results_io import write_json  # noqa: E402
 from perception import load_scene  # noqa: E402
 from twin.camera import CameraRenderer  # noqa: E402
+from twin.examples import EXAMPLE_SCENE  # noqa: E402
 from twin.robot import CAMERA_NAME  # noqa: E402
 from twin.world import World  # noqa: E402
 
@@ -71,7 +72,7 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=200)
     parser.add_argument("--json", type=Path, default=ROOT / "bench" / "results" / "render.json")
     args = parser.parse_args()
-    world = World(load_scene(ROOT / "fixtures" / "scenes" / "example" / "scene.json"))
+    world = World(load_scene(EXAMPLE_SCENE))
     rows = []
     for w, h, note in SIZES:
         r = time_renders(world, w, h, args.frames)

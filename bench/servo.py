@@ -7,7 +7,7 @@ Usage: .venv/bin/python bench/servo.py [--policy learned|oracle|ibvs] [--session
 ``--preset paper`` times the paper's sizes instead: 640x480 renders and FlowNet-sized networks
 (untrained weights: the time, not the motion, is measured) for a few iterations per session.
 
-Sessions start from seeded Range 1 poses on fixtures/scenes/target_only (no obstacle: the
+Sessions start from seeded Range 1 poses on twin/scenes/target_only.json (no obstacle: the
 oracle stalls with obstacles, see the README), the mock arm in process and paced as the robot
 is (:class:`PacedMock`), telemetry saved to a temporary .rrd. With no obstacle no step needs
 G, so CNN_avoid never runs here; `control evaluate` (0-3 obstacles) times the steps where it
@@ -44,12 +44,13 @@ from control.session import random_start  # noqa: E402
 from control.telemetry import servo_blueprint  # noqa: E402
 from drivers.mock import MockDriver  # noqa: E402
 from perception import load_scene  # noqa: E402
+from twin.examples import TARGET_ONLY_SCENE  # noqa: E402
 from twin.goal import goal_pose  # noqa: E402
 from twin.kinematics import ArmKinematics  # noqa: E402
 from twin.telemetry import telemetry_session  # noqa: E402
 from twin.world import World  # noqa: E402
 
-SCENE = ROOT / "fixtures" / "scenes" / "target_only" / "scene.json"
+SCENE = TARGET_ONLY_SCENE
 
 
 def paper_policy(device: str = "cpu") -> Callable[[np.ndarray], LearnedPolicy]:

@@ -33,13 +33,13 @@ from bench.results_io import write_json  # noqa: E402
 from control.cli import app  # noqa: E402
 from control.embedded import free_loopback_endpoint  # noqa: E402
 from drivers.bus import BusConfig, open_session  # noqa: E402
+from twin.examples import EXAMPLE_SCENE  # noqa: E402
 
 DROPS = (
     "malformed", "rejected", "duplicate", "out-of-order", "sequence-jump", "stale", "future",
     "not-holder", "hand-malformed", "hand-rejected", "hand-duplicate", "hand-out-of-order",
     "hand-sequence-jump", "hand-stale", "hand-future", "hand-not-holder",
 )  # fmt: skip
-SCENE = ROOT / "fixtures" / "scenes" / "example" / "scene.json"
 
 
 def rss_mb(pid: int) -> float:
@@ -61,7 +61,7 @@ def driver_stats(cfg: BusConfig) -> dict[str, int]:
 
 def one_pick(endpoint: str, out: Path) -> dict:
     """One `control pick --connect`; its pick.json (status, robot and wall time)."""
-    args = ["pick", "--driver", "mock", "--connect", endpoint, "--scene", str(SCENE)]
+    args = ["pick", "--driver", "mock", "--connect", endpoint, "--scene", str(EXAMPLE_SCENE)]
     try:
         app([*args, "--out", str(out), "--rerun", "off"], standalone_mode=False)
     except typer.Exit:

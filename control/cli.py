@@ -11,6 +11,7 @@ import typer
 
 from drivers.base import DriverKind
 from twin.choices import Network, Preset
+from twin.examples import EXAMPLE_SCENE, TARGET_ONLY_SCENE
 
 from .choices import Device, PolicyName, Precision, Task
 
@@ -31,7 +32,7 @@ PolicyOpt = Annotated[
     typer.Option(help="where v_g and G come from: learned (the networks), oracle or ibvs"),
 ]
 SceneOpt = Annotated[Path, typer.Option(help="scene.json of the table")]
-TARGET_ONLY = Path("fixtures/scenes/target_only/scene.json")
+
 ModelOpt = Annotated[Path | None, typer.Option(help="learned: folder of approach/avoid networks")]
 ConnectOpt = Annotated[
     str | None,
@@ -55,12 +56,12 @@ def main() -> None:
 
 @app.command()
 def goal(
-    scene: str = "fixtures/scenes/example/scene.json",
+    scene: Annotated[Path, typer.Option(help="scene.json of the table")] = EXAMPLE_SCENE,
 ) -> None:
     """Print the pre-grasp goal of a scene: camera pose and left-arm joint angles.
 
     Examples:
-        control goal --scene fixtures/scenes/example/scene.json
+        control goal --scene runs/cap/scene.json
     """
     import numpy as np
 
@@ -86,7 +87,7 @@ def goal(
 @app.command()
 def servo(
     driver: DriverOpt = DriverKind.mock,
-    scene: SceneOpt = TARGET_ONLY,
+    scene: SceneOpt = TARGET_ONLY_SCENE,
     policy: PolicyOpt = PolicyName.learned,
     model: ModelOpt = None,
     device: DeviceOpt = Device.cpu,
@@ -177,7 +178,7 @@ def servo(
 @app.command()
 def pick(
     driver: DriverOpt = DriverKind.mock,
-    scene: SceneOpt = TARGET_ONLY,
+    scene: SceneOpt = TARGET_ONLY_SCENE,
     policy: PolicyOpt = PolicyName.learned,
     model: ModelOpt = None,
     device: DeviceOpt = Device.cpu,
@@ -211,7 +212,7 @@ def pick(
 
     Examples:
         control pick --driver mock
-        control pick --driver mock --scene fixtures/scenes/example/scene.json --out runs/p1
+        control pick --driver mock --scene runs/cap/scene.json --out runs/p1
         drivers serve --driver mock & control pick --driver mock --connect tcp/127.0.0.1:7447
     """
     import numpy as np
@@ -261,7 +262,7 @@ def calibrate_hand_command(
     serial: Annotated[str | None, typer.Option(help="the RealSense (default: the first)")] = None,
     scene: Annotated[
         Path, typer.Option(help="scene.json of what is on the table (for collision-free moves)")
-    ] = Path("fixtures/scenes/target_only/scene.json"),
+    ] = TARGET_ONLY_SCENE,
     poses: Annotated[int, typer.Option(min=10, help="joint states to visit")] = 15,
     squares: Annotated[str, typer.Option(help="board squares along x,y")] = "5,4",
     square: Annotated[float, typer.Option(help="square side [m]")] = 0.03,

@@ -16,9 +16,9 @@ from pathlib import Path  # noqa: E402
 import pytest  # noqa: E402
 
 from perception import Scene, scene_from_dict  # noqa: E402
+from twin.examples import EXAMPLE_SCENE  # noqa: E402, F401 (the tests' example scene)
 
 ROOT = Path(__file__).resolve().parents[1]
-EXAMPLE_SCENE = ROOT / "fixtures" / "scenes" / "example" / "scene.json"
 
 
 def _cli(module: str, args: tuple[str, ...], timeout: float, env: dict | None):

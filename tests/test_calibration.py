@@ -28,6 +28,7 @@ from perception.charuco import (
 )
 from perception.rgbd import CameraJson, RGBDFrame
 from twin.calibration import add_board, cv_look_at, random_table_view, render_cell, sensor_colour
+from twin.examples import TARGET_ONLY_SCENE
 from twin.goal import goal_pose
 from twin.ik import solve_ik
 from twin.kinematics import ArmKinematics
@@ -228,9 +229,7 @@ def test_eye_to_hand_with_the_robot_over_the_bus_within_2mm_02deg() -> None:
     The mock's joint states carry encoder-level noise; the board is rendered where the arm
     truly is. The camera comes out within 2 mm / 0.2 deg of truth, every pose's residual named.
     """
-    scene = scene_from_dict(
-        json.loads((ROOT / "fixtures/scenes/target_only/scene.json").read_text())
-    )
+    scene = scene_from_dict(json.loads(TARGET_ONLY_SCENE.read_text()))
     world = World(scene)
     kin = ArmKinematics(locked=world.data.qpos.copy())
     goal = goal_pose(world, kin)

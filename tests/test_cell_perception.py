@@ -13,6 +13,7 @@ from perception.pipeline import perceive_frames
 from perception.rgbd import load_folder
 from twin.capture import capture
 from twin.cell_camera import robot_mask
+from twin.examples import TARGET_ONLY_SCENE
 from twin.rgbd_fixtures import (
     CAMERA_LOOK_AT,
     CAMERA_POSITION,
@@ -137,7 +138,7 @@ def test_a_fit_touching_the_robot_names_it_and_keeps_the_overlay(tmp_path: Path)
     truth = json.loads((FIXTURE / "truth.json").read_text())
     obstacle = next(o for o in truth["scene"]["objects"] if o["id"] == "obstacle_0")
     top = obstacle["position"][2] + obstacle["size"][2] / 2
-    world = World(load_scene(ROOT / "fixtures" / "scenes" / "target_only" / "scene.json"))
+    world = World(load_scene(TARGET_ONLY_SCENE))
     kin = ArmKinematics(locked=world.data.qpos.copy())
     pose = look_down_pose(np.array([*obstacle["position"][:2], top]), 0.0)
     q = solve_ik(kin, pose, seeds=[world.arm_q], position_tol=3e-3, rotation_tol=0.05).q

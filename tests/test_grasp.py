@@ -12,15 +12,14 @@ import pytest
 from control.grasp import GraspError, GraspOutcome, plan_grasp, predict
 from drivers.hand import HAND_OPEN, finger_angles
 from perception import Scene, scene_from_dict
+from twin.examples import TARGET_ONLY_SCENE
 from twin.goal import goal_pose
 from twin.grasp import FINGER_GEOMS, GraspPhysics
 from twin.ik import solve_ik
 from twin.kinematics import ArmKinematics
 from twin.world import World
 
-from .conftest import ROOT
-
-BASE = json.loads((ROOT / "fixtures/scenes/target_only/scene.json").read_text())
+BASE = json.loads(TARGET_ONLY_SCENE.read_text())
 
 
 def target_scene(kind: str, short: float, long_: float, height: float, yaw: float = 0.3) -> Scene:

@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 
 from perception import load_scene, scene_from_dict
+from twin.examples import SCENES
 from twin.robot import MODEL_DIR, ROBOT_XML, SCENE_XML, joint_table
 from twin.world import World
 
@@ -103,7 +104,7 @@ def _scenes() -> list[tuple[str, mujoco.MjModel]]:
         ("robot.xml", mujoco.MjModel.from_xml_path(str(ROBOT_XML))),
         ("scene.xml", mujoco.MjModel.from_xml_path(str(SCENE_XML))),
     ]
-    for path in sorted((ROOT / "fixtures" / "scenes").glob("*/scene.json")):
+    for path in sorted(SCENES.glob("*.json")):
         models.append((str(path.relative_to(ROOT)), World(load_scene(path)).model))
     return models
 

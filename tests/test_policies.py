@@ -26,6 +26,7 @@ from control.session import random_start
 from drivers.mock import MockDriver
 from perception import load_scene
 from twin.camera import CameraRenderer
+from twin.examples import EXAMPLE_SCENE, TARGET_ONLY_SCENE
 from twin.goal import goal_pose
 from twin.ik import solve_ik
 from twin.kinematics import ArmKinematics
@@ -33,10 +34,8 @@ from twin.pose import invert_difference, pose_difference
 from twin.ranges import RANGE_2B, sample_pose
 from twin.world import World
 
-from .conftest import ROOT
-
-TARGET_ONLY = ROOT / "fixtures" / "scenes" / "target_only" / "scene.json"
-WITH_OBSTACLE = ROOT / "fixtures" / "scenes" / "example" / "scene.json"
+TARGET_ONLY = TARGET_ONLY_SCENE
+WITH_OBSTACLE = EXAMPLE_SCENE
 
 
 @pytest.fixture(scope="module")

@@ -17,6 +17,7 @@ from drivers.protocol import Attachment, decode_command, decode_state
 from drivers.recording import read_recording, replay
 from drivers.safety import Clamped
 from perception import load_scene
+from twin.examples import TARGET_ONLY_SCENE
 from twin.goal import goal_pose
 from twin.kinematics import ArmKinematics
 from twin.robot import ARM_JOINTS
@@ -25,7 +26,7 @@ from twin.world import World
 from .conftest import ROOT
 
 RECORDING = ROOT / "fixtures" / "bus" / "mock_servo.mcap"
-SCENE = ROOT / "fixtures" / "scenes" / "target_only" / "scene.json"
+SCENE = TARGET_ONLY_SCENE
 HOME = np.array(LARM_HOME)
 
 

@@ -12,6 +12,7 @@ import typer
 from perception.scene import NOMINAL_TABLE
 
 from .choices import Network, Preset
+from .examples import EXAMPLE_SCENE
 
 app = typer.Typer(
     help="The HIRO twin in MuJoCo: spawn a scene, solve the pre-grasp goal, render wrist views.",
@@ -20,8 +21,6 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
     rich_markup_mode=None,  # plain click errors: one "Error: ..." line naming the option
 )
-
-EXAMPLE_SCENE = Path("fixtures/scenes/example/scene.json")
 
 
 @app.callback()
@@ -236,7 +235,7 @@ def capture(
     the twin refuses a perceived scene, those two stay so the overlay shows why.
 
     Examples:
-        twin capture --scene fixtures/scenes/example/scene.json --out runs/example
+        twin capture --scene runs/cap/scene.json --out runs/example
         twin capture --rgbd fixtures/
         twin capture --recording table.db3 --calibration calibration.json --out runs/cell
         twin capture --realsense --out runs/live
