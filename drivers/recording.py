@@ -113,8 +113,15 @@ class Recorder:
             assert self._writer is not None
             self._writer.finish()
             self._writer = None
+        self._file.flush()
+        os.fsync(self._file.fileno())  # the bytes on the disk before the name points at them
         self._file.close()
         os.replace(self._tmp, self.path)
+        folder = os.open(self.path.parent, os.O_RDONLY)
+        try:
+            os.fsync(folder)  # and the rename itself
+        finally:
+            os.close(folder)
 
 
 class Recorded(NamedTuple):

@@ -1,7 +1,10 @@
 """Files and folders a reader never sees half-written: written beside their place, then renamed.
 
 The one atomic-write helper of the project: perception is the package every other one but
-``drivers`` may import (``drivers/recording.py`` keeps its own for the MCAP stream).
+``drivers`` may import (``drivers/recording.py`` keeps its own for the MCAP stream, by the
+import rule). A rename is durable only once the bytes it names are on the disk and the folder
+holding it is too, so every rename here flushes both (a power cut otherwise can leave an empty
+file under the final name).
 """
 
 from __future__ import annotations
@@ -12,6 +15,35 @@ import shutil
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
+
+
+def flush(path: Path) -> None:
+    """Put a file's bytes, or a folder's entries and every file below it, on the disk."""
+    if path.is_dir():
+        for child in path.iterdir():
+            if child.is_file() or child.is_dir():
+                flush(child)
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def durable_replace(src: Path, dst: Path) -> None:
+    """Rename ``src`` (a file or a folder) to ``dst`` once its bytes are on the disk, durably."""
+    flush(src)
+    os.replace(src, dst)
+    flush_folder(dst.parent)
+
+
+def flush_folder(folder: Path) -> None:
+    """Put a folder's entries (a rename in it) on the disk."""
+    fd = os.open(folder, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 @contextmanager
@@ -26,7 +58,7 @@ def replacing(path: Path) -> Iterator[Path]:
     tmp.unlink(missing_ok=True)
     try:
         yield tmp
-        os.replace(tmp, path)
+        durable_replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
 
@@ -51,8 +83,13 @@ def staged_folder(out: Path, whole: bool = False) -> Iterator[Path]:
         whole: replace ``out`` as a whole (a reader sees the old folder or the new one);
             otherwise each staged file replaces its namesake and other files in ``out`` stay
             (a run folder's recording is renamed in by its own session).
+
+    A whole replacement takes two renames (the old folder aside, the new one in); a process
+    killed between them leaves the old folder aside, and the next staging of ``out`` puts it
+    back first (:func:`recover`), so no crash loses the folder.
     """
     out.parent.mkdir(parents=True, exist_ok=True)
+    recover(out)
     stage = out.with_name(f".{out.name}.{os.getpid()}.staging")
     shutil.rmtree(stage, ignore_errors=True)
     stage.mkdir()
@@ -61,13 +98,34 @@ def staged_folder(out: Path, whole: bool = False) -> Iterator[Path]:
         if not whole:
             out.mkdir(exist_ok=True)
             for f in stage.iterdir():
-                os.replace(f, out / f.name)
+                durable_replace(f, out / f.name)
         elif out.exists():
-            old = out.with_name(f".{out.name}.{os.getpid()}.old")
+            old = _aside(out)
+            flush(stage)
             os.replace(out, old)
             os.replace(stage, out)
+            flush_folder(out.parent)
             shutil.rmtree(old)
         else:
-            os.replace(stage, out)
+            durable_replace(stage, out)
     finally:
         shutil.rmtree(stage, ignore_errors=True)
+
+
+def _aside(out: Path) -> Path:
+    """Where a whole replacement puts the old ``out`` between its two renames."""
+    return out.with_name(f".{out.name}.{os.getpid()}.old")
+
+
+def recover(out: Path) -> None:
+    """Put back a folder a killed whole replacement left aside; drop older leftovers.
+
+    With ``out`` missing, the newest aside copy becomes ``out`` again; with ``out`` there,
+    asides are the old folders of replacements that finished but for their clean-up.
+    """
+    asides = sorted(out.parent.glob(f".{out.name}.*.old"), key=lambda p: p.stat().st_mtime)
+    if asides and not out.exists():
+        os.replace(asides.pop(), out)
+        flush_folder(out.parent)
+    for old in asides:
+        shutil.rmtree(old, ignore_errors=True)

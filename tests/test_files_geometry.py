@@ -123,3 +123,48 @@ def test_within_matches_numpy_all_over_the_columns() -> None:
     expected = np.all((v >= lo) & (v <= hi), axis=1)
     np.testing.assert_array_equal(within(v, lo, hi), expected)
     assert 0 < expected.sum() < len(v)
+
+
+def test_a_whole_folder_swap_killed_between_its_renames_loses_nothing(tmp_path) -> None:
+    """Killed between its two renames: the next staging puts the old folder back first.
+
+    So no crash loses the folder, and a finished swap leaves no aside copy behind.
+    """
+    import os
+
+    from perception.files import staged_folder
+
+    out = tmp_path / "model"
+    with staged_folder(out, whole=True) as stage:
+        (stage / "weights").write_text("v1")
+    os.replace(out, tmp_path / ".model.4242.old")  # what a kill between the renames leaves
+    assert not out.exists()
+    with pytest.raises(RuntimeError):
+        with staged_folder(out, whole=True) as stage:
+            (stage / "weights").write_text("v2")
+            raise RuntimeError("the second write failed")
+    assert (out / "weights").read_text() == "v1"  # put back before staging began
+    with staged_folder(out, whole=True) as stage:
+        (stage / "weights").write_text("v2")
+    assert (out / "weights").read_text() == "v2"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model"]
+
+
+def test_every_rename_is_flushed_to_the_disk(tmp_path, monkeypatch) -> None:
+    """The file's bytes are flushed before its rename, the folder holding it after."""
+    import os
+
+    import perception.files as files
+
+    events = []
+    real_fsync, real_replace = os.fsync, os.replace
+    monkeypatch.setattr(
+        files.os, "fsync", lambda fd: events.append(("fsync", fd)) or real_fsync(fd)
+    )
+    monkeypatch.setattr(
+        files.os, "replace", lambda a, b: events.append(("replace", str(b))) or real_replace(a, b)
+    )
+    files.write_text(tmp_path / "a.json", "{}")
+    kinds = [e[0] for e in events]
+    assert kinds == ["fsync", "replace", "fsync"], events
+    assert events[1][1] == str(tmp_path / "a.json")

@@ -19,6 +19,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+from perception.files import durable_replace
+
 
 def free_port() -> int:
     """A TCP port on 127.0.0.1 that was free a moment ago."""
@@ -129,7 +131,7 @@ def stream_session(mode: str, run_dir: Path, app: str) -> Iterator[Stream | None
         finally:
             stream.close()
         final.parent.mkdir(parents=True, exist_ok=True)
-        os.replace(partial, final)
+        durable_replace(partial, final)
         stream.path = final
     finally:
         partial.unlink(missing_ok=True)
