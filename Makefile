@@ -1,5 +1,5 @@
 # The two commands of the README. Both set the machine up first (idempotent).
-.PHONY: demo test test-all bench setup
+.PHONY: demo test test-all bench mutate setup
 
 export MUJOCO_GL ?= egl
 VENV := .venv/bin
@@ -21,6 +21,11 @@ test: setup
 test-all: setup
 	$(VENV)/ruff check .
 	$(VENV)/pytest -m ""
+
+## Mutation testing of the safety-critical modules ([tool.mutmut] in pyproject.toml).
+mutate: setup
+	$(VENV)/pip install -q mutmut==3.8.1
+	$(VENV)/mutmut run; $(VENV)/mutmut results
 
 ## Benchmarks: print tables, write JSON under bench/results/, regenerate docs/benchmarks.md.
 bench: setup

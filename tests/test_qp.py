@@ -132,7 +132,8 @@ def test_infeasible_problem_gives_a_zero_step_and_its_reason(arm_kinematics) -> 
         fov.constraint(far_outside, 0.2, CV_TWIST @ J),
     )
     res = QPFilter().solve(problem)
-    assert not res.ok and "infeasible" in res.reason
+    assert res.ok is False and "infeasible" in res.reason
+    np.testing.assert_array_equal(res.dq, np.zeros(6))
     np.testing.assert_array_equal(res.dq, 0.0)
 
 
@@ -162,3 +163,33 @@ def test_a_joint_outside_its_margin_is_named(arm_kinematics) -> None:
     res = QPFilter().solve(build_filter_qp(np.zeros(6), J, limits.bounds(q), step.bounds(), None))
     assert not res.ok and res.reason == "infeasible: joint 3 cannot satisfy its bounds"
     np.testing.assert_array_equal(res.dq, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("make", "message"),
+    [
+        (lambda k: JointLimits(k.lower, k.upper, 10.0), "margin 10.0 rad leaves no range"),
+        (lambda k: StepLimit(k.velocity, 0.0, 0.5), "dt must be > 0"),
+        (lambda k: StepLimit(k.velocity, 0.1, 0.0), "scale in (0, 1]"),
+        (lambda k: StepLimit(k.velocity, 0.1, 1.5), "scale in (0, 1]"),
+        (lambda k: FieldOfView(K, 0.5), "margin must be in [0, 0.5)"),
+        (lambda k: FieldOfView(K, -0.1), "margin must be in [0, 0.5)"),
+    ],
+)
+def test_filter_settings_that_leave_no_motion_are_refused(arm_kinematics, make, message) -> None:
+    """A margin that closes a joint's range or the image, a step of no time: refused, named."""
+    with pytest.raises(ValueError) as err:
+        make(arm_kinematics)
+    assert message in str(err.value)
+
+
+def test_the_edge_settings_still_move(arm_kinematics) -> None:
+    """A zero view margin, the whole velocity and the smallest step time are settings that work."""
+    kin = arm_kinematics
+    box = FieldOfView(K, 0.0).box
+    np.testing.assert_array_equal(box.lower, [0.0, 0.0])
+    np.testing.assert_array_equal(box.upper, [K.width, K.height])
+    np.testing.assert_allclose(StepLimit(kin.velocity, 0.1, 1.0).max_step, kin.velocity * 0.1)
+    limits = JointLimits(kin.lower, kin.upper, 0.0)
+    assert limits.lower.dtype == np.float64
+    np.testing.assert_array_equal(limits.lower, kin.lower)
