@@ -118,8 +118,7 @@ class DriverServer:
         self._tokens: dict[str, str] = {}  # a present controller's token -> its session (zid)
         self._gids: dict[bytes, str] = {}  # a present publisher's GID -> its session
         self._nodes: dict[str, str] = {}  # session -> its node's name, where known
-        self._arrival: dict[str, int] = {}  # session -> when it first counted as a controller
-        self._arrivals = 0
+        self._present: dict[str, None] = {}  # the present sessions, in the order they came
         self.holder: str | None = None  # the session that holds the arm
         self._command = ("", "", "")  # topic, type, hash of our command subscription, once serving
         self._hand = ("", "", "")  # the same of the hand's
@@ -246,21 +245,18 @@ class DriverServer:
                 self._tokens[key] = session
                 if gid is not None:
                     self._gids[gid] = session
-                if session not in self._arrival:
-                    self._arrivals += 1
-                    self._arrival[session] = self._arrivals
+                self._present.setdefault(session)
             else:
                 self._tokens.pop(key, None)
                 if gid is not None:
                     self._gids.pop(gid, None)
                 if session not in self._tokens.values():
-                    self._arrival.pop(session, None)
+                    self._present.pop(session, None)
             self._elect()
 
     def _elect(self) -> None:
         """The earliest present session holds the arm; a new holder starts from a held arm."""
-        present = set(self._tokens.values())
-        holder = min(present, key=self._arrival.__getitem__) if present else None
+        holder = next(iter(self._present), None)
         if holder == self.holder:
             return
         if self.holder is not None:
@@ -299,7 +295,7 @@ class DriverServer:
             "holder_name": self.holder_name(holder) if holder else "",
             "gids": mine,
             "counts": counts,
-            "stats": {k: int(v) for k, v in self.stats.items()},
+            "stats": dict(self.stats),  # one C-level copy: safe beside the threads counting
         }
 
     def _on_status(self, query: zenoh.Query) -> None:
