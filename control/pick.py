@@ -5,8 +5,9 @@ driver's safety clamp; the hand through ``send_hand``. The twin's physics copy p
 the grasp holds before the hand closes (:func:`control.grasp.predict`); on a real robot that
 prediction is what is reported, since no sensor here sees the object in the hand. At the end
 of every phase the pick checks that the arm did what it was told: the measured joints where the
-phase left them (within :data:`ARM_TOLERANCE`) and none of its commands dropped by the driver;
-otherwise it stops ``arm-fault``, never ``grasped``. While it plans or predicts, the driver is
+phase left them (within :data:`ARM_TOLERANCE`), the fingers at the pre-grasp width before and
+after the descent, and none of its commands dropped by the driver; otherwise it stops
+``arm-fault``, never ``grasped``. While it plans or predicts, the driver is
 kept commanded where the arm stands (:meth:`drivers.base.Driver.keep_alive`), so a normal pick
 never trips the driver's watchdog. Ctrl-C in any phase tells the arm to hold and raises
 :class:`control.servo.Interrupted` with the pick so far.
@@ -110,18 +111,30 @@ def step_error(q: np.ndarray, start: np.ndarray, end: np.ndarray) -> np.ndarray:
 
 
 def check_arm(
-    driver: Driver, phase: str, step: tuple[np.ndarray, np.ndarray] | None, before: dict[str, int]
+    driver: Driver,
+    phase: str,
+    step: tuple[np.ndarray, np.ndarray] | None,
+    before: dict[str, int],
+    width: float | None = None,
 ) -> None:
     """Stop unless the arm measures a point of its last ``step`` and no new command was dropped.
 
+    With ``width`` [m], the fingers too must measure it (where the driver reports them): a
+    hand that did not open would come down on the target.
+
     Raises:
-        _ArmFault: naming the joint and its error, or the dropped commands and why.
+        _ArmFault: naming the joint and its error, the fingers' width, or the dropped commands.
     """
     faults = driver.command_faults()
     new = {k: n - before.get(k, 0) for k, n in faults.items() if n > before.get(k, 0)}
     if new:
         dropped = ", ".join(f"{n} {k}" for k, n in sorted(new.items()))
         raise _ArmFault(f"{phase}: the driver dropped commands of this pick ({dropped})")
+    if width is not None and (gap := _pad_gap(driver)) is not None and not at_width(driver, width):
+        raise _ArmFault(
+            f"{phase}: the fingers measure {gap * 1000:.1f} mm, not the {width * 1000:.0f} mm "
+            "commanded: the hand did not follow"
+        )
     if step is None:
         return
     error = step_error(driver.read_state(), *step)
@@ -232,7 +245,9 @@ def run_pick(
         world.set_arm(np.array(t.q))
         loop.telemetry.phase_step(len(phases), world, "approach")
 
-    def stream(name: str, targets: list[np.ndarray], hand_mm: float) -> None:
+    def stream(
+        name: str, targets: list[np.ndarray], hand_mm: float, fingers_there: bool = False
+    ) -> None:
         nonlocal phase
         phase = name
         for k, target in enumerate(targets):
@@ -244,7 +259,8 @@ def run_pick(
             applied = driver.send_command(ARM_JOINTS, target, period)
             phases.append((name, PhaseRow(k, tuple(q), tuple(applied.position), hand_mm)))
             driver.advance(period)
-        check_arm(driver, name, last_step(name), faults)
+        width = hand_mm / 1000 if fingers_there else None
+        check_arm(driver, name, last_step(name), faults, width)
 
     def last_step(name: str) -> tuple[np.ndarray, np.ndarray] | None:
         """A phase's last commanded step: from where the arm measured to its target."""
@@ -296,9 +312,9 @@ def run_pick(
         if at_width(driver, plan.open_width):  # open since the start: nothing to wait for
             say("preshape: none, the fingers are at the pre-grasp width already")
         else:
-            stream("preshape", [q_end] * _hold_steps(PRESHAPE_SECONDS, period), hand_mm)
+            stream("preshape", [q_end] * _hold_steps(PRESHAPE_SECONDS, period), hand_mm, True)
             say(f"preshape: hand to {hand_mm:.0f} mm")
-        stream("descend", plan.descend[1:], hand_mm)
+        stream("descend", plan.descend[1:], hand_mm, fingers_there=True)
         say(f"descend: {plan.depth * 1000:.1f} mm in {len(plan.descend) - 1} steps")
         driver.send_hand(plan.close_width, plan.effort)
         hand_mm = plan.close_width * 1000

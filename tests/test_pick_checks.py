@@ -95,3 +95,24 @@ def test_an_arm_that_did_not_make_its_step_is_a_fault() -> None:
         check_arm(arm, "lift", (HOME, target), {})  # still at its start: on the step
         arm.advance(0.5)
         check_arm(arm, "lift", (target, target), {})
+
+
+def test_a_hand_that_does_not_open_stops_the_pick_before_the_descent() -> None:
+    """Fingers stuck closed (they report 0 mm whatever is asked): arm-fault, no descent."""
+    from drivers.hand import validate_hand
+
+    class StuckHand(MockDriver):
+        def send_hand(self, width: float, effort: float):
+            return validate_hand(width, effort)  # accepted, and the fingers never move
+
+    world = World(scene_from_dict(BASE))
+    kin = ArmKinematics(locked=world.data.qpos.copy())
+    q0, loop = prepare_session(world, kin, OraclePolicy, CONFIG, None)
+    try:
+        with StuckHand(HOME, hand=0.0) as arm:
+            result = run_pick(world, kin, loop, q0, arm, CONFIG)
+    finally:
+        loop.close()
+    assert result.status == "arm-fault", result.reason
+    assert result.reason.startswith("preshape: the fingers measure 10.1 mm, not the")
+    assert "descend" not in {phase for phase, _ in result.phases}
