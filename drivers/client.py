@@ -192,13 +192,14 @@ class BusDriver(SessionDriver):
                 return
             if status.get("holder") == self.zid and self.gid.hex() in status.get("gids", ()):
                 return
-            other = status.get("holder")
-            if other not in (None, self.zid) or time.monotonic() > deadline:
+            if status.get("holder") not in (None, self.zid):
                 raise ArmBusy(
                     f"the arm at {self.cfg.endpoint} is held by {status.get('holder_name')}: "
                     "one controller at a time; stop that one first"
-                    if other not in (None, self.zid)
-                    else f"the driver at {self.cfg.endpoint} did not register this controller "
+                )
+            if time.monotonic() > deadline:
+                raise ArmBusy(
+                    f"the driver at {self.cfg.endpoint} did not register this controller "
                     f"within {self.timeout_s:.1f} s"
                 )
             time.sleep(0.01)

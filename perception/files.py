@@ -17,12 +17,8 @@ from contextlib import contextmanager
 from pathlib import Path
 
 
-def flush(path: Path) -> None:
-    """Put a file's bytes, or a folder's entries and every file below it, on the disk."""
-    if path.is_dir():
-        for child in path.iterdir():
-            if child.is_file() or child.is_dir():
-                flush(child)
+def flush_folder(path: Path) -> None:
+    """Put a file's bytes, or a folder's entries (a rename in it), on the disk."""
     fd = os.open(path, os.O_RDONLY)
     try:
         os.fsync(fd)
@@ -30,20 +26,20 @@ def flush(path: Path) -> None:
         os.close(fd)
 
 
+def flush(path: Path) -> None:
+    """Put a file's bytes, or a folder's entries and every file below it, on the disk."""
+    if path.is_dir():
+        for child in path.iterdir():
+            if child.is_file() or child.is_dir():
+                flush(child)
+    flush_folder(path)
+
+
 def durable_replace(src: Path, dst: Path) -> None:
     """Rename ``src`` (a file or a folder) to ``dst`` once its bytes are on the disk, durably."""
     flush(src)
     os.replace(src, dst)
     flush_folder(dst.parent)
-
-
-def flush_folder(folder: Path) -> None:
-    """Put a folder's entries (a rename in it) on the disk."""
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
 
 
 @contextmanager
