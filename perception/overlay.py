@@ -61,7 +61,7 @@ def draw_overlay(p: Perceived) -> np.ndarray:
 
 def silhouette(p: Perceived, index: int) -> np.ndarray:
     """(H, W) bool mask of the image region fitted object ``index`` covers."""
-    from .objects import template
+    from .primitives import template
 
     f = p.fits[index]
     pts, _ = template(f.kind, f.size, 0.004)

@@ -20,9 +20,11 @@ import open3d as o3d
 from pydantic import BaseModel, ConfigDict, Field
 
 from .cloud import back_project, transform
+from .consolidate import separate
 from .geometry import within, yaw_matrix, yaw_quaternion
 from .motion import CameraMotion, fuse, register_sequence
-from .objects import Fit, fit_objects, separate
+from .objects import fit_objects
+from .primitives import Fit
 from .rgbd import FrameError, RGBDFrame, load_folder
 from .roles import TargetChoice, choose_target
 from .scene import NOMINAL_TABLE, Scene, scene_from_dict

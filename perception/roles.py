@@ -8,7 +8,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from .errors import PerceptionError
-from .objects import Fit
+from .primitives import Fit
 
 
 class TargetChoice(BaseModel):

@@ -197,7 +197,8 @@ def test_open_cylinder_is_found_by_the_second_pass() -> None:
 
 def test_deeply_overlapping_fits_merge_into_one_envelope() -> None:
     """Touching fits are shrunk apart; a fit on top of another (stacked) becomes one box."""
-    from perception.objects import Fit, separate
+    from perception.consolidate import separate
+    from perception.primitives import Fit
 
     def box(x: float, y: float, size, z0: float = 0.0) -> Fit:
         return Fit("box", np.array([x, y, z0 + size[2] / 2]), 0.0, size, 0.001, 0.9, 100)
@@ -291,7 +292,7 @@ def test_shared_neighbours_cluster_as_open3d_does() -> None:
     """
     import open3d as o3d
 
-    from perception.objects import Neighbours
+    from perception.clusters import Neighbours
 
     rng = np.random.default_rng(4)
     blobs = [rng.normal(c, 0.01, (300, 3)) for c in ((0, 0, 0), (0.06, 0, 0), (0.3, 0.1, 0))]
@@ -311,7 +312,7 @@ def test_shared_neighbours_cluster_as_open3d_does() -> None:
 
 def test_a_template_built_for_a_view_holds_every_point_that_view_sees() -> None:
     """Leaving out the flat faces turned away from the camera drops no visible point."""
-    from perception.objects import _visible, template
+    from perception.primitives import _visible, template
 
     rng = np.random.default_rng(5)
     for kind in ("box", "cylinder"):
