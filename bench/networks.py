@@ -50,7 +50,7 @@ from control.config import ServoConfig  # noqa: E402
 from control.evaluate import evaluate  # noqa: E402
 from control.networks import ApproachNet, SessionApproach, session_avoid  # noqa: E402
 from control.policy import LearnedPolicy  # noqa: E402
-from control.training import Split  # noqa: E402
+from control.samples import Split  # noqa: E402
 from control.training import evaluate as one_shot  # noqa: E402
 from twin.dataset import check_folder, generate, plan  # noqa: E402
 from twin.pose import invert_difference  # noqa: E402

@@ -249,7 +249,7 @@ SECTIONS = [
         "`control pick --connect` (the shipped networks, the example scene) again and again "
         "against `drivers serve --driver mock` as its own process, each pick from where the last "
         "left the arm; per 10 picks the driver's own counters: its watchdog's \"no command\" "
-        "holds (a normal pick has none), the \"controller gone\" holds (one per pick, as the "
+        'holds (a normal pick has none), the "controller gone" holds (one per pick, as the '
         "controller leaves), the commands it dropped, and both processes' resident memory.",
     ),
     (

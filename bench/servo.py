@@ -91,9 +91,7 @@ class PacedMock(MockDriver):
         self._telemetry.flush()
 
 
-def session(
-    seed: int, tmp: Path, make_policy, config: ServoConfig, paced: bool = False
-) -> dict:
+def session(seed: int, tmp: Path, make_policy, config: ServoConfig, paced: bool = False) -> dict:
     """One session; per-iteration timings and the .rrd size."""
     world = World(load_scene(SCENE))
     kin = ArmKinematics(locked=world.data.qpos.copy())

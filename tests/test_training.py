@@ -16,6 +16,7 @@ from control.checkpoint import CheckpointError, load_network
 from control.networks import build_network, correlation, network_config
 from control.training import TrainConfig, TrainingError, evaluate, schedule, train
 from twin.dataset import generate, plan
+from twin.shards import DatasetError
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +118,7 @@ def test_checkpoint_reloads_with_identical_outputs(data, tmp_path):
     config = TrainConfig(task="approach", data=[str(data["B"])], epochs=2, batch_size=16)
     best = train(config, tmp_path)
     net = load_network(tmp_path, "approach")
-    from control.training import Split
+    from control.samples import Split
 
     split = Split([data["B"]], 0.1, None, 0)
     again = evaluate(net, split, split.val, 16)
@@ -154,7 +155,7 @@ def test_warm_start_keeps_the_predictions_in_metres(data, tmp_path):
 
 def test_a_reversed_pair_leads_back_to_pose_1():
     """--swap's reversed rows: images exchanged, and their label moves pose 2 to pose 1."""
-    from control.training import reverse
+    from control.samples import reverse
     from twin.pose import apply_difference
 
     rng = np.random.default_rng(3)
@@ -207,7 +208,7 @@ def test_bfloat16_steps_train_the_same_float32_network(data, tmp_path):
     assert b["train_loss"] != a["train_loss"]
     net = load_network(tmp_path / "bf16", "approach")
     assert {p.dtype for p in net.parameters()} == {torch.float32}
-    from control.training import Split
+    from control.samples import Split
 
     split = Split([data["B"]], 0.1, None, 0)
     assert evaluate(net, split, split.val, 16) == b["val"]
@@ -332,6 +333,13 @@ def test_wrong_data_and_broken_files_are_named(data, tmp_path):
         train(TrainConfig(task="avoid", data=[str(data["B"])], epochs=1), tmp_path / "x")
     with pytest.raises(CheckpointError, match="approach.json: not found"):
         load_network(tmp_path / "none", "approach")
+    small = tmp_path / "small"
+    generate(plan(small, "B", 4, 0, 64, 48, 4), workers=1)
+    with pytest.raises(
+        DatasetError, match=r"different image sizes or views: \[\(64, 48, 2\), \(128, 96, 2\)\]"
+    ):
+        train(TrainConfig(task="approach", data=[str(data["B"]), str(small)]), tmp_path / "m")
+    assert not (tmp_path / "m").exists()
     train(TrainConfig(task="avoid", data=[str(data["avoid"])], epochs=1), tmp_path / "v")
     broken = tmp_path / "broken"
     shutil.copytree(tmp_path / "v", broken)
