@@ -49,7 +49,7 @@ from control.checkpoint import SHIPPED, has_network, load_network, model_summary
 from control.config import ServoConfig  # noqa: E402
 from control.evaluate import evaluate  # noqa: E402
 from control.networks import ApproachNet, SessionApproach, session_avoid  # noqa: E402
-from control.policy import LearnedPolicy  # noqa: E402
+from control.policies import LearnedPolicy  # noqa: E402
 from control.samples import Split  # noqa: E402
 from control.training import evaluate as one_shot  # noqa: E402
 from twin.dataset import check_folder, generate, plan  # noqa: E402

@@ -37,8 +37,11 @@ from bench.results_io import write_json  # noqa: E402
 from control.checkpoint import SHIPPED  # noqa: E402
 from control.config import ServoConfig  # noqa: E402
 from control.networks import build_network, network_config  # noqa: E402
-from control.policies import POLICIES, policy_factory  # noqa: E402
-from control.policy import LearnedPolicy  # noqa: E402
+from control.policies import (  # noqa: E402
+    POLICIES,
+    LearnedPolicy,  # noqa: E402
+    policy_factory,
+)
 from control.servo import ServoLoop  # noqa: E402
 from control.session import random_start  # noqa: E402
 from control.telemetry import servo_blueprint  # noqa: E402

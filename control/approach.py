@@ -122,7 +122,8 @@ class ApproachTick(NamedTuple):
     """One streamed step of the approach."""
 
     q: tuple[float, ...]  # measured [rad]
-    command: tuple[float, ...]  # commanded [rad]
+    command: tuple[float, ...]  # the target sent [rad]
+    sequence: int  # its number
 
 
 def stream_approach(
@@ -164,9 +165,8 @@ def stream_approach(
         res = qp.solve(build_filter_qp(want, eye, limits.bounds(q), step.bounds(), None))
         if not res.ok:
             raise ApproachError(f"approach: {res.reason}")
-        command = q + res.dq
-        driver.send_command(ARM_JOINTS, command, config.period)
-        ticks.append(ApproachTick(tuple(q), tuple(command)))
+        sent = driver.send_command(ARM_JOINTS, q + res.dq, config.period)
+        ticks.append(ApproachTick(tuple(q), sent.position, sent.sequence))
         if on_step is not None:
             on_step(ticks[-1])
         driver.advance(config.period)

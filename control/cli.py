@@ -131,7 +131,7 @@ def servo(
     from twin.telemetry import TelemetryError
 
     from .checkpoint import SHIPPED
-    from .runs import servo_run
+    from .launch import servo_run
     from .servo import ServoStatus
 
     _check_driver_option(driver, connect)
@@ -222,8 +222,8 @@ def pick(
     from twin.errors import TwinError
     from twin.telemetry import TelemetryError
 
+    from .launch import pick_run
     from .pick import PickStatus
-    from .runs import pick_run
 
     _check_driver_option(driver, connect)
     bus = _bus(connect, user, distro)
@@ -292,7 +292,7 @@ def calibrate_hand_command(
     from twin.world import World
 
     from .calibrate_hand import calibrate_hand, hand_calibration_record
-    from .runs import check_kind
+    from .launch import check_kind
     from .session import match_robot
 
     try:
@@ -636,7 +636,7 @@ def _bus(endpoint: str | None, user: str | None, distro: str):
 
 def _run(scene, out, driver, connect, bus, config, make_policy, rerun, extra):
     """The run the options describe (an embedded mock without --connect)."""
-    from .runs import Run
+    from .launch import Run
 
     return Run(scene, out, bus, driver, connect is None, config, make_policy, rerun, extra)
 

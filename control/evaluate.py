@@ -37,8 +37,8 @@ from twin.world import World
 from .config import ServoConfig
 from .embedded import embedded_mock, free_loopback_endpoint
 from .pick import PickStatus, run_pick
-from .policy import OraclePolicy
-from .policy_types import Policy
+from .policies import OraclePolicy
+from .policies.base import Policy
 from .servo import ServoLoop, ServoStatus
 from .session import prepare_session
 

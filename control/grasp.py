@@ -8,7 +8,7 @@ hand closes with a set effort, lifts 50 mm and holds.
 
 :func:`plan_grasp` turns that into joint waypoints (inverse kinematics every 4 mm of the
 straight line, each checked collision-free in the twin). :func:`predict` runs the same
-waypoints and hand commands in the twin's physics copy (:class:`twin.grasp.GraspPhysics`):
+waypoints and hand commands in the twin's physics copy (:class:`twin.grasp_physics.GraspPhysics`):
 the object must rise with the hand by at least 45 mm and not slip in the fingers.
 """
 
@@ -25,7 +25,7 @@ from drivers.hand import HAND_CLOSE, HAND_OPEN, finger_angles, width_of
 from perception import Scene
 from perception.geometry import yaw_matrix
 from twin.errors import TwinError, UnreachableError
-from twin.grasp import FINGER_GEOMS, PAD_LENGTH, GraspPhysics
+from twin.grasp_physics import FINGER_GEOMS, PAD_LENGTH, GraspPhysics
 from twin.ik import solve_ik
 from twin.kinematics import ArmKinematics
 from twin.world import World

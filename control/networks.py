@@ -298,7 +298,7 @@ class SessionApproach:
     Each frame then costs one tower pass (the current image), not two. Read both ways, the
     current and the goal features go through the correlation and the head as a batch of two:
     (current → goal, goal → current), whose errors are partly independent (the learned
-    policy's fine step averages them, control/policy.py). Each reading is one call of the
+    policy's fine step averages them, control/policies/learned.py). Each reading is one call of the
     servo's runtime (:meth:`ApproachNet.to_goal`, :meth:`ApproachNet.both_ways`), as
     :func:`session_avoid`.
 

@@ -28,7 +28,7 @@ from drivers.errors import DriverError, DriverLost
 from drivers.hand import HAND_OPEN, STROKE, width_of
 from perception import Scene
 from twin.errors import TwinError
-from twin.grasp import FINGER_GEOMS
+from twin.grasp_physics import FINGER_GEOMS
 from twin.kinematics import ArmKinematics
 from twin.robot import ARM_JOINTS
 from twin.world import World
@@ -241,7 +241,7 @@ def run_pick(
 
     def approached(t: ApproachTick) -> None:
         k = len(phases)  # the approach is the first phase
-        phases.append(("approach", PhaseRow(k, t.q, t.command, HAND_OPEN * 1000)))
+        phases.append(("approach", PhaseRow(k, t.q, t.command, t.sequence, HAND_OPEN * 1000)))
         world.set_arm(np.array(t.q))
         loop.telemetry.phase_step(len(phases), world, "approach")
 
@@ -256,8 +256,8 @@ def run_pick(
             if hit := _unexpected_contact(world):
                 raise _Stopped(f"{name}: {hit}")
             loop.telemetry.phase_step(len(phases), world, name)
-            applied = driver.send_command(ARM_JOINTS, target, period)
-            phases.append((name, PhaseRow(k, tuple(q), tuple(applied.position), hand_mm)))
+            sent = driver.send_command(ARM_JOINTS, target, period)
+            phases.append((name, PhaseRow(k, tuple(q), sent.position, sent.sequence, hand_mm)))
             driver.advance(period)
         width = hand_mm / 1000 if fingers_there else None
         check_arm(driver, name, last_step(name), faults, width)

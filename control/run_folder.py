@@ -1,20 +1,28 @@
-"""A run's folder: effective config, per-step CSV, images and the Fig. 8-style plot.
+"""A run's folder: effective config, per-step CSV, the driver's reports, images and a plot.
 
 A servo run's ``ticks.csv`` has one row per iteration; a pick's has a leading ``phase`` column
 and a row per streamed step of every phase (approach, servo, descend, close, lift, hold), with
-the hand's commanded width in the last column.
+the hand's commanded width in the last column. Each row holds the measured joints (``q_``), the
+target as the controller sent it (``sent_``) and that command's ``sequence`` number.
+
+What the driver did with each command is in the driver's own words: ``commands.csv`` has one
+row per report (its sequence, outcome, the joints it clipped and the target it took, ``applied_``),
+and ``config.json``'s ``commands`` counts them: ``sent``, ``reported`` and the outcomes. A
+command the driver never reported (lost on the way) is sent and not reported.
 """
 
 from __future__ import annotations
 
 import csv
 import json
+from collections import Counter
 from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 from PIL import Image
 
+from drivers.protocol import CommandReport
 from perception.files import staged_folder
 from twin.robot import ARM_JOINTS
 
@@ -28,7 +36,8 @@ class PhaseRow(NamedTuple):
 
     step: int
     q: tuple[float, ...]  # measured [rad]
-    command: tuple[float, ...]  # commanded [rad]
+    command: tuple[float, ...]  # the target sent [rad]
+    sequence: int  # its number
     hand_mm: float  # commanded pad gap [mm]
 
 
@@ -46,9 +55,10 @@ COLUMNS = (
         "image_diff",
         "threshold",
         "qp",
+        "sequence",
     ]
     + [f"q_{n}" for n in ARM_JOINTS]
-    + [f"cmd_{n}" for n in ARM_JOINTS]
+    + [f"sent_{n}" for n in ARM_JOINTS]
     + ["render_ms", "policy_ms", "qp_ms", "io_ms", "telemetry_ms"]
 )
 
@@ -63,6 +73,7 @@ def _row(t: Tick) -> list:
         t.image_diff,
         t.threshold,
         t.qp,
+        t.sequence,
         *t.q,
         *t.command,
         t.render_ms,
@@ -77,7 +88,21 @@ def _phase_row(phase: str, r: Tick | PhaseRow, hand_mm: float) -> list:
     if isinstance(r, Tick):
         return [phase, *_row(r), hand_mm]
     blank = [""] * 11
-    return [phase, r.step, *blank, *r.q, *r.command, *[""] * 5, r.hand_mm]
+    return [phase, r.step, *blank, r.sequence, *r.q, *r.command, *[""] * 5, r.hand_mm]
+
+
+def command_account(sent: int, reports: list[CommandReport]) -> dict:
+    """How many commands were sent, how many the driver reported, and their outcomes."""
+    outcomes = Counter(r.outcome for r in reports)
+    return {"sent": sent, "reported": len(reports), "outcomes": dict(sorted(outcomes.items()))}
+
+
+def _write_reports(path: Path, reports: list[CommandReport]) -> None:
+    with path.open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["sequence", "outcome", "clipped", *(f"applied_{n}" for n in ARM_JOINTS)])
+        for r in reports:
+            w.writerow([r.sequence, r.outcome, " ".join(r.clipped), *r.position])
 
 
 def _plot(ticks: list[Tick], path: Path) -> None:
@@ -110,6 +135,7 @@ def write_run(
     result: ServoResult | None,
     goal_image: np.ndarray,
     phases: list[tuple[str, Tick | PhaseRow]] | None = None,
+    commands: tuple[int, list[CommandReport]] | None = None,
 ) -> None:
     """Write the run folder; staged, then renamed into place file by file.
 
@@ -122,6 +148,8 @@ def write_run(
         goal_image: the goal image the servo matched.
         phases: a pick's steps in order, each with its phase name (servo rows are its Ticks);
             None for a servo run.
+        commands: the number of arm commands sent and the driver's reports of them
+            (commands.csv); None in process, where what was sent is what the arm executed.
     """
     with staged_folder(out) as stage:
         summary = None
@@ -131,9 +159,11 @@ def write_run(
                 "reason": result.reason,
                 "iterations": len(result.ticks),
             }
-        (stage / "config.json").write_text(
-            json.dumps({"servo": config.model_dump(), **extra, "result": summary}, indent=2) + "\n"
-        )
+        about = {"servo": config.model_dump(), **extra, "result": summary}
+        if commands is not None:
+            about["commands"] = command_account(*commands)
+            _write_reports(stage / "commands.csv", commands[1])
+        (stage / "config.json").write_text(json.dumps(about, indent=2) + "\n")
         with (stage / "ticks.csv").open("w", newline="") as f:
             w = csv.writer(f)
             if phases is None:

@@ -30,7 +30,7 @@ from twin.world import World
 
 from .config import ServoConfig
 from .mediation import Mediation, mediate
-from .policy_types import Policy
+from .policies.base import Policy
 from .qp import FieldOfView, JointLimits, QPFilter, StepLimit, build_filter_qp
 from .telemetry import ServoTelemetry
 from .tick import Tick
@@ -234,10 +234,10 @@ class ServoLoop:
                 )
                 res = self.qp.solve(problem)
                 t4 = time.perf_counter()
-                command = q + res.dq
+                sent = None
                 if res.ok:
                     try:
-                        driver.send_command(ARM_JOINTS, command, cfg.period)
+                        sent = driver.send_command(ARM_JOINTS, q + res.dq, cfg.period)
                     except DriverLost as err:
                         return ServoResult(ServoStatus.driver_lost, str(err), ticks, first, final)
                 t5 = time.perf_counter()
@@ -254,7 +254,8 @@ class ServoLoop:
                     threshold,
                     res.reason,
                     tuple(q),
-                    tuple(command),
+                    tuple(q) if sent is None else sent.position,
+                    0 if sent is None else sent.sequence,
                     (t2 - t1) * 1000,
                     (t3 - t2) * 1000,
                     (t4 - t3) * 1000,

@@ -19,8 +19,8 @@ from twin.telemetry import NullTelemetry
 from twin.world import World
 
 from .config import ServoConfig
-from .policy import OraclePolicy
-from .policy_types import Policy
+from .policies import OraclePolicy
+from .policies.base import Policy
 from .servo import ServoLoop, ServoResult
 
 

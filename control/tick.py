@@ -16,8 +16,9 @@ class Tick(NamedTuple):
     image_diff: float
     threshold: float
     qp: str
-    q: tuple[float, ...]
-    command: tuple[float, ...]
+    q: tuple[float, ...]  # measured [rad]
+    command: tuple[float, ...]  # the target sent (q when the QP had no step) [rad]
+    sequence: int  # the sent command's number (0: none sent)
     render_ms: float
     policy_ms: float
     qp_ms: float

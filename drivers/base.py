@@ -3,9 +3,11 @@
 The servo loop and ``drivers serve`` only use these methods, so the in-process mock, the HIRO
 driver and the bus proxy are interchangeable. ``send_command`` is the base class's own: it
 applies :func:`drivers.safety.clamp_command` with the driver's limits from where its arm is, then
-hands the clamped target to the implementation's ``_execute``, and returns what it executed. A
+hands the clamped target to the implementation's ``_execute``, and returns what it sent. A
 subclass cannot skip the clamp: defining ``send_command`` is refused when the class is made.
-Every hand command goes through :func:`drivers.hand.validate_hand`.
+In process, what was sent is what the arm executes; a driver at the other end of the bus says
+what it applied itself (:meth:`Driver.reports`). Every hand command goes through
+:func:`drivers.hand.validate_hand`.
 """
 
 from __future__ import annotations
@@ -14,13 +16,15 @@ from abc import ABC, abstractmethod
 from collections.abc import Iterator, Sequence
 from contextlib import contextmanager
 from enum import StrEnum
+from typing import NamedTuple
 
 import numpy as np
 
 from .errors import NotConnectedError
 from .hand import HandCommand
 from .limits import LARM_LIMITS, JointLimit
-from .safety import Clamped, clamp_command
+from .protocol import CommandReport
+from .safety import clamp_command
 
 
 class DriverKind(StrEnum):
@@ -28,6 +32,14 @@ class DriverKind(StrEnum):
 
     mock = "mock"
     hiro = "hiro"
+
+
+class Sent(NamedTuple):
+    """An arm command as this side sent it: after this side's clamp."""
+
+    sequence: int  # its number: the wire's over the bus, counted from 1 in process
+    position: tuple[float, ...]  # [rad]
+    clipped: tuple[str, ...]  # the joints this side's clamp clipped to the position limits
 
 
 class Driver(ABC):
@@ -43,6 +55,7 @@ class Driver(ABC):
     def __init__(self, limits: Sequence[JointLimit] = LARM_LIMITS) -> None:
         self.limits = tuple(limits)
         self.joint_names = tuple(j.name for j in self.limits)
+        self._sent = 0  # the number of the last arm command sent
 
     def __init_subclass__(cls, **kwargs: object) -> None:
         super().__init_subclass__(**kwargs)
@@ -74,28 +87,47 @@ class Driver(ABC):
     def read_state(self) -> np.ndarray:
         """Measured joint positions [rad], in ``joint_names`` order."""
 
-    def send_command(self, names: Sequence[str], position: Sequence[float], dt: float) -> Clamped:
+    def send_command(self, names: Sequence[str], position: Sequence[float], dt: float) -> Sent:
         """Clamp a position target to this driver's limits and caps, then execute it in ``dt`` [s].
 
         The step is bounded from :meth:`_clamp_origin` (where the arm is). Returns what was
-        executed and which joints were clipped.
+        sent, its number and which joints were clipped.
 
         Raises:
             CommandRejected: wrong joint names or count, a non-finite value, or an arm
                 position that is not finite.
         """
         self.require_connected()
-        applied = clamp_command(names, position, self._clamp_origin(), self.limits, dt)
-        self._execute(applied.position, dt)
-        return applied
+        clamped = clamp_command(names, position, self._clamp_origin(), self.limits, dt)
+        sequence = self._execute(clamped.position, dt)
+        return Sent(sequence, clamped.position, clamped.clipped)
+
+    def reports(self, wait_s: float = 0.0) -> list[CommandReport] | None:
+        """What the driver did with each command sent since connect, in its own words.
+
+        None in process: there what :meth:`send_command` returned is what the arm executed.
+        A driver across the bus reports each command; ``wait_s`` [s] waits for the reports of
+        the commands sent so far.
+        """
+        return None
 
     @abstractmethod
     def _clamp_origin(self) -> Sequence[float]:
         """Where the arm is [rad]: what the velocity caps bound a step from."""
 
     @abstractmethod
-    def _execute(self, position: tuple[float, ...], dt: float) -> None:
-        """Move towards ``position`` [rad], already clamped, to be reached within ``dt`` [s]."""
+    def _execute(self, position: tuple[float, ...], dt: float) -> int:
+        """Move towards ``position`` [rad], already clamped, within ``dt`` [s]; its number."""
+
+    def _number(self) -> int:
+        """The next command's number (from 1, as rmw_zenoh's publishers number)."""
+        self._sent += 1
+        return self._sent
+
+    @property
+    def commands_sent(self) -> int:
+        """How many arm commands were sent since the driver was made."""
+        return self._sent
 
     @abstractmethod
     def send_hand(self, width: float, effort: float) -> HandCommand:

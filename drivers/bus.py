@@ -85,6 +85,10 @@ class BusConfig(BaseModel):
         """The driver's queryable: its clock, who holds the arm, what it dropped."""
         return "/".join(p for p in (str(self.domain), self.namespace, "driver", "status") if p)
 
+    def report_key(self) -> str:
+        """Where the driver reports what it did with each arm command."""
+        return "/".join(p for p in (str(self.domain), self.namespace, "driver", "reports") if p)
+
     def kind_key(self, kind: str) -> str:
         """Liveliness token naming what the driver drives (``*`` matches any)."""
         return f"{self.alive_key('driver')}-kind/{kind}"

@@ -35,7 +35,9 @@ from .protocol import (
     HAND_TOPIC,
     STATE_TOPIC,
     Attachment,
+    CommandReport,
     JointStateMsg,
+    decode_report,
     decode_state,
     encode_command,
     encode_hand,
@@ -65,7 +67,7 @@ class BusDriver(SessionDriver):
         self._state: JointStateMsg | None = None
         self._state_time = 0.0
         self._driver_alive = False
-        self._seq = self._hand_seq = 0  # the last sent; rmw_zenoh's publishers number from 1
+        self._hand_seq = 0  # the last sent; rmw_zenoh's publishers number from 1, as we do
         self._send = threading.Lock()  # the keep-alive thread sends too
         self._last_target: tuple[tuple[str, ...], tuple[float, ...]] | None = None
         self._stamps: list[tuple[int, int]] = []  # (sent by the driver, received here) [ns]
@@ -78,6 +80,7 @@ class BusDriver(SessionDriver):
         self.kind = "unknown"
         self._used_stamp = 0
         self._dropped = ""  # why the states since the last good one were not taken
+        self._reports: dict[int, CommandReport] = {}  # the driver's, of our commands, by number
         self._cond = threading.Condition()
 
     def _on_state(self, sample: zenoh.Sample) -> None:
@@ -101,6 +104,27 @@ class BusDriver(SessionDriver):
             if sent is not None and len(self._stamps) < 10 * CLOCK_SAMPLES:
                 self._stamps.append((sent, received))
             self._cond.notify_all()
+
+    def _on_report(self, sample: zenoh.Sample) -> None:
+        try:
+            report = decode_report(sample.payload.to_bytes())
+        except MalformedMessage:
+            return
+        if report.gid == self.gid.hex():
+            with self._cond:
+                self._reports[report.sequence] = report
+                self._cond.notify_all()
+
+    def reports(self, wait_s: float = 0.0) -> list[CommandReport]:
+        """The driver's reports of this controller's commands, in order of their numbers.
+
+        ``wait_s`` [s] waits for a report of the last command sent (the reports cross the bus);
+        a command the driver never saw has none.
+        """
+        with self._cond:
+            last = self.commands_sent
+            self._cond.wait_for(lambda: last == 0 or last in self._reports, wait_s)
+            return [self._reports[k] for k in sorted(self._reports)]
 
     def _on_driver(self, sample: zenoh.Sample) -> None:
         with self._cond:
@@ -127,6 +151,7 @@ class BusDriver(SessionDriver):
             node,
             s.liveliness().declare_token(cfg.controller_key(self.zid)),
             s.declare_subscriber(cfg.state_key, self._on_state),
+            s.declare_subscriber(cfg.report_key(), self._on_report),
             s.liveliness().declare_subscriber(
                 cfg.alive_key("driver"), self._on_driver, history=True
             ),
@@ -297,19 +322,20 @@ class BusDriver(SessionDriver):
             assert self._arm is not None  # connect waited for a state
             return self._arm.copy()
 
-    def _execute(self, position: tuple[float, ...], dt: float) -> None:
+    def _execute(self, position: tuple[float, ...], dt: float) -> int:
         """Publish the clamped target, stamped with the state it was computed from.
 
-        The remote driver clamps it again with its own limits; where the arm went shows in the
-        next joint states.
+        The remote driver clamps it again with its own limits and reports what it took
+        (:meth:`reports`); where the arm went shows in the next joint states.
         """
         payload = encode_command(self.joint_names, position, dt, self._used_stamp, self.cfg.distro)
         with self._send:
-            self._seq += 1
+            sequence = self._number()
             self._pub.put(
-                payload, attachment=Attachment(self._seq, self.clock_ns(), self.gid).pack()
+                payload, attachment=Attachment(sequence, self.clock_ns(), self.gid).pack()
             )
             self._last_target = (self.joint_names, position)
+            return sequence
 
     @contextmanager
     def keep_alive(self, period: float) -> Iterator[None]:

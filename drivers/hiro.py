@@ -155,9 +155,10 @@ class HiroDriver(SessionDriver):
         """The robot's measured arm."""
         return self.read_state()
 
-    def _execute(self, position: tuple[float, ...], dt: float) -> None:
+    def _execute(self, position: tuple[float, ...], dt: float) -> int:
         """Send the clamped target as a one-point trajectory."""
         self._publish(position, dt)
+        return self._number()
 
     def send_hand(self, width: float, effort: float) -> HandCommand:
         """Check a hand command and send it to the robot PC's hand relay."""

@@ -88,9 +88,10 @@ class MockDriver(Driver):
         """The simulated arm's true position."""
         return self._q
 
-    def _execute(self, position: tuple[float, ...], dt: float) -> None:
+    def _execute(self, position: tuple[float, ...], dt: float) -> int:
         """Track ``position`` from the next :meth:`advance` on."""
         self._target = np.array(position)
+        return self._number()
 
     def send_hand(self, width: float, effort: float) -> HandCommand:
         """Validate a hand command and start the fingers towards it."""

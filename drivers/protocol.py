@@ -11,7 +11,10 @@ rmw_zenoh reads the traffic as ordinary topics.
 - ``lhand_controller/command``: control_msgs/msg/GripperCommand, controller to driver: the pad
   gap in metres (``position``, ROS's unit) and the effort in percent of the hand servos' torque
   (``max_effort``, HIRO's unit); the attachment's stamp and sequence make it stale-checkable;
-- ``joint_states``: sensor_msgs/msg/JointState, driver to controller (arm and finger joints).
+- ``joint_states``: sensor_msgs/msg/JointState, driver to controller (arm and finger joints);
+- ``driver/reports``: JSON, driver to controller: what the driver did with each arm command
+  (:class:`CommandReport`), so the controller records what the driver applied in the driver's
+  own words, not what it sent.
 
 A command's header stamp is the stamp of the joint state it was computed from, which is what
 lets a recording be replayed against the controller deterministically.
@@ -25,6 +28,7 @@ from functools import cache
 from typing import NamedTuple
 
 import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from .errors import MalformedMessage
@@ -329,3 +333,38 @@ def decode_hand(raw: bytes, distro: str = "jazzy") -> tuple[float, float]:
     """(width [m], effort [%]) of a GripperCommand; raises MalformedMessage on bad bytes."""
     m = _decode(raw, GRIPPER_COMMAND, distro)
     return float(m.position), float(m.max_effort)
+
+
+class CommandReport(BaseModel):
+    """What the driver did with one arm command, from the driver (``driver/reports``).
+
+    ``outcome`` is ``applied`` (its target taken as sent), ``clipped`` (taken, clipped to the
+    driver's position limits: ``clipped`` names the joints), ``superseded`` (a newer command
+    came before the driver's next cycle), ``handover`` (pending when the arm passed to another
+    controller), ``aborted`` (the arm refused a setpoint on the way), or the reason it was
+    dropped on arrival (``rejected``, ``malformed``, ``not-holder`` and the gate's
+    ``duplicate``, ``out-of-order``, ``sequence-jump``, ``stale``, ``future``).
+    """
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    gid: str = Field(pattern="^[0-9a-f]{32}$", description="the command publisher's GID, hex")
+    sequence: int
+    outcome: str = Field(min_length=1)
+    position: tuple[float, ...] = Field((), description="the target it took [rad], if any")
+    clipped: tuple[str, ...] = ()
+
+
+def encode_report(report: CommandReport) -> bytes:
+    """A report as the driver publishes it."""
+    return report.model_dump_json().encode()
+
+
+def decode_report(raw: bytes) -> CommandReport:
+    """Parse a report; raises MalformedMessage naming the first bad field."""
+    try:
+        return CommandReport.model_validate_json(raw)
+    except ValidationError as err:
+        first = err.errors()[0]
+        where = ".".join(str(p) for p in first["loc"]) or "payload"
+        raise MalformedMessage(f"command report: {where}: {first['msg']}") from None

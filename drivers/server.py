@@ -30,7 +30,7 @@ import logging
 import threading
 import time
 from collections import Counter, defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import numpy as np
@@ -48,8 +48,10 @@ from .protocol import (
     STATE_TOPIC,
     Attachment,
     CommandMsg,
+    CommandReport,
     decode_command,
     decode_hand,
+    encode_report,
     encode_state,
 )
 from .safety import check_start, check_step_time, check_trajectory, validate_command
@@ -67,6 +69,7 @@ class _Segment(NamedTuple):
     times: np.ndarray
     points: np.ndarray  # one row per time
     t0: float  # monotonic [s]
+    command: Attachment  # whose command it is, for its report
 
     @property
     def duration(self) -> float:
@@ -125,6 +128,7 @@ class DriverServer:
         self._held = True
         self._handover = False
         self.gid = b""  # the state publisher's GID, from its graph token once serving
+        self._report_pub: zenoh.Publisher | None = None  # reports, once serving
 
     def _on_command(self, sample: zenoh.Sample) -> None:
         att = sample.attachment.to_bytes() if sample.attachment is not None else None
@@ -161,8 +165,10 @@ class DriverServer:
             why = self.gate.admit(att, self.clock_ns(), session)
             if why is not None:
                 return self._drop(why, att, session, "")
-            self._pending = (cmd, att)
+            replaced, self._pending = self._pending, (cmd, att)
             self._last_command = time.monotonic()
+        if replaced is not None:
+            self._report(replaced[1], "superseded")
         return None
 
     def _drop(self, why: str, att: Attachment, session: str | None, detail: str) -> str:
@@ -171,7 +177,27 @@ class DriverServer:
         if session is not None:
             self.session_stats[session][why] += 1
         log.warning("dropped command %d: %s%s", att.sequence, why, f": {detail}" if detail else "")
+        self._report(att, why)
         return why
+
+    def _report(
+        self,
+        att: Attachment,
+        outcome: str,
+        position: np.ndarray | None = None,
+        clipped: Sequence[str] = (),
+    ) -> None:
+        """Tell the command's publisher what became of it (once serving)."""
+        if self._report_pub is None:
+            return
+        report = CommandReport(
+            gid=att.gid.hex(),
+            sequence=att.sequence,
+            outcome=outcome,
+            position=() if position is None else tuple(float(v) for v in position),
+            clipped=tuple(clipped),
+        )
+        self._report_pub.put(encode_report(report))
 
     def _holding(self, att: Attachment) -> str | None:
         """The session of the command's publisher when that session holds the arm, else None."""
@@ -262,6 +288,8 @@ class DriverServer:
         if self.holder is not None:
             self.gate.forget(self.holder)
             self.hand_gate.forget(self.holder)
+            if self._pending is not None:
+                self._report(self._pending[1], "handover")
             self._pending = None
             self._handover = holder is not None  # the arm stops before the next one takes it
         self.holder = holder
@@ -320,12 +348,11 @@ class DriverServer:
             lower = np.array([j.lower for j in self.driver.limits])
             upper = np.array([j.upper for j in self.driver.limits])
             target = np.clip(cmd.position, lower, upper)
-            if np.any(target != cmd.position):
+            clipped = [n for n, a, b in zip(cmd.names, target, cmd.position, strict=True) if a != b]
+            if clipped:
                 self.stats["clipped"] += 1
-                clipped = [
-                    n for n, a, b in zip(cmd.names, target, cmd.position, strict=True) if a != b
-                ]
                 log.warning("command %d clipped on %s", att.sequence, ", ".join(clipped))
+            self._report(att, "clipped" if clipped else "applied", target, clipped)
             times = np.array([0.0, max(cmd.time_from_start, self.period)])
             points = np.stack([start, target])
         else:
@@ -337,9 +364,10 @@ class DriverServer:
                 return
             times = np.array([0.0] + [p.time_from_start for p in cmd.points])
             points = np.stack([start] + [p.position for p in cmd.points])
+            self._report(att, "applied", points[-1])
             if times[1] == 0.0:  # a first point at the arm's position, as MoveIt sends it
                 times, points = times[1:], points[1:]
-        self._segment = _Segment(cmd.names, times, points, time.monotonic())
+        self._segment = _Segment(cmd.names, times, points, time.monotonic(), att)
         self.applied.append(att.sequence)
         self.stats["applied"] += 1
         self._held = False
@@ -357,6 +385,7 @@ class DriverServer:
             self.stats["rejected"] += 1
             log.warning("rejected a setpoint: %s", err)
             self._segment = None
+            self._report(seg.command, "aborted")
             return
         self._setpoint = np.array(applied.position)
 
@@ -408,6 +437,10 @@ class DriverServer:
             pub = session.declare_publisher(
                 cfg.state_key, encoding=zenoh.Encoding.APPLICATION_CDR, express=True
             )
+            reports = session.declare_publisher(
+                cfg.report_key(), encoding=zenoh.Encoding.APPLICATION_JSON, express=True
+            )
+            self._report_pub = reports
             if ready is not None:
                 ready.set()
             seq, next_tick = 1, time.monotonic()  # rmw_zenoh numbers from 1
@@ -427,5 +460,8 @@ class DriverServer:
                 previous, seq = q, seq + 1
                 next_tick += self.period
                 time.sleep(max(0.0, next_tick - time.monotonic()))
-            for entity in (pub, graph, watch, status, hand_sub, sub, node, kind, token):
+            for entity in (pub, graph, watch, status, hand_sub, sub):
+                entity.undeclare()
+            self._report_pub = None  # nothing reports once the subscriptions are gone
+            for entity in (reports, node, kind, token):
                 entity.undeclare()

@@ -360,6 +360,33 @@ def test_over_the_bus_what_is_sent_is_what_the_clamp_allows() -> None:
     assert not np.allclose(sent, UPPER + 1.0)
 
 
+def test_the_controller_records_what_the_driver_applied_in_the_drivers_words() -> None:
+    """A driver of a narrower limit clips a command the controller's own clamp let through.
+
+    What was sent stays the controller's clamp; the driver's report says it clipped the
+    command, names the joint and gives the target it took. A command stamped ahead of the
+    driver's clock is reported as dropped ("future"), not as applied.
+    """
+    cfg = BusConfig(endpoint=free_loopback_endpoint())
+    with embedded_mock(HOME, cfg) as server, BusDriver(cfg) as client:
+        j0 = server.driver.limits[0]
+        server.driver.limits = (j0._replace(upper=HOME[0] + 0.002), *server.driver.limits[1:])
+        q = client.read_state()
+        target = q + np.array([0.01, 0.005, 0, 0, 0, 0])
+        sent = client.send_command(NAMES, target, 0.08)
+        wait_for(lambda: server.stats["applied"] == 1)
+        client.clock_ns = lambda: time.time_ns() + 10**9
+        late = client.send_command(NAMES, q, 0.08)
+        reports = client.reports(wait_s=5.0)
+    np.testing.assert_allclose(sent.position, target)  # within the controller's own limits
+    assert (sent.sequence, late.sequence) == (1, 2)
+    assert [(r.sequence, r.outcome) for r in reports] == [(1, "clipped"), (2, "future")]
+    assert reports[0].clipped == ("LARM_JOINT0",)
+    assert reports[0].position[0] == HOME[0] + 0.002
+    np.testing.assert_allclose(reports[0].position[1:], target[1:])
+    assert reports[1].position == ()
+
+
 def test_over_the_bus_no_setpoint_outruns_the_arms_velocity_limits(bus, arm_kinematics) -> None:
     """A target 0.3 rad away on every joint in one 80 ms command: no setpoint outruns the arm.
 
@@ -372,7 +399,7 @@ def test_over_the_bus_no_setpoint_outruns_the_arms_velocity_limits(bus, arm_kine
 
     def spy(position, dt):
         steps.append((server.driver.position, np.array(position), dt))
-        execute(position, dt)
+        return execute(position, dt)
 
     server.driver._execute = spy
     ctl.put(1, HOME - 0.3)

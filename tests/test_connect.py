@@ -10,7 +10,7 @@ import numpy as np
 
 from control.config import ServoConfig
 from control.embedded import embedded_mock, free_loopback_endpoint
-from control.policy import OraclePolicy
+from control.policies import OraclePolicy
 from control.session import match_robot, prepare_session
 from drivers.bus import BusConfig
 from drivers.client import BusDriver

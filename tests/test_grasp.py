@@ -14,7 +14,7 @@ from drivers.hand import HAND_OPEN, finger_angles
 from perception import Scene, scene_from_dict
 from twin.examples import TARGET_ONLY_SCENE
 from twin.goal import goal_pose
-from twin.grasp import FINGER_GEOMS, GraspPhysics
+from twin.grasp_physics import FINGER_GEOMS, GraspPhysics
 from twin.ik import solve_ik
 from twin.kinematics import ArmKinematics
 from twin.world import World

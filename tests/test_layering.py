@@ -69,20 +69,26 @@ def test_the_product_refers_to_nothing_outside_the_repository() -> None:
     assert found == []
 
 
+def module_name(path: Path) -> str:
+    """The dotted name of a module of ours (a package's ``__init__`` is the package)."""
+    parts = path.relative_to(ROOT).with_suffix("").parts
+    return ".".join(parts[:-1] if parts[-1] == "__init__" else parts)
+
+
 def module_imports(path: Path) -> set[str]:
-    """Our modules (``pkg.mod``) that a module imports, relative and deferred imports included."""
-    package = path.parent.name
+    """Our modules that a module imports, relative and deferred imports included."""
+    package = path.relative_to(ROOT).parts[:-1]  # where its relative imports start
     found = set()
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
         if isinstance(node, ast.Import):
             found |= {a.name for a in node.names}
         elif isinstance(node, ast.ImportFrom):
             base = node.module or ""
-            if node.level == 1:
-                base = f"{package}.{base}" if base else package
-            found |= {base} if base else set()
-            found |= {f"{base}.{a.name}" for a in node.names}
-    return {m for m in found if m.split(".")[0] in PACKAGES and m.count(".") == 1}
+            if node.level:
+                up = package[: len(package) - node.level + 1]
+                base = ".".join((*up, base) if base else up)
+            found |= {base, *(f"{base}.{a.name}" for a in node.names)}
+    return {m for m in found if m.split(".")[0] in PACKAGES}
 
 
 def _cycle(graph: dict[str, set[str]]) -> list[str]:
@@ -109,10 +115,7 @@ def _cycle(graph: dict[str, set[str]]) -> list[str]:
 def test_no_module_imports_in_a_circle() -> None:
     """Not even through an import deferred into a function (ibvs and policy once did)."""
     graph = {
-        f"{f.parent.name}.{f.stem}": module_imports(f)
-        for pkg in PACKAGES
-        for f in (ROOT / pkg).glob("*.py")
-        if f.stem != "__init__"
+        module_name(f): module_imports(f) for pkg in PACKAGES for f in (ROOT / pkg).rglob("*.py")
     }
     graph = {m: {n for n in deps if n in graph and n != m} for m, deps in graph.items()}
     assert len(graph) > 60

@@ -14,7 +14,7 @@ import pytest
 from control.approach import _segment_free, plan_approach, stream_approach
 from control.config import ServoConfig
 from control.embedded import free_loopback_endpoint
-from control.policy import OraclePolicy
+from control.policies import OraclePolicy
 from control.session import prepare_session
 from drivers.errors import DriverLost
 from drivers.limits import LARM_HOME
@@ -128,6 +128,16 @@ def _check_pick(proc, out: Path) -> None:
         assert line in proc.stdout
     first = [float(rows[0][f"q_LARM_JOINT{i}"]) for i in range(6)]
     np.testing.assert_allclose(first, LARM_HOME, atol=1e-6)  # it starts at HIRO's home pose
+    # the driver reported every command (the keep-alive's repeats too) as applied, as sent
+    account = result["commands"]
+    assert account["sent"] == account["reported"] == account["outcomes"]["applied"]
+    assert account["sent"] >= len(rows)
+    reports = {int(r["sequence"]): r for r in csv.DictReader((out / "commands.csv").open())}
+    for row in rows:
+        report = reports[int(row["sequence"])]
+        assert [report[f"applied_LARM_JOINT{i}"] for i in range(6)] == [
+            row[f"sent_LARM_JOINT{i}"] for i in range(6)
+        ]
 
 
 def test_pick_with_the_embedded_mock_lifts_the_box(tmp_path: Path) -> None:

@@ -10,7 +10,7 @@ import pytest
 from control.config import ServoConfig
 from control.embedded import embedded_mock, free_loopback_endpoint
 from control.pick import ARM_TOLERANCE, _ArmFault, check_arm, run_pick
-from control.policy import OraclePolicy
+from control.policies import OraclePolicy
 from control.session import prepare_session
 from drivers.bus import BusConfig, open_session
 from drivers.client import BusDriver

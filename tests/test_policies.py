@@ -11,7 +11,6 @@ import torch
 from control import networks
 from control.checkpoint import SHIPPED, CheckpointError, load_network, to_batch
 from control.config import ServoConfig
-from control.ibvs import IBVSPolicy, cross_corners
 from control.networks import (
     ApproachNet,
     SessionApproach,
@@ -19,8 +18,8 @@ from control.networks import (
     network_config,
     session_avoid,
 )
-from control.policies import policy_factory
-from control.policy import LearnedPolicy, OraclePolicy
+from control.policies import LearnedPolicy, OraclePolicy, policy_factory
+from control.policies.ibvs import IBVSPolicy, cross_corners
 from control.servo import ServoLoop
 from control.session import random_start
 from drivers.mock import MockDriver

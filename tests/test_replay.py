@@ -9,13 +9,13 @@ import numpy as np
 
 from control.config import ServoConfig
 from control.embedded import embedded_mock, free_loopback_endpoint
-from control.policy import OraclePolicy
+from control.policies import OraclePolicy
 from control.servo import ServoLoop
+from drivers.base import Sent
 from drivers.bus import BusConfig
 from drivers.limits import LARM_HOME
 from drivers.protocol import Attachment, decode_command, decode_state
 from drivers.recording import read_recording, replay
-from drivers.safety import Clamped
 from perception import load_scene
 from twin.examples import TARGET_ONLY_SCENE
 from twin.goal import goal_pose
@@ -77,9 +77,9 @@ class StateReplay:
     def read_state(self) -> np.ndarray:
         return _arm(next(self.states))
 
-    def send_command(self, names, position, dt) -> Clamped:
+    def send_command(self, names, position, dt) -> Sent:
         self.sent.append(np.asarray(position, dtype=float))
-        return Clamped(tuple(position), ())
+        return Sent(len(self.sent), tuple(position), ())
 
     def advance(self, duration: float) -> None:
         pass

@@ -212,7 +212,7 @@ def _policy_step(device: str) -> tuple:
     """The shipped policy's Δx and G for one seeded pair of images, its networks on ``device``."""
     import numpy as np
 
-    from control.policy import LearnedPolicy
+    from control.policies import LearnedPolicy
 
     rng = np.random.default_rng(0)
     policy = LearnedPolicy.load(device=device)

@@ -12,7 +12,13 @@ from drivers.bus import BusConfig, open_session
 from drivers.client import BusDriver
 from drivers.errors import DriverLost
 from drivers.limits import LARM_HOME
-from drivers.protocol import Attachment, decode_state, encode_command
+from drivers.protocol import (
+    Attachment,
+    CommandReport,
+    decode_state,
+    encode_command,
+    encode_report,
+)
 
 from .conftest import RawController
 
@@ -52,16 +58,22 @@ def test_driver_credentials_cannot_command(production) -> None:
 
 
 def test_controller_credentials_command_and_read_states(production) -> None:
-    """The controller's login both reads joint states and has its commands applied."""
+    """The controller's login reads joint states, has its commands applied and their reports.
+
+    An observer's forged report of the same command never reaches the controller.
+    """
     endpoint, server = production
     cfg = BusConfig(endpoint=endpoint, user="controller", password="c-secret")
-    with BusDriver(cfg) as client:
+    observer = BusConfig(endpoint=endpoint, user="observer", password="o-secret")
+    with BusDriver(cfg) as client, open_session(observer, listen=False) as s:
         q = client.read_state()
+        forged = CommandReport(gid=client.gid.hex(), sequence=1, outcome="rejected")
+        s.put(cfg.report_key(), encode_report(forged))
         client.send_command(NAMES, q + 0.01, 0.08)
-        deadline = time.monotonic() + 1.0
-        while not server.applied and time.monotonic() < deadline:
-            time.sleep(0.01)
+        reports = client.reports(wait_s=5.0)
     assert server.applied == [1]
+    assert [(r.sequence, r.outcome) for r in reports] == [(1, "applied")]
+    np.testing.assert_allclose(reports[0].position, q + 0.01)
 
 
 def test_wrong_password_is_refused(production) -> None:

@@ -96,7 +96,7 @@ def test_stall_detector_needs_real_progress() -> None:
 
 def test_an_obstacle_beside_the_path_is_escaped_without_contact(example_scene) -> None:
     """A tall cylinder blocking the straight descent is escaped without contact (t_g relaxed)."""
-    from control.policy import OraclePolicy
+    from control.policies import OraclePolicy
     from control.servo import ServoLoop
     from twin.goal import goal_pose
     from twin.kinematics import ArmKinematics
@@ -144,7 +144,7 @@ def test_the_pick_protocol_reports_robot_and_compute_time() -> None:
 
 def test_a_lost_driver_stops_the_loop_with_the_reason(target_only) -> None:
     """When the driver vanishes mid-run the loop ends as driver-lost, keeping the ticks so far."""
-    from control.policy import OraclePolicy
+    from control.policies import OraclePolicy
     from control.servo import ServoLoop
     from drivers.errors import DriverLost
     from twin.goal import goal_pose
@@ -175,7 +175,7 @@ def test_a_lost_driver_stops_the_loop_with_the_reason(target_only) -> None:
 
 
 def _loop(scene, cfg: ServoConfig):
-    from control.policy import OraclePolicy
+    from control.policies import OraclePolicy
     from control.servo import ServoLoop
     from twin.goal import goal_pose
     from twin.kinematics import ArmKinematics
@@ -254,8 +254,8 @@ def test_a_jittering_policy_settles_instead_of_running_out(target_only) -> None:
     A v_g with 0.5 mm of noise never asks for a step under the stop threshold; with the window
     the loop stops once the image matches and has stopped improving, near the goal.
     """
-    from control.policy import OraclePolicy
-    from control.policy_types import PolicyOutput
+    from control.policies import OraclePolicy
+    from control.policies.base import PolicyOutput
     from control.session import prepare_session
     from twin.kinematics import ArmKinematics
 
@@ -291,7 +291,7 @@ def test_a_jittering_policy_settles_instead_of_running_out(target_only) -> None:
 
 def test_ctrl_c_holds_the_arm_and_keeps_the_iterations_so_far(target_only) -> None:
     """Ctrl-C in the loop: the arm is told to hold, and the ticks travel with the interrupt."""
-    from control.policy import OraclePolicy
+    from control.policies import OraclePolicy
     from control.servo import Interrupted, ServoLoop
     from twin.goal import goal_pose
     from twin.kinematics import ArmKinematics

@@ -34,6 +34,18 @@ def test_servo_with_defaults_converges_and_writes_the_run(tmp_path: Path) -> Non
     cfg = json.loads((out / "config.json").read_text())
     assert cfg["result"]["status"] == "converged" and cfg["servo"]["gain"] == 0.7
     assert cfg["policy"] == "learned" and cfg["model"].endswith("control/weights/cpu")
+    # every command the driver took, in its own report: what it applied is what was sent
+    reports = {int(r["sequence"]): r for r in csv.DictReader((out / "commands.csv").open())}
+    assert cfg["commands"] == {
+        "sent": len(rows),
+        "reported": len(rows),
+        "outcomes": {"applied": len(rows)},
+    }
+    for row in rows:
+        report = reports[int(row["sequence"])]
+        sent = [float(v) for k, v in row.items() if k.startswith("sent_")]
+        applied = [float(v) for k, v in report.items() if k.startswith("applied_")]
+        assert report["outcome"] == "applied" and len(sent) == 6 and applied == sent
 
 
 def test_servo_refuses_what_is_not_there(tmp_path: Path) -> None:

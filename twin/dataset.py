@@ -11,7 +11,7 @@ Sets (``--set``):
   Range 2b and Range 2b → Range 2b: the benchmark's test pairs, never trained on.
 - ``fine``: random shapes, 0-3 obstacles; pairs Range 2b → Range 2b and Range 2b → the goal
   pose itself (what the servo loop's last steps see): data for the fine CNN_approach that
-  takes over near the goal (:mod:`control.policy`).
+  takes over near the goal (:mod:`control.policies.learned`).
 - ``avoid``: a random target and 0-3 obstacles whose centres lie 70-120 mm horizontally from the
   hand; the label is eq. (1)'s 180 values at the hand (:func:`twin.avoid.hand_safety`).
 

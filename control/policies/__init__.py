@@ -1,4 +1,11 @@
-"""The policies by name, as the command line and the benchmarks choose them."""
+"""Policies: from the current and goal wrist images (and, for the oracle, the twin) to v_g and G.
+
+Every policy returns v_g in the current camera frame (MuJoCo camera axes: the camera looks along
+-z, image up is +y): translation [m] of the camera centre, then a rotation vector [rad]; and the
+180 safety values G over :func:`twin.sphere.sphere_points` taken in that same frame. What a
+policy is (:mod:`.base`), the learned one (:mod:`.learned`), the oracle (:mod:`.oracle`) and
+IBVS (:mod:`.ibvs`); :func:`policy_factory` picks one by name, as the command line does.
+"""
 
 from __future__ import annotations
 
@@ -7,13 +14,24 @@ from pathlib import Path
 
 import numpy as np
 
-from .checkpoint import SHIPPED
-from .choices import PolicyName
+from ..checkpoint import SHIPPED
+from ..choices import PolicyName
+from .base import Policy, PolicyOutput
 from .ibvs import IBVSPolicy
-from .policy import LearnedPolicy, OraclePolicy
-from .policy_types import Policy
+from .learned import LearnedPolicy
+from .oracle import OraclePolicy
 
 POLICIES = tuple(PolicyName)
+
+__all__ = [
+    "POLICIES",
+    "IBVSPolicy",
+    "LearnedPolicy",
+    "OraclePolicy",
+    "Policy",
+    "PolicyOutput",
+    "policy_factory",
+]
 
 
 def policy_factory(

@@ -1,9 +1,4 @@
-"""Policies: from the current and goal wrist images (and, for the oracle, the twin) to v_g and G.
-
-Every policy returns v_g in the current camera frame (MuJoCo camera axes: the camera looks along
--z, image up is +y): translation [m] of the camera centre, then a rotation vector [rad]; and the
-180 safety values G over :func:`twin.sphere.sphere_points` taken in that same frame.
-"""
+"""The learned policy: CNN_approach's Δx and CNN_avoid's G from the wrist images (paper §4)."""
 
 from __future__ import annotations
 
@@ -13,40 +8,12 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from twin.avoid import hand_safety, world_elements
-from twin.pose import invert_difference, pose_difference
+from twin.pose import invert_difference
 from twin.world import World
 
-from .checkpoint import SHIPPED, has_network, load_network, to_batch
-from .networks import ApproachNet, AvoidNet, SessionApproach, session_avoid
-from .policy_types import PolicyOutput
-
-
-class OraclePolicy:
-    """The true pose difference read from the twin, and eq. (1) on the true obstacles.
-
-    The physical limit of the method: what perfect networks would output.
-
-    Args:
-        goal_pose: 4x4 goal camera pose.
-    """
-
-    name = "oracle"
-
-    def __init__(self, goal_pose: np.ndarray) -> None:
-        self.goal_pose = goal_pose
-        self._elements: np.ndarray | None = None
-
-    def act(self, current: np.ndarray, goal: np.ndarray, world: World) -> PolicyOutput:
-        """v_g = the pose difference; G = eq. (1) at the camera and the fingertips."""
-        cam = world.camera_pose()
-        if self._elements is None:
-            self._elements = world_elements(world)
-        elements = self._elements
-        return PolicyOutput(
-            pose_difference(cam, self.goal_pose), lambda: hand_safety(world, elements)
-        )
-
+from ..checkpoint import SHIPPED, has_network, load_network, to_batch
+from ..networks import ApproachNet, AvoidNet, SessionApproach, session_avoid
+from .base import PolicyOutput
 
 #: The fine CNN_approach takes over when the coarse one predicts less than this from the goal
 #: (per axis, [m] and [rad]) and keeps the hand until its own prediction exceeds FINE_KEEP:

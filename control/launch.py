@@ -31,8 +31,8 @@ from twin.world import World
 from .config import ServoConfig
 from .embedded import embedded_mock
 from .pick import PickResult, run_pick
-from .policy_types import Policy
-from .run_folder import write_run
+from .policies.base import Policy
+from .run_folder import command_account, write_run
 from .servo import Interrupted, ServoLoop, ServoResult
 from .session import match_robot, outside_range_1, prepare_session, servo_from
 from .telemetry import servo_blueprint
@@ -41,6 +41,8 @@ from .tick import Tick
 #: Recorded runs go on this long after the last command, so the recording ends with the arm at
 #: rest (what a replay of its commands must reach) [s].
 RECORD_SETTLE_S = 0.5
+#: How long a run waits, once it ends, for the driver's report of its last command [s].
+REPORT_WAIT_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -131,10 +133,11 @@ def servo_run(
                     result = loop.run(arm, on_tick=on_tick)
                 except Interrupted as stop:
                     result = stop.result
+                commands = arm.commands_sent, arm.reports(REPORT_WAIT_S)
         finally:
             if loop is not None:
                 loop.close()
-        write_run(run.out, run.config, run.summary(), result, loop.goal_image)
+        write_run(run.out, run.config, run.summary(), result, loop.goal_image, commands=commands)
     return result, telemetry.path
 
 
@@ -192,10 +195,19 @@ def pick_run(
                     )
                 except Interrupted as stop:
                     result = stop.result
+                commands = arm.commands_sent, arm.reports(REPORT_WAIT_S)
         finally:
             if loop is not None:
                 loop.close()
-        write_run(run.out, run.config, run.summary(), result.servo, loop.goal_image, result.phases)
+        write_run(
+            run.out,
+            run.config,
+            run.summary(),
+            result.servo,
+            loop.goal_image,
+            result.phases,
+            commands,
+        )
         verdict = result.verdict._asdict() if result.verdict else None
         write_json(
             run.out / "pick.json",
@@ -205,6 +217,7 @@ def pick_run(
                 "robot_seconds": result.robot_seconds,
                 "wall_seconds": round(result.wall_seconds, 3),
                 "verdict": verdict,
+                "commands": command_account(*commands),
             },
         )
     return result

@@ -26,8 +26,8 @@ from twin.camera import MJ_TO_CV, intrinsics
 from twin.goal import GOAL_STANDOFF
 from twin.world import World
 
-from .policy_types import PolicyOutput
-from .qp import point_interaction_matrix
+from ..qp import point_interaction_matrix
+from .base import PolicyOutput
 
 #: Fewest red pixels that make a cross.
 MIN_PIXELS = 12
