@@ -317,7 +317,7 @@ def calibrate_hand_command(
             result, records, frame = calibrate_hand(arm, world, kin, grab, board, poses, say=print)
         cal = hand_calibration_record(result, records, frame, serials[-1] if serials else None)
         save_calibration(cal, out)
-    except (PerceptionError, TwinError, DriverError, ValueError) as err:
+    except (PerceptionError, TwinError, DriverError) as err:
         _fail(str(err))
     except KeyboardInterrupt:
         _stop(f"stopped by the user: {out} not written; the driver holds the arm as we leave", 130)
@@ -588,7 +588,7 @@ def _policy(name: str, model: Path | None, device: Device, **overrides):
     try:
         size = (config.width, config.height)
         return config, policy_factory(name, model or SHIPPED, size, device.value)
-    except (ValueError, CheckpointError) as err:
+    except CheckpointError as err:
         _fail(str(err))
 
 

@@ -86,12 +86,12 @@ def board_spec(squares: tuple[int, int], square: float, marker: float) -> BoardS
     """A board from command-line values.
 
     Raises:
-        ValueError: one line naming the bad value.
+        CalibrationError: one line naming the bad value.
     """
     try:
         return BoardSpec(squares=squares, square=square, marker=marker)
     except ValidationError as err:
-        raise ValueError(format_error("board", err)) from None
+        raise CalibrationError(format_error("board", err)) from None
 
 
 class BoardView(NamedTuple):

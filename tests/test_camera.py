@@ -7,6 +7,7 @@ import pytest
 
 from perception import scene_from_dict
 from twin.camera import CameraRenderer, project
+from twin.errors import OptionError
 from twin.goal import look_down_pose
 from twin.ik import solve_ik
 from twin.kinematics import ArmKinematics
@@ -78,7 +79,7 @@ def test_red_cross_centre_projects_where_intrinsics_say(arm_kinematics, size) ->
 def test_renderer_refuses_a_size_above_the_buffer(example_scene) -> None:
     """A frame larger than the offscreen buffer is a clear error, not a cropped image."""
     world = World(example_scene)
-    with pytest.raises(ValueError, match="exceeds the offscreen buffer"):
+    with pytest.raises(OptionError, match="exceeds the offscreen buffer"):
         CameraRenderer(world.model, CAMERA_NAME, 1280, 960)
 
 

@@ -137,3 +137,34 @@ def test_a_failed_capture_leaves_a_previous_one_intact(tmp_path: Path) -> None:
     bad.write_text("[]")
     assert run_twin("capture", "--scene", str(bad), "--out", str(out)).returncode == 2
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_bad_options_are_bad_input_and_a_bug_is_not(tmp_path: Path, monkeypatch) -> None:
+    """A bad --target or two sources: one line, exit 2.
+
+    A ValueError from inside perception (a numerical bug) is not bad input: it leaves as
+    itself, exit 1, and nothing is written.
+    """
+    from typer.testing import CliRunner
+
+    import perception.pipeline
+    from twin.cli import app
+
+    folder = str(ROOT / "fixtures" / "rgbd" / "single_box")
+    out = tmp_path / "p"
+    runner = CliRunner()
+    for args, says in (
+        (["--target", "bogus"], "--target 'bogus': use colour, largest, index:N or pixel:U,V"),
+        (["--realsense"], "give exactly one of --rgbd, --realsense, --recording"),
+    ):
+        bad = runner.invoke(app, ["perceive", "--rgbd", folder, *args, "--out", str(out)])
+        assert bad.exit_code == 2 and bad.output.strip() == f"error: {says}", bad.output
+    assert not out.exists()
+
+    def broken(*args, **kwargs):
+        raise ValueError("operands could not be broadcast together with shapes (3,) (4,)")
+
+    monkeypatch.setattr(perception.pipeline, "fit_objects", broken)
+    result = runner.invoke(app, ["perceive", "--rgbd", folder, "--out", str(out)])
+    assert result.exit_code == 1 and isinstance(result.exception, ValueError), result.output
+    assert not (out / "scene.json").exists()

@@ -252,7 +252,7 @@ def test_factory_names_what_is_wrong(tmp_path: Path):
         policy_factory("magic")
     with pytest.raises(CheckpointError, match="approach.json: not found"):
         policy_factory("learned", tmp_path)
-    with pytest.raises(ValueError, match="networks take 128x96 images, the loop renders 640x480"):
+    with pytest.raises(CheckpointError, match="networks take 128x96 images, the loop renders"):
         policy_factory("learned", SHIPPED, (640, 480))
     assert policy_factory("oracle") is OraclePolicy
 

@@ -16,6 +16,7 @@ import mujoco
 import numpy as np
 
 from .choices import Preset
+from .errors import OptionError
 
 #: MuJoCo cameras look along -z with y up; OpenCV's look along +z with y down.
 MJ_TO_CV = np.diag([1.0, -1.0, -1.0])
@@ -130,7 +131,7 @@ class CameraRenderer:
 
     def __init__(self, model: mujoco.MjModel, camera: str, width: int, height: int) -> None:
         if width > model.vis.global_.offwidth or height > model.vis.global_.offheight:
-            raise ValueError(
+            raise OptionError(
                 f"{width}x{height} exceeds the offscreen buffer "
                 f"{model.vis.global_.offwidth}x{model.vis.global_.offheight}"
             )

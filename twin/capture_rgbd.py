@@ -24,7 +24,7 @@ from perception.roles import TargetChoice
 
 from .capture import OUTPUTS, capture
 from .cell_camera import robot_mask
-from .errors import TwinError
+from .errors import OptionError, TwinError
 from .sources import Source
 from .telemetry import NullTelemetry
 
@@ -56,7 +56,7 @@ def parse_target(text: str) -> TargetChoice:
             return TargetChoice(by="pixel", pixel=(u, v))
     except ValueError:
         pass
-    raise ValueError(f"--target {text!r}: use colour, largest, index:N or pixel:U,V")
+    raise OptionError(f"--target {text!r}: use colour, largest, index:N or pixel:U,V")
 
 
 def _write_png(path: Path, rgb: np.ndarray) -> None:

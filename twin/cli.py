@@ -187,7 +187,7 @@ def perceive(
         cal, cal_path = _calibration(calibration, realsense)
         state = load_joint_state(joint_state) if joint_state else None
         cfg = _perception_config(target, workspace)
-    except (PerceptionError, TwinError, ValueError) as err:
+    except (PerceptionError, TwinError) as err:
         _fail(str(err))
 
     def run(source, dest):
@@ -200,7 +200,7 @@ def perceive(
         folders,
         lambda source, several: out / source.name if several else out,
         run,
-        (PerceptionError, TwinError, ValueError),
+        (PerceptionError, TwinError),
     )
 
 
@@ -267,7 +267,7 @@ def capture(
         choice, folders = _sources(rgbd, realsense, serial, recording)
         cal, cal_path = _calibration(calibration, realsense)
         cfg = _perception_config(target, workspace)
-    except (PerceptionError, TwinError, TelemetryError, ValueError) as err:
+    except (PerceptionError, TwinError, TelemetryError) as err:
         _fail(str(err))
 
     def run(source, dest):
@@ -283,7 +283,7 @@ def capture(
             out if out is not None and not several else (out or Path("runs/capture")) / source.name
         ),
         run,
-        (PerceptionError, TwinError, TelemetryError, ValueError),
+        (PerceptionError, TwinError, TelemetryError),
     )
 
 
@@ -366,13 +366,13 @@ def calibrate(
         spec = board_spec((nx, ny), square, marker)
         choice, folders = _sources(rgbd, realsense, serial, recording)
         if len(folders) != 1:
-            raise ValueError(f"--rgbd {rgbd}: give one scene folder, not {len(folders)}")
+            _fail(f"--rgbd {rgbd}: give one scene folder, not {len(folders)}")
         source = read(choice, folders[0])
         board = board_on_table(x, y, math.radians(yaw), table_height + board_thickness)
         result = calibrate_table(source.frames, board, spec)
         cal = table_calibration_record(result, source.frames[0], source.serial)
         save_calibration(cal, out)
-    except (PerceptionError, ValueError) as err:
+    except PerceptionError as err:
         _fail(str(err))
     t = cal.world_T_camera[:3, 3]
     print(
@@ -397,12 +397,13 @@ def board(
     dpi: Annotated[int, typer.Option(help="print resolution", min=72, max=2400)] = 300,
 ) -> None:
     """Write the ChArUco board `twin calibrate` expects, to print at its true size."""
+    from perception import PerceptionError
     from perception.charuco import board_spec
 
     nx, ny = (int(v) for v in _floats(squares, 2, "--squares"))
     try:
         spec = board_spec((nx, ny), square, marker)
-    except ValueError as err:
+    except PerceptionError as err:
         _fail(str(err))
     px = round(square / 0.0254 * dpi)
     from PIL import Image

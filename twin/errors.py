@@ -13,5 +13,9 @@ class UnreachableError(TwinError):
     """No joint configuration within the limits reaches the requested pose."""
 
 
+class OptionError(TwinError):
+    """A command-line option's value that cannot be used (named with the option)."""
+
+
 class JointStateError(TwinError):
     """A joint state names an unknown joint or holds a value outside the limits."""

@@ -8,6 +8,8 @@ from typing import NamedTuple
 from perception import PerceptionError
 from perception.rgbd import RGBDFrame, is_scene_folder, load_folder
 
+from .errors import OptionError
+
 
 class Source(NamedTuple):
     """Frames of one scene and the name its outputs go under."""
@@ -43,10 +45,10 @@ class SourceChoice(NamedTuple):
     recording: Path | None = None
 
     def check(self) -> None:
-        """Raises ValueError unless exactly one source is chosen."""
+        """Raises OptionError unless exactly one source is chosen."""
         chosen = sum([self.rgbd is not None, self.realsense, self.recording is not None])
         if chosen != 1:
-            raise ValueError("give exactly one of --rgbd, --realsense, --recording")
+            raise OptionError("give exactly one of --rgbd, --realsense, --recording")
 
 
 def read(choice: SourceChoice, folder: Path | None = None) -> Source:

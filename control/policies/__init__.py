@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..checkpoint import SHIPPED
+from ..checkpoint import SHIPPED, CheckpointError
 from ..choices import PolicyName
 from .base import Policy, PolicyOutput
 from .ibvs import IBVSPolicy
@@ -49,8 +49,9 @@ def policy_factory(
         device: where the learned policy's networks run (cpu or cuda).
 
     Raises:
-        ValueError: an unknown name, or networks trained on another image size.
-        control.checkpoint.CheckpointError: the model folder cannot be read.
+        ValueError: an unknown name (the command line offers only these).
+        control.checkpoint.CheckpointError: the model folder cannot be read, or its networks
+            were trained on another image size.
     """
     if name == "oracle":
         return OraclePolicy
@@ -61,7 +62,7 @@ def policy_factory(
     learned = LearnedPolicy.load(model, device)
     if image_size is not None and learned.image_size != tuple(image_size):
         w, h = learned.image_size
-        raise ValueError(
+        raise CheckpointError(
             f"{model}: networks take {w}x{h} images, the loop renders "
             f"{image_size[0]}x{image_size[1]}"
         )
