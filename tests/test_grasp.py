@@ -89,6 +89,22 @@ def test_a_weak_close_is_reported_as_a_drop() -> None:
     assert v.outcome == (GraspOutcome.dropped if v.rise_mm < 45 else GraspOutcome.slipped)
 
 
+def test_an_object_sliding_down_the_pads_is_a_slip(monkeypatch) -> None:
+    """Lifted 80 mm at 25 % effort, the box slides down the pads and still rises over 45 mm.
+
+    It rose enough, but it moved in the hand: the verdict is "slipped", not "held". The slide
+    is the physics' own, measured as the box's pose in the hand's frame.
+    """
+    import control.grasp
+
+    monkeypatch.setattr(control.grasp, "LIFT", 0.08)
+    scene = target_scene("box", 0.04, 0.15, 0.06)
+    world, kin, q = at_goal(scene)
+    v = predict(scene, plan_grasp(world, kin, q, effort=25.0))
+    assert v.rise_mm >= 45 and 5 < v.slip_mm < 80 - 45, v
+    assert v.outcome == GraspOutcome.slipped and not v.grasped
+
+
 def _move_with_a_forward_pass_per_step(ph: GraspPhysics, q_to: np.ndarray, seconds: float):
     """The reference for :meth:`GraspPhysics.move`: each step pinned, then a forward pass."""
     q_from, steps = ph.arm_q, round(seconds / ph.model.opt.timestep)

@@ -324,3 +324,69 @@ def test_a_template_built_for_a_view_holds_every_point_that_view_sees() -> None:
             seen, seen_some = _visible(full, full_n, view), _visible(some, some_n, view)
             assert len(some) < len(full)
             np.testing.assert_array_equal(some[seen_some], full[seen])
+
+
+def _seen_box(centre: np.ndarray, yaw: float, size: tuple, camera: np.ndarray, step: float):
+    """Points and normals of an upright box's top and the sides facing ``camera`` (in WAIST)."""
+    half = np.asarray(size) / 2
+    c, s = math.cos(yaw), math.sin(yaw)
+    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    faces = []
+    for axis, sign in ((2, 1.0), (0, 1.0), (0, -1.0), (1, 1.0), (1, -1.0)):
+        normal = R[:, axis] * sign
+        if axis != 2 and normal @ (camera - centre) <= 0:
+            continue  # a side turned away from the camera
+        u, v = (a for a in range(3) if a != axis)
+        gu = np.arange(-half[u], half[u] + 1e-9, step)
+        gv = np.arange(-half[v], half[v] + 1e-9, step)
+        uu, vv = np.meshgrid(gu, gv, indexing="ij")
+        local = np.zeros((uu.size, 3))
+        local[:, u], local[:, v], local[:, axis] = uu.ravel(), vv.ravel(), sign * half[axis]
+        faces.append((local @ R.T + centre, np.tile(normal, (len(local), 1))))
+    return np.vstack([f[0] for f in faces]), np.vstack([f[1] for f in faces])
+
+
+@pytest.mark.parametrize("shift", [(0.004, -0.002, 2.0), (-0.003, 0.003, -2.5)])
+def test_icp_corrects_a_footprint_that_is_off(shift: tuple) -> None:
+    """Started 4-5 mm and 2-2.5 deg off, ICP brings the box within 0.5 mm and 0.3 deg.
+
+    The truth is the box the points were sampled on (top and the sides the camera sees, 2 mm
+    apart); without ICP's correction the fit would stay where it started, > 2 mm and > 1 deg
+    off, in either direction of yaw.
+    """
+    from perception.primitives import best, pcd
+
+    table_z, size, yaw = -0.12, (0.06, 0.1, 0.05), 0.4
+    centre = np.array([0.42, 0.08, table_z + size[2] / 2])
+    camera = np.array([0.3, -0.2, 0.45])  # it sees the -x and -y sides of the turned box
+    points, normals = _seen_box(centre, yaw, size, camera, 0.002)
+    dx, dy, dyaw = shift
+    start = (centre[:2] + (dx, dy), yaw + math.radians(dyaw), size[:2])
+    fit = best(pcd(points, normals), {"box": start}, table_z + size[2], table_z, camera, 0.5)
+    assert math.hypot(dx, dy) > 0.002 and abs(dyaw) > 1.0  # ICP has something to correct
+    assert fit.kind == "box" and fit.confidence > 0.9
+    assert np.linalg.norm(fit.center - centre) < 0.0005
+    assert abs(math.degrees(fit.yaw - yaw)) < 0.3
+
+
+def test_footprints_add_back_the_rim_a_sensor_drops() -> None:
+    """A top face seen without its 2 mm rim still gives the face's true extents and yaw.
+
+    The points cover the rectangle (or disc) shrunk by the rim on every side, 1 mm apart; the
+    moments plus the rim give the full 60 x 100 mm face (80 mm disc) within 0.3 mm.
+    """
+    from perception.primitives import moments
+
+    rim, yaw = 0.002, 0.4
+    g = np.arange(-0.0495, 0.05, 0.001)  # cell centres: no point on a boundary
+    xx, yy = (a.ravel() for a in np.meshgrid(g, g, indexing="ij"))
+    inner = (np.abs(xx) <= 0.03 - rim) & (np.abs(yy) <= 0.05 - rim)
+    c, s = math.cos(yaw), math.sin(yaw)
+    face = np.column_stack([xx[inner], yy[inner]]) @ np.array([[c, s], [-s, c]]) + (0.4, 0.1)
+    centre, got_yaw, (lx, ly) = moments(face, "box", rim)
+    np.testing.assert_allclose(centre, (0.4, 0.1), atol=1e-6)
+    assert abs(math.remainder(got_yaw - yaw, math.pi / 2)) < 1e-3
+    assert sorted([lx, ly]) == pytest.approx([0.06, 0.1], abs=3e-4)
+    disc = np.column_stack([xx, yy])[np.hypot(xx, yy) <= 0.04 - rim]
+    _, _, (dx, dy) = moments(disc, "cylinder", rim)
+    assert dx == dy == pytest.approx(0.08, abs=3e-4)
