@@ -55,6 +55,7 @@ from .protocol import (
     encode_state,
 )
 from .safety import check_start, check_step_time, check_trajectory, validate_command
+from .watchdog import hold_reason
 
 log = logging.getLogger(__name__)
 
@@ -391,13 +392,13 @@ class DriverServer:
 
     def _watchdog(self) -> None:
         due = self._segment.duration if self._segment is not None else 0.0
-        quiet = time.monotonic() - self._last_command > due + self.watchdog_s
+        silent = time.monotonic() - self._last_command
         handover, self._handover = self._handover, False
-        if (quiet or handover or not self.controller_present) and not self._held:
+        why = hold_reason(silent, due, self.watchdog_s, handover, self.controller_present)
+        if why is not None and not self._held:
             self.driver.hold()
             self._held = True
             self._segment = self._setpoint = None
-            why = "no command" if quiet else "handover" if handover else "controller gone"
             self.stats["held"] += 1
             self.stats[f"held: {why}"] += 1
             log.warning("holding: %s", why)

@@ -1,0 +1,109 @@
+"""The pre-grasp goal against its definition: 80 mm above the target, looking down, across it."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from perception import scene_from_dict
+from twin.errors import UnreachableError
+from twin.examples import EXAMPLE_SCENE
+from twin.goal import GOAL_STANDOFF, goal_pose, grasp_yaw, look_down_pose, target_reference
+from twin.kinematics import ArmKinematics
+from twin.world import World
+
+BASE = json.loads(EXAMPLE_SCENE.read_text())
+
+
+def _scene(size=(0.05, 0.1, 0.04), yaw=0.26, position=(0.33, 0.18), kind="box"):
+    d = json.loads(json.dumps(BASE))
+    t = d["objects"][0]
+    t.pop("size", None)
+    t["kind"] = kind
+    if kind == "box":
+        t["size"] = list(size)
+    else:
+        t["radius"], t["height"] = size[0] / 2, size[2]
+    t["position"] = [*position, d["table"]["height"] + size[2] / 2]
+    t["quaternion"] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+    return scene_from_dict(d)
+
+
+def _angle(a: float, b: float) -> float:
+    return abs(math.remainder(a - b, 2 * math.pi))
+
+
+def test_look_down_pose_is_a_rotation_about_z_at_the_position() -> None:
+    """Camera z is world z (it looks along -z, down); its x axis lies at ``yaw`` from world x."""
+    T = look_down_pose(np.array([0.3, -0.1, 0.2]), 0.7)
+    np.testing.assert_allclose(T[:3, 2], (0, 0, 1), atol=1e-12)
+    np.testing.assert_allclose(T[:3, 0], (math.cos(0.7), math.sin(0.7), 0), atol=1e-12)
+    np.testing.assert_allclose(T[:3, 3], (0.3, -0.1, 0.2))
+    np.testing.assert_allclose(T[3], (0, 0, 0, 1))
+    assert np.linalg.det(T[:3, :3]) == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize(
+    ("size", "yaw", "current", "expected"),
+    [
+        ((0.05, 0.1, 0.04), 0.3, 0.2, 0.3),  # x is the short side: close along the box's x
+        ((0.05, 0.1, 0.04), 0.3, 0.3 + 3.0, 0.3 + math.pi),  # of the two, the one nearer
+        ((0.1, 0.05, 0.04), 0.3, 0.3 + 1.5, 0.3 + math.pi / 2),  # y is the short side
+        ((0.1, 0.05, 0.04), 0.3, 0.3 - 1.6, 0.3 - math.pi / 2),
+        ((0.05, 0.1, 0.04), 3.0, -3.0, 3.0),  # nearer across the ±pi seam
+    ],
+)
+def test_the_fingers_close_across_the_short_side_nearest_the_current_yaw(
+    size, yaw, current, expected
+) -> None:
+    """Of the two yaws across the short side the one the wrist reaches by turning least."""
+    target = _scene(size, yaw).target
+    got = grasp_yaw(target, current)
+    assert _angle(got, expected) < 1e-9
+    assert _angle(got, current) <= math.pi / 2 + 1e-9
+
+
+def test_a_cylinder_keeps_the_current_yaw() -> None:
+    """Any closing direction fits a cylinder: the wrist does not turn."""
+    assert grasp_yaw(_scene(kind="cylinder").target, 1.234) == 1.234
+
+
+def test_the_reference_is_the_top_face_centre() -> None:
+    """The point eq. (8) keeps in view: the target's centre raised by half its height."""
+    world = World(_scene((0.05, 0.1, 0.04)))
+    top = world.scene.target.position[2] + 0.02
+    np.testing.assert_allclose(target_reference(world), (0.33, 0.18, top), atol=1e-12)
+
+
+def test_the_goal_puts_the_camera_80mm_above_the_target_looking_down(arm_kinematics) -> None:
+    """MuJoCo's camera at the goal's joints: 80 mm above the centre, down, across the short side.
+
+    The joints are the IK's (Pinocchio); the pose is MuJoCo's forward kinematics of them, within
+    the joint limits and touching nothing.
+    """
+    scene = _scene((0.05, 0.1, 0.04), 0.26)
+    world = World(scene)
+    goal = goal_pose(world, arm_kinematics)
+    world.set_arm(goal.q)
+    cam = world.camera_pose()
+    t = scene.target
+    np.testing.assert_allclose(cam[:3, 3], np.add(t.position, (0, 0, GOAL_STANDOFF)), atol=1e-4)
+    assert np.degrees(math.acos(min(1.0, cam[2, 2]))) < 0.05  # looking straight down
+    yaw = math.atan2(cam[1, 0], cam[0, 0])
+    assert abs(math.remainder(yaw - 0.26, math.pi)) < 1e-3  # across the 50 mm side
+    assert np.all(goal.q >= arm_kinematics.lower) and np.all(goal.q <= arm_kinematics.upper)
+    assert world.robot_contacts() == []
+    np.testing.assert_allclose(goal.camera_pose[:3, 3], cam[:3, 3], atol=1e-4)
+
+
+def test_an_unreachable_goal_is_named() -> None:
+    """A goal beyond the arm's reach: the error names the object, its id and its position."""
+    world = World(_scene(position=(0.33, 0.18)))
+    kin = ArmKinematics(locked=world.data.qpos.copy())
+    with pytest.raises(
+        UnreachableError, match=r"objects\[0\] \(target\) at position \[0\.33.*900 mm"
+    ):
+        goal_pose(world, kin, standoff=0.9)
