@@ -222,7 +222,7 @@ class QPFilter:
         start = time.perf_counter()
         n = len(p.c)
         # The two view rows (u, v; build_filter_qp always writes both), as unpacked Python
-        # floats: an array or a generator over the rows took 2-3 us of the filter's ~15.
+        # floats: an array or a generator over the rows costs a sizeable share of the filter.
         (lu, lv), (hu, hv) = p.h_l.tolist(), p.h_u.tolist()
         if self._run("box", p) == piqp.PIQP_SOLVED:
             x, gu, gv = _clipped(self._box, p)

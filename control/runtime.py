@@ -51,7 +51,7 @@ from perception.files import replacing
 #: ONNX Runtime runs a CPU convolution in its blocked channel layout (NCHWc) only when its input
 #: channels are a multiple of the SIMD block (16 floats with AVX-512, 8 with AVX2); any other
 #: takes a slower generic path. CNN_approach's first head convolution (81 correlation and 16
-#: redirect channels) took 1.7x the time of its zero-padded form there (ORT's profiler).
+#: redirect channels) takes 1.7x the time of its zero-padded form there (ORT's profiler).
 BLOCK = 16
 
 #: The exports kept in the cache, most recently used first [bytes]: every graph the cpu and

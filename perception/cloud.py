@@ -35,8 +35,8 @@ def back_project(frame: RGBDFrame, stride: int = 1) -> tuple[np.ndarray, np.ndar
 def transform(T: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """Apply a 4x4 transform to (N, 3) points.
 
-    OpenCV's per-point loop: numpy's (N, 3) @ (3, 3) goes through BLAS and took 10-50x as long
-    on a frame's points.
+    OpenCV's per-point loop: numpy's (N, 3) @ (3, 3) goes through BLAS, an order of magnitude
+    slower on a frame's points.
     """
     pts = np.asarray(pts, dtype=float)
     return cv2.transform(pts.reshape(-1, 1, 3), np.asarray(T, dtype=float)[:3]).reshape(-1, 3)

@@ -102,8 +102,8 @@ def _hull_candidates(xy: np.ndarray) -> np.ndarray:
 def within(values: np.ndarray, lo: np.ndarray | float, hi: np.ndarray | float) -> np.ndarray:
     """Rows of ``values`` (N, k) with every column between ``lo`` and ``hi`` (inclusive).
 
-    Column by column: ``np.all(..., axis=1)`` over a short last axis reduces row by row and
-    took 2 ms of a 45,000-point table where this takes 0.05.
+    Column by column: ``np.all(..., axis=1)`` over a short last axis reduces row by row, some
+    forty times slower on a table's tens of thousands of points.
     """
     lo = np.broadcast_to(lo, values.shape[1:])
     hi = np.broadcast_to(hi, values.shape[1:])

@@ -2,9 +2,9 @@
 
 Rendering runs on Mesa's llvmpipe through EGL; shadows and multisampling are off, which makes
 a VGA frame about ten times cheaper on llvmpipe and changes nothing the
-networks need. Every renderer of a thread draws in one GL context: a fresh context's first
-MuJoCo render context and frame took 75-95 ms on llvmpipe, a later one in the same context 5 ms,
-and a data set, an evaluation or a capture makes one renderer per scene.
+networks need. Every renderer of a thread draws in one GL context: on llvmpipe a fresh
+context's first render costs over ten times a later one's in the same context, and a data set,
+an evaluation or a capture makes one renderer per scene.
 """
 
 from __future__ import annotations
@@ -85,7 +85,7 @@ class SharedRenderer(mujoco.Renderer):
 
     Sets what ``Renderer.__init__`` sets (mujoco is pinned; tests/test_camera.py holds its
     images to a plain ``mujoco.Renderer``'s), but takes the shared context instead of creating
-    one, and allocates room for the model's geoms rather than 10,000 (11 ms per renderer).
+    one, and allocates room for the model's geoms, not 10,000 (which costs each renderer time).
     """
 
     def __init__(self, model: mujoco.MjModel, height: int, width: int) -> None:

@@ -89,7 +89,7 @@ def _robot_view(
     """HIRO alone with the cell camera, and a depth renderer, built once per camera and pose.
 
     A live capture asks for the same calibrated camera every frame; compiling the model and
-    opening a GL context took 40 ms of each 640x480 frame.
+    opening a GL context per frame would cost more than rendering it.
     """
     w, h, fx, fy, cx, cy = pinhole
     camera = CameraInfo(width=w, height=h, fx=fx, fy=fy, cx=cx, cy=cy)
