@@ -181,3 +181,24 @@ def test_an_open_mug_gets_its_footprint_from_its_rim() -> None:
     assert np.all(np.abs(local) <= np.asarray(box_size) / 2 + 1e-6)
     span = all_xy.max(axis=0) - all_xy.min(axis=0)
     assert box_size[0] * box_size[1] <= span[0] * span[1] + 1e-9 and yaw == 0.0
+
+
+def test_a_face_over_the_visible_table_floats() -> None:
+    """The table (or a top 1 cm lower) seen inside a face's outline: the face hovers.
+
+    Seen only within the outline's 5 mm margin, or fewer than 10 points of it: it stands.
+    """
+    from perception.objects import _floats
+
+    g = np.arange(-0.03, 0.03 + 1e-9, 0.002)
+    face = np.stack(np.meshgrid(g, g, indexing="ij"), -1).reshape(-1, 2) + (0.4, 0.1)
+    t = np.linspace(-0.028, 0.028, 100)
+    edge = np.full(100, 0.028)
+    ring = np.vstack([np.column_stack(v) for v in ((t, edge), (t, -edge), (edge, t), (-edge, t))])
+    ring += (0.4, 0.1)  # the table seen at the face's rim, 2 mm inside its edges
+    assert not _floats(face, -0.05, ring, [])  # the table just around it
+    under = face[np.hypot(*(face - (0.4, 0.1)).T) < 0.01]  # the table seen through it
+    assert _floats(face, -0.05, np.vstack([ring, under]), [])
+    assert not _floats(face, -0.05, np.vstack([ring, under[:9]]), [])  # 9 points: noise
+    assert _floats(face, -0.05, ring, [(under, -0.07)])  # a top 2 cm lower shows through
+    assert not _floats(face, -0.05, ring, [(under, -0.055)])  # 5 mm lower: the same object

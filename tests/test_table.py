@@ -25,15 +25,22 @@ def _to_camera(T: np.ndarray, p: np.ndarray) -> np.ndarray:
     return p @ Ti[:3, :3].T + Ti[:3, 3]
 
 
-@pytest.fixture
-def pose() -> np.ndarray:
+@pytest.fixture(
+    params=[(50, 0), (65, 25), (40, -30), (75, 60)], ids=lambda p: f"tilt{p[0]}-pan{p[1]}"
+)
+def pose(request) -> np.ndarray:
+    """Cameras 0.6 m from the table's centre, tilted and panned.
+
+    Between them the eigenvectors' signs, which the normal is oriented against, come out
+    either way.
+    """
+    tilt, pan = (math.radians(v) for v in request.param)
     T = np.eye(4)
-    # camera x = -WAIST y, camera y = -WAIST z tilted, camera z looks down and forwards
-    a = math.radians(50)  # the optical axis 50 deg below horizontal
-    z = np.array([math.cos(a), 0.0, -math.sin(a)])
-    x = np.array([0.0, -1.0, 0.0])
+    z = np.array([math.cos(tilt) * math.cos(pan), math.cos(tilt) * math.sin(pan), -math.sin(tilt)])
+    x = np.cross(z, (0.0, 0.0, 1.0))
+    x /= np.linalg.norm(x)
     T[:3, :3] = np.column_stack([x, np.cross(z, x), z])
-    T[:3, 3] = (0.0, 0.1, 0.48)
+    T[:3, 3] = np.array([0.4, 0.1, -0.12]) - 0.6 * z  # 0.6 m from the table's centre
     return T
 
 
@@ -46,6 +53,7 @@ def test_the_plane_and_extent_are_those_the_points_lie_on(pose) -> None:
     normal_world = pose[:3, :3] @ t.normal_cam
     assert math.degrees(math.acos(normal_world[2])) < 0.1  # up, towards the camera
     assert t.normal_cam @ -_to_camera(pose, world[:1])[0] > 0  # the camera's side
+    assert t.offset > 0 and np.linalg.norm(t.normal_cam) == pytest.approx(1.0, abs=1e-12)
     assert np.all(t.inliers < n_top) and len(t.inliers) > 0.95 * n_top  # not the box
     np.testing.assert_allclose(t.center, (0.4, 0.1), atol=5e-3)
     w, h = t.size
