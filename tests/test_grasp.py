@@ -164,3 +164,75 @@ def test_waypoints_are_a_straight_vertical_line_4mm_apart() -> None:
     assert steps.max() <= 0.004 + 1e-6
     assert xyz[len(plan.descend) - 1, 2] == pytest.approx(xyz[0, 2] - plan.depth, abs=1e-4)
     assert xyz[-1, 2] == pytest.approx(xyz[0, 2] - plan.depth + 0.05, abs=1e-4)
+
+
+def _with_post(distance: float) -> Scene:
+    """The 45 mm box turned 0.3 rad, and a 24 mm post ``distance`` from it across its short side."""
+    d = json.loads(json.dumps(BASE))
+    t = d["objects"][0]
+    for k in ("size", "radius", "height"):
+        t.pop(k, None)
+    yaw = 0.3
+    t.update(
+        kind="box", size=[0.045, 0.1, 0.04], quaternion=[math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]
+    )
+    t["position"][2] = d["table"]["height"] + 0.02
+    xy = np.add(t["position"][:2], distance * np.array([math.cos(yaw), math.sin(yaw)]))
+    post = {"id": "post", "kind": "cylinder", "role": "obstacle", "radius": 0.012, "height": 0.06}
+    post["position"] = [float(xy[0]), float(xy[1]), d["table"]["height"] + 0.03]
+    d["objects"].append(post)
+    return scene_from_dict(d)
+
+
+def test_beside_a_neighbour_the_hand_goes_down_opened_just_wider_than_the_target() -> None:
+    """A post 75 mm away across the box: the open hand would pass it closer than 3 mm.
+
+    The fingers go down at 45 + 2 x 12 mm and keep 3 mm from the post all the way down and as
+    they close (MuJoCo's distances at every waypoint); 80 mm away the hand stays fully open.
+    """
+    from control.grasp import FINGER_MARGIN, SIDE_CLEARANCE
+    from drivers.hand import finger_angles as angles
+
+    world, kin, q = at_goal(_with_post(0.075))
+    plan = plan_grasp(world, kin, q)
+    assert plan.open_width == pytest.approx(0.045 + 2 * SIDE_CLEARANCE)
+    m, post = world.model, world.object_geoms["post"]
+    fingers = [m.geom(n).id for n in FINGER_GEOMS]
+    world.set_fingers(np.array(angles(plan.open_width)))
+    for q_k in plan.descend:
+        world.set_arm(q_k)
+        gap = min(mujoco.mj_geomDistance(m, world.data, g, post, 1.0, None) for g in fingers)
+        assert gap >= FINGER_MARGIN - 1e-6
+    world2, kin2, q2 = at_goal(_with_post(0.08))
+    assert plan_grasp(world2, kin2, q2).open_width == HAND_OPEN
+
+
+@pytest.mark.parametrize("height", [0.02, 0.04, 0.06])
+def test_the_hand_stops_at_the_tips_or_the_palm_clearance(height: float) -> None:
+    """At the bottom the tips clear the table or the palm the target, whichever comes first.
+
+    The tips 8 mm above the table (or the pads' centres at mid-height), the palm 5 mm above
+    the target: MuJoCo's distances find one of the two tight.
+    """
+    from control.grasp import PALM_CLEARANCE, TIP_CLEARANCE
+    from twin.grasp_physics import PAD_LENGTH
+
+    scene = target_scene("box", 0.045, 0.1, height)
+    world, kin, q = at_goal(scene)
+    plan = plan_grasp(world, kin, q)
+    m, d = world.model, world.data
+    world.set_fingers(np.array(finger_angles(plan.open_width)))
+    world.set_arm(plan.descend[-1])
+    fingers = [m.geom(n).id for n in FINGER_GEOMS]
+    palm = [
+        g
+        for g in world.robot_geoms
+        if g not in fingers and (m.geom_contype[g] or m.geom_conaffinity[g])
+    ]
+    target = world.object_geoms["target"]
+    tip_gap = min(mujoco.mj_geomDistance(m, d, g, world.table_geom, 1.0, None) for g in fingers)
+    palm_gap = min(mujoco.mj_geomDistance(m, d, g, target, 1.0, None) for g in palm)
+    tips = max(TIP_CLEARANCE, height / 2 - PAD_LENGTH / 2)
+    assert tip_gap >= tips - 5e-4 and palm_gap >= PALM_CLEARANCE - 5e-4
+    assert min(tip_gap - tips, palm_gap - PALM_CLEARANCE) < 5e-4  # it went as low as it may
+    assert plan.depth > 0.02
