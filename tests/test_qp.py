@@ -138,19 +138,63 @@ def test_infeasible_problem_gives_a_zero_step_and_its_reason(arm_kinematics) -> 
 
 
 def test_interaction_matrix_predicts_the_image_motion(arm_kinematics) -> None:
-    """E + L J dq matches the true projection after a small joint step to first order."""
+    """E + L J dq matches the true projection after a small joint step, to first order.
+
+    Points up to 0.3 of the focal length off the axis and 1e-5 rad steps: the first-order
+    error is below 1e-6 px, so a wrong sign in L's rotational terms (2 x^2 w f, ~1e-4 px) shows.
+    """
     kin = arm_kinematics
     rng = np.random.default_rng(1)
-    for _ in range(20):
+    for _ in range(40):
         q = rng.uniform(kin.lower + 0.1, kin.upper - 0.1)
         T = kin.pose(q)
-        point = T[:3, 3] - T[:3, 2] * 0.2 + T[:3, :2] @ rng.uniform(-0.03, 0.03, 2)
+        point = T[:3, 3] - T[:3, 2] * 0.2 + T[:3, :2] @ rng.uniform(-0.06, 0.06, 2)
         u, v, z = project(point, T, K)[0]
         J = kin.jacobian(q, local=True)
-        dq = rng.normal(0, 1e-4, 6)
+        dq = rng.normal(0, 1e-5, 6)
         predicted = np.array([u, v]) + point_interaction_matrix(u, v, z, K) @ CV_TWIST @ J @ dq
         actual = project(point, kin.pose(q + dq), K)[0][:2]
-        assert np.linalg.norm(predicted - actual) < 1e-3
+        assert np.linalg.norm(predicted - actual) < 5e-6
+
+
+def test_the_step_is_the_bounded_least_squares_step(arm_kinematics) -> None:
+    """Without the view rows the filter's step minimises |J dq - v| in its box (eq. 5-7).
+
+    The truth is scipy's bounded least squares (lsq_linear, another solver of the same
+    problem): the step's residual within 1e-6 of the optimum's, whether the box binds or not,
+    the step inside the box; and it reports "solved".
+    """
+    from scipy.optimize import lsq_linear
+
+    kin, qp = arm_kinematics, QPFilter()
+    limits, step = JointLimits(kin.lower, kin.upper, 0.05), StepLimit(kin.velocity, 0.08, 0.5)
+    rng = np.random.default_rng(7)
+    bound = 0
+    for _ in range(30):
+        q = rng.uniform(kin.lower + 0.1, kin.upper - 0.1)
+        J = kin.jacobian(q, local=True)
+        v = rng.normal(0, 1, 6) * rng.choice([1e-4, 1e-2])
+        box = limits.bounds(q), step.bounds()
+        res = qp.solve(build_filter_qp(v, J, *box, None))
+        lo = np.maximum(box[0].lower, box[1].lower)
+        hi = np.minimum(box[0].upper, box[1].upper)
+        truth = lsq_linear(J, v, bounds=(lo, hi), tol=1e-12, lsmr_tol="auto").x
+        assert res.ok and res.reason == "solved" and 0 < res.solve_time_ms < 1000
+        assert np.all(res.dq >= lo - 1e-12) and np.all(res.dq <= hi + 1e-12)
+        best, got = np.linalg.norm(J @ truth - v), np.linalg.norm(J @ res.dq - v)
+        assert got <= best + 1e-6  # 1 um (urad) of camera motion: piqp's tolerance
+        bound += bool(np.any(np.isclose(truth, lo) | np.isclose(truth, hi)))
+    assert 5 < bound < 30  # both kinds of step were tried
+
+
+def test_the_view_box_is_the_image_less_its_margin() -> None:
+    """A 10 % margin on a 128 x 96 image: u in [12.8, 115.2], v in [9.6, 86.4]."""
+    fov = FieldOfView(K, 0.1)
+    c = fov.constraint(np.array([60.0, 40.0]), 0.3, np.eye(6))
+    np.testing.assert_allclose(c.lower, np.array([12.8, 9.6]) - (60.0, 40.0))
+    np.testing.assert_allclose(c.upper, np.array([115.2, 86.4]) - (60.0, 40.0))
+    L = point_interaction_matrix(60.0, 40.0, 0.3, K)
+    np.testing.assert_allclose(c.G, L)
 
 
 def test_a_joint_outside_its_margin_is_named(arm_kinematics) -> None:
