@@ -52,6 +52,9 @@ class HiroConfig(BaseModel):
     hand_topic: str = "/lhand_controller/command"
     state_topic: str = "/joint_states"
     state_timeout: float = Field(0.5, gt=0, description="silence that counts as lost [s]")
+    connect_timeout: float = Field(
+        5.0, gt=0, description="wait at connect for the robot's first joint state [s]"
+    )
     lease_ms: int = Field(1000, gt=0, description="transport lease: a hung bridge is dropped [ms]")
     zenoh_config: Path | None = Field(None, description="JSON5 file merged first (auth, TLS)")
     user: str | None = Field(None, description="user/password authentication to the bridge")
@@ -101,7 +104,9 @@ class HiroDriver(SessionDriver):
         """Connect to the bridge and wait for the robot's first joint state.
 
         Raises:
-            DriverLost: no state with all left-arm joints within ``state_timeout``.
+            DriverLost: no state with all left-arm joints within ``connect_timeout`` (a link
+                and its subscription take a moment to set up: longer than a gap in the states
+                that counts as lost).
         """
         c = self.cfg
         link = BusConfig(  # the same client settings as the controller's link: lease, login
@@ -122,7 +127,7 @@ class HiroDriver(SessionDriver):
         self._hand_pub = self._session.declare_publisher(self.cfg.key(self.cfg.hand_topic))
         self._entities = (self._sub, self._pub, self._hand_pub)
         with self._cond:
-            if not self._cond.wait_for(lambda: self._q is not None, self.cfg.state_timeout):
+            if not self._cond.wait_for(lambda: self._q is not None, self.cfg.connect_timeout):
                 self.disconnect()
                 raise DriverLost(
                     f"no joint state on {self.cfg.key(self.cfg.state_topic)} from "
