@@ -78,22 +78,31 @@ def test_the_reference_is_the_top_face_centre() -> None:
     np.testing.assert_allclose(target_reference(world), (0.33, 0.18, top), atol=1e-12)
 
 
-def test_the_goal_puts_the_camera_80mm_above_the_target_looking_down(arm_kinematics) -> None:
+@pytest.mark.parametrize("target_yaw", [0.26, -0.17])
+def test_the_goal_puts_the_camera_80mm_above_the_target_looking_down(
+    arm_kinematics, target_yaw
+) -> None:
     """MuJoCo's camera at the goal's joints: 80 mm above the centre, down, across the short side.
 
     The joints are the IK's (Pinocchio); the pose is MuJoCo's forward kinematics of them, within
-    the joint limits and touching nothing.
+    the joint limits and touching nothing. The camera's yaw at home is about -90 deg: at a target
+    yaw of -10 deg the nearer of the two closing yaws is the target's own, not its half-turn, so
+    a wrong reading of the current yaw picks the other one.
     """
-    scene = _scene((0.05, 0.1, 0.04), 0.26)
+    scene = _scene((0.05, 0.1, 0.04), target_yaw)
     world = World(scene)
+    home, before = world.arm_q.copy(), world.camera_pose()
     goal = goal_pose(world, arm_kinematics)
+    np.testing.assert_array_equal(world.arm_q, home)  # the search leaves the twin's arm as it was
     world.set_arm(goal.q)
     cam = world.camera_pose()
     t = scene.target
     np.testing.assert_allclose(cam[:3, 3], np.add(t.position, (0, 0, GOAL_STANDOFF)), atol=1e-4)
     assert np.degrees(math.acos(min(1.0, cam[2, 2]))) < 0.05  # looking straight down
     yaw = math.atan2(cam[1, 0], cam[0, 0])
-    assert abs(math.remainder(yaw - 0.26, math.pi)) < 1e-3  # across the 50 mm side
+    assert abs(math.remainder(yaw - target_yaw, math.pi)) < 1e-3  # across the 50 mm side
+    # of the two such yaws, the one the wrist reaches from its yaw at home by turning least
+    assert _angle(yaw, math.atan2(before[1, 0], before[0, 0])) <= math.pi / 2
     assert np.all(goal.q >= arm_kinematics.lower) and np.all(goal.q <= arm_kinematics.upper)
     assert world.robot_contacts() == []
     np.testing.assert_allclose(goal.camera_pose[:3, 3], cam[:3, 3], atol=1e-4)
