@@ -116,3 +116,26 @@ def test_an_unreachable_goal_is_named() -> None:
         UnreachableError, match=r"objects\[0\] \(target\) at position \[0\.33.*900 mm"
     ):
         goal_pose(world, kin, standoff=0.9)
+
+
+def test_a_goal_whose_every_solution_touches_a_neighbour_is_unreachable(arm_kinematics) -> None:
+    """A 200 mm post 42 mm beside the target along the closing direction, inside the open hand.
+
+    The pre-grasp pose is reachable (the IK converges) but MuJoCo finds the hand on the post, so
+    the goal is refused rather than handed to the servo as a pose it would crash at.
+    """
+    d = json.loads(json.dumps(BASE))
+    target, post = d["objects"]
+    yaw = 0.26
+    target["quaternion"] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+    x, y = target["position"][:2]
+    post["position"] = [x + 0.042 * math.cos(yaw), y + 0.042 * math.sin(yaw), -0.12 + 0.1]
+    post["radius"], post["height"] = 0.012, 0.2
+    world = World(scene_from_dict(d))
+    with pytest.raises(UnreachableError, match=r"rejected \(collision\)"):
+        goal_pose(world, arm_kinematics)
+    # the truth the refusal rests on: at the pose the IK reaches, the hand is on the post
+    free = goal_pose(World(scene_from_dict({**d, "objects": [target]})), arm_kinematics)
+    world.set_arm(free.q)
+    touched = {other for _, other, _ in world.robot_contacts()}
+    assert any(name.startswith("obstacle_0") for name in touched), touched
