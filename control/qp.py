@@ -220,28 +220,20 @@ class QPFilter:
         """The optimal step, or a zero step with the reason when none is safe."""
         p = problem
         start = time.perf_counter()
-        n = len(p.c)
-        # The two view rows (u, v; build_filter_qp always writes both), as unpacked Python
-        # floats: an array or a generator over the rows costs a sizeable share of the filter.
-        (lu, lv), (hu, hv) = p.h_l.tolist(), p.h_u.tolist()
         if self._run("box", p) == piqp.PIQP_SOLVED:
-            x, gu, gv = _clipped(self._box, p)
-            if lu <= gu <= hu and lv <= gv <= hv:
+            x = _clipped(self._box, p)
+            if _in_view(p, x, slack=0.0):
                 return FilterResult(x * p.scale, True, "solved", _ms(start))
         if (p.x_l > p.x_u).any():
             j = int(np.argmax(p.x_l - p.x_u))
-            reason = f"infeasible: joint {j} cannot satisfy its bounds"
-            return FilterResult(np.zeros(n), False, reason, _ms(start))
+            return _refused(p, f"infeasible: joint {j} cannot satisfy its bounds", start)
         status = self._run("full", p)
         if status != piqp.PIQP_SOLVED:
-            reason = f"infeasible: piqp status {status.name}"
-            return FilterResult(np.zeros(n), False, reason, _ms(start))
+            return _refused(p, f"infeasible: piqp status {status.name}", start)
         # The view rows are met by the solver only to its tolerance: checked with a slack.
-        x, gu, gv = _clipped(self._full, p)
-        tol = FEASIBILITY_TOL
-        if not (lu - tol <= gu <= hu + tol and lv - tol <= gv <= hv + tol):
-            reason = "solution breaks the field-of-view bound"
-            return FilterResult(np.zeros(n), False, reason, _ms(start))
+        x = _clipped(self._full, p)
+        if not _in_view(p, x, slack=FEASIBILITY_TOL):
+            return _refused(p, "solution breaks the field-of-view bound", start)
         return FilterResult(x * p.scale, True, "solved", _ms(start))
 
     def _run(self, which: str, p: FilterProblem) -> piqp.Status:
@@ -256,11 +248,24 @@ class QPFilter:
         return solver.solve()
 
 
-def _clipped(solver: piqp.DenseSolver, p: FilterProblem) -> tuple[np.ndarray, float, float]:
-    """The solver's step clipped to its box (so the joint and step limits hold exactly); u, v."""
-    x = np.minimum(np.maximum(solver.result.x, p.x_l), p.x_u)
-    gu, gv = (p.G @ x).tolist()
-    return x, gu, gv
+def _clipped(solver: piqp.DenseSolver, p: FilterProblem) -> np.ndarray:
+    """The solver's step clipped to its box, so the joint and step limits hold exactly."""
+    return np.minimum(np.maximum(solver.result.x, p.x_l), p.x_u)
+
+
+def _in_view(p: FilterProblem, x: np.ndarray, slack: float) -> bool:
+    """Whether step ``x`` keeps the two view rows (u, v) within their bounds plus ``slack``.
+
+    build_filter_qp always writes both rows (inactive ones without a view). They are unpacked
+    as Python floats: an array or a generator over two rows costs a sizeable share of the filter.
+    """
+    (lu, lv), (hu, hv), (gu, gv) = p.h_l.tolist(), p.h_u.tolist(), (p.G @ x).tolist()
+    return lu - slack <= gu <= hu + slack and lv - slack <= gv <= hv + slack
+
+
+def _refused(p: FilterProblem, reason: str, start: float) -> FilterResult:
+    """The zero step, with why no safe step was found."""
+    return FilterResult(np.zeros(len(p.c)), False, reason, _ms(start))
 
 
 def _solver() -> piqp.DenseSolver:

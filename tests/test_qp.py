@@ -101,7 +101,7 @@ def test_steps_whose_view_rows_bind_are_solved_with_them(arm_kinematics) -> None
         view = fov.constraint(e, rng.uniform(0.05, 0.3), CV_TWIST @ J)
         res = qp.solve(build_filter_qp(v, J, limits.bounds(q), step.bounds(), view))
         alone = free.solve(build_filter_qp(v, J, limits.bounds(q), step.bounds(), None))
-        assert res.ok and alone.ok
+        assert res.ok and alone.ok and res.reason == alone.reason == "solved"
         e_alone, e_next = e + view.G @ alone.dq, e + view.G @ res.dq
         inside = (e_alone >= fov.box.lower) & (e_alone <= fov.box.upper)
         if inside.all():
@@ -213,6 +213,7 @@ def test_a_joint_outside_its_margin_is_named(arm_kinematics) -> None:
     ("make", "message"),
     [
         (lambda k: JointLimits(k.lower, k.upper, 10.0), "margin 10.0 rad leaves no range"),
+        (lambda k: JointLimits([0.0], [0.25], 0.125), "margin 0.125 rad leaves no range"),
         (lambda k: StepLimit(k.velocity, 0.0, 0.5), "dt must be > 0"),
         (lambda k: StepLimit(k.velocity, 0.1, 0.0), "scale in (0, 1]"),
         (lambda k: StepLimit(k.velocity, 0.1, 1.5), "scale in (0, 1]"),
