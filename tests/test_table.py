@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from perception.table import NoTableError, find_table
+from perception.table import NoTableError, _least_squares, _refined, find_table
 
 
 def _table_cloud(rng, centre=(0.4, 0.1), size=(0.5, 0.8), yaw=0.2, height=-0.12, noise=0.001):
@@ -29,11 +29,7 @@ def _to_camera(T: np.ndarray, p: np.ndarray) -> np.ndarray:
     params=[(50, 0), (65, 25), (40, -30), (75, 60)], ids=lambda p: f"tilt{p[0]}-pan{p[1]}"
 )
 def pose(request) -> np.ndarray:
-    """Cameras 0.6 m from the table's centre, tilted and panned.
-
-    Between them the eigenvectors' signs, which the normal is oriented against, come out
-    either way.
-    """
+    """Cameras 0.6 m from the table's centre, tilted and panned."""
     tilt, pan = (math.radians(v) for v in request.param)
     T = np.eye(4)
     z = np.array([math.cos(tilt) * math.cos(pan), math.cos(tilt) * math.sin(pan), -math.sin(tilt)])
@@ -87,3 +83,58 @@ def test_too_few_points_or_no_dominant_plane_is_no_table(pose) -> None:
     scattered = rng.uniform(-0.5, 0.5, (5000, 3)) + (0, 0, 1.0)
     with pytest.raises(NoTableError, match=r"the largest plane holds \d+ of 5000 points"):
         find_table(scattered, pose, (0.4, 0.1), -0.12)
+
+
+def _plane_points(rng, normal, offset, count=2000, noise=0.0005):
+    """Points scattered over the plane normal . p + offset = 0, 0.3 m about its foot."""
+    n = np.asarray(normal, dtype=float) / np.linalg.norm(normal)
+    u = np.cross(n, (1.0, 0.0, 0.0))
+    u /= np.linalg.norm(u)
+    v = np.cross(n, u)
+    a, b = rng.uniform(-0.3, 0.3, (2, count, 1))
+    return -offset * n + a * u + b * v + rng.normal(0, noise, (count, 1)) * n
+
+
+@pytest.mark.parametrize("side", [1.0, -1.0])
+def test_the_least_squares_normal_is_on_the_side_asked(side) -> None:
+    """The plane's own normal, oriented on the side of the one given, whichever way it points.
+
+    The eigenvector comes out with one sign for a given scatter; asking for both sides makes
+    one of the two cases flip it.
+    """
+    true = np.array([0.1, -0.6, -0.8]) / np.linalg.norm((0.1, -0.6, -0.8))
+    p = _plane_points(np.random.default_rng(4), true, 0.55)
+    m, d = _least_squares(p, side * (true + (0.2, 0.0, 0.0)))
+    assert m @ (side * true) > 1 - 1e-6
+    assert d == pytest.approx(side * 0.55, abs=1e-4)
+
+
+def test_refinement_pulls_a_tilted_plane_onto_the_points() -> None:
+    """From RANSAC's plane tilted 0.3 deg the refinement ends within 0.01 deg and 0.1 mm."""
+    rng = np.random.default_rng(5)
+    true = np.array([0.0, -0.6, -0.8])
+    p = _plane_points(rng, true, 0.55)
+    tilt = math.radians(0.3)
+    start = np.array([math.sin(tilt), -0.6 * math.cos(tilt), -0.8 * math.cos(tilt)])
+    n, d = _refined(p, start, 0.55, 0.006)
+    assert math.degrees(math.acos(min(1.0, n @ true))) < 0.01
+    assert d == pytest.approx(0.55, abs=1e-4)
+
+
+def test_refinement_keeps_a_plane_no_point_lies_near() -> None:
+    """A plane 0.1 m from every point has no inliers to refit: it comes back unchanged."""
+    p = _plane_points(np.random.default_rng(6), (0.0, 0.0, -1.0), 0.6)
+    n, d = _refined(p, np.array([0.0, 0.0, -1.0]), 0.5, 0.006)
+    np.testing.assert_array_equal(n, (0.0, 0.0, -1.0))
+    assert d == 0.5
+
+
+def test_100_points_are_enough_for_a_table_and_99_are_not(pose) -> None:
+    """The smallest cloud searched for a plane holds 100 points."""
+    rng = np.random.default_rng(7)
+    world, n_top = _table_cloud(rng)
+    cam = _to_camera(pose, world[:n_top])
+    t = find_table(cam[:100], pose, (0.4, 0.1), -0.12)
+    assert t.height == pytest.approx(-0.12, abs=3e-3) and len(t.inliers) > 90
+    with pytest.raises(NoTableError, match="only 99 valid depth points"):
+        find_table(cam[:99], pose, (0.4, 0.1), -0.12)
