@@ -44,11 +44,22 @@ def test_a_wing_over_a_fuselage_is_one_part_a_held_box_is_another() -> None:
     _same_partition(labels, [[0, 1], [2], [3]], truth)
 
 
-def test_footprints_one_cell_apart_touch_two_cells_apart_do_not() -> None:
-    """On a 1 cm grid, footprints in neighbouring cells join; an empty cell between, apart."""
-    a = _block((0.000, 0.0, 0.0), (0.018, 0.02, 0.02), step=0.002)
-    near_b = _block((0.026, 0.0, 0.0), (0.04, 0.02, 0.02), step=0.002)  # cell 2, a ends in 1
-    far_c = _block((0.075, 0.0, 0.0), (0.09, 0.02, 0.02), step=0.002)  # cell 7
+@pytest.mark.parametrize("across", [0.02, 0.006], ids=["wide", "one-cell-thin"])
+@pytest.mark.parametrize("along", [0, 1], ids=["along-x", "along-y"])
+def test_footprints_one_cell_apart_touch_two_cells_apart_do_not(across, along) -> None:
+    """On a 1 cm grid, footprints in neighbouring cells join; an empty cell between, apart.
+
+    Blocks one cell thin across the row they lie in touch only through that row's cells.
+    """
+
+    def block(start: float, end: float) -> np.ndarray:
+        lo, hi = [0.0, 0.002, 0.0], [across, 0.002 + across, 0.02]
+        lo[along], hi[along] = start, end
+        return _block(lo, hi, step=0.002)
+
+    a = block(0.000, 0.018)
+    near_b = block(0.026, 0.04)  # cell 2, a ends in 1
+    far_c = block(0.075, 0.09)  # cell 7
     points, truth = _labelled(a, near_b, far_c)
     pieces, labels = parts(points, Neighbours(points, 0.003), 0.01, 0.03)
     _same_partition(pieces, [[0], [1], [2]], truth)
@@ -56,13 +67,17 @@ def test_footprints_one_cell_apart_touch_two_cells_apart_do_not() -> None:
 
 
 def test_lone_points_are_noise_and_no_points_are_no_parts() -> None:
-    """Points with fewer than 3 neighbours belong to no piece and no part (-1)."""
+    """Points with fewer than 3 neighbours (themselves counted) belong to no piece and no part.
+
+    Three points within reach of each other are the smallest piece.
+    """
     block = _block((0.0, 0.0, 0.0), (0.02, 0.02, 0.02))
+    triple = np.array([[0.3, 0.3, 0.0], [0.302, 0.3, 0.0], [0.301, 0.302, 0.0]])
     stray = np.array([[0.2, 0.2, 0.0], [0.5, 0.5, 0.1]])
-    points = np.vstack([block, stray])
+    points = np.vstack([block, triple, stray])
     pieces, labels = parts(points, Neighbours(points, 0.006), 0.01, 0.03)
     assert list(pieces[-2:]) == [-1, -1] and list(labels[-2:]) == [-1, -1]
-    assert set(labels[:-2]) == {0}
+    assert set(labels[:-5]) == {0} and set(labels[-5:-2]) == {1}
     empty = np.zeros((0, 3))
     p, lab = parts(empty, Neighbours(empty, 0.006), 0.01, 0.03)
     assert p.size == 0 and lab.size == 0
