@@ -129,6 +129,23 @@ def _merge(a: Fit, b: Fit) -> Fit:
     return _box_around(np.vstack([_outline_xy(a), _outline_xy(b)]), base, top, a.points + b.points)
 
 
+def _settle(a: Fit, b: Fit, clearance: float, keep: float) -> tuple[Fit, Fit] | Fit | None:
+    """Two fits as neighbours (each shrunk by its half), as one box, or None: they do not touch."""
+    gap = b.center[:2] - a.center[:2]
+    dist = float(np.linalg.norm(gap))
+    if dist <= 1e-6:  # one right over the other: stacked
+        return _merge(a, b)
+    d = gap / dist
+    overlap = _support(a, d) + _support(b, -d) - dist
+    if overlap <= -clearance:
+        return None
+    half = overlap / 2 + clearance
+    shrunk = (_shrink(a, d, half), _shrink(b, -d, half))
+    if any(min(np.divide(s.size, f.size)) < keep for s, f in zip(shrunk, (a, b), strict=True)):
+        return _merge(a, b)
+    return shrunk
+
+
 def separate(fits: list[Fit], clearance: float = 0.0005, keep: float = 0.5) -> list[Fit]:
     """Shrink fitted footprints that overlap along the line between their centres.
 
@@ -142,22 +159,13 @@ def separate(fits: list[Fit], clearance: float = 0.0005, keep: float = 0.5) -> l
     i = 0
     while i < len(out):
         for j in range(i + 1, len(out)):
-            a, b = out[i], out[j]
-            gap = b.center[:2] - a.center[:2]
-            dist = float(np.linalg.norm(gap))
-            d = gap / dist if dist > 1e-6 else np.array([1.0, 0.0])
-            overlap = _support(a, d) + _support(b, -d) - dist
-            if overlap <= -clearance:
-                continue
-            half = overlap / 2 + clearance
-            shrunk = (_shrink(a, d, half), _shrink(b, -d, half)) if dist > 1e-6 else (a, b)
-            if dist <= 1e-6 or any(
-                min(np.divide(s.size, f.size)) < keep for s, f in zip(shrunk, (a, b), strict=True)
-            ):
-                out[i] = _merge(a, b)
+            settled = _settle(out[i], out[j], clearance, keep)
+            if isinstance(settled, Fit):
+                out[i] = settled
                 del out[j]
                 break
-            out[i], out[j] = shrunk
+            if settled is not None:
+                out[i], out[j] = settled
         else:
             i += 1
             continue

@@ -103,7 +103,8 @@ def test_a_merge_is_checked_again_against_the_fits_before_it() -> None:
     env, nb = separate([a, b, top])
     half = 0.01 / 2 + CLEAR
     assert env.confidence == 0.0 and sorted(env.size[:2]) == pytest.approx(
-        sorted([0.12 - 2 * half, 0.1]), abs=1e-6  # minAreaRect works in float32
+        sorted([0.12 - 2 * half, 0.1]),
+        abs=1e-6,  # minAreaRect works in float32
     )
     assert nb.size == pytest.approx((0.1 - 2 * half, 0.1, 0.05), abs=1e-6)
 
@@ -168,3 +169,97 @@ def test_parts_at_the_table_edge_or_of_no_fit_stay_out_and_fits_of_no_part_stay(
     lonely = box(0.2, 0.4, (0.03, 0.03, 0.03))
     out = consolidate([lonely], points, labels, labels, AREA.holds, z, 0.5, 10)
     assert out == [lonely]
+
+
+def test_each_overlapping_pair_is_found_after_a_fit_that_touches_nothing() -> None:
+    """A lone box first, then two boxes overlapping 2 mm: the pair is still separated."""
+    lone = box(-0.3, 0.0, (0.04, 0.04, 0.05))
+    a, b = box(0.0, 0.0, (0.06, 0.04, 0.05)), box(0.058, 0.0, (0.06, 0.04, 0.05))
+    out = separate([lone, a, b])
+    assert out[0] is lone and len(out) == 3
+    half = 0.002 / 2 + CLEAR
+    assert [f.size[0] for f in out[1:]] == pytest.approx([0.06 - 2 * half] * 2, abs=1e-12)
+
+
+def test_fits_closer_than_the_clearance_end_twice_the_clearance_apart() -> None:
+    """Overlapping by 0.3 mm, less than the 0.5 mm clearance: they still part, to 1 mm."""
+    a, b = separate([box(0.0, 0.0, (0.06, 0.04, 0.05)), box(0.0597, 0.0, (0.06, 0.04, 0.05))])
+    assert 0.0597 - a.size[0] / 2 - b.size[0] / 2 == pytest.approx(2 * CLEAR, abs=1e-12)
+
+
+def test_a_can_and_a_box_meeting_on_the_diagonal_give_up_along_it() -> None:
+    """A 30 mm can and a 40 mm box turned 45 deg, 48 mm apart on the diagonal: 2 mm overlap.
+
+    The can reaches its radius along any direction (30 mm), the turned box half its side
+    (20 mm): each gives up 1.5 mm, and they end 1 mm apart.
+    """
+    u = np.array([1.0, 1.0]) / math.sqrt(2)
+    x, y = 0.048 * u
+    c, b = separate(
+        [cylinder(0.0, 0.0, 0.03, 0.05), box(x, y, (0.04, 0.04, 0.05), yaw=math.pi / 4)]
+    )
+    half = 0.002 / 2 + CLEAR
+    assert c.size[0] / 2 == pytest.approx(0.03 - half, abs=1e-12)
+    assert b.size[:2] == pytest.approx((0.04 - 2 * half, 0.04), abs=1e-12)
+
+
+@pytest.mark.parametrize("lower_first", [True, False])
+def test_a_merge_runs_from_the_lower_base_to_the_higher_top(lower_first) -> None:
+    """A 30 mm box on a 50 mm one, given in either order: one box from the table to 80 mm."""
+    lower = box(0.0, 0.0, (0.08, 0.08, 0.05))
+    upper = box(0.01, 0.0, (0.08, 0.06, 0.03), z0=TABLE_Z + 0.05)
+    (env,) = separate([lower, upper] if lower_first else [upper, lower])
+    assert env.center[2] - env.size[2] / 2 == pytest.approx(TABLE_Z, abs=1e-12)
+    assert env.center[2] + env.size[2] / 2 == pytest.approx(TABLE_Z + 0.08, abs=1e-12)
+
+
+def test_a_merge_with_a_can_follows_its_round_outline() -> None:
+    """A 60 mm can under a 200 x 60 mm plank along the diagonal, 20 mm of it past the plank's end.
+
+    The envelope is the band of the plank, 60 mm wide: the can's outline is its circle, and a
+    square of its diameter would stick 12 mm out of the band. It holds the whole circle.
+    """
+    u = np.array([1.0, 1.0]) / math.sqrt(2)
+    x, y = 0.09 * u
+    can = cylinder(0.0, 0.0, 0.03, 0.04)
+    plank = box(x, y, (0.2, 0.06, 0.02), z0=TABLE_Z + 0.04, yaw=math.pi / 4)
+    (env,) = separate([can, plank])
+    width, length = sorted(env.size[:2])
+    assert width == pytest.approx(0.06, abs=5e-4)
+    a = np.linspace(0, 2 * math.pi, 360, endpoint=False)
+    rim = 0.03 * np.column_stack([np.cos(a), np.sin(a)])
+    local = (rim - env.center[:2]) @ np.array(
+        [[math.cos(env.yaw), -math.sin(env.yaw)], [math.sin(env.yaw), math.cos(env.yaw)]]
+    )
+    assert np.all(np.abs(local) <= np.array(env.size[:2]) / 2 + 1e-4)
+
+
+def test_two_explained_parts_keep_both_their_fits() -> None:
+    """Two boxes apart, each fitted: both fits stay, the first as well as the last."""
+    z = TABLE_Z
+    first = _grid(0.30, 0.36, 0.00, 0.04, z + 0.005, z + 0.05)
+    second = _grid(0.45, 0.51, 0.20, 0.24, z + 0.005, z + 0.05)
+    points, labels = _parts(first, second)
+    fits = [box(0.33, 0.02, (0.06, 0.04, 0.05)), box(0.48, 0.22, (0.06, 0.04, 0.05))]
+    assert consolidate(fits, points, labels, labels, AREA.holds, z, 0.5, 10) == fits
+
+
+def test_the_only_thing_on_the_table_unfitted_becomes_an_obstacle() -> None:
+    """One part, piece 0, that no fit claims: the box around it, from the table up."""
+    z = TABLE_Z
+    toy = _grid(0.30, 0.40, 0.00, 0.05, z + 0.002, z + 0.03)
+    points, labels = _parts(toy)
+    (got,) = consolidate([], points, labels, labels, AREA.holds, z, 0.5, 10)
+    assert got.confidence == 0.0 and got.points == len(toy)
+    assert got.center[2] + got.size[2] / 2 == pytest.approx(toy[:, 2].max())
+
+
+def test_a_fit_lower_than_its_part_does_not_explain_what_stands_above_it() -> None:
+    """A box fitted 40 mm tall on a part that reaches 80 mm: the part becomes one 80 mm box."""
+    z = TABLE_Z
+    part = _grid(0.30, 0.36, 0.00, 0.04, z + 0.005, z + 0.08)
+    points, labels = _parts(part)
+    short = box(0.33, 0.02, (0.06, 0.04, 0.04))
+    (got,) = consolidate([short], points, labels, labels, AREA.holds, z, 0.5, 10)
+    assert got.confidence == 0.0
+    assert got.center[2] + got.size[2] / 2 == pytest.approx(z + 0.08)
