@@ -13,6 +13,7 @@ from perception.primitives import (
     _side_circle,
     best,
     kinds,
+    moments,
     open_footprints,
     pcd,
     template,
@@ -97,9 +98,13 @@ def test_a_cylinder_template_lies_on_its_side_and_discs() -> None:
 @pytest.mark.parametrize("kind", ["box", "cylinder"])
 def test_a_large_template_is_sampled_coarser_not_larger(kind: str) -> None:
     """A 40 cm primitive at 3 mm spacing would hold tens of thousands of points: about 1000."""
-    pts, _ = template(kind, (0.4, 0.4, 0.3), 0.003)
+    pts, nrm = template(kind, (0.4, 0.4, 0.3), 0.003)
     assert 0.5 * MAX_TEMPLATE_POINTS < len(pts) <= 1.3 * MAX_TEMPLATE_POINTS
-    small, _ = template(kind, (0.03, 0.03, 0.03), 0.003)
+    # the spacing spreads MAX_TEMPLATE_POINTS over the true surface area (side rows' heights)
+    area = 2 * (0.16 + 0.12 + 0.12) if kind == "box" else math.pi * 0.4 * 0.3 + 2 * math.pi * 0.04
+    rows = np.unique(np.round(pts[nrm[:, 2] == 0, 2], 9))
+    assert np.diff(rows).max() == pytest.approx(math.sqrt(area / MAX_TEMPLATE_POINTS), rel=1e-6)
+    small, _ = template(kind, (0.03, 0.03, 0.03))  # 3 mm by default
     spacing = np.sort(np.linalg.norm(small[1:] - small[:-1], axis=1))[len(small) // 2]
     assert spacing == pytest.approx(0.003, rel=0.05)  # small ones keep the asked spacing
 
@@ -202,3 +207,118 @@ def test_a_face_over_the_visible_table_floats() -> None:
     assert not _floats(face, -0.05, np.vstack([ring, under[:9]]), [])  # 9 points: noise
     assert _floats(face, -0.05, ring, [(under, -0.07)])  # a top 2 cm lower shows through
     assert not _floats(face, -0.05, ring, [(under, -0.055)])  # 5 mm lower: the same object
+
+
+def test_templates_reach_the_edges_and_round_the_whole_side() -> None:
+    """A box's faces run edge to edge; a cylinder's side goes round once, base to top.
+
+    Its discs reach the radius.
+    """
+    size = (0.06, 0.04, 0.05)
+    pts, _ = template("box", size, 0.005)
+    np.testing.assert_allclose(pts.min(axis=0), -np.asarray(size) / 2, atol=1e-12)
+    np.testing.assert_allclose(pts.max(axis=0), np.asarray(size) / 2, atol=1e-12)
+    pts, nrm = template("cylinder", (0.03, 0.03, 0.04), 0.004)  # small: not coarsened
+    side = nrm[:, 2] == 0
+    row = side & (pts[:, 2] == pts[0, 2])
+    a = np.sort(np.arctan2(pts[row, 1], pts[row, 0]))
+    gaps = np.diff(np.concatenate([a, [a[0] + 2 * math.pi]]))
+    assert gaps.max() <= 0.004 / 0.015 + 1e-9 and gaps.min() > 0.5 * 0.004 / 0.015  # once round
+    assert pts[side, 2].min() == pytest.approx(-0.02) and pts[side, 2].max() == pytest.approx(0.02)
+    disc = ~side
+    assert 0.015 - 0.004 < np.hypot(pts[disc, 0], pts[disc, 1]).max() <= 0.015 + 1e-12
+
+
+def test_a_face_the_camera_is_behind_is_left_out() -> None:
+    """A camera level with the box's x slab (x = 25 mm of 30) sees neither x face."""
+    _, nrm = template("box", (0.06, 0.04, 0.05), 0.005, view=np.array([0.025, -0.3, 0.5]))
+    assert {tuple(n) for n in nrm} == {(0.0, 0.0, 1.0), (0.0, -1.0, 0.0)}
+    pts, nrm = template("box", (0.06, 0.04, 0.05), 0.005, view=np.zeros(3))  # from inside
+    assert pts.shape == (0, 3) and nrm.shape == (0, 3)
+
+
+def test_a_disc_footprint_is_centred_with_its_radius_and_no_yaw() -> None:
+    """A 30 mm disc's points away from the origin: its centre, radius plus the rim, yaw 0."""
+    g = np.arange(-0.03, 0.03 + 1e-9, 0.001)
+    xx, yy = (v.ravel() for v in np.meshgrid(g, g, indexing="ij"))
+    disc = np.column_stack([xx, yy])[np.hypot(xx, yy) <= 0.03] + (0.4, 0.1)
+    centre, yaw, (d1, d2) = moments(disc, "cylinder", 0.002)
+    np.testing.assert_allclose(centre, (0.4, 0.1), atol=1e-4)
+    assert yaw == 0.0 and d1 == d2 == pytest.approx(2 * (0.03 + 0.002), abs=2e-4)
+
+
+def test_a_circle_through_scattered_points_is_still_a_circle() -> None:
+    """Points 10 mm off a 40 mm ring, fewer than 3 within 3 mm of any fit: the first fit stays."""
+    rng = np.random.default_rng(8)
+    xy, _ = _ring((0.2, 0.1), 0.04, 30, rng=rng, noise=0.01)
+    centre, r = _circle(xy)
+    assert np.linalg.norm(centre - (0.2, 0.1)) < 0.01 and r == pytest.approx(0.04, abs=0.01)
+
+
+def _mug(centre, r_out, r_in, h, camera, step=0.002):
+    """A mug's visible outer wall, inner wall and floor, with their normals."""
+    out_pts, out_n = _can(centre, r_out, h, camera, step)
+    walls = out_n[:, 2] == 0
+    a = np.arange(0, 2 * np.pi, step / r_in)
+    z = np.arange(TABLE_Z + 0.01, TABLE_Z + h, step)
+    aa, zz = (v.ravel() for v in np.meshgrid(a, z, indexing="ij"))
+    inner = np.column_stack([centre[0] + r_in * np.cos(aa), centre[1] + r_in * np.sin(aa), zz])
+    inner_n = -np.column_stack([np.cos(aa), np.sin(aa), np.zeros(len(aa))])  # towards the axis
+    seen = np.sum(inner_n * (camera - inner), axis=1) > 0
+    g = np.arange(-r_in, r_in, step)
+    xx, yy = (v.ravel() for v in np.meshgrid(g, g, indexing="ij"))
+    keep = np.hypot(xx, yy) < r_in
+    floor = np.column_stack(
+        [xx[keep] + centre[0], yy[keep] + centre[1], np.full(keep.sum(), TABLE_Z + 0.012)]
+    )
+    pts = np.vstack([out_pts[walls], inner[seen], floor])
+    nrm = np.vstack([out_n[walls], inner_n[seen], np.tile([0.0, 0.0, 1.0], (len(floor), 1))])
+    return pts, nrm
+
+
+def test_a_mugs_side_circle_is_its_outer_wall() -> None:
+    """Its inner wall faces the axis and its floor faces up: neither is the outside's circle.
+
+    Too large a circle (more than 1.5 times the one expected) is no side circle either.
+    """
+    camera = np.array([0.2, -0.2, 0.4])
+    centre = np.array([0.4, 0.1])
+    pts, nrm = _mug(centre, 0.04, 0.035, 0.09, camera)
+    side = _side_circle(pcd(pts, nrm), TABLE_Z, TABLE_Z + 0.09, centre + 0.003, 0.035)
+    assert side is not None and np.linalg.norm(side[0] - centre) < 3e-4
+    assert side[1] == pytest.approx(0.04, abs=3e-4)
+    assert _side_circle(pcd(pts, nrm), TABLE_Z, TABLE_Z + 0.09, centre, 0.02) is None
+
+
+def test_of_two_fits_that_both_lock_on_the_closer_one_wins() -> None:
+    """Seen from straight above, a can's top disc also holds a box template (fitness 0.9).
+
+    Both converge; the cylinder wins by its residual, and the fit counts the can's points.
+    """
+    centre, r, h = np.array([0.42, 0.1]), 0.033, 0.1
+    camera = np.array([0.42, 0.1, 0.6])
+    pts, nrm = _can(centre, r, h, camera)
+    fp = (centre, 0.0, (2 * r, 2 * r))
+    f = best(pcd(pts, nrm), {"box": fp, "cylinder": fp}, TABLE_Z + h, TABLE_Z, camera, 0.5)
+    assert f.kind == "cylinder" and f.points == len(pts)
+
+
+def test_a_tapered_mug_takes_its_footprint_from_the_rim_not_the_body() -> None:
+    """A rim of 40 mm over a body narrowing to 30 mm: the rim's circle, not all points'.
+
+    With fewer than 20 rim points, all the points' circle.
+    """
+    rim_xy, _ = _ring((0.3, 0.05), 0.04, 60)
+    rim = np.column_stack([rim_xy, np.full(60, TABLE_Z + 0.09)])
+    body = np.vstack(
+        [
+            np.column_stack([_ring((0.3, 0.05), r, 60)[0], np.full(60, TABLE_Z + z)])
+            for r, z in ((0.03, 0.01), (0.033, 0.03), (0.036, 0.05), (0.038, 0.07))
+        ]
+    )
+    centre, _, (d, _) = open_footprints(np.vstack([rim, body]), TABLE_Z + 0.09)["cylinder"]
+    assert np.linalg.norm(centre - (0.3, 0.05)) < 1e-6 and d == pytest.approx(0.08, abs=1e-6)
+    sparse = np.vstack([rim[::5], body[:60]])  # 12 rim points over a 30 mm ring
+    _, _, (d, _) = open_footprints(sparse, TABLE_Z + 0.09)["cylinder"]
+    all_d = 2 * _circle(sparse[:, :2])[1]
+    assert d == pytest.approx(all_d, abs=1e-9) and d < 0.075
