@@ -263,3 +263,14 @@ def test_a_fit_lower_than_its_part_does_not_explain_what_stands_above_it() -> No
     (got,) = consolidate([short], points, labels, labels, AREA.holds, z, 0.5, 10)
     assert got.confidence == 0.0
     assert got.center[2] + got.size[2] / 2 == pytest.approx(z + 0.08)
+
+
+def test_a_fit_centred_right_over_another_merges_with_it() -> None:
+    """A lid fitted over a box's centre: no line between them to part along, one box around both."""
+    base = box(0.1, 0.05, (0.08, 0.06, 0.04), points=200)
+    lid = box(0.1, 0.05, (0.04, 0.04, 0.02), z0=TABLE_Z + 0.04, points=30)
+    (env,) = separate([base, lid])
+    assert env.confidence == 0.0 and env.points == 230
+    np.testing.assert_allclose(env.center, (0.1, 0.05, TABLE_Z + 0.03), atol=1e-6)
+    assert sorted(env.size[:2]) == pytest.approx([0.06, 0.08], abs=1e-6)
+    assert env.size[2] == pytest.approx(0.06)
