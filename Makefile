@@ -25,7 +25,7 @@ test-all: setup
 ## Mutation testing of the safety-critical modules ([tool.mutmut] in pyproject.toml).
 mutate: setup
 	$(VENV)/pip install -q mutmut==3.8.1
-	$(VENV)/mutmut run; $(VENV)/mutmut results
+	$(VENV)/mutmut run; $(VENV)/python scripts/mutation_report.py
 
 ## Benchmarks: print tables, write JSON under bench/results/, regenerate docs/benchmarks.md.
 bench: setup
