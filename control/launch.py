@@ -14,6 +14,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TypeVar
 
 import numpy as np
 
@@ -129,16 +130,24 @@ def servo_run(
             with _connected(run, start, record) as arm:
                 if loop is None:
                     loop = _from_the_robot(run, world, arm, telemetry)
-                try:
-                    result = loop.run(arm, on_tick=on_tick)
-                except Interrupted as stop:
-                    result = stop.result
+                result = _until_stopped(lambda: loop.run(arm, on_tick=on_tick))
                 commands = arm.commands_sent, arm.reports(REPORT_WAIT_S)
         finally:
             if loop is not None:
                 loop.close()
         write_run(run.out, run.config, run.summary(), result, loop.goal_image, commands=commands)
     return result, telemetry.path
+
+
+_Result = TypeVar("_Result", ServoResult, PickResult)
+
+
+def _until_stopped(run_it: Callable[[], _Result]) -> _Result:
+    """What ``run_it`` returns, or the result an interruption carries (Ctrl-C, a stop)."""
+    try:
+        return run_it()
+    except Interrupted as stop:
+        return stop.result
 
 
 def _from_the_robot(run: Run, world: World, arm: BusDriver, telemetry: NullTelemetry) -> ServoLoop:
@@ -180,8 +189,8 @@ def pick_run(
                 start, loop = prepare_session(
                     world, kin, run.make_policy, run.config, None, telemetry
                 )
-                try:
-                    result = run_pick(
+                result = _until_stopped(
+                    lambda: run_pick(
                         world,
                         kin,
                         loop,
@@ -193,8 +202,7 @@ def pick_run(
                         on_tick=on_tick,
                         open_hand=open_hand,
                     )
-                except Interrupted as stop:
-                    result = stop.result
+                )
                 commands = arm.commands_sent, arm.reports(REPORT_WAIT_S)
         finally:
             if loop is not None:
