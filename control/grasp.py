@@ -84,7 +84,10 @@ def _clearance(world: World, geoms: list[int], other: int) -> float:
 
 
 def _line(kin: ArmKinematics, q: np.ndarray, dz: float, check) -> list[np.ndarray]:
-    """Waypoints every WAYPOINT_STEP along the camera moving ``dz`` [m] vertically from ``q``."""
+    """Waypoints every WAYPOINT_STEP along the camera moving ``dz`` [m] vertically from ``q``.
+
+    ``check`` is called with each waypoint and raises GraspError where it is not safe.
+    """
     start = kin.pose(q)
     n = max(1, int(np.ceil(abs(dz) / WAYPOINT_STEP)))
     out, seed = [np.asarray(q, dtype=float)], np.asarray(q, dtype=float)
@@ -92,13 +95,16 @@ def _line(kin: ArmKinematics, q: np.ndarray, dz: float, check) -> list[np.ndarra
         pose = start.copy()
         pose[2, 3] += dz * k / n
         seed = solve_ik(kin, pose, seeds=[seed]).q
-        check(seed, k / n)
+        check(seed)
         out.append(seed)
     return out
 
 
 def _turn(kin: ArmKinematics, q: np.ndarray, angle: float, check) -> list[np.ndarray]:
-    """Waypoints turning the hand ``angle`` [rad] about the camera's (vertical) optical axis."""
+    """Waypoints turning the hand ``angle`` [rad] about the camera's (vertical) optical axis.
+
+    ``check`` as :func:`_line`'s.
+    """
     start = kin.pose(q)
     n = int(np.ceil(abs(angle) / TURN_STEP))
     out, seed = [], np.asarray(q, dtype=float)
@@ -106,7 +112,7 @@ def _turn(kin: ArmKinematics, q: np.ndarray, angle: float, check) -> list[np.nda
         pose = start.copy()
         pose[:3, :3] = yaw_matrix(angle * k / n) @ start[:3, :3]
         seed = solve_ik(kin, pose, seeds=[seed]).q
-        check(seed, k / n)
+        check(seed)
         out.append(seed)
     return out
 
@@ -182,7 +188,7 @@ def _lines(
                     f"{m.geom(g).name} (needs {FINGER_MARGIN * 1000:.0f})"
                 )
 
-    def free(q_k: np.ndarray, _: float) -> None:
+    def free(q_k: np.ndarray) -> None:
         world.set_arm(q_k)
         if hit := world.robot_contacts():
             robot, other, d = hit[0]
@@ -191,7 +197,7 @@ def _lines(
             )
         near("final approach")
 
-    def clear_of_others(q_k: np.ndarray, _: float) -> None:
+    def clear_of_others(q_k: np.ndarray) -> None:
         world.set_arm(q_k)
         if hit := [c for c in world.robot_contacts() if c[1] != t.id]:
             robot, other, d = hit[0]

@@ -180,13 +180,24 @@ def test_an_approach_that_would_push_the_target_is_refused() -> None:
 
 
 def test_waypoints_are_a_straight_vertical_line_4mm_apart() -> None:
+    """Down and up along one vertical line, in equal steps of at most 4 mm, none repeated.
+
+    The planning leaves the twin's arm and fingers as they were.
+    """
     scene = target_scene("box", 0.045, 0.1, 0.04)
     world, kin, q = at_goal(scene)
+    arm, fingers = world.arm_q.copy(), world.fingers.copy()
     plan = plan_grasp(world, kin, q)
+    np.testing.assert_array_equal(world.arm_q, arm)
+    np.testing.assert_array_equal(world.fingers, fingers)
     xyz = np.array([kin.pose(p)[:3, 3] for p in plan.descend + plan.lift])
     np.testing.assert_allclose(xyz[:, :2], xyz[:1, :2].repeat(len(xyz), 0), atol=1e-4)
     steps = np.abs(np.diff(xyz[:, 2]))
     assert steps.max() <= 0.004 + 1e-6
+    for line in (plan.descend, plan.lift):  # the lift starts where the descent ends
+        z = np.array([kin.pose(p)[2, 3] for p in line])
+        assert np.abs(np.diff(z)).min() > 0.003
+    assert len(plan.descend) == math.ceil(plan.depth / 0.004 - 1e-9) + 1
     assert xyz[len(plan.descend) - 1, 2] == pytest.approx(xyz[0, 2] - plan.depth, abs=1e-4)
     assert xyz[-1, 2] == pytest.approx(xyz[0, 2] - plan.depth + 0.05, abs=1e-4)
 
@@ -248,7 +259,7 @@ def test_the_physics_goes_down_at_the_narrow_width_the_plan_chose() -> None:
     assert wide.outcome == GraspOutcome.collision and "touches post" in wide.reason
 
 
-@pytest.mark.parametrize("height", [0.02, 0.04, 0.06])
+@pytest.mark.parametrize("height", [0.02, 0.04, 0.06, 0.12])
 def test_the_hand_stops_at_the_tips_or_the_palm_clearance(height: float) -> None:
     """At the bottom the tips clear the table or the palm the target, whichever comes first.
 
@@ -276,7 +287,7 @@ def test_the_hand_stops_at_the_tips_or_the_palm_clearance(height: float) -> None
     tips = max(TIP_CLEARANCE, height / 2 - PAD_LENGTH / 2)
     assert tip_gap >= tips - 5e-4 and palm_gap >= PALM_CLEARANCE - 5e-4
     assert min(tip_gap - tips, palm_gap - PALM_CLEARANCE) < 5e-4  # it went as low as it may
-    assert plan.depth > 0.02
+    assert plan.depth > 0.01
 
 
 def _can_with_posts(angles: tuple[float, ...], distance: float = 0.055) -> Scene:
