@@ -389,3 +389,32 @@ def test_a_box_is_never_turned() -> None:
     for part in parts:  # the finger's distance, as MuJoCo measured it, short of the 3 mm needed
         gap = float(part.split("a finger passes ")[1].split(" mm")[0])
         assert 1.0 < gap < 3.0 and part.endswith("from post (needs 3)")
+
+
+def test_a_post_in_the_gap_the_closing_fingers_sweep_blocks_the_close() -> None:
+    """A thin low post 6 mm off the box's side, inside the open hand: the close is blocked.
+
+    The descent clears it, the close would sweep a finger through it; narrowed, the descent
+    itself would hit it.
+    """
+    d = json.loads(json.dumps(BASE))
+    t = d["objects"][0]
+    for k in ("size", "radius", "height"):
+        t.pop(k, None)
+    yaw = 0.3
+    t.update(
+        kind="box", size=[0.045, 0.1, 0.04], quaternion=[math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]
+    )
+    t["position"][2] = d["table"]["height"] + 0.02
+    xy = np.add(
+        t["position"][:2], (0.0225 + 0.006 + 0.004) * np.array([math.cos(yaw), math.sin(yaw)])
+    )
+    post = {"id": "post", "kind": "cylinder", "role": "obstacle", "radius": 0.004, "height": 0.02}
+    post["position"] = [float(xy[0]), float(xy[1]), d["table"]["height"] + 0.01]
+    d["objects"].append(post)
+    world, kin, q = at_goal(scene_from_dict(d))
+    with pytest.raises(GraspError) as err:
+        plan_grasp(world, kin, q)
+    wide, narrow = str(err.value).split("; ")
+    assert wide.startswith("at 100 mm: close blocked: a finger passes") and "from post" in wide
+    assert narrow.startswith("at 69 mm: final approach blocked")

@@ -138,3 +138,23 @@ def test_100_points_are_enough_for_a_table_and_99_are_not(pose) -> None:
     assert t.height == pytest.approx(-0.12, abs=3e-3) and len(t.inliers) > 90
     with pytest.raises(NoTableError, match="only 99 valid depth points"):
         find_table(cam[:99], pose, (0.4, 0.1), -0.12)
+
+
+def test_refinement_drops_what_a_tilted_start_took_in() -> None:
+    """A low mat 9 mm over one end of the plane: RANSAC's plane, 1 deg off, takes it in.
+
+    The first least-squares fit leans towards the mat; the next rounds drop it and end on the
+    plane within 0.01 deg and 0.1 mm.
+    """
+    rng = np.random.default_rng(9)
+    true = np.array([0.0, 0.0, -1.0])
+    p = _plane_points(rng, true, 0.6, count=4000)
+    mat = p[p[:, 0] > 0.2] + (0.0, 0.0, -0.009)  # towards the camera, at the far x end
+    cloud = np.vstack([p, mat])
+    tilt = math.radians(-1.0)  # the tilted plane reaches 5 mm towards the mat at x = 0.3
+    start = np.array([math.sin(tilt), 0.0, -math.cos(tilt)])
+    first, _ = _least_squares(cloud[np.abs(cloud @ start + 0.6) < 0.006], start)
+    assert math.degrees(math.acos(min(1.0, first @ true))) > 0.3  # one round is not enough
+    n, d = _refined(cloud, start, 0.6, 0.006)
+    assert math.degrees(math.acos(min(1.0, n @ true))) < 0.01
+    assert d == pytest.approx(0.6, abs=1e-4)
