@@ -23,8 +23,9 @@ MUTANTS = ROOT / "mutants"
 REASONS = ROOT / "docs" / "mutation-reasons.toml"
 OUT = ROOT / "docs" / "mutation.md"
 
-#: Exit codes of a mutant's test run that mean its tests failed (killed) or passed (survived).
-KILLED = {1, 3, -9, -11, 2}
+#: Exit codes of a mutant's test run that mean its tests failed (killed: a failure, a crash, or
+#: -24, mutmut's CPU-time limit on a mutant that loops) or passed (survived).
+KILLED = {1, 2, 3, -9, -11, -24}
 SURVIVED = {0}
 NO_TESTS = {33}
 
