@@ -202,8 +202,8 @@ def test_waypoints_are_a_straight_vertical_line_4mm_apart() -> None:
     assert xyz[-1, 2] == pytest.approx(xyz[0, 2] - plan.depth + 0.05, abs=1e-4)
 
 
-def _with_post(distance: float, height: float = 0.06) -> Scene:
-    """The 45 mm box turned 0.3 rad, and a 24 mm post ``distance`` from it across its short side."""
+def _with_post(distance: float, height: float = 0.06, radius: float = 0.012) -> Scene:
+    """The 45 mm box turned 0.3 rad, and a post ``distance`` from it across its short side."""
     d = json.loads(json.dumps(BASE))
     t = d["objects"][0]
     for k in ("size", "radius", "height"):
@@ -214,7 +214,13 @@ def _with_post(distance: float, height: float = 0.06) -> Scene:
     )
     t["position"][2] = d["table"]["height"] + 0.02
     xy = np.add(t["position"][:2], distance * np.array([math.cos(yaw), math.sin(yaw)]))
-    post = {"id": "post", "kind": "cylinder", "role": "obstacle", "radius": 0.012, "height": height}
+    post = {
+        "id": "post",
+        "kind": "cylinder",
+        "role": "obstacle",
+        "radius": radius,
+        "height": height,
+    }
     post["position"] = [float(xy[0]), float(xy[1]), d["table"]["height"] + height / 2]
     d["objects"].append(post)
     return scene_from_dict(d)
@@ -397,22 +403,7 @@ def test_a_post_in_the_gap_the_closing_fingers_sweep_blocks_the_close() -> None:
     The descent clears it, the close would sweep a finger through it; narrowed, the descent
     itself would hit it.
     """
-    d = json.loads(json.dumps(BASE))
-    t = d["objects"][0]
-    for k in ("size", "radius", "height"):
-        t.pop(k, None)
-    yaw = 0.3
-    t.update(
-        kind="box", size=[0.045, 0.1, 0.04], quaternion=[math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]
-    )
-    t["position"][2] = d["table"]["height"] + 0.02
-    xy = np.add(
-        t["position"][:2], (0.0225 + 0.006 + 0.004) * np.array([math.cos(yaw), math.sin(yaw)])
-    )
-    post = {"id": "post", "kind": "cylinder", "role": "obstacle", "radius": 0.004, "height": 0.02}
-    post["position"] = [float(xy[0]), float(xy[1]), d["table"]["height"] + 0.01]
-    d["objects"].append(post)
-    world, kin, q = at_goal(scene_from_dict(d))
+    world, kin, q = at_goal(_with_post(0.0225 + 0.006 + 0.004, height=0.02, radius=0.004))
     with pytest.raises(GraspError) as err:
         plan_grasp(world, kin, q)
     wide, narrow = str(err.value).split("; ")
