@@ -58,7 +58,7 @@ RULES: list[tuple[str | None, str | None, str]] = [
     (r'float\("nan"\)', None, "equivalent: the same NaN"),
 ]
 
-_COMPARISON = re.compile(r"<=|>=|<|>|==|!=")
+_COMPARISON = re.compile(r"<=|>=|<|>")
 
 
 def _boundary(old: str, new: str) -> bool:
@@ -112,6 +112,7 @@ def _change(blocks: dict[str, str], key: str) -> tuple[str, str]:
 
 
 def _reason(key: str, old: str, new: str, given: dict[str, str]) -> str:
+    """Why a survivor survives: the reason given for it by name, else one its change shows."""
     if key in given:
         return given[key]
     if _boundary(old, new):
@@ -136,7 +137,6 @@ def report() -> str:
     """The markdown of docs/mutation.md."""
     given = tomllib.loads(REASONS.read_text())["reasons"] if REASONS.exists() else {}
     rows, listed = [], []
-    totals = Counter()
     for meta in sorted(MUTANTS.rglob("*.py.meta")):
         source = meta.with_suffix("")
         codes = json.loads(meta.read_text())["exit_code_by_key"]
@@ -147,7 +147,6 @@ def report() -> str:
         killed = sum(v in KILLED for v in codes.values())
         survivors = sorted(k for k, v in codes.items() if v in SURVIVED | NO_TESTS)
         rows.append((module, len(codes), killed, len(survivors)))
-        totals.update(mutants=len(codes), killed=killed)
         blocks = _functions(source.read_text())
         for key in survivors:
             old, new = _change(blocks, key)
@@ -167,7 +166,7 @@ def report() -> str:
     ]
     for module, n, killed, survived in rows:
         out.append(f"| `{module}` | {n} | {killed} | {survived} | {100 * killed / n:.1f} % |")
-    n, k = totals["mutants"], totals["killed"]
+    n, k = sum(row[1] for row in rows), sum(row[2] for row in rows)
     out += [f"| all | {n} | {k} | {n - k} | {100 * k / n:.1f} % |", ""]
     kinds = Counter(_kind(why) for *_, why in listed)
     out += [
