@@ -25,7 +25,7 @@ def _box_around(xy: np.ndarray, base: float, top: float, points: int) -> Fit:
     """The upright box around ``xy`` from ``base`` to ``top``, not fitted (confidence 0)."""
     (cx, cy), (w, h), yaw = rectangle(xy)
     centre = np.array([cx, cy, (base + top) / 2])
-    return Fit("box", centre, yaw, (w, h, top - base), float("nan"), 0.0, points)
+    return Fit("box", centre, yaw, (w, h, top - base), float("nan"), 0.0, points, "envelope")
 
 
 def obstacle(points: np.ndarray, table_z: float) -> Fit:

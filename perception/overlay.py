@@ -10,6 +10,7 @@ from .pipeline import Perceived, project
 
 TARGET_BGR = (0, 0, 255)
 OBSTACLE_BGR = (255, 160, 0)
+DASH_PX = 6.0  # an envelope's dashes and gaps [px]
 
 
 def _outline(
@@ -35,17 +36,35 @@ def _outline(
     return [ln @ R.T + center for ln in lines]
 
 
+def dashes(uv: np.ndarray, dash: float = DASH_PX) -> list[np.ndarray]:
+    """The drawn pieces of the polyline ``uv`` (N, 2) [px] dashed: ``dash`` on, ``dash`` off."""
+    seg = np.linalg.norm(np.diff(uv, axis=0), axis=1)
+    s = np.concatenate([[0.0], np.cumsum(seg)])
+    if s[-1] <= 0:
+        return []
+    marks = np.arange(0.0, s[-1] + dash, dash)
+    pts = np.column_stack([np.interp(marks, s, uv[:, 0]), np.interp(marks, s, uv[:, 1])])
+    return [pts[k : k + 2] for k in range(0, len(pts) - 1, 2)]
+
+
 def draw_overlay(p: Perceived) -> np.ndarray:
-    """RGB image: the frame with every fitted primitive's edges and its label."""
+    """RGB image: the frame with every fit's edges and its label.
+
+    A primitive registered to its points is drawn solid; an envelope (the box around points
+    no template fitted) dashed and labelled so, as it says only where something is, not what.
+    """
     img = cv2.cvtColor(p.frame.color, cv2.COLOR_RGB2BGR)
     T = p.table.world_T_camera
     for i, f in enumerate(p.fits):
         colour = TARGET_BGR if i == p.target else OBSTACLE_BGR
         for line in _outline(f.kind, f.center, f.yaw, f.size):
             uv = project(line, p.frame, T)
-            cv2.polylines(img, [np.round(uv).astype(np.int32)], False, colour, 1, cv2.LINE_AA)
+            pieces = dashes(uv) if f.made == "envelope" else [uv]
+            lines = [np.round(piece).astype(np.int32) for piece in pieces]
+            cv2.polylines(img, lines, False, colour, 1, cv2.LINE_AA)
         top = project(f.center + (0, 0, f.size[2] / 2), p.frame, T)[0]
-        label = f"{'target' if i == p.target else 'obstacle'} {f.kind}"
+        shape = "envelope" if f.made == "envelope" else f.kind
+        label = f"{'target' if i == p.target else 'obstacle'} {shape}"
         cv2.putText(
             img,
             label,

@@ -26,7 +26,7 @@ from .motion import CameraMotion, fuse, register_sequence
 from .objects import fit_objects
 from .primitives import Fit
 from .rgbd import FrameError, RGBDFrame, load_folder
-from .roles import TargetChoice, choose_target
+from .roles import TargetChoice, choose_target, refusal
 from .scene import NOMINAL_TABLE, Scene, scene_from_dict
 from .table import TablePlane, find_table
 
@@ -108,6 +108,7 @@ def _scene_dict(
             "position": f.center.tolist(),
             "quaternion": yaw_quaternion(f.yaw),
             "confidence": round(f.confidence, 4),
+            "fit": f.made,
         }
         if math.isfinite(f.residual):
             o["residual"] = f.residual
@@ -274,6 +275,10 @@ def _perceive(
     pixels = [project(p, frames[0], table.world_T_camera)[0] for p in tops]
     colours = [_top_colour(f, frames[0], table.world_T_camera) for f in fits]
     target = choose_target(fits, cfg.target, pixels, colours)
+    t = fits[target]
+    why = refusal(t.kind, t.size, t.made, cfg.target.max_width)
+    if why is not None:
+        notes.append(f"the target (object {target}) cannot be grasped: {why}")
     source = f"perception of {origin}" + ("; " + "; ".join(notes) if notes else "")
     scene = scene_from_dict(_scene_dict(fits, target, table, frames[0], source), origin)
     t_end = time.perf_counter()

@@ -38,6 +38,9 @@ class Fit(NamedTuple):
     residual: float  # ICP inlier RMS [m]
     confidence: float  # ICP fitness: fraction of template points with a partner
     points: int  # object points used
+    #: "primitive": a template registered to the points; "envelope": the upright box around
+    #: points no template fitted (a conservative obstacle, never a target).
+    made: str = "primitive"
 
 
 def pcd(points: np.ndarray, normals: np.ndarray | None = None) -> o3d.geometry.PointCloud:
@@ -270,4 +273,5 @@ def best(
         float("nan"),
         0.0,
         len(obj.points),
+        "envelope",
     )

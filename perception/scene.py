@@ -62,6 +62,11 @@ class SceneObject(_Strict):
     quaternion: Quat = Field(default=(1.0, 0.0, 0.0, 0.0), description="[w, x, y, z]")
     residual: float | None = Field(default=None, ge=0.0, description="fit RMS residual [m]")
     confidence: float | None = Field(default=None, ge=0.0, le=1.0)
+    fit: Literal["primitive", "envelope"] | None = Field(
+        default=None,
+        description="how perception made it: a primitive registered to the object's points, "
+        "or the envelope around points no primitive fitted",
+    )
 
     @field_validator("quaternion")
     @classmethod

@@ -54,7 +54,7 @@ def test_a_post_taller_than_the_ceiling_is_one_obstacle_up_to_it(monkeypatch) ->
     fits, runs = _fit(post, monkeypatch)
     assert runs == []
     (f,) = fits
-    assert f.confidence == 0.0
+    assert f.confidence == 0.0 and f.made == "envelope"
     assert f.center[2] - f.size[2] / 2 == pytest.approx(0.0)
     assert MAX_HEIGHT - 0.01 < f.center[2] + f.size[2] / 2 < MAX_HEIGHT
     assert sorted(f.size[:2]) == pytest.approx([0.04, 0.04], abs=2e-3)
@@ -74,6 +74,7 @@ def test_touching_boxes_are_found_apart_by_their_tops(monkeypatch) -> None:
     far = _box_surface((-0.02, 0.13, 0.0), (0.02, 0.17, 0.03))
     fits, runs = _fit(np.concatenate([low, tall, far]), monkeypatch)
     assert len(fits) == 3 and all(f.kind == "box" and f.confidence > 0.5 for f in fits)
+    assert all(f.made == "primitive" for f in fits)
     a, b = sorted((f for f in fits if f.center[1] < 0.1), key=lambda f: f.center[0])
     np.testing.assert_allclose(a.center, (-0.03, 0.0, 0.025), atol=4e-3)
     np.testing.assert_allclose(b.center, (0.025, 0.0, 0.04), atol=4e-3)

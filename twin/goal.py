@@ -15,6 +15,7 @@ import numpy as np
 
 from perception import SceneObject
 from perception.geometry import yaw_matrix
+from perception.roles import TargetChoice, refusal
 
 from .errors import UnreachableError
 from .ik import solve_ik
@@ -69,9 +70,14 @@ def goal_pose(world: World, kin: ArmKinematics, standoff: float = GOAL_STANDOFF)
     """Solve the pre-grasp pose of the scene's target, collision-free and within limits.
 
     Raises:
-        UnreachableError: the message names the target and its position.
+        UnreachableError: the message names the target and its position, or why the hand
+            cannot take it (an envelope, or wider than the open hand).
     """
     target = world.scene.target
+    index = world.scene.objects.index(target)
+    why = refusal(target.kind, target.extents, target.fit, TargetChoice().max_width)
+    if why is not None:
+        raise UnreachableError(f"objects[{index}] ({target.id}): the hand cannot take it: {why}")
     current = world.camera_pose()
     current_yaw = math.atan2(current[1, 0], current[0, 0])
     pose = look_down_pose(
@@ -85,7 +91,6 @@ def goal_pose(world: World, kin: ArmKinematics, standoff: float = GOAL_STANDOFF)
         world.set_arm(home_q)
         return free
 
-    index = world.scene.objects.index(target)
     try:
         res = solve_ik(kin, pose, seeds=[home_q], accept=collision_free)
     except UnreachableError as err:
