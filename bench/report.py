@@ -253,14 +253,20 @@ SECTIONS = [
         "controller leaves), the commands it dropped, and both processes' resident memory.",
     ),
     (
-        "The real cell: recordings, calibration, HD frames",
+        "The real cell: recordings, calibration, labelled real frames",
         ["cell"],
         "`.venv/bin/python bench/cell.py`",
         "Every RGBD fixture recorded through the RealSense SDK's software device and played "
         "back through the live-camera path, against the folder's scene; the board-on-the-table "
         "calibration on twin renders with blur and noise; and, when present beside the "
-        "repository, perception on two public 1280x720 robot-cell frames with labelled objects "
-        "(`stable`: the same number of fits on 7 runs; times are their medians). The "
+        "repository, perception scored by mask points on every labelled real frame: two public "
+        "1280x720 robot-cell frames (M2T2) and five 640x480 single-object tables (6-DOF "
+        "GraspNet's demo). An object counts once only when one fit holds 80 % of its points and "
+        "at most 20 % of that fit's labelled points are another object's; the table lists "
+        "merged, split and missed objects, envelopes, boxes around several objects, how many "
+        "box- and cylinder-shaped objects got a fitted primitive, and those primitives' worst "
+        "extent against the object's measured one (`stable`: the same number of fits on 7 "
+        "runs; times are their medians). The "
         "eye-to-hand calibration with the robot is measured by its test "
         "(`tests/test_calibration.py`).",
     ),

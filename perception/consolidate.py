@@ -43,6 +43,7 @@ def consolidate(
     min_fitness: float,
     min_points: int,
     margin: float = 0.005,
+    refit: Callable[[np.ndarray], Fit | None] | None = None,
 ) -> list[Fit]:
     """One fit per physical thing: each connected footprint of the points above the table.
 
@@ -85,7 +86,8 @@ def consolidate(
             if covered[member].mean() >= EXPLAINED:
                 out += [fits[i] for i in mine]
                 continue
-        out.append(obstacle(points[member], table_z))
+        whole = refit(member) if refit is not None else None
+        out.append(whole if whole is not None else obstacle(points[member], table_z))
     return out
 
 

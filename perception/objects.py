@@ -33,6 +33,9 @@ MAX_HEIGHT = 0.35  # [m]
 CEILING = 0.01  # a cluster this close to MAX_HEIGHT is cut off by it [m]
 PART_CELL = 0.01  # grid of the footprints that join pieces into parts [m]
 PART_GAP = 0.03  # pieces whose heights are further apart stay apart [m]
+#: One template fitted to a whole part stands for it when it holds this share of its points
+#: (more than EXPLAINED, which several fits of touching objects share between them).
+WHOLE = 0.9
 
 
 class TableArea(NamedTuple):
@@ -150,7 +153,15 @@ def fit_objects(
     fitter.fit_tops(_standing(faces, p, area, table_points, camera, focal, rim_pixels))
     fitter.fit_open(near, area, min_open_points)
     return consolidate(
-        fitter.fits, p[above], pieces, labels, area.holds, table_z, min_fitness, min_open_points
+        fitter.fits,
+        p[above],
+        pieces,
+        labels,
+        area.holds,
+        table_z,
+        min_fitness,
+        min_open_points,
+        refit=fitter.whole,
     )
 
 
@@ -237,6 +248,30 @@ class _Fitter:
         self.fits.append(f)
         if part >= 0 and f.confidence < self.min_fitness:
             self.box(part)
+
+    def whole(self, member: np.ndarray) -> Fit | None:
+        """One primitive for a part its fits do not explain, or None: it stays an envelope.
+
+        A box seen from the side shows little of its top, a cup's rim is partly hidden: the
+        first passes find no face or a fragment of one, and the part would become the box
+        around its points. Fitted from all its points (the footprints of
+        :func:`open_footprints`), a template that converges and holds WHOLE of them is the
+        object; anything less (two objects, a toy), or a part cut off by the ceiling, stays an
+        envelope.
+        """
+        idx = self.above[member]
+        pts = self.p[idx]
+        top_z = float(np.percentile(pts[:, 2], 99))
+        if top_z > self.table_z + MAX_HEIGHT - CEILING:
+            return None  # cut off by the ceiling: no template of its seen height fits
+        footprints = open_footprints(pts, top_z)
+        f = best(
+            pcd(pts, self.n[idx]), footprints, top_z, self.table_z, self.camera, self.min_fitness
+        )
+        if f.made == "envelope":
+            return None
+        held = inside(pts, f.center[:2], f.yaw, f.size[:2], TOUCH_TOLERANCE / 2).mean()
+        return f if held >= WHOLE else None
 
     def fit_tops(self, faces: list[TopFace]) -> None:
         """The first pass: every object found by its top face."""

@@ -33,7 +33,7 @@ class TargetChoice(BaseModel):
     max_width: float = Field(
         HAND_OPENING - 2 * GRASP_MARGIN,
         gt=0,
-        description="widest grasp (a box's short side, a cylinder's diameter) a target may have [m]",
+        description="widest grasp (a box's short side, a cylinder's diameter) of a target [m]",
     )
 
 
@@ -83,7 +83,9 @@ def choose_target(
         if choice.index >= len(fits):
             raise PerceptionError(f"target index {choice.index}: only {len(fits)} objects found")
         return choice.index
-    ok = [i for i, f in enumerate(fits) if refusal(f.kind, f.size, f.made, choice.max_width) is None]
+    ok = [
+        i for i, f in enumerate(fits) if refusal(f.kind, f.size, f.made, choice.max_width) is None
+    ]
     ok = ok or list(range(len(fits)))
     if choice.by == "largest":
         return max(ok, key=lambda i: float(np.prod(fits[i].size)))

@@ -25,11 +25,11 @@ def _table(points: np.ndarray, half: float = 0.3) -> np.ndarray:
     return table[~np.all((table[:, :2] > lo) & (table[:, :2] < hi), axis=1)]
 
 
-def _fit(points: np.ndarray, monkeypatch) -> tuple[list, list]:
+def _fit(points: np.ndarray, monkeypatch, under: np.ndarray | None = None) -> tuple[list, list]:
     """fit_objects on a 0.6 m table, and the ICPs it ran (their footprints' kinds).
 
     ``points`` are built on a table at z = 0 and lowered to TABLE_Z; the fits come back
-    raised to z = 0 again.
+    raised to z = 0 again. The table is hidden under ``under`` (default: ``points``).
     """
     runs: list = []
     real = objects.best
@@ -40,7 +40,7 @@ def _fit(points: np.ndarray, monkeypatch) -> tuple[list, list]:
 
     monkeypatch.setattr(objects, "best", counted)
     down = (0.0, 0.0, TABLE_Z)
-    table = _table(points) + down
+    table = _table(points if under is None else under) + down
     fits = fit_objects(points + down, table, TABLE_Z, (0.0, 0.0), (0.6, 0.6), 0.0, CAMERA, FOCAL)
     return [f._replace(center=f.center - down) for f in fits], runs
 
@@ -142,3 +142,36 @@ def test_an_open_cup_is_fitted_after_a_floating_one_is_passed_over(monkeypatch) 
     assert np.linalg.norm(f.center[:2] - (0.05, 0.02)) < 0.003
     assert f.size[0] / 2 == pytest.approx(0.04, abs=3e-3)
     assert f.size[2] == pytest.approx(0.10, abs=5e-3)
+
+
+def _seen(points: np.ndarray) -> np.ndarray:
+    """What CAMERA sees of an axis-aligned box's faces: its front (-y) face and a corner of its top.
+
+    A 4 x 2 cm patch of the top at one front corner: a tall box seen from its side.
+    """
+    lo = points.min(axis=0)
+    front = points[:, 1] <= lo[1] + 1e-9
+    top = points[:, 2] >= points[:, 2].max() - 1e-9
+    patch = top & (points[:, 1] <= lo[1] + 0.02) & (points[:, 0] <= lo[0] + 0.04)
+    return points[(front & ~top) | patch]
+
+
+def test_a_tall_box_seen_from_its_side_is_fitted_from_all_its_points(monkeypatch) -> None:
+    """160 x 60 x 200 mm, its front face and a corner of its top: no top face explains it.
+
+    Fitted from all its points it is a box, its width (160 mm), height (200 mm) and front
+    face's position within 3 mm; without the whole-part fit it is an envelope.
+    """
+    whole = _box_surface((-0.08, 0.0, 0.0), (0.08, 0.06, 0.20))
+    box = _seen(whole)
+    fits, _ = _fit(box, monkeypatch, whole)
+    (f,) = fits
+    assert (f.made, f.kind) == ("primitive", "box")
+    across = f.size[0] if abs(np.cos(f.yaw)) > 0.7 else f.size[1]
+    deep = f.size[1] if abs(np.cos(f.yaw)) > 0.7 else f.size[0]
+    assert across == pytest.approx(0.16, abs=3e-3)
+    assert f.size[2] == pytest.approx(0.20, abs=3e-3)
+    assert f.center[1] - deep / 2 == pytest.approx(0.0, abs=3e-3)  # its front face
+    monkeypatch.setattr(objects, "WHOLE", 1.01)
+    (g,) = _fit(box, monkeypatch, whole)[0]
+    assert g.made == "envelope"

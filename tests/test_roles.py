@@ -35,18 +35,16 @@ def _choose(fits: list[Fit], colours: list[np.ndarray], **rule) -> int:
 
 
 def test_the_hand_opening_is_the_fingers_stroke() -> None:
-    """perception's opening is the pad gap at the finger joints' ±30° stops (drivers.hand)."""
+    """Perception's opening is the pad gap at the finger joints' ±30° stops (drivers.hand)."""
     assert HAND_OPENING == pytest.approx(STROKE[1], abs=5e-5)
     assert TargetChoice().max_width == pytest.approx(STROKE[1] - 2 * GRASP_MARGIN, abs=5e-5)
 
 
-@pytest.mark.parametrize(
-    ("across", "chosen"), [(0.0875, 0), (0.0885, 1)], ids=["fits", "too wide"]
-)
+@pytest.mark.parametrize(("across", "chosen"), [(0.0875, 0), (0.0885, 1)], ids=["fits", "too wide"])
 def test_a_white_target_wider_than_the_open_hand_less_its_margin_is_passed_over(
     across: float, chosen: int
 ) -> None:
-    """93.9 mm less 3 mm a side: an 87.5 mm can is taken, an 88.5 mm one passed over for the grey box."""
+    """93.9 mm less 3 mm a side: an 87.5 mm can is taken, an 88.5 mm one passed over."""
     fits = [_fit("cylinder", across), _fit("box", 0.05, x=0.5)]
     assert _choose(fits, [WHITE, GREY]) == chosen
 
