@@ -15,20 +15,22 @@ import time
 from pathlib import Path
 from typing import NamedTuple
 
+import cv2
 import numpy as np
 import open3d as o3d
 from pydantic import BaseModel, ConfigDict, Field
 
 from .cloud import back_project, transform
 from .consolidate import separate
+from .errors import PerceptionError
 from .geometry import within, yaw_matrix, yaw_quaternion
 from .motion import CameraMotion, fuse, register_sequence
-from .objects import fit_objects
+from .objects import MAX_HEIGHT, MIN_HEIGHT, fit_objects
 from .primitives import Fit
 from .rgbd import FrameError, RGBDFrame, load_folder
 from .roles import TargetChoice, choose_target, refusal
 from .scene import NOMINAL_TABLE, Scene, scene_from_dict
-from .table import TablePlane, find_table
+from .table import NoTableError, PoseMismatchError, TablePlane, find_table
 
 
 class PerceptionConfig(BaseModel):
@@ -153,6 +155,38 @@ def perceive(folder: Path, cfg: PerceptionConfig | None = None) -> Perceived:
     return p
 
 
+#: A hole in the depth image (one connected region without readings) this share of the frame
+#: is warned of: objects inside it are not seen (a lens cap, a shadow, a failed emitter). Real
+#: frames lose 20-40 % to range, dark and shiny surfaces and the sensor's border, in pieces.
+HOLE_WARNING = 0.4
+
+
+def _depth_hole(frame: RGBDFrame) -> str | None:
+    """A warning naming the frame's largest hole in the depth when it is large, else None."""
+    invalid = (~np.isfinite(frame.depth)).astype(np.uint8)
+    n, _, stats, _ = cv2.connectedComponentsWithStats(invalid, connectivity=4)
+    share = stats[1:, cv2.CC_STAT_AREA].max(initial=0) / invalid.size
+    if share < HOLE_WARNING:
+        return None
+    return (
+        f"warning: {frame.source}: {share:.0%} of the depth image is one region without "
+        f"readings ({invalid.mean():.0%} invalid in all): objects there are not seen"
+    )
+
+
+def _distances(frame: RGBDFrame, max_range: float) -> str:
+    """The depth seen, for messages where a wrong depth scale is the likely cause."""
+    z = frame.depth[np.isfinite(frame.depth)]
+    lo, mid, hi = np.percentile(z, [5, 50, 95])
+    beyond = float((z >= max_range).mean())
+    far = f", {beyond:.0%} beyond max_range {max_range:g} m" if beyond > 0 else ""
+    return (
+        f"depth seen {lo:.3g}-{hi:.3g} m (5th-95th percentile, median {mid:.3g} m{far}) at "
+        f"depth_scale {frame.camera.depth_scale:g} units per metre: a wrong depth_scale "
+        "scales every distance"
+    )
+
+
 def _stride(frame: RGBDFrame, cfg: PerceptionConfig) -> int:
     """The configured stride, grown so an HD frame gives no more points than a VGA one."""
     valid = int(np.isfinite(frame.depth).sum())
@@ -227,9 +261,15 @@ def _perceive(
     t_load = t0
     given = frames[0].camera.T_world_camera if world_T_camera is None else world_T_camera
     given = None if given is None else np.asarray(given, dtype=float)
+    if cfg.workspace is not None and given is None:
+        raise PerceptionError(
+            f"{origin}: workspace: a workspace box is in WAIST and needs the camera's pose "
+            "(a calibration, or T_world_camera in camera.json); without one the table defines "
+            "the frame"
+        )
     stride = _stride(frames[0], cfg)
     clouds = [_keep(f, stride, cfg, exclude, given) for f in frames]
-    notes: list[str] = []
+    notes: list[str] = [w for w in [_depth_hole(frames[0])] if w]
     motions = [CameraMotion(0, np.eye(4), 0.0, 0.0, False)]
     if len(frames) > 1:
         motions = register_sequence(clouds)
@@ -241,12 +281,12 @@ def _perceive(
                 )
     cloud = fuse(clouds, motions)
     t_cloud = time.perf_counter()
-    table = find_table(
-        cloud,
-        given,
-        cfg.nominal_table_center,
-        cfg.nominal_table_height,
-    )
+    try:
+        table = find_table(cloud, given, cfg.nominal_table_center, cfg.nominal_table_height)
+    except NoTableError as err:
+        raise NoTableError(f"{origin}: {err}; {_distances(frames[0], cfg.max_range)}") from None
+    except PoseMismatchError as err:
+        raise PoseMismatchError(f"{origin}: {err}") from None
     if table.derived:
         notes.append(
             "no T_world_camera: the table frame was placed at the nominal table pose "
@@ -271,6 +311,11 @@ def _perceive(
         )
     )
     t_fit = time.perf_counter()
+    if not fits:
+        raise PerceptionError(
+            f"{origin}: no object found on the table ({MIN_HEIGHT * 1000:.0f} mm to "
+            f"{MAX_HEIGHT * 100:.0f} cm above it); {_distances(frames[0], cfg.max_range)}"
+        )
     tops = [f.center + (0.0, 0.0, f.size[2] / 2) for f in fits]
     pixels = [project(p, frames[0], table.world_T_camera)[0] for p in tops]
     colours = [_top_colour(f, frames[0], table.world_T_camera) for f in fits]

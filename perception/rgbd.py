@@ -121,11 +121,6 @@ def validate_frame(
             f"{camera_at}: intrinsics are for {cam.width}x{cam.height} but the images are "
             f"{color.shape[1]}x{color.shape[0]}"
         )
-    if not (0 <= cam.cx < cam.width and 0 <= cam.cy < cam.height):
-        raise FrameError(
-            f"{camera_at}: principal point ({cam.cx}, {cam.cy}) lies outside the "
-            f"{cam.width}x{cam.height} image"
-        )
     depth = raw_depth.astype(np.float32) / cam.depth_scale
     depth[raw_depth <= 0] = np.nan
     if not np.isfinite(depth).any():

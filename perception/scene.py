@@ -117,10 +117,10 @@ class CameraInfo(_Strict):
 
     width: int = Field(gt=0)
     height: int = Field(gt=0)
-    fx: float = Field(gt=0)
-    fy: float = Field(gt=0)
-    cx: float
-    cy: float
+    fx: Finite = Field(gt=0)
+    fy: Finite = Field(gt=0)
+    cx: Finite = Field(description="principal point [px]; a crop's may lie outside the image")
+    cy: Finite
     T_world_camera: list[list[float]] | None = Field(
         default=None, description="4x4 row-major camera pose in WAIST (OpenCV axes) [m]"
     )

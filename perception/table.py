@@ -40,6 +40,31 @@ class TablePlane(NamedTuple):
 REFINE_ROUNDS = 8
 #: Points RANSAC draws from: the table holds most of a frame, a few thousand samples find it.
 RANSAC_POINTS = 4000
+#: Largest tilt of the table's plane from WAIST's horizontal under a given camera pose [deg]:
+#: a calibrated pose puts a real table within a fraction of a degree of it; beyond this the
+#: pose is not this frame's (an image turned over, another camera's calibration).
+MAX_TILT_DEG = 5.0
+
+
+class PoseMismatchError(PerceptionError):
+    """The camera pose given puts the table where no table is: tilted, or above the camera."""
+
+
+def _check_pose(n: np.ndarray, world_T_camera: np.ndarray) -> None:
+    """Refuse a pose under which the table (normal ``n`` towards the camera) is not level."""
+    up = world_T_camera[:3, :3] @ n
+    tilt = float(np.degrees(np.arccos(np.clip(up[2], -1.0, 1.0))))
+    if tilt > 90.0:
+        raise PoseMismatchError(
+            f"T_world_camera: under this pose the camera is below the table (its plane faces "
+            f"down, {tilt:.1f} deg from level): the frame is upside down or the pose is "
+            "another camera's"
+        )
+    if tilt > MAX_TILT_DEG:
+        raise PoseMismatchError(
+            f"T_world_camera: under this pose the table tilts {tilt:.1f} deg from level "
+            f"(at most {MAX_TILT_DEG:.0f}): the pose does not match this frame"
+        )
 
 
 def _least_squares(p: np.ndarray, n: np.ndarray) -> tuple[np.ndarray, float]:
@@ -77,6 +102,7 @@ def find_table(
 
     Raises:
         NoTableError: the largest plane holds less than ``min_fraction`` of the points.
+        PoseMismatchError: ``world_T_camera`` puts the plane far from level, or above the camera.
     """
     if len(points_cam) < 100:
         raise NoTableError(f"no table: only {len(points_cam)} valid depth points")
@@ -109,6 +135,8 @@ def find_table(
     p = points_cam[inliers]
     centroid = p.mean(axis=0)
     derived = world_T_camera is None
+    if not derived:
+        _check_pose(n, world_T_camera)
     if derived:
         z = n
         view = np.array([0.0, 0.0, 1.0])  # the optical axis, camera frame

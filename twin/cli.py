@@ -111,7 +111,10 @@ def _each_source(choice, folders: list, out_of, run, errors: tuple) -> None:
             continue
         print(f"{source.origin}: {summary}")
         for note in notes:
-            print(f"  note: {note}")
+            if note.startswith("warning: "):
+                print(note, file=sys.stderr)
+            else:
+                print(f"  note: {note}")
     if failed:
         raise typer.Exit(2)
 
