@@ -1,11 +1,14 @@
 """The approach: from where the arm is (HIRO's home pose) to the servo's start above the target.
 
 The networks were trained on starts in the paper's Range 1 (150 mm above the target, ±100 mm),
-so a pick from the home pose first moves there. The path is the straight line in joint space
-when the twin finds it collision-free; otherwise OMPL's RRTConnect plans one around the table
-and the obstacles, then shortens it. Either way it is streamed through the servo's own QP
-filter (joint limits with their margin, the per-step velocity bound) and the driver's safety
-clamp, one step per servo period, checking the twin for contact at every measured state.
+so a pick from the home pose first moves there (over a tall target, Range 1 rises with the
+goal). The path is the straight line in joint space when the twin finds it collision-free;
+otherwise OMPL's RRTConnect plans one around the table and the obstacles, then shortens it.
+Both are sought first in the twin padded by CLEARANCE, so the path keeps clear of objects
+the arm, following it a few millimetres off, would otherwise graze. Either way it is
+streamed through the servo's own QP filter (joint limits with their margin, the per-step
+velocity bound) and the driver's safety clamp, one step per servo period, checking the twin
+for contact at every measured state.
 """
 
 from __future__ import annotations
@@ -32,6 +35,9 @@ CHECK_STEP = 0.002
 PLAN_SECONDS = 5.0
 #: Arrived when every joint is this close to the start [rad].
 ARRIVED = 1e-3
+#: Clearance a planned path keeps from every object where it can [m]: the arm follows the
+#: path through the QP and its own tracking, a few millimetres off it at the wrist.
+CLEARANCE = 0.01
 
 
 class ApproachError(TwinError):
@@ -90,10 +96,27 @@ def _rrt(world: World, kin: ArmKinematics, a: np.ndarray, b: np.ndarray, seed: i
     return [np.array([s[i] for i in range(len(a))]) for s in setup.getSolutionPath().getStates()]
 
 
+def _path(world: World, kin: ArmKinematics, a: np.ndarray, b: np.ndarray, seed: int) -> list:
+    """The straight line where it is free, else RRTConnect's path (empty: none found)."""
+    return [a, b] if _segment_free(world, a, b) else _rrt(world, kin, a, b, seed)
+
+
+def _free_ends(world: World, a: np.ndarray, b: np.ndarray) -> bool:
+    """Whether neither end of a path touches anything (in the world as it is padded)."""
+    for q in (a, b):
+        world.set_arm(q)
+        if world.robot_contacts():
+            return False
+    return True
+
+
 def plan_approach(
     world: World, kin: ArmKinematics, q_from: np.ndarray, q_to: np.ndarray, seed: int = 0
 ) -> list[np.ndarray]:
     """Joint waypoints from ``q_from`` to ``q_to``, every segment collision-free in the twin.
+
+    The path keeps CLEARANCE from every object where one does (the straight line, else
+    RRTConnect's); otherwise it may pass closer.
 
     Raises:
         ApproachContact: the start or the end touches something.
@@ -106,10 +129,11 @@ def plan_approach(
             if hit := world.robot_contacts():
                 robot, other, d = hit[0]
                 raise ApproachContact(f"{name} touches: {robot} on {other} ({d * 1000:.1f} mm)")
-        if _segment_free(world, q_from, q_to):
-            return [np.asarray(q_from, float), np.asarray(q_to, float)]
-        path = _rrt(world, kin, np.asarray(q_from, float), np.asarray(q_to, float), seed)
-        if not path or not all(_segment_free(world, a, b) for a, b in itertools.pairwise(path)):
+        a, b = np.asarray(q_from, float), np.asarray(q_to, float)
+        with world.padded(CLEARANCE):  # a start or end within it: planned without
+            path = _path(world, kin, a, b, seed) if _free_ends(world, a, b) else []
+        path = path or _path(world, kin, a, b, seed)
+        if not path or not all(_segment_free(world, p, q) for p, q in itertools.pairwise(path)):
             raise ApproachError(
                 f"no collision-free approach to the servo's start found in {PLAN_SECONDS:.0f} s"
             )

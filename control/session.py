@@ -11,7 +11,7 @@ from drivers.base import Driver
 from drivers.mock import MockDriver
 from twin.camera import project
 from twin.errors import UnreachableError
-from twin.goal import Goal, goal_pose, target_reference
+from twin.goal import Goal, goal_pose, raised, target_reference
 from twin.ik import solve_ik
 from twin.kinematics import ArmKinematics
 from twin.ranges import RANGE_1, sample_pose
@@ -58,7 +58,8 @@ def random_start(
         world.set_arm(home)
         return bool(ok)
 
-    target = np.asarray(world.scene.target.position)
+    # Range 1 lies around the goal: over a tall target it rises with it.
+    target = np.asarray(world.scene.target.position) + (0.0, 0.0, raised(world.scene.target))
     for _ in range(tries if rng is not None else 1):
         if rng is None:
             pose = goal.copy()
@@ -142,7 +143,7 @@ def outside_range_1(world: World, kin: ArmKinematics, q: np.ndarray, goal: np.nd
     """
     pose = kin.pose(q)
     offset = pose[:3, 3] - np.asarray(world.scene.target.position)
-    offset[2] -= RANGE_1.height
+    offset[2] -= RANGE_1.height + raised(world.scene.target)
     away = float(np.linalg.norm(np.maximum(np.abs(offset) - RANGE_1.xyz, 0.0)))
     rpy = np.degrees(Rotation.from_matrix(pose[:3, :3] @ goal[:3, :3].T).as_euler("xyz"))
     over = np.abs(rpy) - RANGE_1.rpy_deg

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from control.approach import _segment_free, plan_approach, stream_approach
+from control.approach import CLEARANCE, _segment_free, plan_approach, stream_approach
 from control.config import ServoConfig
 from control.embedded import free_loopback_endpoint
 from control.policies import OraclePolicy
@@ -26,7 +26,7 @@ from twin.kinematics import ArmKinematics
 from twin.random_scene import random_scene
 from twin.world import World
 
-from .conftest import driver_process, run_control
+from .conftest import ROOT, driver_process, run_control
 from .test_grasp import BASE
 from .test_telemetry import _chunks
 
@@ -66,6 +66,45 @@ def test_approach_from_home_reaches_the_servo_start_without_contact() -> None:
         done += 1
 
 
+def _closest(world: World, path: list[np.ndarray], geom: int) -> float:
+    """Least distance [m] from the robot's collision geoms to ``geom`` along ``path``."""
+    import mujoco
+
+    m = world.model
+    robot = [g for g in world.robot_geoms if m.geom_contype[g] or m.geom_conaffinity[g]]
+    least = np.inf
+    for a, b in itertools.pairwise(path):
+        for t in np.linspace(0.0, 1.0, 60):
+            world.set_arm(a + t * (b - a))
+            for g in robot:
+                least = min(least, mujoco.mj_geomDistance(m, world.data, g, geom, 0.05, None))
+    return least
+
+
+def test_the_padded_twin_touches_within_its_margin() -> None:
+    """The wall beside the hanging arm: a contact in the twin padded past MuJoCo's gap only."""
+    d = json.loads(json.dumps(BASE))
+    d["objects"][0]["position"][:2] = [0.45, 0.30]
+    d["objects"].append(
+        {
+            "id": "wall",
+            "kind": "box",
+            "role": "obstacle",
+            "size": [0.10, 0.01, 0.10],
+            "position": [0.33, 0.105, -0.07],
+            "quaternion": [1, 0, 0, 0],
+        }
+    )
+    world = World(scene_from_dict(d))
+    gap = _closest(world, [world.arm_q, world.arm_q], world.object_geoms["wall"])
+    assert 0 < gap < 0.05 and not world.robot_contacts()
+    with world.padded(gap + 0.002):
+        assert any(other == "wall" for _, other, _ in world.robot_contacts())
+    with world.padded(gap - 0.002):
+        assert not world.robot_contacts()
+    assert not world.robot_contacts()  # restored
+
+
 def test_a_blocked_straight_line_is_planned_around() -> None:
     """A wall beside the hand at home: the straight joint line hits it, RRTConnect goes round."""
     d = json.loads(json.dumps(BASE))
@@ -88,6 +127,8 @@ def test_a_blocked_straight_line_is_planned_around() -> None:
     path = plan_approach(world, kin, home, q_to)
     assert len(path) > 2
     assert all(_segment_free(world, a, b) for a, b in itertools.pairwise(path))
+    # MuJoCo's distance from the arm to the wall along the path: it keeps CLEARANCE
+    assert _closest(world, path, world.object_geoms["wall"]) >= CLEARANCE - 1e-4
     with MockDriver(LARM_HOME) as arm:
         stream_approach(arm, world, kin, path, CONFIG)
         assert np.abs(arm.read_state() - q_to).max() < 1e-3
@@ -325,8 +366,6 @@ def test_sigterm_during_the_servo_exits_130_with_the_run_written(tmp_path: Path,
     import subprocess
     import sys
 
-    from .conftest import ROOT
-
     out = tmp_path / "pick"
     proc = subprocess.Popen(
         [sys.executable, "-m", "control.cli", "pick", "--out", str(out), "--rerun", "off"],
@@ -425,3 +464,51 @@ def test_a_pick_whose_arm_starts_in_contact_is_an_approach_contact() -> None:
         loop.close()
     assert result.status == PickStatus.approach_contact, result.reason
     assert "touches" in result.reason and result.phases == []
+
+
+def _tall_scene(tmp_path: Path, kind: str, height: float) -> Path:
+    """The target alone, ``height`` tall, where HIRO's hanging arm does not touch it."""
+    d = json.loads((ROOT / "twin" / "scenes" / "target_only.json").read_text())
+    t = d["objects"][0]
+    if kind == "cylinder":
+        t.pop("size")
+        t.update(kind="cylinder", radius=0.033, height=height)
+    else:
+        t["size"] = [0.05, 0.1, height]
+    t["position"] = [0.40, 0.05, d["table"]["height"] + height / 2]
+    path = tmp_path / f"{kind}.json"
+    path.write_text(json.dumps(d))
+    return path
+
+
+@pytest.mark.parametrize(
+    ("kind", "height"), [("box", 0.20), ("cylinder", 0.25)], ids=["200 mm box", "250 mm bottle"]
+)
+def test_a_tall_target_is_approached_from_above_its_top_and_picked(
+    tmp_path: Path, kind: str, height: float
+) -> None:
+    """80 mm above the centre is inside a 200 mm box: the goal is 50 mm above the top instead.
+
+    Pinocchio's pose of the goal's joints puts the camera there, looking down; the learned
+    servo converges to it from home and the twin's physics lifts the target 45 mm.
+    """
+    from perception import load_scene
+    from twin.goal import TOP_CLEARANCE, goal_pose
+    from twin.kinematics import ArmKinematics
+    from twin.world import World
+
+    scene_path = _tall_scene(tmp_path, kind, height)
+    world, kin = World(load_scene(scene_path)), ArmKinematics()
+    goal = goal_pose(world, kin)
+    top = world.scene.target.position[2] + height / 2
+    pose = kin.pose(goal.q)
+    assert pose[2, 3] == pytest.approx(top + TOP_CLEARANCE, abs=1e-4)
+    np.testing.assert_allclose(pose[:3, 2], (0.0, 0.0, 1.0), atol=1e-4)  # looking down
+    out = tmp_path / "pick"
+    proc = run_control(
+        "pick", "--scene", str(scene_path), "--out", str(out), "--rerun", "off", timeout=300
+    )
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    result = json.loads((out / "pick.json").read_text())
+    assert result["status"] == "grasped" and result["verdict"]["rise_mm"] >= 45
+    assert "servo: converged" in proc.stdout

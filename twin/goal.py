@@ -2,8 +2,12 @@
 
 The paper's reference point lies 80 mm above the target's centre; there the camera looks
 straight down and its x axis (the direction the fingers close along) lies across the
-target's short side. Of the two such yaws (a half-turn apart) the one nearer the current
-camera yaw is taken, so the wrist never winds round needlessly.
+target's short side. Over a target taller than the paper's (above 60 mm) that point lies
+less than TOP_CLEARANCE above its top, or inside it: the goal rises to TOP_CLEARANCE above
+the top, so the wrist camera sees the top as it sees the paper's tallest one, and the
+fingers go down from there to the grasp height. Of the two yaws across the short side (a
+half-turn apart) the one nearer the current camera yaw is taken, so the wrist never winds
+round needlessly.
 """
 
 from __future__ import annotations
@@ -24,6 +28,19 @@ from .world import World
 
 #: Height of the camera above the target's centre at the goal [m] (paper §6.2).
 GOAL_STANDOFF = 0.08
+#: Least height of the camera above the target's top at the goal [m]: that of the paper's
+#: tallest target (60 mm) at GOAL_STANDOFF.
+TOP_CLEARANCE = 0.05
+
+
+def goal_height(target: SceneObject) -> float:
+    """Height of the goal camera above the target's centre [m]: clear of a tall one's top."""
+    return max(GOAL_STANDOFF, target.extents[2] / 2 + TOP_CLEARANCE)
+
+
+def raised(target: SceneObject) -> float:
+    """How far a tall target raises the goal, and the start ranges around it, [m] (else 0)."""
+    return goal_height(target) - GOAL_STANDOFF
 
 
 def look_down_pose(position: np.ndarray, yaw: float) -> np.ndarray:
@@ -66,7 +83,7 @@ class Goal(NamedTuple):
     q: np.ndarray  # left-arm joint angles [rad]
 
 
-def goal_pose(world: World, kin: ArmKinematics, standoff: float = GOAL_STANDOFF) -> Goal:
+def goal_pose(world: World, kin: ArmKinematics, standoff: float | None = None) -> Goal:
     """Solve the pre-grasp pose of the scene's target, collision-free and within limits.
 
     Raises:
@@ -74,6 +91,7 @@ def goal_pose(world: World, kin: ArmKinematics, standoff: float = GOAL_STANDOFF)
             cannot take it (an envelope, or wider than the open hand).
     """
     target = world.scene.target
+    standoff = goal_height(target) if standoff is None else standoff
     index = world.scene.objects.index(target)
     why = refusal(target.kind, target.extents, target.fit, TargetChoice().max_width)
     if why is not None:

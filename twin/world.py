@@ -7,8 +7,10 @@ the networks learn from exactly these colours.
 
 from __future__ import annotations
 
+import contextlib
 import itertools
 import math
+from collections.abc import Iterator
 
 import mujoco
 import numpy as np
@@ -181,6 +183,23 @@ class World:
         """Place the left arm kinematically (the twin follows measured joint states)."""
         self.data.qpos[self.arm_qpos] = q
         mujoco.mj_forward(self.model, self.data)
+
+    @contextlib.contextmanager
+    def padded(self, margin: float) -> Iterator[None]:
+        """Within the block, the robot touches an object when it comes within ``margin`` [m].
+
+        A path planned to miss an object by nothing is not followed by the arm to the
+        millimetre; planned in the padded twin, it keeps ``margin`` clear of every object.
+        """
+        geoms = list(self.object_geoms.values())
+        saved = self.model.geom_margin[geoms].copy()
+        self.model.geom_margin[geoms] = saved + margin
+        try:
+            mujoco.mj_forward(self.model, self.data)
+            yield
+        finally:
+            self.model.geom_margin[geoms] = saved
+            mujoco.mj_forward(self.model, self.data)
 
     @property
     def fingers(self) -> np.ndarray:

@@ -23,7 +23,7 @@ from scipy.spatial.transform import Rotation
 
 from perception.geometry import rotvec
 from twin.camera import MJ_TO_CV, intrinsics
-from twin.goal import GOAL_STANDOFF
+from twin.goal import goal_height
 from twin.world import World
 
 from ..qp import point_interaction_matrix
@@ -118,7 +118,7 @@ class IBVSPolicy:
         s = match(corners, s_star)
         h, w = current.shape[:2]
         k = intrinsics(world.model, world.camera_id, w, h)
-        z_star = GOAL_STANDOFF - world.scene.target.extents[2] / 2
+        z_star = goal_height(world.scene.target) - world.scene.target.extents[2] / 2
         spread = np.linalg.norm(s - s.mean(0), axis=1).mean()
         z = z_star * np.linalg.norm(s_star - s_star.mean(0), axis=1).mean() / max(spread, 1e-6)
         L = np.vstack(
