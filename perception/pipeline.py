@@ -40,7 +40,8 @@ class PerceptionConfig(BaseModel):
 
     nominal_table_center: tuple[float, float] = Field(
         NOMINAL_TABLE.center,
-        description="table centre x, y in WAIST when the camera pose is unknown [m]",
+        description="x, y in WAIST [m] on which what stands on the table centres when the "
+        "camera pose is unknown",
     )
     nominal_table_height: float = Field(
         NOMINAL_TABLE.height, description="its top's z in WAIST [m]"
@@ -187,6 +188,28 @@ def _distances(frame: RGBDFrame, max_range: float) -> str:
     )
 
 
+def _centred_on_objects(
+    table: TablePlane, fits: list[Fit], centre: tuple[float, float]
+) -> tuple[TablePlane, list[Fit]]:
+    """The derived frame and the fits moved in the table plane so the fits centre on ``centre``.
+
+    Without a camera pose nothing says where the table is; a table's own centre put at the
+    nominal one leaves the objects of a deep or wide table out of the arm's reach. The middle
+    of the span of the fitted objects' footprints goes there instead (fits, not points: the
+    robot's own arm, which no self-filter removes without a pose, is no fit).
+    """
+    if not fits:
+        return table, fits
+    reach = [np.abs(np.asarray(f.size[:2])) / 2 for f in fits]  # upright boxes' half-extents
+    lo = np.min([f.center[:2] - np.max(r) for f, r in zip(fits, reach, strict=True)], axis=0)
+    hi = np.max([f.center[:2] + np.max(r) for f, r in zip(fits, reach, strict=True)], axis=0)
+    shift = np.asarray(centre) - (lo + hi) / 2
+    T = table.world_T_camera.copy()
+    T[:2, 3] += shift
+    moved = table._replace(world_T_camera=T, center=tuple(float(v) for v in table.center + shift))
+    return moved, [f._replace(center=f.center + (*shift, 0.0)) for f in fits]
+
+
 def _stride(frame: RGBDFrame, cfg: PerceptionConfig) -> int:
     """The configured stride, grown so an HD frame gives no more points than a VGA one."""
     valid = int(np.isfinite(frame.depth).sum())
@@ -289,9 +312,10 @@ def _perceive(
         raise PoseMismatchError(f"{origin}: {err}") from None
     if table.derived:
         notes.append(
-            "no T_world_camera: the table frame was placed at the nominal table pose "
-            f"(centre {list(cfg.nominal_table_center)}, height "
-            f"{cfg.nominal_table_height})"
+            "no T_world_camera: the table frame was placed from the table alone (the camera "
+            "taken to look across it at the robot), what stands on it centred on the nominal "
+            f"table centre {list(cfg.nominal_table_center)}, its top at height "
+            f"{cfg.nominal_table_height}"
         )
     t_table = time.perf_counter()
     world = transform(table.world_T_camera, cloud)
@@ -316,6 +340,8 @@ def _perceive(
             f"{origin}: no object found on the table ({MIN_HEIGHT * 1000:.0f} mm to "
             f"{MAX_HEIGHT * 100:.0f} cm above it); {_distances(frames[0], cfg.max_range)}"
         )
+    if table.derived:
+        table, fits = _centred_on_objects(table, fits, cfg.nominal_table_center)
     tops = [f.center + (0.0, 0.0, f.size[2] / 2) for f in fits]
     pixels = [project(p, frames[0], table.world_T_camera)[0] for p in tops]
     colours = [_top_colour(f, frames[0], table.world_T_camera) for f in fits]

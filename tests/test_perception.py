@@ -91,11 +91,10 @@ def test_objects_count_kind_size_pose(result) -> None:
 
 
 def test_frame_without_a_camera_pose_says_so() -> None:
-    """single_cylinder has no T_world_camera: the output notes the nominal table frame."""
+    """single_cylinder has no T_world_camera: the output says how the frame was placed."""
     p = perceive(FIXTURES / "single_cylinder")
-    assert p.table.derived and any("nominal table pose" in n for n in p.notes)
-    assert "nominal table pose" in (p.scene.source or "")
-    assert p.table.center == pytest.approx((0.40, 0.10), abs=1e-6)
+    assert p.table.derived and any("nominal table centre" in n for n in p.notes)
+    assert "nominal table centre" in (p.scene.source or "")
 
 
 def test_frame_without_a_camera_pose_is_placed_on_the_nominal_table() -> None:
@@ -103,8 +102,9 @@ def test_frame_without_a_camera_pose_is_placed_on_the_nominal_table() -> None:
 
     single_cylinder's camera stands across the table from the robot and looks back at it: the
     derived pose must turn the same way (within 1 deg), put the object where the camera sees it
-    (3 mm in the camera frame) and on the table top (2 mm); in WAIST it is off only by where the
-    visible part of the table centres on the nominal one (25 mm).
+    (3 mm in the camera frame) and on the table top (2 mm); in WAIST what stands on the table
+    is centred on the nominal table centre (the cylinder alone: its centre there), whatever the
+    table's own extent.
     """
     folder = FIXTURES / "single_cylinder"
     p = perceive(folder)
@@ -122,7 +122,7 @@ def test_frame_without_a_camera_pose_is_placed_on_the_nominal_table() -> None:
     above = obj.position[2] - p.table.height
     true_above = want["position"][2] - truth["scene"]["table"]["height"]
     assert abs(above - true_above) < 0.002
-    assert np.linalg.norm(np.subtract(obj.position, want["position"])) < 0.025
+    assert obj.position[:2] == pytest.approx((0.40, 0.10), abs=1e-6)
 
 
 def test_camera_bump_is_detected_and_estimated() -> None:
