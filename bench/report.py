@@ -271,6 +271,16 @@ SECTIONS = [
         "(`tests/test_calibration.py`).",
     ),
     (
+        "Real frames without a calibration: a twin and a pick",
+        ["twins"],
+        "`.venv/bin/python bench/twins.py`",
+        "Every real frame beside the repository (the GraspNet demo tables, the OSD clutter, the "
+        "M2T2 cell with its camera pose left out) written as a scene folder with no camera pose "
+        "and run as a user would: `twin capture --rgbd DIR`, then `control pick --scene` on the "
+        "twin it made (learned servo, embedded mock arm, the twin's physics judging the grasp). "
+        "`why` is the one-line reason a step stopped.",
+    ),
+    (
         "Beyond one process: Ray and DDP",
         ["distributed"],
         "`.venv/bin/python bench/distributed.py`",

@@ -2,7 +2,7 @@
 
 The target is one the hand can take where there is one: a primitive registered to its points
 (an envelope says only where something is, not its shape), no wider across its short side
-than the fingers open less a margin each side. The rest become obstacles.
+than the fingers pass down (GRASP_WIDTH). The rest become obstacles.
 """
 
 from __future__ import annotations
@@ -15,10 +15,11 @@ from pydantic import BaseModel, ConfigDict, Field
 from .errors import PerceptionError
 from .primitives import Fit
 
-#: The widest gap HIRO's finger pads make [m] (the stroke of drivers.hand at its ±30° stops).
-HAND_OPENING = 0.0939
-#: Room the open pads need beside the target on each side as they go down past it [m].
-GRASP_MARGIN = 0.003
+#: The widest target HIRO's hand takes across [m]. Fully open its pads are 93.9 mm apart
+#: (drivers.hand's stroke), but as the fingers reach down an object's sides their proximal
+#: links close in on its top edge: in the twin's hand, the final approach passes a 68 mm wide
+#: box or can 120 mm tall and touches a 69 mm one (control.grasp.plan_grasp).
+GRASP_WIDTH = 0.068
 
 
 class TargetChoice(BaseModel):
@@ -31,7 +32,7 @@ class TargetChoice(BaseModel):
     pixel: tuple[float, float] | None = Field(None, description="by=pixel: (u, v) [px]")
     colour: tuple[int, int, int] = Field((240, 240, 240), description="by=colour: RGB")
     max_width: float = Field(
-        HAND_OPENING - 2 * GRASP_MARGIN,
+        GRASP_WIDTH,
         gt=0,
         description="widest grasp (a box's short side, a cylinder's diameter) of a target [m]",
     )

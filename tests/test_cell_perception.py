@@ -82,7 +82,9 @@ def test_a_refused_scene_names_the_object_and_keeps_the_overlay(tmp_path: Path) 
 
     The box stands against the target and the hand rests on the box (no camera pose, so no
     self-filter): seen from above they are one thing, which perception makes one
-    conservative obstacle, and the robot's current pose touches it.
+    conservative obstacle. Placed by a guess (no pose), the scene is pushed away from the
+    robot until its arms clear it; the envelope is then the only object, and the hand cannot
+    take an envelope.
     """
     truth = json.loads((FIXTURE / "truth.json").read_text())
     data = truth["scene"]
@@ -104,7 +106,7 @@ def test_a_refused_scene_names_the_object_and_keeps_the_overlay(tmp_path: Path) 
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1, lines
-    assert "the robot's current pose touches target" in lines[0], lines[0]
+    assert "objects[0] (target): the hand cannot take it: an envelope" in lines[0], lines[0]
     assert str(tmp_path / "scene") in lines[0] and "overlay.png" in lines[0]
     assert (out / "overlay.png").is_file() and (out / "perception.json").is_file()
     assert not (out / "goal.png").exists() and not (out / "twin.xml").exists()
@@ -156,3 +158,38 @@ def test_a_fit_touching_the_robot_names_it_and_keeps_the_overlay(tmp_path: Path)
     assert "overlay.png" in lines[0]
     assert (out / "overlay.png").is_file() and (out / "perception.json").is_file()
     assert not (out / "goal.png").exists() and not (out / "twin.xml").exists()
+
+
+def test_a_guessed_placement_is_pushed_clear_of_the_arms_by_the_least_step(tmp_path: Path) -> None:
+    """No camera pose: the objects are centred on the nominal table centre, a guess.
+
+    A 150 mm can 20 cm left of the target lands under HIRO's hanging left wrist; the scene is
+    pushed away from the robot, in 10 mm steps, until MuJoCo finds the arm clear of it, and
+    no further: 10 mm less and the arm touches the can.
+    """
+    from twin.world import World
+
+    truth = json.loads((FIXTURE / "truth.json").read_text())["scene"]
+    target = {**truth["objects"][0], "position": [0.45, 0.0, -0.105]}
+    can = {
+        "id": "obstacle_0",
+        "kind": "cylinder",
+        "role": "obstacle",
+        "radius": 0.03,
+        "height": 0.15,
+        "position": [0.45, 0.20, -0.045],
+    }
+    _write_folder(tmp_path / "scene", scene_from_dict({**truth, "objects": [target, can]}))
+    out = tmp_path / "out"
+    proc = run_twin("capture", "--rgbd", str(tmp_path / "scene"), "--out", str(out))
+    assert proc.returncode == 0, proc.stderr
+    (note,) = [ln for ln in proc.stdout.splitlines() if "away from the robot" in ln]
+    pushed = int(note.split("pushed ")[1].split(" mm")[0])
+    assert 10 <= pushed <= 300
+    scene = json.loads((out / "scene.json").read_text())
+    assert not World(scene_from_dict(scene)).robot_contacts()
+    back = json.loads(json.dumps(scene))
+    back["table"]["center"][0] -= 0.01
+    for o in back["objects"]:
+        o["position"][0] -= 0.01
+    assert World(scene_from_dict(back)).robot_contacts()

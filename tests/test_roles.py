@@ -7,11 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from drivers.hand import STROKE
 from perception import scene_from_dict
 from perception.overlay import dashes
 from perception.primitives import Fit
-from perception.roles import GRASP_MARGIN, HAND_OPENING, TargetChoice, choose_target
+from perception.roles import GRASP_WIDTH, TargetChoice, choose_target
 from twin.errors import UnreachableError
 from twin.examples import EXAMPLE_SCENE
 from twin.goal import goal_pose
@@ -34,17 +33,40 @@ def _choose(fits: list[Fit], colours: list[np.ndarray], **rule) -> int:
     return choose_target(fits, TargetChoice(**rule), pixels, colours)
 
 
-def test_the_hand_opening_is_the_fingers_stroke() -> None:
-    """Perception's opening is the pad gap at the finger joints' ±30° stops (drivers.hand)."""
-    assert HAND_OPENING == pytest.approx(STROKE[1], abs=5e-5)
-    assert TargetChoice().max_width == pytest.approx(STROKE[1] - 2 * GRASP_MARGIN, abs=5e-5)
+@pytest.mark.parametrize("kind", ["box", "cylinder"])
+def test_the_widest_target_is_what_the_twins_fingers_pass_down(kind: str) -> None:
+    """GRASP_WIDTH against the twin's hand, on a 120 mm tall box or can.
+
+    That wide, the grasp is planned; 1 mm wider, the fingers touch it on their way down
+    (MuJoCo's contacts).
+    """
+    from control.grasp import GraspError, plan_grasp
+
+    kin, goal = ArmKinematics(), None
+    for width, ok in ((GRASP_WIDTH, True), (GRASP_WIDTH + 0.001, False)):
+        d = json.loads(EXAMPLE_SCENE.read_text())
+        d["objects"] = [d["objects"][0]]
+        t = d["objects"][0]
+        t.pop("size")
+        if kind == "box":
+            t["size"] = [width, 0.12, 0.12]
+        else:
+            t.update(kind="cylinder", radius=width / 2, height=0.12)
+        t["position"] = [0.40, 0.05, d["table"]["height"] + 0.06]
+        world = World(scene_from_dict(d))
+        goal = goal or goal_pose(world, kin)  # the wider one's goal refuses it: the same pose
+        if ok:
+            assert plan_grasp(world, kin, goal.q).depth > 0.03
+        else:
+            with pytest.raises(GraspError, match="touches target"):
+                plan_grasp(world, kin, goal.q)
 
 
-@pytest.mark.parametrize(("across", "chosen"), [(0.0875, 0), (0.0885, 1)], ids=["fits", "too wide"])
-def test_a_white_target_wider_than_the_open_hand_less_its_margin_is_passed_over(
+@pytest.mark.parametrize(("across", "chosen"), [(0.0675, 0), (0.0685, 1)], ids=["fits", "too wide"])
+def test_a_white_target_wider_than_the_hand_takes_is_passed_over(
     across: float, chosen: int
 ) -> None:
-    """93.9 mm less 3 mm a side: an 87.5 mm can is taken, an 88.5 mm one passed over."""
+    """The white 67.5 mm can is taken, a 68.5 mm one passed over for the grey box."""
     fits = [_fit("cylinder", across), _fit("box", 0.05, x=0.5)]
     assert _choose(fits, [WHITE, GREY]) == chosen
 
@@ -75,8 +97,8 @@ def _scene_with_target(**target) -> World:
 @pytest.mark.parametrize(
     ("target", "why"),
     [
-        ({"kind": "box", "size": [0.1, 0.12, 0.04]}, "box 100.0 mm across, wider than the 87.9 mm"),
-        ({"kind": "cylinder", "radius": 0.045, "height": 0.04}, "cylinder 90.0 mm across"),
+        ({"kind": "box", "size": [0.1, 0.12, 0.04]}, "box 100.0 mm across, wider than the 68.0 mm"),
+        ({"kind": "cylinder", "radius": 0.035, "height": 0.04}, "cylinder 70.0 mm across"),
         ({"kind": "box", "size": [0.05, 0.1, 0.04], "fit": "envelope"}, "an envelope"),
     ],
     ids=["wide box", "wide can", "envelope"],
@@ -114,4 +136,4 @@ def test_control_goal_on_a_too_wide_target_exits_2_saying_why(tmp_path) -> None:
     proc = run_control("goal", "--scene", str(path), timeout=120)
     assert proc.returncode == 2, proc.stdout + proc.stderr
     (line,) = proc.stderr.strip().splitlines()
-    assert "box 100.0 mm across, wider than the 87.9 mm the open hand takes" in line
+    assert "box 100.0 mm across, wider than the 68.0 mm the open hand takes" in line

@@ -15,7 +15,7 @@ from typing import NamedTuple
 import numpy as np
 from PIL import Image
 
-from perception import Scene
+from perception import Scene, scene_from_dict
 from perception.calibration import Calibration
 from perception.files import replacing, write_json, write_text
 from perception.overlay import draw_overlay
@@ -29,6 +29,10 @@ from .sources import Source
 from .telemetry import NullTelemetry
 
 PERCEPTION_OUTPUTS = ("overlay.png", "perception.json")
+#: Without a camera pose, how far the scene may be pushed away from HIRO (along WAIST x) so
+#: that the robot at its joint state touches none of it, and in what steps [m].
+PUSH_LIMIT = 0.30
+PUSH_STEP = 0.01
 
 
 class RGBDCapture(NamedTuple):
@@ -118,6 +122,8 @@ def perceive_source(
         if exclude.any():
             notes.append(f"self-filter: {int(exclude.sum())} pixels of the robot left out")
     p = perceive_frames(source.frames, cfg, source.origin, pose, exclude)
+    if pose is None:
+        p = _clear_of_robot(p, joint_state)
     if calibration is not None:
         notes.extend(bump_evidence(p, pose))
     p.notes.extend(notes)
@@ -149,6 +155,48 @@ def perceive_source(
     }
     write_json(out / "perception.json", report)
     write_text(out / "scene.json", p.scene.to_json())
+    return p
+
+
+def _pushed(p: Perceived, dx: float) -> Perceived:
+    """``p`` with the table, the camera and every object moved ``dx`` along WAIST x [m]."""
+    T = p.table.world_T_camera.copy()
+    T[0, 3] += dx
+    table = p.table._replace(world_T_camera=T, center=(p.table.center[0] + dx, p.table.center[1]))
+    d = p.scene.model_dump(mode="json", exclude_none=True)
+    d["table"]["center"][0] += dx
+    for o in d["objects"]:
+        o["position"][0] += dx
+    d["camera"]["T_world_camera"] = T.tolist()
+    fits = [f._replace(center=f.center + (dx, 0.0, 0.0)) for f in p.fits]
+    return p._replace(scene=scene_from_dict(d, p.scene.source or "scene"), table=table, fits=fits)
+
+
+def _clear_of_robot(p: Perceived, joint_state: dict[str, float] | None) -> Perceived:
+    """A scene placed without a camera pose, pushed away from HIRO until its arms touch none of it.
+
+    The placement is a guess (what stands on the table centred on the nominal centre); HIRO's
+    arms at home hang over the table's near half, 10 cm above it, and a tall object guessed
+    under them would refuse the whole scene. The least push up to PUSH_LIMIT that clears them
+    is taken and noted; if none does, the scene stays and the twin names the contact.
+    """
+    from .world import World
+
+    for k in range(round(PUSH_LIMIT / PUSH_STEP) + 1):
+        moved = _pushed(p, k * PUSH_STEP) if k else p
+        try:
+            world = World(moved.scene)
+        except TwinError:
+            return p
+        if joint_state:
+            world.set_joint_state(joint_state)
+        if not world.robot_contacts():
+            if k:
+                moved.notes.append(
+                    f"pushed {k * PUSH_STEP * 1000:.0f} mm away from the robot, clear of its "
+                    "arms (no camera pose: the placement is a guess)"
+                )
+            return moved
     return p
 
 
