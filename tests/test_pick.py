@@ -482,7 +482,9 @@ def _tall_scene(tmp_path: Path, kind: str, height: float) -> Path:
 
 
 @pytest.mark.parametrize(
-    ("kind", "height"), [("box", 0.20), ("cylinder", 0.25)], ids=["200 mm box", "250 mm bottle"]
+    ("kind", "height"),
+    [("box", 0.20), pytest.param("cylinder", 0.25, marks=pytest.mark.slow)],
+    ids=["200 mm box", "250 mm bottle"],
 )
 def test_a_tall_target_is_approached_from_above_its_top_and_picked(
     tmp_path: Path, kind: str, height: float
