@@ -25,7 +25,8 @@ app = typer.Typer(
 
 #: Options the servo, pick, evaluation and calibration commands share.
 DriverOpt = Annotated[
-    DriverKind, typer.Option(help="mock (embedded, or --connect) or hiro (with --connect)")
+    DriverKind,
+    typer.Option(help="mock (embedded, or --connect), hiro or sim (`cell serve`; with --connect)"),
 ]
 PolicyOpt = Annotated[
     PolicyName,
@@ -601,12 +602,14 @@ def _check_device(device: Device) -> None:
 
 
 def _check_driver_option(driver: str, connect: str | None) -> None:
-    """--driver names mock or hiro, and only the mock runs embedded; bad input exits 2."""
+    """--driver names mock, hiro or sim, and only the mock runs embedded; bad input exits 2."""
     if driver == "hiro" and connect is None:
         _fail(
             "--driver hiro: only the mock is embedded; for the robot run "
             "`drivers serve --driver hiro` and pass --connect ENDPOINT"
         )
+    if driver == "sim" and connect is None:
+        _fail("--driver sim: only the mock is embedded; run `cell serve` and pass --connect")
 
 
 def _bus(endpoint: str | None, user: str | None, distro: str):

@@ -61,6 +61,7 @@ class PickStatus(StrEnum):
     grasp_blocked = "grasp-blocked"
     contact = "contact"
     slipped = "slipped"
+    missed = "missed"  # the fingers closed to their stop: nothing between them
     arm_fault = "arm-fault"
     driver_lost = "driver-lost"
     driver_error = "driver-error"  # the driver refused a command: it is there, and said why
@@ -185,6 +186,25 @@ def at_width(driver: Driver, width: float) -> bool:
     """
     gap = _pad_gap(driver)
     return gap is not None and abs(gap - min(width, STROKE[1])) <= AT_STOP
+
+
+#: A held object's gap may narrow this much from the close to the end of the hold [m]: in the
+#: simulated cell a 40 mm, 0.5 kg box lifted 50 mm narrows by 3.5 mm as the pads sink into
+#: it; one at friction 0.05 slides out and the fingers close to their stop.
+SLIP_GAP = 0.006
+
+
+def felt(driver: Driver, across: float) -> tuple[str, float | None]:
+    """What the fingers say after the close: ``sensed``, ``missed`` or ``unsensed``, and the gap.
+
+    A mock's fingers hold nothing (they close to their stop through any object), and a driver
+    that reports no finger joints says nothing: both are ``unsensed``. Otherwise a gap at the
+    closed stop is a miss, and any other is the object the twin expected ``across`` [m] wide.
+    """
+    gap = _pad_gap(driver)
+    if gap is None or driver.kind == "mock":
+        return "unsensed", gap
+    return ("missed" if gap <= STROKE[0] + AT_STOP else "sensed"), gap
 
 
 def _hold_steps(seconds: float, period: float) -> int:
@@ -320,10 +340,27 @@ def run_pick(
         hand_mm = plan.close_width * 1000
         stream("close", [plan.descend[-1]] * _hold_steps(CLOSE_SECONDS, period), hand_mm)
         say(f"close: width {hand_mm:.0f} mm at {plan.effort:.0f} % effort")
+        across = float(min(world.scene.target.extents[:2]))
+        sense, closed = felt(driver, across)
+        if sense == "missed":
+            driver.hold()
+            return ended(
+                PickStatus.missed,
+                f"the fingers closed to {closed * 1000:.1f} mm, their stop, where the "
+                f"twin expected the target {across * 1000:.1f} mm across; the arm is held",
+            )
+        say(f"fingers: {sense}" + (f" at {closed * 1000:.1f} mm" if closed is not None else ""))
         stream("lift", plan.lift[1:], hand_mm)
         say(f"lift: {LIFT * 1000:.0f} mm in {len(plan.lift) - 1} steps")
         stream("hold", [plan.lift[-1]] * _hold_steps(HOLD_SECONDS, period), hand_mm)
         say(f"hold: {HOLD_SECONDS:.1f} s")
+        if sense == "sensed" and (now := _pad_gap(driver)) is not None and closed - now > SLIP_GAP:
+            driver.hold()
+            return ended(
+                PickStatus.slipped,
+                f"the fingers closed from {closed * 1000:.1f} to {now * 1000:.1f} mm "
+                "during the lift and hold; the arm is held",
+            )
     except _Stopped as err:
         return ended(PickStatus.contact, str(err))
     except _ArmFault as err:
@@ -340,4 +377,9 @@ def run_pick(
         reason = f"stopped by the user during the {phase}; {hold_after_interrupt(driver)}"
         raise Interrupted(ended(PickStatus.interrupted, reason)) from err
     status = PickStatus.grasped if verdict.grasped else PickStatus.slipped
-    return ended(status, verdict.reason)
+    told = (
+        "unsensed: this hand cannot feel the object"
+        if sense == "unsensed"
+        else f"the fingers hold it at {closed * 1000:.1f} mm (the twin: {across * 1000:.1f} mm)"
+    )
+    return ended(status, f"{verdict.reason}; {told}")

@@ -32,6 +32,7 @@ class DriverKind(StrEnum):
 
     mock = "mock"
     hiro = "hiro"
+    sim = "sim"  # the simulated cell, served by `cell serve`: its fingers stop on objects
 
 
 class Sent(NamedTuple):

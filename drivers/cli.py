@@ -130,6 +130,9 @@ def serve(
     from .mock import MockDriver
     from .server import DriverServer
 
+    if driver == "sim":
+        print("error: --driver sim: the simulated cell is served by `cell serve`", file=sys.stderr)
+        raise typer.Exit(2)
     logging.basicConfig(level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
     cfg = _bus(
         endpoint=endpoint,

@@ -8,12 +8,15 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-PACKAGES = ("perception", "twin", "control", "drivers")
+PACKAGES = ("perception", "twin", "control", "drivers", "cell")
+#: cell, the simulated world the stack is tested against, is imported by no product package:
+#: the stack sees it only as a robot on the bus.
 ALLOWED = {
     "perception": set(),
     "drivers": set(),
     "twin": {"perception"},
     "control": {"twin", "perception", "drivers"},
+    "cell": {"drivers", "perception"},
 }
 
 

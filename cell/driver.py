@@ -1,0 +1,109 @@
+"""The cell's robot behind the driver interface: what ``cell serve`` puts on the bus.
+
+The arm tracks its position targets as the mock's does (a first-order lag under the velocity
+caps, :class:`drivers.mock.MockDriver`), and the world's physics moves it there one step at a
+time, so what it touches is pushed. The hand is the world's: the width command becomes a
+proximal angle for force-limited servos, and the finger joints it reports are where the
+fingers stopped, on an object or at their stop, as HIRO reports them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from drivers.base import Driver
+from drivers.hand import HandCommand, proximal_angle, validate_hand
+from drivers.limits import LARM_HOME, LARM_LIMITS
+from drivers.mock import MockDriver
+
+from .world import Cell, WorldSpec
+
+
+class CellDriver(Driver):
+    """HIRO's left arm and hand in the simulated cell.
+
+    Args:
+        world: what stands on the table.
+        initial: the arm's starting joints [rad] (HIRO's home pose).
+    """
+
+    kind = "sim"
+
+    def __init__(self, world: WorldSpec, initial: Sequence[float] = LARM_HOME) -> None:
+        super().__init__(LARM_LIMITS)
+        self.cell = Cell(world)
+        self._arm = MockDriver(initial, rate_hz=1.0 / self.cell.model.opt.timestep)
+        self._arm.connect()
+        self.hand_command = validate_hand(0.100, 100.0)
+        self.cell.command_fingers(proximal_angle(self.hand_command.width), 100.0)
+        self._settle(np.asarray(initial, float))
+        self._start = {o.id: self.cell.pose(o.id) for o in world.objects}
+        self._connected = False
+
+    def _settle(self, q: np.ndarray, seconds: float = 0.3) -> None:
+        """Let the objects come to rest on the table with the arm at ``q``."""
+        for _ in range(round(seconds / self.cell.model.opt.timestep)):
+            self.cell.step(q)
+
+    def connect(self) -> None:
+        """Start accepting commands."""
+        self._connected = True
+
+    def disconnect(self) -> None:
+        """Stop; the arm holds where it is."""
+        self._connected = False
+
+    @property
+    def is_connected(self) -> bool:
+        """Whether commands are accepted."""
+        return self._connected
+
+    def read_state(self) -> np.ndarray:
+        """The arm's joints [rad], as the world has them."""
+        self.require_connected()
+        return self.cell.arm_q
+
+    def _clamp_origin(self) -> np.ndarray:
+        return self.cell.arm_q
+
+    def _execute(self, position: tuple[float, ...], dt: float) -> int:
+        self._arm.send_command(self.joint_names, position, dt)
+        return self._number()
+
+    def send_hand(self, width: float, effort: float) -> HandCommand:
+        """Drive the fingers towards ``width`` [m] with ``effort`` [%] of their torque."""
+        self.require_connected()
+        self.hand_command = validate_hand(width, effort)
+        self.cell.command_fingers(proximal_angle(width), effort)
+        return self.hand_command
+
+    def read_hand(self) -> np.ndarray:
+        """The four finger joints [rad] where the fingers are."""
+        self.require_connected()
+        return self.cell.fingers
+
+    def hold(self) -> None:
+        """Stop where the arm is."""
+        self.require_connected()
+        self._arm.hold()
+
+    def advance(self, duration: float) -> None:
+        """Run the world for ``duration`` seconds, the arm tracking its target."""
+        dt = self.cell.model.opt.timestep
+        for _ in range(max(1, round(duration / dt))):
+            self._arm.advance(dt)
+            self.cell.step(self._arm.position)
+
+    def truth(self) -> dict:
+        """Where each object started and is now [m, w x y z], and how far it rose [mm]."""
+        out = {}
+        for oid, start in self._start.items():
+            now = self.cell.pose(oid)
+            out[oid] = {
+                "start": start.tolist(),
+                "now": now.tolist(),
+                "rose_mm": float((now[2] - start[2]) * 1000),
+            }
+        return {"time_s": self.cell.time, "objects": out}

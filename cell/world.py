@@ -1,0 +1,303 @@
+"""The cell's world: HIRO, a table and objects with mass and friction, in a MuJoCo model of its own.
+
+This is the truth the stack is judged against, never a copy of the twin: it is built here from
+HIRO's description file and a world file, objects are free bodies that fall, slide and are
+pushed, the fingers are driven by force-limited position servos and stop where an object stops
+them, and the arm follows its joint trajectory exactly (HIRO's servos are far stiffer than
+anything on the table can push back). Nothing outside :mod:`cell` reads it.
+
+A world file (JSON) lists the table and the objects::
+
+    {"table": {"height": -0.12, "center": [0.4, 0.1], "size": [0.5, 0.8]},
+     "objects": [{"id": "box", "shape": "box", "size": [0.04, 0.08, 0.05],
+                  "position": [0.40, 0.10], "yaw_deg": 20, "mass": 0.1, "friction": 1.0}]}
+
+Shapes: ``box`` (size), ``cylinder`` (radius, height) and ``mug`` (radius, height: an open
+cylinder of wall segments on a base, with a handle), each standing on the table (or, with
+``"on": ID``, on that object).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+from typing import Annotated, Literal
+
+import mujoco
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from drivers.hand import HAND_JOINTS
+
+#: HIRO's description: the robot, not the twin's scene (the same file a real cell's URDF is).
+ROBOT_XML = Path(__file__).resolve().parents[1] / "twin" / "models" / "hiro" / "robot.xml"
+ARM_JOINTS = tuple(f"LARM_JOINT{i}" for i in range(6))
+#: Physics step [s]: 1 kHz keeps finger contacts stiff and stable.
+TIMESTEP = 0.001
+#: Finger joint torque at 100 % effort [N m] (about 20 N at the pads; HIRO publishes none).
+FINGER_TORQUE = 1.0
+#: Pads as HIRO's are: flat, 26 mm long, 14 mm wide [m].
+PAD_LENGTH, PAD_THICKNESS, PAD_WIDTH = 0.026, 0.007, 0.014
+#: Inertia added to every joint that follows a trajectory [kg m^2]: no contact moves it.
+FOLLOWER_ARMATURE = 1e4
+MUG_WALL, MUG_SEGMENTS = 0.004, 16  # [m], segments of the mug's wall
+
+Length = Annotated[float, Field(gt=0.0, le=1.0)]
+
+
+class TableSpec(BaseModel):
+    """The table top."""
+
+    model_config = ConfigDict(extra="forbid")
+    height: float = -0.12
+    center: tuple[float, float] = (0.40, 0.10)
+    size: tuple[Length, Length] = (0.5, 0.8)
+
+
+class ObjectSpec(BaseModel):
+    """One object on the table (or on another object)."""
+
+    model_config = ConfigDict(extra="forbid")
+    id: str = Field(min_length=1)
+    shape: Literal["box", "cylinder", "mug"]
+    size: tuple[Length, Length, Length] | None = None
+    radius: Length | None = None
+    height: Length | None = None
+    position: tuple[float, float]
+    yaw_deg: float = 0.0
+    mass: float = Field(0.15, gt=0.0, le=5.0)
+    friction: float = Field(1.0, gt=0.0, le=3.0)
+    on: str | None = Field(None, description="the id of the object it stands on")
+
+    def tall(self) -> float:
+        """Its height [m]."""
+        return self.size[2] if self.shape == "box" and self.size else float(self.height or 0.0)
+
+
+class WorldSpec(BaseModel):
+    """A world file."""
+
+    model_config = ConfigDict(extra="forbid")
+    table: TableSpec = TableSpec()
+    objects: list[ObjectSpec] = Field(default_factory=list)
+
+
+class WorldError(ValueError):
+    """A world file that cannot be built; the message names the file and the field."""
+
+
+def load_world(path: Path) -> WorldSpec:
+    """Read a world file.
+
+    Raises:
+        WorldError: missing, not JSON, or a field out of range (named).
+    """
+    try:
+        return WorldSpec.model_validate(json.loads(path.read_text()))
+    except OSError as err:
+        raise WorldError(f"{path}: cannot read: {err.strerror}") from None
+    except json.JSONDecodeError as err:
+        raise WorldError(f"{path}: not valid JSON: {err.msg} at line {err.lineno}") from None
+    except ValidationError as err:
+        first = err.errors()[0]
+        where = ".".join(str(p) for p in first["loc"])
+        raise WorldError(f"{path}: {where}: {first['msg']}") from None
+
+
+def _base_heights(world: WorldSpec) -> dict[str, float]:
+    """Each object's base height above the table top [m] (stacks resolved)."""
+    by_id = {o.id: o for o in world.objects}
+    base: dict[str, float] = {}
+
+    def of(o: ObjectSpec, seen: tuple[str, ...] = ()) -> float:
+        if o.id in base:
+            return base[o.id]
+        if o.on is None:
+            base[o.id] = 0.0
+        elif o.on not in by_id or o.on in seen:
+            raise WorldError(f"objects.{o.id}.on: no object {o.on!r} to stand on")
+        else:
+            under = by_id[o.on]
+            base[o.id] = of(under, (*seen, o.id)) + under.tall()
+        return base[o.id]
+
+    for o in world.objects:
+        of(o)
+    return base
+
+
+def _add_object(spec: mujoco.MjSpec, o: ObjectSpec, z: float) -> None:
+    yaw = math.radians(o.yaw_deg)
+    body = spec.worldbody.add_body(
+        name=o.id, pos=[*o.position, z], quat=[math.cos(yaw / 2), 0, 0, math.sin(yaw / 2)]
+    )
+    body.add_freejoint(name=f"{o.id}/free")
+    geoms = []
+    if o.shape == "box":
+        if o.size is None:
+            raise WorldError(f"objects.{o.id}: a box needs size")
+        geoms.append(body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=np.divide(o.size, 2)))
+    else:
+        if o.radius is None or o.height is None:
+            raise WorldError(f"objects.{o.id}: a {o.shape} needs radius and height")
+        r, h = o.radius, o.height
+        if o.shape == "cylinder":
+            geoms.append(body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[r, h / 2, 0]))
+        else:
+            geoms += _mug(body, r, h)
+    for g in geoms:  # its friction, not the pads' or the table's, decides its contacts
+        g.condim, g.friction, g.priority = 4, [o.friction, 0.005, 0.0001], 1
+        g.solref = [0.002, 1.0]
+        g.rgba = [0.8, 0.8, 0.8, 1.0]
+    total = sum(_volume(g) for g in geoms)
+    for g in geoms:
+        g.mass = o.mass * _volume(g) / total
+
+
+def _mug(body: mujoco.MjsBody, r: float, h: float) -> list:
+    """An open mug: a base, MUG_SEGMENTS wall boxes and a handle (origin at mid-height)."""
+    geoms = [
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[r, MUG_WALL / 2, 0],
+                      pos=[0, 0, -h / 2 + MUG_WALL / 2])
+    ]  # fmt: skip
+    half_chord = r * math.tan(math.pi / MUG_SEGMENTS) + MUG_WALL / 2
+    for k in range(MUG_SEGMENTS):
+        a = 2 * math.pi * k / MUG_SEGMENTS
+        geoms.append(
+            body.add_geom(
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=[MUG_WALL / 2, half_chord, h / 2],
+                pos=[(r - MUG_WALL / 2) * math.cos(a), (r - MUG_WALL / 2) * math.sin(a), 0],
+                quat=[math.cos(a / 2), 0, 0, math.sin(a / 2)],
+            )
+        )
+    geoms.append(
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.005, 0, 0],
+                      fromto=[r, 0, h * 0.3, r + 0.025, 0, 0.0])
+    )  # fmt: skip
+    geoms.append(
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.005, 0, 0],
+                      fromto=[r + 0.025, 0, 0.0, r, 0, -h * 0.3])
+    )  # fmt: skip
+    return geoms
+
+
+def _volume(g) -> float:
+    s = g.size
+    if g.type == mujoco.mjtGeom.mjGEOM_BOX:
+        return 8 * s[0] * s[1] * s[2]
+    if g.type == mujoco.mjtGeom.mjGEOM_CYLINDER:
+        return math.pi * s[0] ** 2 * 2 * s[1]
+    return math.pi * s[0] ** 2 * 0.03  # a handle's capsule, about 3 cm long
+
+
+def build(world: WorldSpec) -> tuple[mujoco.MjModel, dict[str, float]]:
+    """The cell's MuJoCo model of ``world``, and HIRO's home pose by joint name [rad].
+
+    Raises:
+        WorldError: an object without its dimensions, or standing on one that is not there.
+    """
+    spec = mujoco.MjSpec.from_file(str(ROBOT_XML))
+    hinge = [j.name for j in spec.joints if j.type == mujoco.mjtJoint.mjJNT_HINGE]
+    home = dict(zip(hinge, spec.keys[0].qpos, strict=True))
+    spec.delete(spec.keys[0])  # it predates the objects' free joints
+    spec.option.timestep = TIMESTEP
+    spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC  # grasping: no slip under soft contacts
+    spec.option.impratio = 10.0
+    t = world.table
+    table = spec.worldbody.add_geom(
+        name="table", type=mujoco.mjtGeom.mjGEOM_BOX,
+        size=[t.size[0] / 2, t.size[1] / 2, 0.02], pos=[*t.center, t.height - 0.02],
+    )  # fmt: skip
+    table.friction = [0.8, 0.005, 0.0001]
+    base = _base_heights(world)
+    for o in world.objects:
+        _add_object(spec, o, t.height + base[o.id] + o.tall() / 2 + 1e-4)
+    for name in ("lhand1_collision", "lhand3_collision"):  # flat pads
+        pad = spec.geom(name)
+        pad.fromto = [np.nan] * 6
+        pad.type = mujoco.mjtGeom.mjGEOM_BOX
+        pad.pos = [-PAD_LENGTH / 2, 0.0, 0.0]
+        pad.size = [PAD_LENGTH / 2, PAD_THICKNESS, PAD_WIDTH / 2]
+    for i in range(4):
+        g = spec.geom(f"lhand{i}_collision")
+        g.condim, g.friction, g.solref = 4, [1.0, 0.005, 0.0001], [0.002, 1.0]
+    for distal, proximal in ((1, 0), (3, 2)):  # hironx turns the distal joints against them
+        eq = spec.add_equality(
+            type=mujoco.mjtEq.mjEQ_JOINT, name1=HAND_JOINTS[distal], name2=HAND_JOINTS[proximal]
+        )
+        eq.data[:5] = [0.0, -1.0, 0.0, 0.0, 0.0]
+        eq.solref = [0.002, 1.0]
+    for j in spec.joints:
+        if j.type == mujoco.mjtJoint.mjJNT_HINGE and j.name not in HAND_JOINTS:
+            j.armature = FOLLOWER_ARMATURE
+    return spec.compile(), home
+
+
+class Cell:
+    """The simulated cell: physics stepped at TIMESTEP, the arm following its joint targets.
+
+    Args:
+        world: what stands on the table.
+    """
+
+    def __init__(self, world: WorldSpec) -> None:
+        self.spec = world
+        self.model, home = build(world)
+        m = self.model
+        self.data = mujoco.MjData(m)
+        for name, value in home.items():
+            self.data.qpos[m.joint(name).qposadr[0]] = value
+        self.data.ctrl[:] = [home[m.actuator(a).name] for a in range(m.nu)]
+        self._arm_qpos = np.array([m.joint(n).qposadr[0] for n in ARM_JOINTS])
+        self._arm_dof = np.array([m.joint(n).dofadr[0] for n in ARM_JOINTS])
+        self._followers = [
+            j for j in range(m.njnt)
+            if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE and m.joint(j).name not in HAND_JOINTS
+        ]  # fmt: skip
+        self._hold = self.data.qpos[m.jnt_qposadr[self._followers]].copy()
+        self._fingers = [m.actuator(n).id for n in HAND_JOINTS]
+        self._finger_qpos = np.array([m.joint(n).qposadr[0] for n in HAND_JOINTS])
+        self.time = 0.0
+        mujoco.mj_forward(m, self.data)
+
+    @property
+    def arm_q(self) -> np.ndarray:
+        """The left arm's joints [rad]."""
+        return self.data.qpos[self._arm_qpos].copy()
+
+    @property
+    def fingers(self) -> np.ndarray:
+        """The four finger joints [rad], in HAND_JOINTS order."""
+        return self.data.qpos[self._finger_qpos].copy()
+
+    def command_fingers(self, proximal: float, effort: float) -> None:
+        """Drive the fingers towards proximal angle ``proximal`` [rad] with ``effort`` [%]."""
+        torque = FINGER_TORQUE * effort / 100.0
+        for k, sign in zip(self._fingers, (1.0, -1.0, -1.0, 1.0), strict=True):
+            self.data.ctrl[k] = sign * proximal
+            self.model.actuator_forcerange[k] = (-torque, torque)
+            self.model.actuator_forcelimited[k] = 1
+
+    def step(self, arm_q: np.ndarray) -> None:
+        """One physics step with the arm moved to ``arm_q`` [rad] along the way."""
+        m, d = self.model, self.data
+        hold = self._hold.copy()
+        where = [self._followers.index(m.joint(n).id) for n in ARM_JOINTS]
+        before = hold[where].copy()
+        hold[where] = arm_q
+        d.qpos[m.jnt_qposadr[self._followers]] = hold
+        d.qvel[m.jnt_dofadr[self._followers]] = 0.0
+        d.qvel[self._arm_dof] = (np.asarray(arm_q) - before) / m.opt.timestep
+        for k in range(m.nu):
+            if k not in self._fingers:
+                d.ctrl[k] = hold[self._followers.index(m.actuator_trnid[k, 0])]
+        mujoco.mj_step(m, d)
+        self._hold = hold
+        self.time += m.opt.timestep
+
+    def pose(self, oid: str) -> np.ndarray:
+        """An object's position [m] and quaternion [w x y z]: the world's truth."""
+        body = self.model.body(oid).id
+        return np.concatenate([self.data.xpos[body], self.data.xquat[body]])

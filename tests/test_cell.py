@@ -1,0 +1,153 @@
+"""The simulated cell: its fingers stop on what is there, and the stack is judged by its world."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from cell.driver import CellDriver
+from cell.world import WorldSpec
+from control.embedded import free_loopback_endpoint
+from control.grasp import plan_grasp
+from control.pick import SLIP_GAP, felt
+from drivers.hand import STROKE, width_of
+from drivers.limits import LARM_HOME
+from drivers.mock import MockDriver
+from perception import scene_from_dict
+from twin.examples import EXAMPLE_SCENE
+from twin.goal import goal_pose
+from twin.kinematics import ArmKinematics
+from twin.world import World
+
+from .conftest import ROOT, run_control
+
+BOX = {"id": "target", "shape": "box", "size": [0.04, 0.08, 0.05], "position": [0.40, 0.10]}
+
+
+def _scene() -> dict:
+    """The twin's scene of BOX: the stack's belief, written apart from the world."""
+    d = json.loads(EXAMPLE_SCENE.read_text())
+    d["objects"] = [d["objects"][0]]
+    d["objects"][0].update(size=[0.04, 0.08, 0.05], position=[0.40, 0.10, -0.095])
+    d["objects"][0]["quaternion"] = [1.0, 0.0, 0.0, 0.0]
+    return d
+
+
+def _grasp(objects: list[dict]) -> tuple[CellDriver, list[np.ndarray]]:
+    """The cell's arm at the bottom of the twin's planned grasp of BOX, the hand still open."""
+    world, kin = World(scene_from_dict(_scene())), ArmKinematics()
+    goal = goal_pose(world, kin)
+    plan = plan_grasp(world, kin, goal.q)
+    arm = CellDriver(WorldSpec.model_validate({"objects": objects}))
+    arm.connect()
+    home = np.array(LARM_HOME)
+    for q in [home + (goal.q - home) * k / 60 for k in range(61)] + plan.descend:
+        arm.send_command(arm.joint_names, q, 0.08)
+        arm.advance(0.08)
+    arm.advance(0.3)
+    return arm, plan.lift
+
+
+def _close(arm: CellDriver) -> float:
+    arm.send_hand(0.0, 60.0)
+    arm.advance(0.8)
+    return width_of(float(arm.read_hand()[0]))
+
+
+def test_the_fingers_stop_on_a_40_mm_box_and_close_to_their_stop_without_it() -> None:
+    """40 +- 2 mm on the box (the world's physics, not the twin's); 10.1 mm on nothing."""
+    arm, _ = _grasp([BOX])
+    gap = _close(arm)
+    assert gap == pytest.approx(0.040, abs=0.002)
+    assert felt(arm, 0.04) == ("sensed", pytest.approx(gap))
+    empty, _ = _grasp([])
+    closed = _close(empty)
+    assert closed == pytest.approx(STROKE[0], abs=0.001)
+    assert felt(empty, 0.04)[0] == "missed"
+
+
+def test_a_mock_hand_is_unsensed_whatever_it_reports() -> None:
+    """The mock's fingers close to their stop through anything: no verdict from them."""
+    with MockDriver(LARM_HOME, hand=STROKE[0]) as mock:
+        assert felt(mock, 0.04)[0] == "unsensed"
+
+
+@pytest.mark.parametrize(("friction", "slips"), [(1.0, False), (0.05, True)])
+def test_a_slipping_object_closes_the_gap_past_the_slip_tolerance(
+    friction: float, slips: bool
+) -> None:
+    """Lifted 50 mm and held 1 s, a 0.5 kg box: dry, it rises with the hand.
+
+    The pads sink into the dry box by less than SLIP_GAP; at friction 0.05 it slides out,
+    and the gap closes past it.
+    """
+    arm, lift = _grasp([{**BOX, "friction": friction, "mass": 0.5}])
+    closed = _close(arm)
+    start = arm.cell.pose("target")[2]
+    for q in lift:
+        arm.send_command(arm.joint_names, q, 0.08)
+        arm.advance(0.08)
+    arm.advance(1.0)
+    narrowed = closed - width_of(float(arm.read_hand()[0]))
+    rose = arm.cell.pose("target")[2] - start
+    assert (narrowed > SLIP_GAP) == slips, narrowed
+    assert (rose < 0.045) == slips, rose
+
+
+@contextmanager
+def _cell(world: dict, tmp_path: Path) -> Iterator[tuple[str, Path]]:
+    """`cell serve` as its own process, yielded with its endpoint and report once it listens."""
+    path, report = tmp_path / "world.json", tmp_path / "truth.json"
+    path.write_text(json.dumps(world))
+    endpoint = free_loopback_endpoint()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "cell.cli", "serve", "--world", str(path), "--endpoint",
+         endpoint, "--report", str(report)],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+    )  # fmt: skip
+    try:
+        assert "listening" in proc.stdout.readline()
+        yield endpoint, report
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        proc.wait(20)
+
+
+@pytest.mark.parametrize("there", [True, False], ids=["box there", "box gone"])
+def test_a_pick_over_the_bus_is_judged_by_the_cells_world(tmp_path: Path, there: bool) -> None:
+    """`control pick --driver sim --connect` against `cell serve`: the world says what happened.
+
+    With the box there the fingers hold it at its width and the world's box rose with the
+    hand (the cell's report); with the world empty where the twin believes the box stands,
+    the fingers close to their stop: exit 1, missed, and the arm held there.
+    """
+    scene = tmp_path / "scene.json"
+    scene.write_text(json.dumps(_scene()))
+    world = {"objects": [BOX] if there else []}
+    out = tmp_path / "pick"
+    with _cell(world, tmp_path) as (endpoint, report):
+        proc = run_control(
+            "pick", "--driver", "sim", "--connect", endpoint, "--scene", str(scene),
+            "--out", str(out), "--rerun", "off", timeout=300,
+        )  # fmt: skip
+    result = json.loads((out / "pick.json").read_text())
+    if there:
+        assert proc.returncode == 0, proc.stdout + proc.stderr
+        assert result["status"] == "grasped"
+        held = float(result["reason"].split("the fingers hold it at ")[1].split(" mm")[0])
+        assert held == pytest.approx(40.0, abs=2.0)
+        truth = json.loads(report.read_text())["objects"]["target"]
+        assert truth["rose_mm"] >= 45
+    else:
+        assert proc.returncode == 1, proc.stdout + proc.stderr
+        assert result["status"] == "missed"
+        assert "closed to 10.1 mm, their stop" in result["reason"]
+        assert "lift" not in proc.stdout
