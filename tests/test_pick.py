@@ -81,21 +81,18 @@ def _closest(world: World, path: list[np.ndarray], geom: int) -> float:
     return least
 
 
-def test_the_padded_twin_touches_within_its_margin() -> None:
-    """The wall beside the hanging arm: a contact in the twin padded past MuJoCo's gap only."""
+def _walled() -> World:
+    """The target away at (0.45, 0.30), a 10 x 1 x 10 cm wall beside the hand at home."""
     d = json.loads(json.dumps(BASE))
     d["objects"][0]["position"][:2] = [0.45, 0.30]
-    d["objects"].append(
-        {
-            "id": "wall",
-            "kind": "box",
-            "role": "obstacle",
-            "size": [0.10, 0.01, 0.10],
-            "position": [0.33, 0.105, -0.07],
-            "quaternion": [1, 0, 0, 0],
-        }
-    )
-    world = World(scene_from_dict(d))
+    wall = {"id": "wall", "kind": "box", "role": "obstacle", "size": [0.10, 0.01, 0.10]}
+    d["objects"].append({**wall, "position": [0.33, 0.105, -0.07], "quaternion": [1, 0, 0, 0]})
+    return World(scene_from_dict(d))
+
+
+def test_the_padded_twin_touches_within_its_margin() -> None:
+    """The wall beside the hanging arm: a contact in the twin padded past MuJoCo's gap only."""
+    world = _walled()
     gap = _closest(world, [world.arm_q, world.arm_q], world.object_geoms["wall"])
     assert 0 < gap < 0.05 and not world.robot_contacts()
     with world.padded(gap + 0.002):
@@ -107,19 +104,7 @@ def test_the_padded_twin_touches_within_its_margin() -> None:
 
 def test_a_blocked_straight_line_is_planned_around() -> None:
     """A wall beside the hand at home: the straight joint line hits it, RRTConnect goes round."""
-    d = json.loads(json.dumps(BASE))
-    d["objects"][0]["position"][:2] = [0.45, 0.30]
-    d["objects"].append(
-        {
-            "id": "wall",
-            "kind": "box",
-            "role": "obstacle",
-            "size": [0.10, 0.01, 0.10],
-            "position": [0.33, 0.105, -0.07],
-            "quaternion": [1, 0, 0, 0],
-        }
-    )
-    world = World(scene_from_dict(d))
+    world = _walled()
     kin = ArmKinematics(locked=world.data.qpos.copy())
     home = np.array(LARM_HOME)
     q_to = solve_ik(kin, look_down_pose(np.array([0.33, 0.05, 0.0]), 0.0), seeds=[home]).q
