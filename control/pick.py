@@ -194,12 +194,12 @@ def at_width(driver: Driver, width: float) -> bool:
 SLIP_GAP = 0.006
 
 
-def felt(driver: Driver, across: float) -> tuple[str, float | None]:
+def felt(driver: Driver) -> tuple[str, float | None]:
     """What the fingers say after the close: ``sensed``, ``missed`` or ``unsensed``, and the gap.
 
     A mock's fingers hold nothing (they close to their stop through any object), and a driver
     that reports no finger joints says nothing: both are ``unsensed``. Otherwise a gap at the
-    closed stop is a miss, and any other is the object the twin expected ``across`` [m] wide.
+    closed stop is a miss, and any other is an object between the pads.
     """
     gap = _pad_gap(driver)
     if gap is None or driver.kind == "mock":
@@ -341,7 +341,7 @@ def run_pick(
         stream("close", [plan.descend[-1]] * _hold_steps(CLOSE_SECONDS, period), hand_mm)
         say(f"close: width {hand_mm:.0f} mm at {plan.effort:.0f} % effort")
         across = float(min(world.scene.target.extents[:2]))
-        sense, closed = felt(driver, across)
+        sense, closed = felt(driver)
         if sense == "missed":
             driver.hold()
             return ended(

@@ -67,17 +67,17 @@ def test_the_fingers_stop_on_a_40_mm_box_and_close_to_their_stop_without_it() ->
     arm, _ = _grasp([BOX])
     gap = _close(arm)
     assert gap == pytest.approx(0.040, abs=0.002)
-    assert felt(arm, 0.04) == ("sensed", pytest.approx(gap))
+    assert felt(arm) == ("sensed", pytest.approx(gap))
     empty, _ = _grasp([])
     closed = _close(empty)
     assert closed == pytest.approx(STROKE[0], abs=0.001)
-    assert felt(empty, 0.04)[0] == "missed"
+    assert felt(empty)[0] == "missed"
 
 
 def test_a_mock_hand_is_unsensed_whatever_it_reports() -> None:
     """The mock's fingers close to their stop through anything: no verdict from them."""
     with MockDriver(LARM_HOME, hand=STROKE[0]) as mock:
-        assert felt(mock, 0.04)[0] == "unsensed"
+        assert felt(mock)[0] == "unsensed"
 
 
 @pytest.mark.parametrize(("friction", "slips"), [(1.0, False), (0.05, True)])
