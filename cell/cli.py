@@ -80,5 +80,39 @@ def serve(
     print(f"stopped: {dict(server.stats)}", flush=True)
 
 
+@app.command()
+def snapshot(
+    world: Annotated[Path, typer.Option(help="world file (JSON): the table and its objects")],
+    out: Annotated[Path, typer.Option(help="scene folder to write (replaced)")],
+    width: Annotated[int, typer.Option(help="image width [px]: 640 or 1280")] = 640,
+    height: Annotated[int, typer.Option(help="image height [px]: 480 or 720")] = 480,
+    seed: Annotated[int, typer.Option(help="seed of the sensor's noise")] = 0,
+    tell_pose: Annotated[
+        bool, typer.Option(help="write the camera's true pose into camera.json")
+    ] = False,
+) -> None:
+    """One frame of the cell's RGB-D camera, the world at rest, as a scene folder.
+
+    The camera stands across the table looking back at HIRO; its pose is in camera.json only
+    with --tell-pose (a rehearsal without calibration).
+
+    Examples:
+        cell snapshot --world world.json --out runs/cellframe --tell-pose
+        twin capture --rgbd runs/cellframe --out runs/cellcap
+    """
+    from .camera import snapshot as take
+    from .world import Cell, WorldError, load_world
+
+    try:
+        cell = Cell(load_world(world))
+    except WorldError as err:
+        print(f"error: {err}", file=sys.stderr)
+        raise typer.Exit(2) from None
+    for _ in range(300):  # let the objects come to rest
+        cell.step(cell.arm_q)
+    take(cell, out, width, height, seed=seed, tell_pose=tell_pose)
+    print(f"{world}: {width}x{height} frame -> {out}")
+
+
 if __name__ == "__main__":
     app()

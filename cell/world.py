@@ -42,6 +42,7 @@ PAD_LENGTH, PAD_THICKNESS, PAD_WIDTH = 0.026, 0.007, 0.014
 #: Inertia added to every joint that follows a trajectory [kg m^2]: no contact moves it.
 FOLLOWER_ARMATURE = 1e4
 MUG_WALL, MUG_SEGMENTS = 0.004, 16  # [m], segments of the mug's wall
+CAMERA = "rgbd"  # the cell's RGB-D camera, when a model is built with it
 
 Length = Annotated[float, Field(gt=0.0, le=1.0)]
 
@@ -68,6 +69,7 @@ class ObjectSpec(BaseModel):
     yaw_deg: float = 0.0
     mass: float = Field(0.15, gt=0.0, le=5.0)
     friction: float = Field(1.0, gt=0.0, le=3.0)
+    rgba: tuple[float, float, float, float] = (0.55, 0.55, 0.6, 1.0)
     on: str | None = Field(None, description="the id of the object it stands on")
 
     def tall(self) -> float:
@@ -149,7 +151,7 @@ def _add_object(spec: mujoco.MjSpec, o: ObjectSpec, z: float) -> None:
     for g in geoms:  # its friction, not the pads' or the table's, decides its contacts
         g.condim, g.friction, g.priority = 4, [o.friction, 0.005, 0.0001], 1
         g.solref = [0.002, 1.0]
-        g.rgba = [0.8, 0.8, 0.8, 1.0]
+        g.rgba = list(o.rgba)
     total = sum(_volume(g) for g in geoms)
     for g in geoms:
         g.mass = o.mass * _volume(g) / total
@@ -192,8 +194,13 @@ def _volume(g) -> float:
     return math.pi * s[0] ** 2 * 0.03  # a handle's capsule, about 3 cm long
 
 
-def build(world: WorldSpec) -> tuple[mujoco.MjModel, dict[str, float]]:
+def build(
+    world: WorldSpec, camera: tuple[np.ndarray, float, int, int] | None = None
+) -> tuple[mujoco.MjModel, dict[str, float]]:
     """The cell's MuJoCo model of ``world``, and HIRO's home pose by joint name [rad].
+
+    With ``camera`` (a 4x4 pose in MuJoCo axes, fovy [deg], width, height [px]) the model holds
+    the cell's RGB-D camera as CAMERA, a light and a floor to see by.
 
     Raises:
         WorldError: an object without its dimensions, or standing on one that is not there.
@@ -202,6 +209,17 @@ def build(world: WorldSpec) -> tuple[mujoco.MjModel, dict[str, float]]:
     hinge = [j.name for j in spec.joints if j.type == mujoco.mjtJoint.mjJNT_HINGE]
     home = dict(zip(hinge, spec.keys[0].qpos, strict=True))
     spec.delete(spec.keys[0])  # it predates the objects' free joints
+    if camera is not None:
+        pose, fovy, width, height = camera
+        quat = np.zeros(4)
+        mujoco.mju_mat2Quat(quat, np.ascontiguousarray(pose[:3, :3]).ravel())
+        spec.worldbody.add_camera(name=CAMERA, pos=pose[:3, 3].tolist(), quat=quat, fovy=fovy)
+        spec.visual.global_.offwidth, spec.visual.global_.offheight = width, height
+        spec.worldbody.add_light(pos=[0.4, 0.0, 2.0], dir=[0, 0, -1], diffuse=[0.6, 0.6, 0.6])
+        spec.worldbody.add_geom(
+            type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 1], pos=[0.3, 0, -0.97],
+            rgba=[0.3, 0.32, 0.35, 1],
+        )  # fmt: skip
     spec.option.timestep = TIMESTEP
     spec.option.cone = mujoco.mjtCone.mjCONE_ELLIPTIC  # grasping: no slip under soft contacts
     spec.option.impratio = 10.0

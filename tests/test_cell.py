@@ -151,3 +151,82 @@ def test_a_pick_over_the_bus_is_judged_by_the_cells_world(tmp_path: Path, there:
         assert result["status"] == "missed"
         assert "closed to 10.1 mm, their stop" in result["reason"]
         assert "lift" not in proc.stdout
+
+
+def test_the_cells_camera_depth_noise_at_0_7_m_follows_the_d400_model() -> None:
+    """Straight down at the bare table from 0.7 m, clear of the arms.
+
+    The RMS error over a 100 x 100 px patch is z^2 s / (f B) with s = 0.08 px, B = 50 mm,
+    within 20 %.
+    """
+    from cell.camera import Noise, focal, look_at, render, sensor_depth
+    from cell.world import Cell
+
+    cell = Cell(WorldSpec())
+    pose = look_at((0.55, -0.20, 0.58), (0.5505, -0.20, -0.12))
+    _, depth = render(cell, pose, 640, 480)
+    f = focal(480)
+    patch = np.s_[190:290, 270:370]
+    true = depth[patch].astype(float)
+    assert np.ptp(true) < 0.01 and abs(np.median(true) - 0.70) < 0.005
+    got = sensor_depth(depth, f, np.random.default_rng(3), Noise())[patch].astype(float) / 1000
+    rms = float(np.sqrt(np.mean((got - true) ** 2)))
+    model = 0.70**2 * 0.08 / (f * 0.05)
+    assert rms == pytest.approx(model, rel=0.2), (rms, model)
+
+
+def test_a_scripted_world_is_perceived_from_the_cells_camera_and_picked(tmp_path: Path) -> None:
+    """Two touching boxes, a mug and the white target, seen only through `cell snapshot`.
+
+    `twin capture` on that frame (pose told, no calibration yet) finds four primitives, the
+    target within 3 mm of where the world has it and the mug as a 40 mm cylinder; `control
+    pick --driver sim` against `cell serve` of the same world grasps it, and the world's
+    report says the target rose with the hand while nothing else moved.
+    """
+    world = {
+        "objects": [
+            {**BOX, "position": [0.40, 0.12], "yaw_deg": 15, "rgba": [0.95, 0.95, 0.95, 1]},
+            {"id": "left", "shape": "box", "size": [0.05, 0.06, 0.04], "position": [0.47, -0.10]},
+            {"id": "right", "shape": "box", "size": [0.05, 0.05, 0.07], "position": [0.47, -0.045]},
+            {
+                "id": "mug",
+                "shape": "mug",
+                "radius": 0.04,
+                "height": 0.09,
+                "position": [0.36, -0.12],
+            },
+        ]
+    }
+    path = tmp_path / "world.json"
+    path.write_text(json.dumps(world))
+    frame, cap = tmp_path / "frame", tmp_path / "cap"
+    snap = subprocess.run(
+        [sys.executable, "-m", "cell.cli", "snapshot", "--world", str(path), "--out", str(frame),
+         "--tell-pose"],
+        cwd=ROOT, capture_output=True, text=True,
+    )  # fmt: skip
+    assert snap.returncode == 0, snap.stderr
+    proc = subprocess.run(
+        [sys.executable, "-m", "twin.cli", "capture", "--rgbd", str(frame), "--out", str(cap)],
+        cwd=ROOT, capture_output=True, text=True,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    scene = json.loads((cap / "scene.json").read_text())
+    assert [o.get("fit") for o in scene["objects"]] == ["primitive"] * 4
+    (target,) = [o for o in scene["objects"] if o["role"] == "target"]
+    assert np.allclose(target["position"][:2], (0.40, 0.12), atol=0.003)
+    (mug,) = [o for o in scene["objects"] if o["kind"] == "cylinder"]
+    assert mug["radius"] == pytest.approx(0.04, abs=0.002)
+    assert np.allclose(mug["position"][:2], (0.36, -0.12), atol=0.003)
+    out = tmp_path / "pick"
+    with _cell(world, tmp_path) as (endpoint, report):
+        pick = run_control(
+            "pick", "--driver", "sim", "--connect", endpoint, "--scene", str(cap / "scene.json"),
+            "--out", str(out), "--rerun", "off", timeout=300,
+        )  # fmt: skip
+    assert pick.returncode == 0, pick.stdout + pick.stderr
+    truth = json.loads(report.read_text())["objects"]
+    assert truth["target"]["rose_mm"] >= 45
+    for oid in ("left", "right", "mug"):
+        moved = np.subtract(truth[oid]["now"][:3], truth[oid]["start"][:3])
+        assert np.linalg.norm(moved) < 0.002, (oid, moved)
