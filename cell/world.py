@@ -1,10 +1,11 @@
 """The cell's world: HIRO, a table and objects with mass and friction, in a MuJoCo model of its own.
 
 This is the truth the stack is judged against, never a copy of the twin: it is built here from
-HIRO's description file and a world file, objects are free bodies that fall, slide and are
-pushed, the fingers are driven by force-limited position servos and stop where an object stops
-them, and the arm follows its joint trajectory exactly (HIRO's servos are far stiffer than
-anything on the table can push back). Nothing outside :mod:`cell` reads it.
+HIRO's description file and a world file (a printed ChArUco board on the table drawn as the
+twin draws one), objects are free bodies that fall, slide and are pushed, the fingers are driven
+by force-limited position servos and stop where an object stops them, and the arm follows its
+joint trajectory exactly (HIRO's servos are far stiffer than anything on the table can push
+back). Nothing outside :mod:`cell` reads it.
 
 A world file (JSON) lists the table and the objects::
 
@@ -29,6 +30,8 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from drivers.hand import HAND_JOINTS
+from perception.charuco import BoardSpec, board_on_table
+from twin.calibration import BOARD_THICKNESS, add_board
 
 #: HIRO's description: the robot, not the twin's scene (the same file a real cell's URDF is).
 ROBOT_XML = Path(__file__).resolve().parents[1] / "twin" / "models" / "hiro" / "robot.xml"
@@ -77,12 +80,21 @@ class ObjectSpec(BaseModel):
         return self.size[2] if self.shape == "box" and self.size else float(self.height or 0.0)
 
 
+class BoardPlacement(BaseModel):
+    """A ChArUco board (perception.charuco's default) lying face up on the table."""
+
+    model_config = ConfigDict(extra="forbid")
+    origin: tuple[float, float] = Field(description="x, y of its origin corner in WAIST [m]")
+    yaw_deg: float = Field(0.0, description="its x axis from WAIST x [deg]")
+
+
 class WorldSpec(BaseModel):
     """A world file."""
 
     model_config = ConfigDict(extra="forbid")
     table: TableSpec = TableSpec()
     objects: list[ObjectSpec] = Field(default_factory=list)
+    board: BoardPlacement | None = None
 
 
 class WorldError(ValueError):
@@ -229,6 +241,10 @@ def build(
         size=[t.size[0] / 2, t.size[1] / 2, 0.02], pos=[*t.center, t.height - 0.02],
     )  # fmt: skip
     table.friction = [0.8, 0.005, 0.0001]
+    if world.board is not None:
+        b = world.board
+        z = t.height + BOARD_THICKNESS
+        add_board(spec, BoardSpec(), board_on_table(*b.origin, math.radians(b.yaw_deg), z))
     base = _base_heights(world)
     for o in world.objects:
         _add_object(spec, o, t.height + base[o.id] + o.tall() / 2 + 1e-4)

@@ -175,49 +175,63 @@ def test_the_cells_camera_depth_noise_at_0_7_m_follows_the_d400_model() -> None:
     assert rms == pytest.approx(model, rel=0.2), (rms, model)
 
 
-def test_a_scripted_world_is_perceived_from_the_cells_camera_and_picked(tmp_path: Path) -> None:
-    """Two touching boxes, a mug and the white target, seen only through `cell snapshot`.
+def _run(module: str, *args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", module, *args], cwd=ROOT, capture_output=True, text=True
+    )
 
-    `twin capture` on that frame (pose told, no calibration yet) finds four primitives, the
+
+def test_a_scripted_world_is_calibrated_perceived_and_picked(tmp_path: Path) -> None:
+    """Two touching boxes, a mug, the white target and a ChArUco board, seen by `cell snapshot`.
+
+    The stack is not told the camera's pose: `twin calibrate` finds it from the board within
+    2 mm / 0.2 deg of the world's; `twin capture --calibration` then finds four primitives, the
     target within 3 mm of where the world has it and the mug as a 40 mm cylinder; `control
-    pick --driver sim` against `cell serve` of the same world grasps it, and the world's
-    report says the target rose with the hand while nothing else moved.
+    pick --driver sim` against `cell serve` of the same world grasps it, and the world's report
+    says the target rose with the hand while nothing else moved.
     """
+    from cell.camera import LOOK_AT, POSITION, look_at
+    from perception.calibration import load_calibration
+    from perception.charuco import pose_error
+
     world = {
+        "board": {"origin": [0.22, 0.45], "yaw_deg": 0},
         "objects": [
-            {**BOX, "position": [0.40, 0.12], "yaw_deg": 15, "rgba": [0.95, 0.95, 0.95, 1]},
-            {"id": "left", "shape": "box", "size": [0.05, 0.06, 0.04], "position": [0.47, -0.10]},
-            {"id": "right", "shape": "box", "size": [0.05, 0.05, 0.07], "position": [0.47, -0.045]},
+            {**BOX, "position": [0.40, 0.10], "yaw_deg": 15, "rgba": [0.95, 0.95, 0.95, 1]},
+            {"id": "left", "shape": "box", "size": [0.05, 0.06, 0.04], "position": [0.50, -0.16]},
+            {"id": "right", "shape": "box", "size": [0.05, 0.05, 0.07], "position": [0.50, -0.105]},
             {
                 "id": "mug",
                 "shape": "mug",
                 "radius": 0.04,
                 "height": 0.09,
-                "position": [0.36, -0.12],
+                "position": [0.36, -0.15],
             },
-        ]
+        ],
     }
     path = tmp_path / "world.json"
     path.write_text(json.dumps(world))
-    frame, cap = tmp_path / "frame", tmp_path / "cap"
-    snap = subprocess.run(
-        [sys.executable, "-m", "cell.cli", "snapshot", "--world", str(path), "--out", str(frame),
-         "--tell-pose"],
-        cwd=ROOT, capture_output=True, text=True,
-    )  # fmt: skip
+    frame, cap, cal = tmp_path / "frame", tmp_path / "cap", tmp_path / "calibration.json"
+    snap = _run("cell.cli", "snapshot", "--world", str(path), "--out", str(frame))
     assert snap.returncode == 0, snap.stderr
-    proc = subprocess.run(
-        [sys.executable, "-m", "twin.cli", "capture", "--rgbd", str(frame), "--out", str(cap)],
-        cwd=ROOT, capture_output=True, text=True,
-    )  # fmt: skip
+    assert "T_world_camera" not in json.loads((frame / "camera.json").read_text())
+    proc = _run("twin.cli", "calibrate", "--rgbd", str(frame), "--board-origin", "0.22,0.45,0",
+                "--out", str(cal))  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    truth = look_at(POSITION, LOOK_AT)
+    truth[:3, 1:3] *= -1  # OpenCV axes
+    mm, deg = pose_error(truth, load_calibration(cal).world_T_camera)
+    assert mm < 2.0 and deg < 0.2, (mm, deg)
+    proc = _run("twin.cli", "capture", "--rgbd", str(frame), "--calibration", str(cal),
+                "--out", str(cap))  # fmt: skip
     assert proc.returncode == 0, proc.stderr
     scene = json.loads((cap / "scene.json").read_text())
     assert [o.get("fit") for o in scene["objects"]] == ["primitive"] * 4
     (target,) = [o for o in scene["objects"] if o["role"] == "target"]
-    assert np.allclose(target["position"][:2], (0.40, 0.12), atol=0.003)
+    assert np.allclose(target["position"][:2], (0.40, 0.10), atol=0.003)
     (mug,) = [o for o in scene["objects"] if o["kind"] == "cylinder"]
     assert mug["radius"] == pytest.approx(0.04, abs=0.002)
-    assert np.allclose(mug["position"][:2], (0.36, -0.12), atol=0.003)
+    assert np.allclose(mug["position"][:2], (0.36, -0.15), atol=0.003)
     out = tmp_path / "pick"
     with _cell(world, tmp_path) as (endpoint, report):
         pick = run_control(
@@ -225,8 +239,8 @@ def test_a_scripted_world_is_perceived_from_the_cells_camera_and_picked(tmp_path
             "--out", str(out), "--rerun", "off", timeout=300,
         )  # fmt: skip
     assert pick.returncode == 0, pick.stdout + pick.stderr
-    truth = json.loads(report.read_text())["objects"]
-    assert truth["target"]["rose_mm"] >= 45
+    truth_now = json.loads(report.read_text())["objects"]
+    assert truth_now["target"]["rose_mm"] >= 45
     for oid in ("left", "right", "mug"):
-        moved = np.subtract(truth[oid]["now"][:3], truth[oid]["start"][:3])
+        moved = np.subtract(truth_now[oid]["now"][:3], truth_now[oid]["start"][:3])
         assert np.linalg.norm(moved) < 0.002, (oid, moved)

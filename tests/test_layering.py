@@ -16,7 +16,7 @@ ALLOWED = {
     "drivers": set(),
     "twin": {"perception"},
     "control": {"twin", "perception", "drivers"},
-    "cell": {"drivers", "perception"},
+    "cell": {"drivers", "perception", "twin"},
 }
 
 
