@@ -28,9 +28,47 @@ def main() -> None:
     """The simulated cell: a world apart from the twin, served as HIRO on the bus."""
 
 
+def _world(world: Path | None, seed: int | None):
+    """The world of a file, or the random one of a seed; bad input is one line and exit 2."""
+    from .random_world import random_world
+    from .world import WorldError, load_world
+
+    if (world is None) == (seed is None):
+        print("error: give --world FILE or --seed N", file=sys.stderr)
+        raise typer.Exit(2)
+    try:
+        return load_world(world) if world is not None else random_world(seed)
+    except WorldError as err:
+        print(f"error: {err}", file=sys.stderr)
+        raise typer.Exit(2) from None
+
+
+WorldOpt = Annotated[Path | None, typer.Option(help="world file (JSON): the table and its objects")]
+SeedOpt = Annotated[int | None, typer.Option(help="instead of --world: the random world of seed N")]
+
+
+@app.command()
+def world(
+    seed: Annotated[int, typer.Option(help="seed of the random world")],
+    out: Annotated[Path, typer.Option(help="world file to write (JSON)")],
+) -> None:
+    """Write the random world of a seed (what `cell serve --seed` serves) as a world file.
+
+    Examples:
+        cell world --seed 7 --out world.json
+    """
+    from perception.files import write_json
+
+    from .random_world import random_world
+
+    write_json(out, random_world(seed).model_dump(mode="json"))
+    print(f"seed {seed} -> {out}")
+
+
 @app.command()
 def serve(
-    world: Annotated[Path, typer.Option(help="world file (JSON): the table and its objects")],
+    world: WorldOpt = None,
+    seed: SeedOpt = None,
     endpoint: Annotated[str, typer.Option(help="zenoh endpoint to listen on")] = (
         "tcp/127.0.0.1:7447"
     ),
@@ -54,13 +92,8 @@ def serve(
     from perception.files import write_json
 
     from .driver import CellDriver
-    from .world import WorldError, load_world
 
-    try:
-        arm = CellDriver(load_world(world))
-    except WorldError as err:
-        print(f"error: {err}", file=sys.stderr)
-        raise typer.Exit(2) from None
+    arm = CellDriver(_world(world, seed))
     cfg = bus_config(endpoint=endpoint, namespace=namespace)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -71,7 +104,7 @@ def serve(
 
         def announce() -> None:
             if ready.wait(30):
-                print(f"cell {world} listening on {endpoint}", flush=True)
+                print(f"cell {world or f'seed {seed}'} listening on {endpoint}", flush=True)
 
         threading.Thread(target=announce, daemon=True).start()
         server.serve(stop, ready)
@@ -82,14 +115,18 @@ def serve(
 
 @app.command()
 def snapshot(
-    world: Annotated[Path, typer.Option(help="world file (JSON): the table and its objects")],
     out: Annotated[Path, typer.Option(help="scene folder to write (replaced)")],
+    world: WorldOpt = None,
+    seed: SeedOpt = None,
     width: Annotated[int, typer.Option(help="image width [px]: 640 or 1280")] = 640,
     height: Annotated[int, typer.Option(help="image height [px]: 480 or 720")] = 480,
-    seed: Annotated[int, typer.Option(help="seed of the sensor's noise")] = 0,
+    noise_seed: Annotated[int, typer.Option(help="seed of the sensor's noise")] = 0,
     tell_pose: Annotated[
         bool, typer.Option(help="write the camera's true pose into camera.json")
     ] = False,
+    report: Annotated[
+        Path | None, typer.Option(help="write the camera's true pose here (JSON, OpenCV axes)")
+    ] = None,
 ) -> None:
     """One frame of the cell's RGB-D camera, the world at rest, as a scene folder.
 
@@ -98,20 +135,21 @@ def snapshot(
 
     Examples:
         cell snapshot --world world.json --out runs/cellframe --tell-pose
+        cell snapshot --seed 7 --out runs/cellframe --report runs/camera_truth.json
         twin capture --rgbd runs/cellframe --out runs/cellcap
     """
-    from .camera import snapshot as take
-    from .world import Cell, WorldError, load_world
+    from perception.files import write_json
 
-    try:
-        cell = Cell(load_world(world))
-    except WorldError as err:
-        print(f"error: {err}", file=sys.stderr)
-        raise typer.Exit(2) from None
+    from .camera import snapshot as take
+    from .world import Cell
+
+    cell = Cell(_world(world, seed))
     for _ in range(300):  # let the objects come to rest
         cell.step(cell.arm_q)
-    take(cell, out, width, height, seed=seed, tell_pose=tell_pose)
-    print(f"{world}: {width}x{height} frame -> {out}")
+    pose = take(cell, out, width, height, seed=noise_seed, tell_pose=tell_pose)
+    if report is not None:
+        write_json(report, {"T_world_camera": pose.tolist()})
+    print(f"{world or f'seed {seed}'}: {width}x{height} frame -> {out}")
 
 
 if __name__ == "__main__":

@@ -353,6 +353,13 @@ def evaluate(
             "perception benchmark's worst fixture error, 2.7 mm / 1.2 deg, rounded up)"
         ),
     ] = "3,1.2",
+    world: Annotated[
+        str,
+        typer.Option(
+            help="pick: twin (the twin's physics judges) or sim (each session a fresh "
+            "`cell serve` world, calibrated, perceived and picked over the bus; the world judges)"
+        ),
+    ] = "twin",
 ) -> None:
     """Run the evaluation protocol and print the paper's Table 1 beside ours.
 
@@ -361,8 +368,17 @@ def evaluate(
         control evaluate --sessions 10 --json runs/eval.json
         control evaluate --sessions 40 --policy oracle --over-zenoh
         control evaluate --task pick --sessions 40 --seed 0 --perception-error 0,0
+        control evaluate --task pick --world sim --sessions 10 --seed 100 --json runs/sim.json
     """
     import math
+
+    if world not in ("twin", "sim"):
+        _fail(f"--world {world!r}: expected twin or sim")
+    if world == "sim":
+        if task != "pick":
+            _fail("--world sim: only --task pick is judged by the simulated cell")
+        _evaluate_sim(sessions, seed, json_out)
+        return
 
     from perception.files import write_json
     from twin.errors import TwinError
@@ -416,6 +432,34 @@ def evaluate(
                 **result,
             },
         )
+        print(f"wrote {json_out}")
+
+
+def _evaluate_sim(sessions: int, seed: int, json_out: Path | None) -> None:
+    """`control evaluate --task pick --world sim`: print each session and the world's summary."""
+    from perception.files import write_json
+
+    from .sim_evaluate import evaluate as run_sim
+
+    def progress(r: dict) -> None:
+        rose = f", the world's target rose {r['rose_mm']:.1f} mm" if "rose_mm" in r else ""
+        print(f"session seed {r['seed']}: {r['status']}{rose}: {r['reason']}", flush=True)
+
+    result = run_sim(sessions, seed, progress)
+    s = result["summary"]
+
+    def num(key: str, digits: int) -> str:
+        return "-" if s[key] is None else f"{s[key]:.{digits}f}"
+
+    print(
+        f"sim cell, {s['sessions']} sessions: grasped {s['grasped']} (the world's target rose "
+        f">= 45 mm), missed {s['missed']} ({s['missed_detected']} detected by the stack), "
+        f"calibration median {num('calibration_error_mm', 2)} mm / "
+        f"{num('calibration_error_deg', 3)} deg, pick median {num('pick_seconds_median', 1)} s, "
+        f"compute the arm waits for {num('compute_seconds_median', 2)} s"
+    )
+    if json_out is not None:
+        write_json(json_out, {"world": "sim", "seed": seed, **result})
         print(f"wrote {json_out}")
 
 
