@@ -190,8 +190,9 @@ def at_width(driver: Driver, width: float) -> bool:
 
 #: A held object's gap may narrow this much from the close to the end of the hold [m]: in the
 #: simulated cell a 40 mm, 0.5 kg box lifted 50 mm narrows by 3.5 mm as the pads sink into
-#: it; one at friction 0.05 slides out and the fingers close to their stop.
-SLIP_GAP = 0.006
+#: it, and a can that turns in the pinch as it rises by 6.4 mm (held: it rose 73 mm); one at
+#: friction 0.05 slides out and the fingers close to their stop, 30 mm narrower.
+SLIP_GAP = 0.010
 
 
 def felt(driver: Driver) -> tuple[str, float | None]:

@@ -114,6 +114,7 @@ def summary(rows: list[dict]) -> dict:
         "grasped": sum(r["grasped"] for r in picked),
         "missed": len(lost),
         "missed_detected": sum(r["status"] != "grasped" for r in lost),
+        "false_alarms": sum(r["status"] != "grasped" for r in picked if r["grasped"]),
         "calibration_error_mm": median("calibration_error_mm", cal),
         "calibration_error_deg": median("calibration_error_deg", cal),
         "pick_seconds_median": median("pick_seconds", timed),

@@ -244,3 +244,48 @@ def test_a_scripted_world_is_calibrated_perceived_and_picked(tmp_path: Path) -> 
     for oid in ("left", "right", "mug"):
         moved = np.subtract(truth_now[oid]["now"][:3], truth_now[oid]["start"][:3])
         assert np.linalg.norm(moved) < 0.002, (oid, moved)
+
+
+def test_random_worlds_are_the_same_per_seed_apart_and_clear_of_the_board() -> None:
+    """20 seeds: the same world twice, its objects apart and off the board.
+
+    Footprints (enclosing discs) stay 3 cm apart unless two boxes touch face to face; the
+    target is white and first; nothing lies over the board's rectangle.
+    """
+    from cell.random_world import random_world
+
+    def disc(o) -> float:
+        if o.shape == "box":
+            return float(np.hypot(*o.size[:2]) / 2)
+        return o.radius + (0.03 if o.shape == "mug" else 0.0)
+
+    shapes = set()
+    for seed in range(20):
+        w = random_world(seed)
+        assert w == random_world(seed)
+        assert w.objects[0].id == "target" and w.objects[0].rgba[:3] == (0.95, 0.95, 0.95)
+        for i, a in enumerate(w.objects):
+            shapes.add(a.shape)
+            x, y = a.position
+            assert not (x - disc(a) < 0.50 and y + disc(a) > 0.25), (seed, a.id)  # the board
+            for b in w.objects[i + 1 :]:
+                d = float(np.hypot(a.position[0] - b.position[0], a.position[1] - b.position[1]))
+                face_to_face = (
+                    a.shape == b.shape == "box" and abs(a.position[0] - b.position[0]) < 1e-9
+                )
+                assert face_to_face or d > disc(a) + disc(b) + 0.029, (seed, a.id, b.id)
+    assert shapes == {"box", "cylinder", "mug"}
+
+
+@pytest.mark.slow  # `make test-all`: the scripted world above runs the same chain in the suite
+def test_the_sim_evaluation_is_judged_by_the_cells_reports(tmp_path: Path) -> None:
+    """`control evaluate --task pick --world sim`, one session: the world's target rose."""
+    out = tmp_path / "sim.json"
+    proc = run_control(
+        "evaluate", "--task", "pick", "--world", "sim", "--sessions", "1", "--seed", "101",
+        "--json", str(out), timeout=600,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    s = json.loads(out.read_text())["summary"]
+    assert (s["sessions"], s["grasped"], s["missed"]) == (1, 1, 0)
+    assert s["calibration_error_mm"] < 2.0 and s["calibration_error_deg"] < 0.2
