@@ -34,6 +34,7 @@ bench: setup
 	$(VENV)/python bench/perception.py
 	$(VENV)/python bench/cell.py
 	$(VENV)/python bench/twins.py
+	$(VENV)/python bench/sim.py
 	$(VENV)/python bench/servo.py --policy learned
 	$(VENV)/python bench/servo.py --policy learned --paced
 	$(VENV)/python bench/servo.py --policy oracle

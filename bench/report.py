@@ -281,6 +281,17 @@ SECTIONS = [
         "`why` is the one-line reason a step stopped.",
     ),
     (
+        "The pick judged by the simulated cell",
+        ["sim"],
+        "`.venv/bin/python bench/sim.py` (= `control evaluate --task pick --world sim`)",
+        "Each session a fresh random world of `cell serve` (a white target, 0-4 other boxes, "
+        "cylinders and open mugs, some touching, a ChArUco board): the cell's camera frame, "
+        "`twin calibrate` from the board, `twin capture` with that calibration, and `control "
+        "pick --driver sim` over the bus, each its own process. The stack never reads the world; "
+        "whether the target rose with the hand, and where the camera truly was, come from the "
+        "cell's reports. `stack says` is the pick's own status.",
+    ),
+    (
         "Beyond one process: Ray and DDP",
         ["distributed"],
         "`.venv/bin/python bench/distributed.py`",
