@@ -41,7 +41,8 @@ def table(result: dict) -> str:
             f"  {r['seed']:6d} {r['status']:>14} {rose:>14} {cal[0]:>7} {cal[1]:>7} {secs:>6}"
         )
     lines += [
-        f"  grasped {s['grasped']}/{s['sessions']} (the world's target rose >= 45 mm), missed "
+        f"  grasped {s['grasped']}/{s['sessions']} (the world's target rose >= 45 mm), "
+        f"collisions {s['collisions']}, missed "
         f"{s['missed']} ({s['missed_detected']} detected), false alarms {s['false_alarms']}",
         f"  calibration median {s['calibration_error_mm']:.2f} mm / "
         f"{s['calibration_error_deg']:.3f} deg; pick median {s['pick_seconds_median']:.1f} s "

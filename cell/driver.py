@@ -97,7 +97,11 @@ class CellDriver(Driver):
             self.cell.step(self._arm.position)
 
     def truth(self) -> dict:
-        """Where each object started and is now [m, w x y z], and how far it rose [mm]."""
+        """The world's truth: each object's start and pose now, how far it rose, the collisions.
+
+        Poses are [m, w x y z], the rise [mm]; collisions are the robot's contacts with the
+        table or an object other than the target.
+        """
         out = {}
         for oid, start in self._start.items():
             now = self.cell.pose(oid)
@@ -106,4 +110,13 @@ class CellDriver(Driver):
                 "now": now.tolist(),
                 "rose_mm": float((now[2] - start[2]) * 1000),
             }
-        return {"time_s": self.cell.time, "objects": out}
+        hits = self.cell.collisions
+        return {
+            "time_s": self.cell.time,
+            "objects": out,
+            "collisions": {
+                "steps": len(hits),
+                "worst_mm": max((h[2] for h in hits), default=0.0) * 1000,
+                "pairs": sorted({f"{robot} on {other}" for robot, other, _ in hits}),
+            },
+        }

@@ -46,6 +46,7 @@ PAD_LENGTH, PAD_THICKNESS, PAD_WIDTH = 0.026, 0.007, 0.014
 FOLLOWER_ARMATURE = 1e4
 MUG_WALL, MUG_SEGMENTS = 0.004, 16  # [m], segments of the mug's wall
 CAMERA = "rgbd"  # the cell's RGB-D camera, when a model is built with it
+TOUCH = 0.0  # any penetration of a free object is a touch: pushed, it barely sinks in [m]
 
 Length = Annotated[float, Field(gt=0.0, le=1.0)]
 
@@ -293,6 +294,17 @@ class Cell:
         self._hold = self.data.qpos[m.jnt_qposadr[self._followers]].copy()
         self._fingers = [m.actuator(n).id for n in HAND_JOINTS]
         self._finger_qpos = np.array([m.joint(n).qposadr[0] for n in HAND_JOINTS])
+        objects = {m.body(o.id).id: o.id for o in world.objects}
+        self._owner = {  # a geom's object, "table", or None for the robot's and the board's
+            g: objects.get(int(m.geom_bodyid[g]), "table" if m.geom(g).name == "table" else None)
+            for g in range(m.ngeom)
+        }
+        self._robot = {
+            g for g in range(m.ngeom) if m.geom_bodyid[g] != 0 and m.geom_bodyid[g] not in objects
+        }
+        #: Robot contacts with the table or an object other than the target, deeper than
+        #: TOUCH [m]: (robot geom, other, depth) of each physics step that had one.
+        self.collisions: list[tuple[str, str, float]] = []
         self.time = 0.0
         mujoco.mj_forward(m, self.data)
 
@@ -330,6 +342,20 @@ class Cell:
         mujoco.mj_step(m, d)
         self._hold = hold
         self.time += m.opt.timestep
+        self._record_contacts()
+
+    def _record_contacts(self) -> None:
+        """Note the step's deepest robot contact with anything but the target."""
+        d, worst = self.data, None
+        for k in range(d.ncon):
+            a, b, depth = int(d.contact.geom1[k]), int(d.contact.geom2[k]), -d.contact.dist[k]
+            if depth <= TOUCH or (a in self._robot) == (b in self._robot):
+                continue
+            robot, other = (a, b) if a in self._robot else (b, a)
+            if self._owner[other] not in (None, "target") and (worst is None or depth > worst[2]):
+                worst = (self.model.geom(robot).name, self._owner[other], float(depth))
+        if worst is not None:
+            self.collisions.append(worst)
 
     def pose(self, oid: str) -> np.ndarray:
         """An object's position [m] and quaternion [w x y z]: the world's truth."""

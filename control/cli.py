@@ -453,7 +453,8 @@ def _evaluate_sim(sessions: int, seed: int, json_out: Path | None) -> None:
 
     print(
         f"sim cell, {s['sessions']} sessions: grasped {s['grasped']} (the world's target rose "
-        f">= 45 mm), missed {s['missed']} ({s['missed_detected']} detected by the stack), "
+        f">= 45 mm), collisions {s['collisions']}, missed {s['missed']} "
+        f"({s['missed_detected']} detected by the stack), "
         f"false alarms {s['false_alarms']}, "
         f"calibration median {num('calibration_error_mm', 2)} mm / "
         f"{num('calibration_error_deg', 3)} deg, pick median {num('pick_seconds_median', 1)} s, "

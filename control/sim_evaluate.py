@@ -77,8 +77,11 @@ def session(seed: int, work: Path) -> dict:
         cell.send_signal(signal.SIGTERM)
         cell.wait(30)
     result = json.loads((out / "pick.json").read_text()) if (out / "pick.json").is_file() else {}
-    rose = json.loads(truth.read_text())["objects"]["target"]["rose_mm"]
+    report = json.loads(truth.read_text())
+    rose = report["objects"]["target"]["rose_mm"]
     row |= {
+        "collisions": report["collisions"]["steps"] > 0,
+        "collision_pairs": report["collisions"]["pairs"],
         "status": result.get("status", f"exit {pick.returncode}"),
         "reason": result.get("reason") or _why(pick),
         "rose_mm": rose,
@@ -112,6 +115,7 @@ def summary(rows: list[dict]) -> dict:
     return {
         "sessions": len(rows),
         "grasped": sum(r["grasped"] for r in picked),
+        "collisions": sum(r["collisions"] for r in picked),
         "missed": len(lost),
         "missed_detected": sum(r["status"] != "grasped" for r in lost),
         "false_alarms": sum(r["status"] != "grasped" for r in picked if r["grasped"]),

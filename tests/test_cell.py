@@ -74,6 +74,19 @@ def test_the_fingers_stop_on_a_40_mm_box_and_close_to_their_stop_without_it() ->
     assert felt(empty)[0] == "missed"
 
 
+def test_the_world_counts_what_the_robot_touches_but_the_target() -> None:
+    """The same close on the box: no collision when it is the target, many when it is not."""
+    for oid, hits in (("target", False), ("other", True)):
+        arm, _ = _grasp([{**BOX, "id": oid}])
+        _close(arm)
+        collisions = arm.truth()["collisions"]
+        assert (collisions["steps"] > 0) == hits, collisions
+        if hits:
+            assert collisions["worst_mm"] > 0 and all(
+                "on other" in p for p in collisions["pairs"]
+            )
+
+
 def test_a_mock_hand_is_unsensed_whatever_it_reports() -> None:
     """The mock's fingers close to their stop through anything: no verdict from them."""
     with MockDriver(LARM_HOME, hand=STROKE[0]) as mock:
@@ -239,7 +252,9 @@ def test_a_scripted_world_is_calibrated_perceived_and_picked(tmp_path: Path) -> 
             "--out", str(out), "--rerun", "off", timeout=300,
         )  # fmt: skip
     assert pick.returncode == 0, pick.stdout + pick.stderr
-    truth_now = json.loads(report.read_text())["objects"]
+    reported = json.loads(report.read_text())
+    assert reported["collisions"]["steps"] == 0, reported["collisions"]
+    truth_now = reported["objects"]
     assert truth_now["target"]["rose_mm"] >= 45
     for oid in ("left", "right", "mug"):
         moved = np.subtract(truth_now[oid]["now"][:3], truth_now[oid]["start"][:3])
@@ -287,5 +302,5 @@ def test_the_sim_evaluation_is_judged_by_the_cells_reports(tmp_path: Path) -> No
     )  # fmt: skip
     assert proc.returncode == 0, proc.stdout + proc.stderr
     s = json.loads(out.read_text())["summary"]
-    assert (s["sessions"], s["grasped"], s["missed"]) == (1, 1, 0)
+    assert (s["sessions"], s["grasped"], s["missed"], s["collisions"]) == (1, 1, 0, 0)
     assert s["calibration_error_mm"] < 2.0 and s["calibration_error_deg"] < 0.2
