@@ -353,7 +353,7 @@ class DriverServer:
             if clipped:
                 self.stats["clipped"] += 1
                 log.warning("command %d clipped on %s", att.sequence, ", ".join(clipped))
-            self._report(att, "clipped" if clipped else "applied", target, clipped)
+            report = ("clipped" if clipped else "applied", target, clipped)
             times = np.array([0.0, max(cmd.time_from_start, self.period)])
             points = np.stack([start, target])
         else:
@@ -365,13 +365,14 @@ class DriverServer:
                 return
             times = np.array([0.0] + [p.time_from_start for p in cmd.points])
             points = np.stack([start] + [p.position for p in cmd.points])
-            self._report(att, "applied", points[-1])
+            report = ("applied", points[-1], [])
             if times[1] == 0.0:  # a first point at the arm's position, as MoveIt sends it
                 times, points = times[1:], points[1:]
         self._segment = _Segment(cmd.names, times, points, time.monotonic(), att)
-        self.applied.append(att.sequence)
+        self.applied.append(att.sequence)  # before the report: whoever reads it finds it here
         self.stats["applied"] += 1
         self._held = False
+        self._report(att, *report)
 
     def step(self) -> None:
         """Send the driver this cycle's point of the current segment."""
