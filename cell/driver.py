@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from drivers.base import Driver
+from drivers.base import LocalDriver
 from drivers.hand import HandCommand, proximal_angle, validate_hand
 from drivers.limits import LARM_HOME, LARM_LIMITS
 from drivers.mock import MockDriver
@@ -21,7 +21,7 @@ from drivers.mock import MockDriver
 from .world import Cell, WorldSpec
 
 
-class CellDriver(Driver):
+class CellDriver(LocalDriver):
     """HIRO's left arm and hand in the simulated cell.
 
     Args:
@@ -40,25 +40,11 @@ class CellDriver(Driver):
         self.cell.command_fingers(proximal_angle(self.hand_command.width), 100.0)
         self._settle(np.asarray(initial, float))
         self._start = {o.id: self.cell.pose(o.id) for o in world.objects}
-        self._connected = False
 
     def _settle(self, q: np.ndarray, seconds: float = 0.3) -> None:
         """Let the objects come to rest on the table with the arm at ``q``."""
         for _ in range(round(seconds / self.cell.model.opt.timestep)):
             self.cell.step(q)
-
-    def connect(self) -> None:
-        """Start accepting commands."""
-        self._connected = True
-
-    def disconnect(self) -> None:
-        """Stop; the arm holds where it is."""
-        self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        """Whether commands are accepted."""
-        return self._connected
 
     def read_state(self) -> np.ndarray:
         """The arm's joints [rad], as the world has them."""

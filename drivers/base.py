@@ -201,3 +201,25 @@ class SessionDriver(Driver):
     def is_connected(self) -> bool:
         """Whether the session is open."""
         return self._session is not None
+
+
+class LocalDriver(Driver):
+    """A driver whose arm lives in this process (the mock, the simulated cell's).
+
+    Connecting only makes it accept commands; disconnected, the arm holds where it is.
+    """
+
+    _connected = False
+
+    def connect(self) -> None:
+        """Start accepting commands."""
+        self._connected = True
+
+    def disconnect(self) -> None:
+        """Stop accepting commands; the arm holds its position."""
+        self._connected = False
+
+    @property
+    def is_connected(self) -> bool:
+        """Whether commands are accepted."""
+        return self._connected

@@ -14,12 +14,12 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from .base import Driver
+from .base import LocalDriver
 from .hand import FINGER_VELOCITY, HAND_OPEN, HandCommand, proximal_angle, validate_hand
 from .limits import LARM_LIMITS, JointLimit
 
 
-class MockDriver(Driver):
+class MockDriver(LocalDriver):
     """Simulated arm behind the driver interface.
 
     Args:
@@ -54,21 +54,7 @@ class MockDriver(Driver):
         self.hand_command = HandCommand(hand, 100.0)
         self.tau, self.dt, self.noise = tau, 1.0 / rate_hz, noise
         self._rng = np.random.default_rng(seed)
-        self._connected = False
         self.time = 0.0
-
-    def connect(self) -> None:
-        """Start accepting commands."""
-        self._connected = True
-
-    def disconnect(self) -> None:
-        """Stop; the arm holds its position."""
-        self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        """Whether commands are accepted."""
-        return self._connected
 
     @property
     def position(self) -> np.ndarray:
