@@ -292,7 +292,11 @@ class Cell:
             if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE and m.joint(j).name not in HAND_JOINTS
         ]  # fmt: skip
         self._hold = self.data.qpos[m.jnt_qposadr[self._followers]].copy()
+        self._arm_in_hold = [self._followers.index(m.joint(n).id) for n in ARM_JOINTS]
         self._fingers = [m.actuator(n).id for n in HAND_JOINTS]
+        # every servo but the fingers' is held at its joint's followed angle
+        self._servos = [k for k in range(m.nu) if k not in self._fingers]
+        self._servo_in_hold = [self._followers.index(m.actuator_trnid[k, 0]) for k in self._servos]
         self._finger_qpos = np.array([m.joint(n).qposadr[0] for n in HAND_JOINTS])
         objects = {m.body(o.id).id: o.id for o in world.objects}
         self._owner = {  # a geom's object, "table", or None for the robot's and the board's
@@ -330,15 +334,12 @@ class Cell:
         """One physics step with the arm moved to ``arm_q`` [rad] along the way."""
         m, d = self.model, self.data
         hold = self._hold.copy()
-        where = [self._followers.index(m.joint(n).id) for n in ARM_JOINTS]
-        before = hold[where].copy()
-        hold[where] = arm_q
+        before = hold[self._arm_in_hold].copy()
+        hold[self._arm_in_hold] = arm_q
         d.qpos[m.jnt_qposadr[self._followers]] = hold
         d.qvel[m.jnt_dofadr[self._followers]] = 0.0
         d.qvel[self._arm_dof] = (np.asarray(arm_q) - before) / m.opt.timestep
-        for k in range(m.nu):
-            if k not in self._fingers:
-                d.ctrl[k] = hold[self._followers.index(m.actuator_trnid[k, 0])]
+        d.ctrl[self._servos] = hold[self._servo_in_hold]
         mujoco.mj_step(m, d)
         self._hold = hold
         self.time += m.opt.timestep
