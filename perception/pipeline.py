@@ -198,11 +198,9 @@ def _centred_on_objects(
     of the span of the fitted objects' footprints goes there instead (fits, not points: the
     robot's own arm, which no self-filter removes without a pose, is no fit).
     """
-    if not fits:
-        return table, fits
-    reach = [np.abs(np.asarray(f.size[:2])) / 2 for f in fits]  # upright boxes' half-extents
-    lo = np.min([f.center[:2] - np.max(r) for f, r in zip(fits, reach, strict=True)], axis=0)
-    hi = np.max([f.center[:2] + np.max(r) for f, r in zip(fits, reach, strict=True)], axis=0)
+    reach = np.array([max(f.size[:2]) / 2 for f in fits])[:, None]  # each fit's half-extent
+    centres = np.array([f.center[:2] for f in fits])
+    lo, hi = (centres - reach).min(axis=0), (centres + reach).max(axis=0)
     shift = np.asarray(centre) - (lo + hi) / 2
     T = table.world_T_camera.copy()
     T[:2, 3] += shift

@@ -19,7 +19,7 @@ import numpy as np
 
 from perception import SceneObject
 from perception.geometry import yaw_matrix
-from perception.roles import TargetChoice, refusal
+from perception.roles import GRASP_WIDTH, refusal
 
 from .errors import UnreachableError
 from .ik import solve_ik
@@ -93,7 +93,7 @@ def goal_pose(world: World, kin: ArmKinematics, standoff: float | None = None) -
     target = world.scene.target
     standoff = goal_height(target) if standoff is None else standoff
     index = world.scene.objects.index(target)
-    why = refusal(target.kind, target.extents, target.fit, TargetChoice().max_width)
+    why = refusal(target.kind, target.extents, target.fit, GRASP_WIDTH)
     if why is not None:
         raise UnreachableError(f"objects[{index}] ({target.id}): the hand cannot take it: {why}")
     current = world.camera_pose()
