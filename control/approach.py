@@ -101,13 +101,10 @@ def _path(world: World, kin: ArmKinematics, a: np.ndarray, b: np.ndarray, seed: 
     return [a, b] if _segment_free(world, a, b) else _rrt(world, kin, a, b, seed)
 
 
-def _free_ends(world: World, a: np.ndarray, b: np.ndarray) -> bool:
-    """Whether neither end of a path touches anything (in the world as it is padded)."""
-    for q in (a, b):
-        world.set_arm(q)
-        if world.robot_contacts():
-            return False
-    return True
+def _touching(world: World, q: np.ndarray) -> list[tuple[str, str, float]]:
+    """What the arm at ``q`` touches in the twin (as it is padded)."""
+    world.set_arm(q)
+    return world.robot_contacts()
 
 
 def plan_approach(
@@ -124,14 +121,14 @@ def plan_approach(
     """
     home = world.arm_q
     try:
-        for name, q in (("the arm's pose", q_from), ("the servo's start", q_to)):
-            world.set_arm(q)
-            if hit := world.robot_contacts():
+        a, b = np.asarray(q_from, float), np.asarray(q_to, float)
+        for name, q in (("the arm's pose", a), ("the servo's start", b)):
+            if hit := _touching(world, q):
                 robot, other, d = hit[0]
                 raise ApproachContact(f"{name} touches: {robot} on {other} ({d * 1000:.1f} mm)")
-        a, b = np.asarray(q_from, float), np.asarray(q_to, float)
         with world.padded(CLEARANCE):  # a start or end within it: planned without
-            path = _path(world, kin, a, b, seed) if _free_ends(world, a, b) else []
+            ends_clear = not any(_touching(world, q) for q in (a, b))
+            path = _path(world, kin, a, b, seed) if ends_clear else []
         path = path or _path(world, kin, a, b, seed)
         if not path or not all(_segment_free(world, p, q) for p, q in itertools.pairwise(path)):
             raise ApproachError(
