@@ -198,12 +198,10 @@ def score(frame, labels: np.ndarray, shapes: dict, p: Perceived) -> dict:
     on = [k for k in objects if k not in held]
     share = {k: holds[:, mine[k]].mean(axis=1) if len(p.fits) else np.zeros(0) for k in on}
     several = [i for i in range(len(p.fits)) if sum(share[k][i] >= SEVERAL for k in on) >= 2]
+    labelled = [lab[h & (lab > 0)] for h in holds]  # each fit's labelled points' labels
     rows = []
     for k in on:
-        others = [
-            float((~np.isin(lab[h], k) & (lab[h] > 0)).sum() / max(1, h.sum()))
-            for h in (holds[i] & (lab > 0) for i in range(len(p.fits)))
-        ]
+        others = [float((~np.isin(held, k)).sum() / max(1, len(held))) for held in labelled]
         once = [i for i in range(len(p.fits)) if share[k][i] >= HOLDS and others[i] <= OTHERS]
         if any(share[k][i] >= SEVERAL for i in several):
             verdict = "merged"
