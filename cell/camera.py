@@ -1,4 +1,4 @@
-"""The cell's RGB-D camera: a D400-class sensor at a fixed pose, seen in the cell's own world.
+"""The cell's RGB-D camera: a D400-class sensor at the world's fixed pose, in the cell's own world.
 
 Depth as an active stereo camera reports it: the error grows with the square of the range,
 sigma = z^2 s / (f B) (subpixel s = 0.08 px, baseline B = 50 mm, f the focal length in pixels),
@@ -23,9 +23,6 @@ from perception.files import staged_folder, write_json
 
 from .world import CAMERA, Cell, build
 
-#: Where the camera stands unless told otherwise: across the table, looking back at HIRO.
-POSITION = (1.00, 0.10, 0.40)  # [m], WAIST
-LOOK_AT = (0.40, 0.10, -0.12)
 FOVY = 42.5  # [deg]: a D435's colour imager at 640x480
 
 
@@ -103,8 +100,8 @@ def sensor_colour(rgb: np.ndarray, rng: np.random.Generator, n: Noise) -> np.nda
 def snapshot(
     cell: Cell,
     out: Path,
-    width: int = 640,
-    height: int = 480,
+    width: int = 1280,
+    height: int = 720,
     pose: np.ndarray | None = None,
     seed: int = 0,
     tell_pose: bool = False,
@@ -115,7 +112,8 @@ def snapshot(
     ``camera.json`` holds the intrinsics and the depth scale, and the pose (OpenCV axes) only
     with ``tell_pose``: a stack that must calibrate is not told.
     """
-    pose = look_at(POSITION, LOOK_AT) if pose is None else pose
+    placed = cell.spec.camera
+    pose = look_at(placed.position, placed.look_at) if pose is None else pose
     noise = noise or Noise()
     rng = np.random.default_rng(seed)
     rgb, depth = render(cell, pose, width, height)

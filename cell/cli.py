@@ -118,8 +118,8 @@ def snapshot(
     out: Annotated[Path, typer.Option(help="scene folder to write (replaced)")],
     world: WorldOpt = None,
     seed: SeedOpt = None,
-    width: Annotated[int, typer.Option(help="image width [px]: 640 or 1280")] = 640,
-    height: Annotated[int, typer.Option(help="image height [px]: 480 or 720")] = 480,
+    width: Annotated[int, typer.Option(help="image width [px]: 1280 or 640")] = 1280,
+    height: Annotated[int, typer.Option(help="image height [px]: 720 or 480")] = 720,
     noise_seed: Annotated[int, typer.Option(help="seed of the sensor's noise")] = 0,
     tell_pose: Annotated[
         bool, typer.Option(help="write the camera's true pose into camera.json")
@@ -130,8 +130,10 @@ def snapshot(
 ) -> None:
     """One frame of the cell's RGB-D camera, the world at rest, as a scene folder.
 
-    The camera stands across the table looking back at HIRO; its pose is in camera.json only
-    with --tell-pose (a rehearsal without calibration).
+    The camera stands where the world places it, across the table looking back at HIRO; at
+    1280x720 it sees the whole table, at 640x480 (the same vertical field, cropped to 4:3)
+    only its middle. Its pose is in camera.json only with --tell-pose (a rehearsal without
+    calibration).
 
     Examples:
         cell snapshot --world world.json --out runs/cellframe --tell-pose

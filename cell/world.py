@@ -13,9 +13,12 @@ A world file (JSON) lists the table and the objects::
      "objects": [{"id": "box", "shape": "box", "size": [0.04, 0.08, 0.05],
                   "position": [0.40, 0.10], "yaw_deg": 20, "mass": 0.1, "friction": 1.0}]}
 
-Shapes: ``box`` (size), ``cylinder`` (radius, height) and ``mug`` (radius, height: an open
-cylinder of wall segments on a base, with a handle), each standing on the table (or, with
-``"on": ID``, on that object).
+Shapes: ``box`` (size), ``cylinder`` (radius, height) and four that are neither (radius,
+height): ``mug`` (an open cylinder of wall segments on a base, with a handle), ``bottle`` (a
+body, a shoulder and a neck), ``bowl`` (a flared open wall on a narrow base, ``radius`` its
+rim) and ``can`` (a tapered can, narrowing to TAPER of its base radius at the top), each
+standing on the table (or, with ``"on": ID``, on that object). ``camera`` places the cell's
+RGB-D camera and ``look`` sets the light and the table's colour.
 """
 
 from __future__ import annotations
@@ -44,7 +47,9 @@ FINGER_TORQUE = 1.0
 PAD_LENGTH, PAD_THICKNESS, PAD_WIDTH = 0.026, 0.007, 0.014
 #: Inertia added to every joint that follows a trajectory [kg m^2]: no contact moves it.
 FOLLOWER_ARMATURE = 1e4
-MUG_WALL, MUG_SEGMENTS = 0.004, 16  # [m], segments of the mug's wall
+MUG_WALL, MUG_SEGMENTS = 0.004, 16  # [m], segments of a mug's or a bowl's wall
+TAPER = 0.75  # a tapered can's top radius, of its base radius
+BOWL_BASE = 0.55  # a bowl's base radius, of its rim radius
 CAMERA = "rgbd"  # the cell's RGB-D camera, when a model is built with it
 TOUCH = 0.0  # any penetration of a free object is a touch: pushed, it barely sinks in [m]
 
@@ -65,7 +70,7 @@ class ObjectSpec(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     id: str = Field(min_length=1)
-    shape: Literal["box", "cylinder", "mug"]
+    shape: Literal["box", "cylinder", "mug", "bottle", "bowl", "can"]
     size: tuple[Length, Length, Length] | None = None
     radius: Length | None = None
     height: Length | None = None
@@ -89,6 +94,27 @@ class BoardPlacement(BaseModel):
     yaw_deg: float = Field(0.0, description="its x axis from WAIST x [deg]")
 
 
+class CameraPlacement(BaseModel):
+    """Where the cell's RGB-D camera stands (WAIST) and the point it looks at [m]."""
+
+    model_config = ConfigDict(extra="forbid")
+    position: tuple[float, float, float] = (1.00, 0.06, 0.40)  # across the table
+    look_at: tuple[float, float, float] = (0.40, 0.07, -0.12)  # back at HIRO
+
+
+Unit = Annotated[float, Field(ge=0.0, le=1.0)]
+
+
+class Look(BaseModel):
+    """The light and the table's colour the camera sees the world in."""
+
+    model_config = ConfigDict(extra="forbid")
+    light_position: tuple[float, float, float] = (0.4, 0.0, 2.0)
+    light: Unit = 0.6  # its diffuse grey level
+    ambient: Unit = 0.1
+    table_rgba: tuple[Unit, Unit, Unit, Unit] = (0.5, 0.5, 0.5, 1.0)
+
+
 class WorldSpec(BaseModel):
     """A world file."""
 
@@ -96,6 +122,8 @@ class WorldSpec(BaseModel):
     table: TableSpec = TableSpec()
     objects: list[ObjectSpec] = Field(default_factory=list)
     board: BoardPlacement | None = None
+    camera: CameraPlacement = CameraPlacement()
+    look: Look = Look()
 
 
 class WorldError(ValueError):
@@ -159,15 +187,17 @@ def _add_object(spec: mujoco.MjSpec, o: ObjectSpec, z: float) -> None:
         r, h = o.radius, o.height
         if o.shape == "cylinder":
             geoms.append(body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[r, h / 2, 0]))
+        elif o.shape == "can":
+            geoms.append(_can(spec, body, f"{o.id}/can", r, h))
         else:
-            geoms += _mug(body, r, h)
+            geoms += {"mug": _mug, "bottle": _bottle, "bowl": _bowl}[o.shape](body, r, h)
     for g in geoms:  # its friction, not the pads' or the table's, decides its contacts
         g.condim, g.friction, g.priority = 4, [o.friction, 0.005, 0.0001], 1
         g.solref = [0.002, 1.0]
         g.rgba = list(o.rgba)
-    total = sum(_volume(g) for g in geoms)
+    total = sum(_volume(g, o) for g in geoms)
     for g in geoms:
-        g.mass = o.mass * _volume(g) / total
+        g.mass = o.mass * _volume(g, o) / total
 
 
 def _mug(body: mujoco.MjsBody, r: float, h: float) -> list:
@@ -198,12 +228,65 @@ def _mug(body: mujoco.MjsBody, r: float, h: float) -> list:
     return geoms
 
 
-def _volume(g) -> float:
+def _bottle(body: mujoco.MjsBody, r: float, h: float) -> list:
+    """A bottle: a body 70 % of its height, a shoulder and a neck (origin at mid-height)."""
+    parts = ((r, 0.0, 0.7), (0.6 * r, 0.7, 0.1), (0.35 * r, 0.8, 0.2))  # radius, from, height
+    return [
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[radius, part * h / 2, 0],
+                      pos=[0, 0, -h / 2 + (start + part / 2) * h])
+        for radius, start, part in parts
+    ]  # fmt: skip
+
+
+def _bowl(body: mujoco.MjsBody, r: float, h: float) -> list:
+    """An open bowl: a base BOWL_BASE of the rim and a wall flaring out to the rim."""
+    base = BOWL_BASE * r
+    geoms = [
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[base, MUG_WALL / 2, 0],
+                      pos=[0, 0, -h / 2 + MUG_WALL / 2])
+    ]  # fmt: skip
+    tilt = math.atan2(r - base, h)  # of the wall from the vertical
+    half_chord = r * math.tan(math.pi / MUG_SEGMENTS) + MUG_WALL / 2
+    for k in range(MUG_SEGMENTS):
+        a = 2 * math.pi * k / MUG_SEGMENTS
+        mid = (base + r) / 2 - MUG_WALL / 2
+        turn, lean = np.zeros(4), np.zeros(4)
+        mujoco.mju_axisAngle2Quat(turn, [0, 0, 1], a)
+        mujoco.mju_axisAngle2Quat(lean, [0, 1, 0], tilt)
+        quat = np.zeros(4)
+        mujoco.mju_mulQuat(quat, turn, lean)
+        geoms.append(
+            body.add_geom(
+                type=mujoco.mjtGeom.mjGEOM_BOX,
+                size=[MUG_WALL / 2, half_chord, h / 2 / math.cos(tilt)],
+                pos=[mid * math.cos(a), mid * math.sin(a), 0],
+                quat=quat,
+            )
+        )
+    return geoms
+
+
+def _can(spec: mujoco.MjSpec, body: mujoco.MjsBody, name: str, r: float, h: float):
+    """A tapered can: a convex mesh ``name`` from radius ``r`` at its base to TAPER r at its top."""
+    ring = [
+        (radius * math.cos(a), radius * math.sin(a), z)
+        for radius, z in ((r, -h / 2), (TAPER * r, h / 2))
+        for a in np.linspace(0, 2 * math.pi, 24, endpoint=False)
+    ]
+    spec.add_mesh(name=name, uservert=np.ravel(ring).tolist())
+    return body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name)
+
+
+def _volume(g, o: ObjectSpec) -> float:
+    """A geom's volume [m^3], for the object's mass to be shared by volume."""
     s = g.size
     if g.type == mujoco.mjtGeom.mjGEOM_BOX:
         return 8 * s[0] * s[1] * s[2]
     if g.type == mujoco.mjtGeom.mjGEOM_CYLINDER:
         return math.pi * s[0] ** 2 * 2 * s[1]
+    if g.type == mujoco.mjtGeom.mjGEOM_MESH:  # the can: a frustum
+        r, h = float(o.radius or 0.0), float(o.height or 0.0)
+        return math.pi * h / 3 * r * r * (1 + TAPER + TAPER**2)
     return math.pi * s[0] ** 2 * 0.03  # a handle's capsule, about 3 cm long
 
 
@@ -213,7 +296,7 @@ def build(
     """The cell's MuJoCo model of ``world``, and HIRO's home pose by joint name [rad].
 
     With ``camera`` (a 4x4 pose in MuJoCo axes, fovy [deg], width, height [px]) the model holds
-    the cell's RGB-D camera as CAMERA, a light and a floor to see by.
+    the cell's RGB-D camera as CAMERA, and the world's light and a floor to see it by.
 
     Raises:
         WorldError: an object without its dimensions, or standing on one that is not there.
@@ -228,7 +311,13 @@ def build(
         mujoco.mju_mat2Quat(quat, np.ascontiguousarray(pose[:3, :3]).ravel())
         spec.worldbody.add_camera(name=CAMERA, pos=pose[:3, 3].tolist(), quat=quat, fovy=fovy)
         spec.visual.global_.offwidth, spec.visual.global_.offheight = width, height
-        spec.worldbody.add_light(pos=[0.4, 0.0, 2.0], dir=[0, 0, -1], diffuse=[0.6, 0.6, 0.6])
+        look = world.look
+        spec.visual.headlight.ambient = [look.ambient] * 3
+        spec.worldbody.add_light(
+            pos=list(look.light_position), dir=[0.4 - look.light_position[0],
+            0.1 - look.light_position[1], -0.12 - look.light_position[2]],
+            diffuse=[look.light] * 3,
+        )  # fmt: skip
         spec.worldbody.add_geom(
             type=mujoco.mjtGeom.mjGEOM_PLANE, size=[2, 2, 1], pos=[0.3, 0, -0.97],
             rgba=[0.3, 0.32, 0.35, 1],
@@ -241,7 +330,7 @@ def build(
         name="table", type=mujoco.mjtGeom.mjGEOM_BOX,
         size=[t.size[0] / 2, t.size[1] / 2, 0.02], pos=[*t.center, t.height - 0.02],
     )  # fmt: skip
-    table.friction = [0.8, 0.005, 0.0001]
+    table.friction, table.rgba = [0.8, 0.005, 0.0001], list(world.look.table_rgba)
     if world.board is not None:
         b = world.board
         z = t.height + BOARD_THICKNESS

@@ -82,9 +82,7 @@ def test_the_world_counts_what_the_robot_touches_but_the_target() -> None:
         collisions = arm.truth()["collisions"]
         assert (collisions["steps"] > 0) == hits, collisions
         if hits:
-            assert collisions["worst_mm"] > 0 and all(
-                "on other" in p for p in collisions["pairs"]
-            )
+            assert collisions["worst_mm"] > 0 and all("on other" in p for p in collisions["pairs"])
 
 
 def test_a_mock_hand_is_unsensed_whatever_it_reports() -> None:
@@ -203,7 +201,8 @@ def test_a_scripted_world_is_calibrated_perceived_and_picked(tmp_path: Path) -> 
     pick --driver sim` against `cell serve` of the same world grasps it, and the world's report
     says the target rose with the hand while nothing else moved.
     """
-    from cell.camera import LOOK_AT, POSITION, look_at
+    from cell.camera import look_at
+    from cell.world import CameraPlacement
     from perception.calibration import load_calibration
     from perception.charuco import pose_error
 
@@ -231,7 +230,7 @@ def test_a_scripted_world_is_calibrated_perceived_and_picked(tmp_path: Path) -> 
     proc = _run("twin.cli", "calibrate", "--rgbd", str(frame), "--board-origin", "0.22,0.45,0",
                 "--out", str(cal))  # fmt: skip
     assert proc.returncode == 0, proc.stderr
-    truth = look_at(POSITION, LOOK_AT)
+    truth = look_at(CameraPlacement().position, CameraPlacement().look_at)
     truth[:3, 1:3] *= -1  # OpenCV axes
     mm, deg = pose_error(truth, load_calibration(cal).world_T_camera)
     assert mm < 2.0 and deg < 0.2, (mm, deg)
@@ -261,35 +260,65 @@ def test_a_scripted_world_is_calibrated_perceived_and_picked(tmp_path: Path) -> 
         assert np.linalg.norm(moved) < 0.002, (oid, moved)
 
 
-def test_random_worlds_are_the_same_per_seed_apart_and_clear_of_the_board() -> None:
-    """20 seeds: the same world twice, its objects apart and off the board.
+def test_random_worlds_are_the_same_per_seed_apart_seen_and_at_rest() -> None:
+    """20 seeds: the same world twice, its objects apart, off the board, seen and at rest.
 
-    Footprints (enclosing discs) stay 3 cm apart unless two boxes touch face to face; the
-    target is white and first; nothing lies over the board's rectangle.
+    Footprints (enclosing discs) stay 3 cm apart unless two boxes touch face to face or one
+    stands on the other (80 mm tall at most); the target is white and first; nothing lies over
+    the board's rectangle; every object's enclosing box and the board project inside the
+    world's 1280x720 camera image; after 0.8 s of physics nothing has moved 2 mm or tilted 1
+    deg. Every shape is drawn, and stacks.
     """
+    from cell.camera import focal, look_at
     from cell.random_world import random_world
+    from cell.world import Cell
 
     def disc(o) -> float:
         if o.shape == "box":
             return float(np.hypot(*o.size[:2]) / 2)
         return o.radius + (0.03 if o.shape == "mug" else 0.0)
 
-    shapes = set()
+    def pixels(w, points: list) -> np.ndarray:
+        T, f = look_at(w.camera.position, w.camera.look_at), focal(720)
+        cam = (np.asarray(points) - T[:3, 3]) @ T[:3, :3]  # MuJoCo camera axes, looks along -z
+        return np.column_stack(
+            [f * cam[:, 0] / -cam[:, 2] + 639.5, -f * cam[:, 1] / -cam[:, 2] + 359.5]
+        )
+
+    shapes, stacked = set(), 0
     for seed in range(20):
         w = random_world(seed)
         assert w == random_world(seed)
         assert w.objects[0].id == "target" and w.objects[0].rgba[:3] == (0.95, 0.95, 0.95)
+        corners = [(x, y, w.table.height) for x in (0.22, 0.50) for y in (0.25, 0.45)]
         for i, a in enumerate(w.objects):
             shapes.add(a.shape)
             x, y = a.position
-            assert not (x - disc(a) < 0.50 and y + disc(a) > 0.25), (seed, a.id)  # the board
+            r = disc(a)
+            assert not (x - r < 0.50 and y + r > 0.25), (seed, a.id)  # the board
+            corners += [(x + dx, y + dy, w.table.height + z) for dx in (-r, r)
+                        for dy in (-r, r) for z in (0.0, 0.08)]  # fmt: skip
             for b in w.objects[i + 1 :]:
+                if b.on == a.id:
+                    stacked += 1
+                    assert a.tall() + b.tall() <= 0.08 + 1e-9 and b.position == a.position
+                    continue
                 d = float(np.hypot(a.position[0] - b.position[0], a.position[1] - b.position[1]))
                 face_to_face = (
                     a.shape == b.shape == "box" and abs(a.position[0] - b.position[0]) < 1e-9
                 )
                 assert face_to_face or d > disc(a) + disc(b) + 0.029, (seed, a.id, b.id)
-    assert shapes == {"box", "cylinder", "mug"}
+        uv = pixels(w, corners)
+        assert (uv > 0).all() and (uv[:, 0] < 1279).all() and (uv[:, 1] < 719).all(), seed
+        cell = Cell(w)
+        start = {o.id: cell.pose(o.id) for o in w.objects}
+        for _ in range(800):
+            cell.step(cell.arm_q)
+        for o in w.objects:
+            now = cell.pose(o.id)
+            tilt = np.degrees(2 * np.arccos(min(1.0, abs(float(np.dot(now[3:], start[o.id][3:]))))))
+            assert np.linalg.norm(now[:3] - start[o.id][:3]) < 0.002 and tilt < 1.0, (seed, o.id)
+    assert shapes == {"box", "cylinder", "mug", "bottle", "bowl", "can"} and stacked > 0
 
 
 @pytest.mark.slow  # `make test-all`: the scripted world above runs the same chain in the suite
