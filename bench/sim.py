@@ -27,7 +27,7 @@ def table(result: dict) -> str:
     lines = [
         f"simulated cell, {s['sessions']} sessions from seed {result['seed']} (learned servo)",
         f"  {'seed':>6} {'stack says':>14} {'world: rose mm':>14} {'cal mm':>7} {'cal deg':>7} "
-        f"{'pick s':>6}",
+        f"{'pre mm':>6} {'pre deg':>7} {'pick s':>6}",
     ]
     for r in result["rows"]:
         rose = f"{r['rose_mm']:.1f}" if "rose_mm" in r else "-"
@@ -36,16 +36,25 @@ def table(result: dict) -> str:
             if "calibration_error_mm" in r
             else ("-", "-")
         )
+        pre = (
+            (f"{r['pregrasp_error_mm']:.2f}", f"{r['pregrasp_error_deg']:.2f}")
+            if "pregrasp_error_mm" in r
+            else ("-", "-")
+        )
         secs = f"{r['pick_seconds']:.1f}" if r.get("pick_seconds") is not None else "-"
         lines.append(
-            f"  {r['seed']:6d} {r['status']:>14} {rose:>14} {cal[0]:>7} {cal[1]:>7} {secs:>6}"
+            f"  {r['seed']:6d} {r['status']:>14} {rose:>14} {cal[0]:>7} {cal[1]:>7} "
+            f"{pre[0]:>6} {pre[1]:>7} {secs:>6}"
         )
     lines += [
         f"  grasped {s['grasped']}/{s['sessions']} (the world's target rose >= 45 mm), "
         f"collisions {s['collisions']}, missed "
         f"{s['missed']} ({s['missed_detected']} detected), false alarms {s['false_alarms']}",
         f"  calibration median {s['calibration_error_mm']:.2f} mm / "
-        f"{s['calibration_error_deg']:.3f} deg; pick median {s['pick_seconds_median']:.1f} s "
+        f"{s['calibration_error_deg']:.3f} deg; world pre-grasp error median "
+        f"{s['world_pregrasp_error_mm']:.2f} mm / {s['world_pregrasp_error_deg']:.2f} deg "
+        "(calibration, perception and servo together)",
+        f"  pick median {s['pick_seconds_median']:.1f} s "
         "robot time, compute the arm waits for "
         f"{s['compute_seconds_median']:.2f} s",
     ]

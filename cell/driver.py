@@ -40,6 +40,9 @@ class CellDriver(LocalDriver):
         self.cell.command_fingers(proximal_angle(self.hand_command.width), 100.0)
         self._settle(np.asarray(initial, float))
         self._start = {o.id: self.cell.pose(o.id) for o in world.objects}
+        #: Each hand command as the world saw it: when, the width and effort, where the wrist
+        #: camera and the target were.
+        self.hand_log: list[dict] = []
 
     def _settle(self, q: np.ndarray, seconds: float = 0.3) -> None:
         """Let the objects come to rest on the table with the arm at ``q``."""
@@ -63,6 +66,15 @@ class CellDriver(LocalDriver):
         self.require_connected()
         self.hand_command = validate_hand(width, effort)
         self.cell.command_fingers(proximal_angle(width), effort)
+        self.hand_log.append(
+            {
+                "time_s": self.cell.time,
+                "width": width,
+                "effort": effort,
+                "wrist_cam": self.cell.site_pose("wrist_cam").tolist(),
+                "target": self.cell.pose("target").tolist() if "target" in self._start else None,
+            }
+        )
         return self.hand_command
 
     def read_hand(self) -> np.ndarray:
@@ -83,15 +95,19 @@ class CellDriver(LocalDriver):
             self.cell.step(self._arm.position)
 
     def truth(self) -> dict:
-        """The world's truth: each object's start and pose now, how far it rose, the collisions.
+        """The world's truth: each object's shape, start and pose now, its rise, the collisions.
 
-        Poses are [m, w x y z], the rise [mm]; collisions are the robot's contacts with the
-        table or an object other than the target.
+        Poses are [m, w x y z], extents [m], the rise [mm]; collisions are the robot's contacts
+        with the table or an object other than the target, and the target's with other
+        objects; ``hand_commands`` is :attr:`hand_log`.
         """
         out = {}
+        specs = {o.id: o for o in self.cell.spec.objects}
         for oid, start in self._start.items():
             now = self.cell.pose(oid)
             out[oid] = {
+                "shape": specs[oid].shape,
+                "extents": list(specs[oid].extents()),
                 "start": start.tolist(),
                 "now": now.tolist(),
                 "rose_mm": float((now[2] - start[2]) * 1000),
@@ -105,4 +121,5 @@ class CellDriver(LocalDriver):
                 "worst_mm": max((h[2] for h in hits), default=0.0) * 1000,
                 "pairs": sorted({f"{robot} on {other}" for robot, other, _ in hits}),
             },
+            "hand_commands": self.hand_log,
         }

@@ -85,6 +85,13 @@ class ObjectSpec(BaseModel):
         """Its height [m]."""
         return self.size[2] if self.shape == "box" and self.size else float(self.height or 0.0)
 
+    def extents(self) -> tuple[float, float, float]:
+        """Its bounding box in its own frame [m] (a mug's without the handle)."""
+        if self.shape == "box" and self.size:
+            return self.size
+        r = float(self.radius or 0.0)
+        return (2 * r, 2 * r, self.tall())
+
 
 class BoardPlacement(BaseModel):
     """A ChArUco board (perception.charuco's default) lying face up on the table."""
@@ -395,8 +402,9 @@ class Cell:
         self._robot = {
             g for g in range(m.ngeom) if m.geom_bodyid[g] != 0 and m.geom_bodyid[g] not in objects
         }
-        #: Robot contacts with the table or an object other than the target, deeper than
-        #: TOUCH [m]: (robot geom, other, depth) of each physics step that had one.
+        #: Robot contacts with the table or an object other than the target, and the target's
+        #: with other objects, deeper than TOUCH [m]: (robot geom or "target", other, depth)
+        #: of each physics step that had one.
         self.collisions: list[tuple[str, str, float]] = []
         self.time = 0.0
         mujoco.mj_forward(m, self.data)
@@ -435,17 +443,39 @@ class Cell:
         self._record_contacts()
 
     def _record_contacts(self) -> None:
-        """Note the step's deepest robot contact with anything but the target."""
+        """Note the step's deepest unwanted contact.
+
+        That is one of the robot with the table or an object other than the target, or of the
+        target with another object (it was pushed into it, or dragged across it).
+        """
         d, worst = self.data, None
         for k in range(d.ncon):
             a, b, depth = int(d.contact.geom1[k]), int(d.contact.geom2[k]), -d.contact.dist[k]
-            if depth <= TOUCH or (a in self._robot) == (b in self._robot):
+            if depth <= TOUCH:
                 continue
-            robot, other = (a, b) if a in self._robot else (b, a)
-            if self._owner[other] not in (None, "target") and (worst is None or depth > worst[2]):
-                worst = (self.model.geom(robot).name, self._owner[other], float(depth))
+            if (a in self._robot) != (b in self._robot):
+                robot, other = (a, b) if a in self._robot else (b, a)
+                hit = (self.model.geom(robot).name, self._owner[other])
+                if hit[1] in (None, "target"):
+                    continue
+            elif "target" in (self._owner[a], self._owner[b]):
+                other = self._owner[b] if self._owner[a] == "target" else self._owner[a]
+                if other in (None, "table", "target"):
+                    continue
+                hit = ("target", other)
+            else:
+                continue
+            if worst is None or depth > worst[2]:
+                worst = (*hit, float(depth))
         if worst is not None:
             self.collisions.append(worst)
+
+    def site_pose(self, name: str) -> np.ndarray:
+        """A site's 4x4 pose in WAIST (the wrist camera's: MuJoCo camera axes)."""
+        T = np.eye(4)
+        T[:3, :3] = self.data.site(name).xmat.reshape(3, 3)
+        T[:3, 3] = self.data.site(name).xpos
+        return T
 
     def pose(self, oid: str) -> np.ndarray:
         """An object's position [m] and quaternion [w x y z]: the world's truth."""

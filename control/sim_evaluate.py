@@ -4,7 +4,13 @@ Each session runs what a cell engineer runs, each step its own process: ``cell s
 seed's world (the camera's true pose only in the cell's report), ``twin calibrate`` from the
 board, ``twin capture`` with that calibration, then ``control pick --driver sim`` against
 ``cell serve`` of the same world. The stack never reads the world: whether the target rose
-with the hand, and where the camera truly was, come from the cell's reports alone.
+with the hand, where the camera truly was, and where the hand was against the target, come
+from the cell's reports alone.
+
+The pick commands the fingers three times: open at the start, to the grasp's pre-grasp
+width where the servo converged, and closed at the bottom of the descent. The hand's pose at
+the second is the world's pre-grasp, held against the goal the twin defines (twin.goal) for
+the target where the world had it.
 """
 
 from __future__ import annotations
@@ -18,9 +24,13 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
+from pydantic import ValidationError
 
+from perception import SceneObject
 from perception.calibration import load_calibration
 from perception.charuco import pose_error
+from perception.geometry import yaw_matrix
+from twin.goal import goal_height, grasp_yaw
 
 from .embedded import free_loopback_endpoint
 
@@ -37,6 +47,35 @@ def _run(*args: str) -> subprocess.CompletedProcess:
 def _why(proc: subprocess.CompletedProcess) -> str:
     lines = [ln.removeprefix("error: ") for ln in proc.stderr.splitlines() if ln.strip()]
     return lines[-1] if lines else f"exit {proc.returncode}"
+
+
+def pregrasp_error(report: dict) -> tuple[float, float] | None:
+    """The world's pre-grasp hand pose against the goal over the true target [mm, deg].
+
+    None when the pick stopped before the pre-grasp (fewer than two hand commands) or the
+    target no longer stood upright there. The
+    target's yaw counts modulo its symmetry: a box's two grasps across its short side, any
+    yaw about a cylinder.
+    """
+    commands = report["hand_commands"]
+    if len(commands) < 2 or commands[1]["target"] is None:
+        return None
+    wrist, pose = np.asarray(commands[1]["wrist_cam"]), commands[1]["target"]
+    t = report["objects"]["target"]
+    kind = "box" if t["shape"] == "box" else "cylinder"
+    x, y, h = t["extents"]
+    dims = {"size": (x, y, h)} if kind == "box" else {"radius": x / 2, "height": h}
+    try:
+        truth = SceneObject(
+            id="target", kind=kind, role="target", position=pose[:3], quaternion=pose[3:], **dims
+        )
+    except ValidationError:  # knocked over before the pre-grasp: no goal to hold it against
+        return None
+    current = float(np.arctan2(wrist[1, 0], wrist[0, 0]))
+    goal = np.eye(4)
+    goal[:3, :3] = yaw_matrix(grasp_yaw(truth, current))
+    goal[:3, 3] = np.add(pose[:3], (0.0, 0.0, goal_height(truth)))
+    return pose_error(goal, wrist)
 
 
 def session(seed: int, work: Path) -> dict:
@@ -79,6 +118,8 @@ def session(seed: int, work: Path) -> dict:
     result = json.loads((out / "pick.json").read_text()) if (out / "pick.json").is_file() else {}
     report = json.loads(truth.read_text())
     rose = report["objects"]["target"]["rose_mm"]
+    if (pregrasp := pregrasp_error(report)) is not None:
+        row |= {"pregrasp_error_mm": pregrasp[0], "pregrasp_error_deg": pregrasp[1]}
     row |= {
         "collisions": report["collisions"]["steps"] > 0,
         "collision_pairs": report["collisions"]["pairs"],
@@ -108,6 +149,7 @@ def summary(rows: list[dict]) -> dict:
     lost = [r for r in picked if not r["grasped"]]
     timed = [r for r in picked if r["pick_seconds"] is not None]
     cal = [r for r in rows if "calibration_error_mm" in r]
+    pre = [r for r in rows if "pregrasp_error_mm" in r]
 
     def median(key: str, of: list[dict]) -> float | None:
         return float(np.median([r[key] for r in of])) if of else None
@@ -121,6 +163,8 @@ def summary(rows: list[dict]) -> dict:
         "false_alarms": sum(r["status"] != "grasped" for r in picked if r["grasped"]),
         "calibration_error_mm": median("calibration_error_mm", cal),
         "calibration_error_deg": median("calibration_error_deg", cal),
+        "world_pregrasp_error_mm": median("pregrasp_error_mm", pre),
+        "world_pregrasp_error_deg": median("pregrasp_error_deg", pre),
         "pick_seconds_median": median("pick_seconds", timed),
         "compute_seconds_median": float(
             np.median([r["wall_seconds"] - r["pick_seconds"] for r in timed])

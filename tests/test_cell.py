@@ -333,3 +333,61 @@ def test_the_sim_evaluation_is_judged_by_the_cells_reports(tmp_path: Path) -> No
     s = json.loads(out.read_text())["summary"]
     assert (s["sessions"], s["grasped"], s["missed"], s["collisions"]) == (1, 1, 0, 0)
     assert s["calibration_error_mm"] < 2.0 and s["calibration_error_deg"] < 0.2
+
+
+def _report(shape: str, extents, pose, wrist: np.ndarray) -> dict:
+    """A cell report whose pick reached the pre-grasp with the wrist camera at ``wrist``."""
+    command = {"wrist_cam": wrist.tolist(), "target": list(pose)}
+    return {
+        "objects": {"target": {"shape": shape, "extents": list(extents)}},
+        "hand_commands": [command, command, command],
+    }
+
+
+def test_the_world_pregrasp_error_is_the_hand_against_the_goal_over_the_true_target() -> None:
+    """A box yawed 30 deg: a wrist 80 mm over it, yawed 31 deg, 2 mm off, is 2 mm / 1 deg off.
+
+    The goal's yaw is either of the two across the box's short side (its x here): 211 deg is
+    as good as 31. About a cylinder any yaw is the goal's; a 2 deg tilt is 2 deg.
+    """
+    from scipy.spatial.transform import Rotation
+
+    from control.sim_evaluate import pregrasp_error
+
+    yaw = np.radians(30)
+    pose = (0.40, 0.10, -0.095, np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2))
+    wrist = np.eye(4)
+    wrist[:3, 3] = (0.40, 0.102, -0.095 + 0.08)
+    for turn in (31, 211):
+        wrist[:3, :3] = Rotation.from_euler("z", turn, degrees=True).as_matrix()
+        mm, deg = pregrasp_error(_report("box", (0.04, 0.08, 0.05), pose, wrist))
+        assert mm == pytest.approx(2.0, abs=1e-6) and deg == pytest.approx(1.0, abs=1e-6)
+    wrist[:3, :3] = Rotation.from_euler("zx", (77, 2), degrees=True).as_matrix()
+    wrist[:3, 3] = (0.40, 0.10, -0.095 + 0.08)
+    mm, deg = pregrasp_error(_report("cylinder", (0.05, 0.05, 0.05), pose, wrist))
+    assert mm == pytest.approx(0.0, abs=1e-6) and deg == pytest.approx(2.0, abs=1e-3)
+    tall = (
+        0.40,
+        0.10,
+        -0.12 + 0.1,
+        1.0,
+        0.0,
+        0.0,
+        0.0,
+    )  # 200 mm tall: the goal 50 mm above its top
+    wrist[:3, :3], wrist[:3, 3] = np.eye(3), (0.40, 0.10, -0.12 + 0.25)
+    mm, _ = pregrasp_error(_report("box", (0.04, 0.08, 0.20), tall, wrist))
+    assert mm == pytest.approx(0.0, abs=1e-6)
+
+
+def test_the_target_against_another_object_is_a_collision() -> None:
+    """The target standing on a box touches it (a collision); standing apart, it touches nothing."""
+    from cell.world import Cell
+
+    base = {"id": "base", "shape": "box", "size": [0.06, 0.06, 0.03], "position": [0.40, -0.05]}
+    for on, expected in ((None, set()), ("base", {("target", "base")})):
+        target = {**BOX, "size": [0.04, 0.04, 0.03], "position": [0.40, -0.05 if on else 0.10]}
+        cell = Cell(WorldSpec.model_validate({"objects": [base, {**target, "on": on}]}))
+        for _ in range(200):
+            cell.step(cell.arm_q)
+        assert {(a, b) for a, b, _ in cell.collisions} == expected
