@@ -7,9 +7,10 @@ than 8 mm above the table) or the palm is just above the target, whichever comes
 hand closes with a set effort, lifts 50 mm and holds.
 
 :func:`plan_grasp` turns that into joint waypoints (inverse kinematics every 4 mm of the
-straight line, each checked collision-free in the twin). :func:`predict` runs the same
-waypoints and hand commands in the twin's physics copy (:class:`twin.grasp_physics.GraspPhysics`):
-the object must rise with the hand by at least 45 mm and not slip in the fingers.
+straight line, each checked collision-free in the twin). :func:`predict` (or
+:class:`Prediction`, half by half) runs the same waypoints and hand commands in the twin's
+physics copy (:class:`twin.grasp_physics.GraspPhysics`): the object must rise with the hand by
+at least 45 mm and not slip in the fingers.
 """
 
 from __future__ import annotations
@@ -247,22 +248,52 @@ def _in_hand(ph: GraspPhysics) -> np.ndarray:
     return np.linalg.inv(ph.hand_pose()) @ ph.object_pose()
 
 
+class Prediction:
+    """A grasp in the twin's physics copy, in two halves: down to the closed hand, then the lift.
+
+    The pick needs the first half's word before it descends and the second's before it lifts:
+    it runs :meth:`lift_and_hold` while the arm descends and closes, and waits only for the
+    first half, which the constructor runs.
+
+    Args:
+        scene: the twin's scene, or a perturbed truth.
+        plan: the grasp to run.
+    """
+
+    def __init__(self, scene: Scene, plan: GraspPlan) -> None:
+        self._plan = plan
+        ph = GraspPhysics(scene, plan.descend[0], np.array(finger_angles(HAND_OPEN)))
+        if plan.open_width != HAND_OPEN:  # the hand is open at the start: the pick waits otherwise
+            ph.set_fingers(np.array(finger_angles(plan.open_width)), 100.0)
+            ph.wait(PRESHAPE_SECONDS)
+        for q in plan.descend[1:]:
+            ph.move(q, plan.step_seconds)
+        ph.set_fingers(np.array(finger_angles(plan.close_width)), plan.effort)
+        ph.wait(CLOSE_SECONDS)
+        self._ph = ph
+
+    def collision(self) -> GraspVerdict | None:
+        """The verdict if the descent or the close touched anything but the target, else None."""
+        return _verdict(self._ph, 0.0, 0.0) if self._ph.collisions else None
+
+    def lift_and_hold(self) -> GraspVerdict:
+        """Run the lift and the hold; the whole grasp's verdict."""
+        ph, plan = self._ph, self._plan
+        z0, held = ph.object_pose()[2, 3], _in_hand(ph)
+        slip = 0.0
+        for q in [*plan.lift[1:], *[plan.lift[-1]] * round(HOLD_SECONDS / plan.step_seconds)]:
+            ph.move(q, plan.step_seconds)
+            slip = max(slip, float(np.linalg.norm(_in_hand(ph)[:3, 3] - held[:3, 3])))
+        return _verdict(ph, float(ph.object_pose()[2, 3] - z0), slip)
+
+
 def predict(scene: Scene, plan: GraspPlan) -> GraspVerdict:
     """Run ``plan`` in a physics copy of ``scene`` (the twin's, or a perturbed truth)."""
-    ph = GraspPhysics(scene, plan.descend[0], np.array(finger_angles(HAND_OPEN)))
-    if plan.open_width != HAND_OPEN:  # the hand is open at the start: the pick waits otherwise
-        ph.set_fingers(np.array(finger_angles(plan.open_width)), 100.0)
-        ph.wait(PRESHAPE_SECONDS)
-    for q in plan.descend[1:]:
-        ph.move(q, plan.step_seconds)
-    ph.set_fingers(np.array(finger_angles(plan.close_width)), plan.effort)
-    ph.wait(CLOSE_SECONDS)
-    z0, held = ph.object_pose()[2, 3], _in_hand(ph)
-    slip = 0.0
-    for q in [*plan.lift[1:], *[plan.lift[-1]] * round(HOLD_SECONDS / plan.step_seconds)]:
-        ph.move(q, plan.step_seconds)
-        slip = max(slip, float(np.linalg.norm(_in_hand(ph)[:3, 3] - held[:3, 3])))
-    rise = float(ph.object_pose()[2, 3] - z0)
+    return Prediction(scene, plan).lift_and_hold()
+
+
+def _verdict(ph: GraspPhysics, rise: float, slip: float) -> GraspVerdict:
+    """What the physics saw: a collision, a drop, a slip or a hold."""
     touching = ph.finger_contacts()
     if ph.collisions:
         c = ph.collisions[0]

@@ -1,9 +1,10 @@
 """The whole pick: approach from where the arm is, servo, final approach, close, lift, hold.
 
 Every motion goes to the driver as position commands, one per servo period, through the
-driver's safety clamp; the hand through ``send_hand``. The twin's physics copy predicts whether
-the grasp holds before the hand closes (:func:`control.grasp.predict`); on a real robot that
-prediction is what is reported, since no sensor here sees the object in the hand. At the end
+driver's safety clamp; the hand through ``send_hand``. The twin's physics copy predicts the
+grasp (:class:`control.grasp.Prediction`): the descent and the close before the arm goes down,
+the lift and the hold while it goes down and closes, before it lifts. After the close the
+fingers say what they hold (:func:`felt`): nothing, or something that slips. At the end
 of every phase the pick checks that the arm did what it was told: the measured joints where the
 phase left them (within :data:`ARM_TOLERANCE`), the fingers at the pre-grasp width before and
 after the descent, and none of its commands dropped by the driver; otherwise it stops
@@ -18,6 +19,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
 from enum import StrEnum
 from typing import NamedTuple
 
@@ -42,8 +44,8 @@ from .grasp import (
     LIFT,
     PRESHAPE_SECONDS,
     GraspVerdict,
+    Prediction,
     plan_grasp,
-    predict,
 )
 from .run_folder import PhaseRow
 from .servo import Interrupted, ServoLoop, ServoResult, ServoStatus, hold_after_interrupt
@@ -288,6 +290,7 @@ def run_pick(
         rows = [row for n, row in phases if n == name]
         return (np.asarray(rows[-1].q), np.asarray(rows[-1].command)) if rows else None
 
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="grasp-physics")
     try:
         if not open_hand and (held := held_width(driver)) is not None:
             return ended(
@@ -322,12 +325,13 @@ def run_pick(
         try:
             with driver.keep_alive(period):
                 plan = plan_grasp(world, kin, q_end, effort)
-                verdict = predict(truth or world.scene, plan)
+                prediction = Prediction(truth or world.scene, plan)
         except TwinError as err:
             return ended(PickStatus.grasp_blocked, str(err))
-        say(f"twin physics predicts: {verdict.reason}")
-        if verdict.collisions:  # never command a motion the twin sees hit something
+        if (verdict := prediction.collision()) is not None:  # never command what it sees hit
             return ended(PickStatus.grasp_blocked, verdict.reason)
+        say("twin physics: the descent and the close touch nothing but the target")
+        lifted = pool.submit(prediction.lift_and_hold)  # while the arm goes down and closes
         driver.send_hand(plan.open_width, 100.0)
         hand_mm = plan.open_width * 1000
         if at_width(driver, plan.open_width):  # open since the start: nothing to wait for
@@ -351,6 +355,14 @@ def run_pick(
                 f"twin expected the target {across * 1000:.1f} mm across; the arm is held",
             )
         say(f"fingers: {sense}" + (f" at {closed * 1000:.1f} mm" if closed is not None else ""))
+        verdict = lifted.result()
+        say(f"twin physics predicts: {verdict.reason}")
+        if verdict.collisions:
+            driver.hold()
+            return ended(
+                PickStatus.grasp_blocked,
+                f"{verdict.reason} in the lift; the hand holds the target closed, the arm is held",
+            )
         stream("lift", plan.lift[1:], hand_mm)
         say(f"lift: {LIFT * 1000:.0f} mm in {len(plan.lift) - 1} steps")
         stream("hold", [plan.lift[-1]] * _hold_steps(HOLD_SECONDS, period), hand_mm)
@@ -377,6 +389,8 @@ def run_pick(
     except KeyboardInterrupt as err:
         reason = f"stopped by the user during the {phase}; {hold_after_interrupt(driver)}"
         raise Interrupted(ended(PickStatus.interrupted, reason)) from err
+    finally:
+        pool.shutdown(wait=True)
     status = PickStatus.grasped if verdict.grasped else PickStatus.slipped
     told = (
         "unsensed: this hand cannot feel the object"
