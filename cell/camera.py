@@ -21,7 +21,7 @@ from PIL import Image
 
 from perception.files import staged_folder, write_json
 
-from .world import CAMERA, Cell, build
+from .world import CAMERA, Cell, WorldSpec, build
 
 FOVY = 42.5  # [deg]: a D435's colour imager at 640x480
 
@@ -51,50 +51,91 @@ def look_at(position, target) -> np.ndarray:
     return T
 
 
+def opencv(pose: np.ndarray) -> np.ndarray:
+    """A camera pose in OpenCV axes (as camera.json and a calibration hold it)."""
+    out = pose.copy()
+    out[:3, 1:3] *= -1  # MuJoCo's camera looks along -z with +y up; OpenCV's along +z, +y down
+    return out
+
+
 def focal(height: int, fovy: float = FOVY) -> float:
     """The focal length [px] of an image ``height`` pixels high."""
     return (height / 2) / math.tan(math.radians(fovy) / 2)
 
 
-def render(cell: Cell, pose: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-    """Colour and true planar depth [m] from a camera at ``pose`` (MuJoCo axes) in ``cell``.
+class View:
+    """The cell's world as its RGB-D camera sees it: a model with the camera, and a renderer.
 
-    The cell's world is built again with the camera in it and set to the cell's state now.
+    Built once per camera; :meth:`render` then sets the world's state and renders.
+
+    Args:
+        world: the cell's world.
+        pose: the camera's 4x4 pose (MuJoCo axes) in WAIST.
+        width, height: the image [px].
     """
-    model, _ = build(cell.spec, camera=(pose, FOVY, width, height))
-    data = mujoco.MjData(model)
-    data.qpos[:] = cell.data.qpos
-    mujoco.mj_forward(model, data)
-    with mujoco.Renderer(model, height, width) as r:
-        r.update_scene(data, camera=CAMERA)
+
+    def __init__(self, world: WorldSpec, pose: np.ndarray, width: int, height: int) -> None:
+        self.model, _ = build(world, camera=(pose, FOVY, width, height))
+        self.data = mujoco.MjData(self.model)
+        self.width, self.height = width, height
+        self._renderer = mujoco.Renderer(self.model, height, width)
+
+    def render(self, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Colour and true planar depth [m] of the world at joint positions ``qpos``."""
+        self.data.qpos[:] = qpos
+        mujoco.mj_forward(self.model, self.data)
+        r = self._renderer
+        r.disable_depth_rendering()
+        r.update_scene(self.data, camera=CAMERA)
         rgb = r.render().copy()
         r.enable_depth_rendering()
-        r.update_scene(data, camera=CAMERA)
-        depth = r.render().copy()
-    return rgb, depth
+        r.update_scene(self.data, camera=CAMERA)
+        return rgb, r.render().copy()
+
+    def close(self) -> None:
+        """Free the renderer's GL context."""
+        self._renderer.close()
+
+
+def camera_json(width: int, height: int) -> dict:
+    """The intrinsics and depth scale of an image of the cell's camera (no distortion)."""
+    f = focal(height)
+    return {
+        "width": width, "height": height, "fx": f, "fy": f,
+        "cx": (width - 1) / 2, "cy": (height - 1) / 2, "depth_scale": 1000.0,
+    }  # fmt: skip
 
 
 def sensor_depth(depth: np.ndarray, f: float, rng: np.random.Generator, n: Noise) -> np.ndarray:
-    """True planar depth [m] as the sensor reports it: uint16 millimetres, 0 = no reading."""
-    z = depth.astype(np.float64)
-    noisy = z + rng.normal(0.0, 1.0, z.shape) * z * z * n.subpixel / (f * n.baseline)
-    near = np.minimum(z, np.minimum(np.roll(z, 1, axis=1), np.roll(z, -1, axis=1)))
+    """True planar depth [m] as the sensor reports it: uint16 millimetres, 0 = no reading.
+
+    In float32 throughout: a 1280x720 frame then takes a few tens of milliseconds.
+    """
+    z = depth.astype(np.float32)
+    sigma = z * z * np.float32(n.subpixel / (f * n.baseline))
+    noisy = z + rng.standard_normal(z.shape, dtype=np.float32) * sigma
     jump = np.zeros(z.shape, dtype=bool)
     for axis in (0, 1):
         for shift in (1, -1):
             jump |= z - np.roll(z, shift, axis=axis) > n.edge_jump  # the far side of an edge
-    fly = jump & (rng.random(z.shape) < n.flying)
-    noisy[fly] = near[fly] + rng.random(int(fly.sum())) * (z[fly] - near[fly])
-    out = np.round(noisy / n.quantum) * n.quantum * 1000.0
-    out[(jump & ~fly) | (z <= 0) | (z > 6.0)] = 0
+    edge = np.flatnonzero(jump)
+    fly = edge[rng.random(edge.size) < n.flying]
+    near = np.minimum(z, np.minimum(np.roll(z, 1, axis=1), np.roll(z, -1, axis=1))).ravel()[fly]
+    flat = noisy.ravel()
+    flat[fly] = near + rng.random(fly.size, dtype=np.float32) * (z.ravel()[fly] - near)
+    out = np.rint(noisy / np.float32(n.quantum)) * np.float32(n.quantum * 1000.0)
+    hole = jump.copy()
+    hole.ravel()[fly] = False
+    out[hole | (z <= 0) | (z > 6.0)] = 0
     return np.clip(out, 0, 65535).astype(np.uint16)
 
 
 def sensor_colour(rgb: np.ndarray, rng: np.random.Generator, n: Noise) -> np.ndarray:
     """The rendered colour through an exposure, a white balance and sensor noise."""
     gain = rng.uniform(*n.exposure) * (1.0 + rng.uniform(-1, 1, 3) * n.white_balance)
-    img = rgb.astype(float) * gain + rng.normal(0.0, n.colour_noise, rgb.shape)
-    return np.clip(np.round(img), 0, 255).astype(np.uint8)
+    noise = rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(n.colour_noise)
+    img = rgb.astype(np.float32) * gain.astype(np.float32) + noise
+    return np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
 
 def snapshot(
@@ -116,18 +157,17 @@ def snapshot(
     pose = look_at(placed.position, placed.look_at) if pose is None else pose
     noise = noise or Noise()
     rng = np.random.default_rng(seed)
-    rgb, depth = render(cell, pose, width, height)
-    f = focal(height)
-    camera = {
-        "width": width, "height": height, "fx": f, "fy": f,
-        "cx": (width - 1) / 2, "cy": (height - 1) / 2, "depth_scale": 1000.0,
-    }  # fmt: skip
-    opencv = pose.copy()
-    opencv[:3, 1:3] *= -1  # MuJoCo's camera looks along -z with +y up; OpenCV's along +z, +y down
+    view = View(cell.spec, pose, width, height)
+    try:
+        rgb, depth = view.render(cell.data.qpos)
+    finally:
+        view.close()
+    camera = camera_json(width, height)
+    seen = opencv(pose)
     if tell_pose:
-        camera["T_world_camera"] = opencv.tolist()
+        camera["T_world_camera"] = seen.tolist()
     with staged_folder(out, whole=True) as stage:
         Image.fromarray(sensor_colour(rgb, rng, noise)).save(stage / "color.png")
-        Image.fromarray(sensor_depth(depth, f, rng, noise)).save(stage / "depth.png")
+        Image.fromarray(sensor_depth(depth, camera["fx"], rng, noise)).save(stage / "depth.png")
         write_json(stage / "camera.json", camera)
-    return opencv
+    return seen

@@ -74,26 +74,50 @@ def serve(
     ),
     namespace: Annotated[str, typer.Option(help="ROS namespace of the keys")] = "hiro",
     rate: Annotated[float, typer.Option(help="state rate [Hz]")] = 100.0,
+    camera: Annotated[
+        bool, typer.Option(help="publish the cell's RGB-D camera as realsense-ros does")
+    ] = False,
+    camera_namespace: Annotated[str, typer.Option(help="the camera's ROS namespace")] = "camera",
+    camera_rate: Annotated[float, typer.Option(help="the camera's frame rate [Hz]")] = 15.0,
+    camera_size: Annotated[str, typer.Option(help="its images: 1280x720 or 640x480")] = (
+        "1280x720"
+    ),
     report: Annotated[
         Path | None, typer.Option(help="write the world's truth here when stopped (JSON)")
     ] = None,
 ) -> None:
     """Serve the simulated cell until Ctrl-C or SIGTERM; physics at 1 kHz.
 
+    With --camera its RGB-D camera publishes /camera/color/image_raw,
+    /camera/aligned_depth_to_color/image_raw and /camera/color/camera_info on the same
+    router, in a process of its own.
+
     Examples:
         cell serve --world world.json --endpoint tcp/127.0.0.1:7460 --report truth.json
         control pick --driver sim --connect tcp/127.0.0.1:7460 --scene runs/cap/scene.json
+        cell serve --seed 7 --camera --camera-rate 5
+        twin capture --ros-camera /camera --ros-endpoint tcp/127.0.0.1:7447
     """
     import signal
     import threading
+    from contextlib import nullcontext
 
     from drivers.bus import bus_config
     from drivers.server import DriverServer
     from perception.files import write_json
 
     from .driver import CellDriver
+    from .ros_camera import CameraProcess
 
-    arm = CellDriver(_world(world, seed))
+    sizes = {"1280x720": (1280, 720), "640x480": (640, 480)}
+    if camera_size not in sizes:
+        print(f"error: --camera-size {camera_size}: give 1280x720 or 640x480", file=sys.stderr)
+        raise typer.Exit(2)
+    if camera_rate <= 0:
+        print(f"error: --camera-rate {camera_rate}: must be positive", file=sys.stderr)
+        raise typer.Exit(2)
+    spec = _world(world, seed)
+    arm = CellDriver(spec)
     cfg = bus_config(endpoint=endpoint, namespace=namespace)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
@@ -101,16 +125,36 @@ def serve(
     with arm:
         server = DriverServer(arm, cfg, rate_hz=rate)
         ready = threading.Event()
-
-        def announce() -> None:
-            if ready.wait(30):
-                print(f"cell {world or f'seed {seed}'} listening on {endpoint}", flush=True)
-
-        threading.Thread(target=announce, daemon=True).start()
-        server.serve(stop, ready)
+        serving = threading.Thread(target=server.serve, args=(stop, ready), name="server")
+        serving.start()
+        if not ready.wait(30):
+            stop.set()
+        lens = (
+            CameraProcess(
+                spec, cfg.model_copy(update={"namespace": camera_namespace}),
+                lambda: arm.cell.data.qpos.copy(), camera_rate, *sizes[camera_size],
+            )
+            if camera and ready.is_set()
+            else nullcontext()
+        )  # fmt: skip
+        with lens:
+            if ready.is_set():
+                seen = f", camera on /{camera_namespace.strip('/')}" if camera else ""
+                print(f"cell {world or f'seed {seed}'} listening on {endpoint}{seen}", flush=True)
+            while serving.is_alive() and not stop.wait(0.2):
+                pass
+        stop.set()
+        serving.join()
     if report is not None:
-        write_json(report, arm.truth())
+        write_json(report, arm.truth() | {"camera": {"T_world_camera": _camera_pose(spec)}})
     print(f"stopped: {dict(server.stats)}", flush=True)
+
+
+def _camera_pose(spec) -> list[list[float]]:
+    """The world's camera pose in WAIST, OpenCV axes (as camera.json and calibration hold it)."""
+    from .camera import look_at, opencv
+
+    return opencv(look_at(spec.camera.position, spec.camera.look_at)).tolist()
 
 
 @app.command()

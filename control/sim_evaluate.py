@@ -1,11 +1,11 @@
 """The pick evaluated against the simulated cell: a fresh world each session, judged by the world.
 
-Each session runs what a cell engineer runs, each step its own process: ``cell snapshot`` of the
-seed's world (the camera's true pose only in the cell's report), ``twin calibrate`` from the
-board, ``twin capture`` with that calibration, then ``control pick --driver sim`` against
-``cell serve`` of the same world. The stack never reads the world: whether the target rose
-with the hand, where the camera truly was, and where the hand was against the target, come
-from the cell's reports alone.
+Each session runs what a cell engineer runs, each step its own process: ``cell serve
+--camera`` of the seed's world (HIRO on the bus, its RGB-D camera on realsense-ros's ROS 2
+topics), ``twin calibrate --ros-camera`` from the board, ``twin capture --ros-camera`` with
+that calibration, then ``control pick --driver sim``. The stack never reads the world:
+whether the target rose with the hand, where the camera truly was, and where the hand was
+against the target, come from the cell's report alone.
 
 The pick commands the fingers three times: open at the start, to the grasp's pre-grasp
 width where the servo converged, and closed at the bottom of the descent. The hand's pose at
@@ -36,6 +36,9 @@ from .embedded import free_loopback_endpoint
 
 #: Where the cell's random worlds lay the ChArUco board (x, y, yaw of its origin corner).
 BOARD_ORIGIN = "0.22,0.45,0"
+#: The cell camera's frame rate [Hz]: what the stack reads before the pick, and light enough
+#: beside the pick on a small machine.
+CAMERA_RATE = 3.0
 #: Grasped in the world: the target rose at least this much with the hand [mm].
 MIN_RISE_MM = 45.0
 
@@ -80,34 +83,31 @@ def pregrasp_error(report: dict) -> tuple[float, float] | None:
 
 def session(seed: int, work: Path) -> dict:
     """One session of the seed's world; its row (the stack's status and the world's verdict)."""
-    world, frame, cal, cap = work / "world.json", work / "frame", work / "cal.json", work / "cap"
-    camera_truth, truth, out = work / "camera.json", work / "truth.json", work / "pick"
+    world, cal, cap = work / "world.json", work / "cal.json", work / "cap"
+    truth, out = work / "truth.json", work / "pick"
     row: dict = {"seed": seed}
-    steps = [
-        ("cell.cli", "world", "--seed", str(seed), "--out", str(world)),
-        ("cell.cli", "snapshot", "--world", str(world), "--out", str(frame),
-         "--report", str(camera_truth)),
-        ("twin.cli", "calibrate", "--rgbd", str(frame), "--board-origin", BOARD_ORIGIN,
-         "--out", str(cal)),
-        ("twin.cli", "capture", "--rgbd", str(frame), "--calibration", str(cal),
-         "--out", str(cap)),
-    ]  # fmt: skip
-    for step in steps:
-        proc = _run(*step)
-        if proc.returncode != 0:
-            return {**row, "status": f"{step[1]}-failed", "reason": _why(proc)}
-    true_pose = np.asarray(json.loads(camera_truth.read_text())["T_world_camera"])
-    mm, deg = pose_error(true_pose, load_calibration(cal).world_T_camera)
-    row |= {"calibration_error_mm": mm, "calibration_error_deg": deg}
+    made = _run("cell.cli", "world", "--seed", str(seed), "--out", str(world))
+    if made.returncode != 0:
+        return {**row, "status": "world-failed", "reason": _why(made)}
     endpoint = free_loopback_endpoint()
+    camera = ("--ros-camera", "/camera", "--ros-endpoint", endpoint)
     cell = subprocess.Popen(
         [sys.executable, "-m", "cell.cli", "serve", "--world", str(world), "--endpoint",
-         endpoint, "--report", str(truth)],
+         endpoint, "--camera", "--camera-rate", str(CAMERA_RATE), "--report", str(truth)],
         stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
     )  # fmt: skip
     try:
         if "listening" not in (cell.stdout.readline() if cell.stdout else ""):
             return {**row, "status": "cell-failed", "reason": "cell serve did not start"}
+        steps = [
+            ("twin.cli", "calibrate", *camera, "--board-origin", BOARD_ORIGIN, "--out", str(cal)),
+            ("twin.cli", "capture", *camera, "--calibration", str(cal), "--out", str(cap),
+             "--rerun", "off"),
+        ]  # fmt: skip
+        for step in steps:
+            proc = _run(*step)
+            if proc.returncode != 0:
+                return {**row, "status": f"{step[1]}-failed", "reason": _why(proc)}
         pick = _run(
             "control.cli", "pick", "--driver", "sim", "--connect", endpoint,
             "--scene", str(cap / "scene.json"), "--out", str(out), "--rerun", "off",
@@ -115,8 +115,11 @@ def session(seed: int, work: Path) -> dict:
     finally:
         cell.send_signal(signal.SIGTERM)
         cell.wait(30)
-    result = json.loads((out / "pick.json").read_text()) if (out / "pick.json").is_file() else {}
     report = json.loads(truth.read_text())
+    true_pose = np.asarray(report["camera"]["T_world_camera"])
+    mm, deg = pose_error(true_pose, load_calibration(cal).world_T_camera)
+    row |= {"calibration_error_mm": mm, "calibration_error_deg": deg}
+    result = json.loads((out / "pick.json").read_text()) if (out / "pick.json").is_file() else {}
     rose = report["objects"]["target"]["rose_mm"]
     if (pregrasp := pregrasp_error(report)) is not None:
         row |= {"pregrasp_error_mm": pregrasp[0], "pregrasp_error_deg": pregrasp[1]}

@@ -170,12 +170,12 @@ class Node:
         self._tokens = [session.liveliness().declare_token(self.node.token())]
         self._next = 1
 
-    def endpoint(self, kind: Kind, topic: str) -> Entity:
-        """Declare a publisher (MP) or subscription (MS) token of one of our topics.
+    def endpoint(self, kind: Kind, topic: str, msgtype: str | None = None) -> Entity:
+        """Declare a publisher (MP) or subscription (MS) token of a topic of our namespace.
 
-        Returns its entity (its GID).
+        ``msgtype`` defaults to our topic's (TOPIC_TYPES). Returns its entity (its GID).
         """
-        msgtype = TOPIC_TYPES[topic]
+        msgtype = msgtype or TOPIC_TYPES[topic]
         entity = self.node._replace(
             entity_id=self._next,
             kind=kind,

@@ -36,6 +36,8 @@ from .errors import MalformedMessage
 JOINT_STATE = "sensor_msgs/msg/JointState"
 JOINT_TRAJECTORY = "trajectory_msgs/msg/JointTrajectory"
 GRIPPER_COMMAND = "control_msgs/msg/GripperCommand"
+IMAGE = "sensor_msgs/msg/Image"
+CAMERA_INFO = "sensor_msgs/msg/CameraInfo"
 COMMAND_TOPIC = "larm_controller/command"
 HAND_TOPIC = "lhand_controller/command"
 STATE_TOPIC = "joint_states"
@@ -197,13 +199,13 @@ class CommandMsg(NamedTuple):
         return self.points[-1].time_from_start
 
 
-def _header(ts, stamp_ns: int, distro: str):
+def _header(ts, stamp_ns: int, distro: str, frame_id: str = ""):
     t = ts.types["builtin_interfaces/msg/Time"](
         sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000
     )
     if distro in ROS1:
-        return ts.types["std_msgs/msg/Header"](seq=0, stamp=t, frame_id="")
-    return ts.types["std_msgs/msg/Header"](stamp=t, frame_id="")
+        return ts.types["std_msgs/msg/Header"](seq=0, stamp=t, frame_id=frame_id)
+    return ts.types["std_msgs/msg/Header"](stamp=t, frame_id=frame_id)
 
 
 def _serialize(msg, msgtype: str, distro: str) -> bytes:
@@ -273,6 +275,41 @@ def encode_trajectory(
         points=[point(p, t) for p, t in points],
     )
     return _serialize(msg, JOINT_TRAJECTORY, distro)
+
+
+def encode_image(
+    image: np.ndarray, encoding: str, stamp_ns: int, frame_id: str, distro: str = "jazzy"
+) -> bytes:
+    """CDR bytes of a sensor_msgs/msg/Image: ``rgb8`` (H, W, 3) uint8 or ``16UC1`` (H, W) uint16."""
+    ts = typestore(distro)
+    data = np.ascontiguousarray(image)
+    msg = ts.types[IMAGE](
+        header=_header(ts, stamp_ns, distro, frame_id),
+        height=data.shape[0],
+        width=data.shape[1],
+        encoding=encoding,
+        is_bigendian=0,
+        step=data.shape[1] * data.dtype.itemsize * (data.shape[2] if data.ndim == 3 else 1),
+        data=data.astype(data.dtype.newbyteorder("<"), copy=False).view(np.uint8).ravel(),
+    )  # fmt: skip
+    return _serialize(msg, IMAGE, distro)
+
+
+def encode_camera_info(
+    width: int, height: int, K: np.ndarray, stamp_ns: int, frame_id: str, distro: str = "jazzy"
+) -> bytes:
+    """CDR bytes of a sensor_msgs/msg/CameraInfo of an undistorted pinhole camera ``K``."""
+    ts = typestore(distro)
+    K = np.asarray(K, dtype=np.float64)
+    P = np.hstack([K, np.zeros((3, 1))])
+    msg = ts.types[CAMERA_INFO](
+        header=_header(ts, stamp_ns, distro, frame_id),
+        height=height, width=width, distortion_model="plumb_bob", d=np.zeros(5),
+        k=K.ravel(), r=np.eye(3).ravel(), p=P.ravel(), binning_x=0, binning_y=0,
+        roi=ts.types["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False),
+    )  # fmt: skip
+    return _serialize(msg, CAMERA_INFO, distro)
 
 
 def _decode(raw: bytes, msgtype: str, distro: str):

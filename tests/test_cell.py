@@ -170,12 +170,13 @@ def test_the_cells_camera_depth_noise_at_0_7_m_follows_the_d400_model() -> None:
     The RMS error over a 100 x 100 px patch is z^2 s / (f B) with s = 0.08 px, B = 50 mm,
     within 20 %.
     """
-    from cell.camera import Noise, focal, look_at, render, sensor_depth
+    from cell.camera import Noise, View, focal, look_at, sensor_depth
     from cell.world import Cell
 
     cell = Cell(WorldSpec())
-    pose = look_at((0.55, -0.20, 0.58), (0.5505, -0.20, -0.12))
-    _, depth = render(cell, pose, 640, 480)
+    view = View(cell.spec, look_at((0.55, -0.20, 0.58), (0.5505, -0.20, -0.12)), 640, 480)
+    _, depth = view.render(cell.data.qpos)
+    view.close()
     f = focal(480)
     patch = np.s_[190:290, 270:370]
     true = depth[patch].astype(float)

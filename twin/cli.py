@@ -13,6 +13,7 @@ from perception.scene import NOMINAL_TABLE
 
 from .choices import Network, Preset
 from .examples import EXAMPLE_SCENE
+from .sources import ROUTER
 
 app = typer.Typer(
     help="The HIRO twin in MuJoCo: spawn a scene, solve the pre-grasp goal, render wrist views.",
@@ -53,6 +54,16 @@ SerialOpt = Annotated[str | None, typer.Option(help="--realsense: the camera's s
 RecordingOpt = Annotated[
     Path | None, typer.Option(help="a RealSense recording (.db3, or .bag from older SDKs)")
 ]
+RosCameraOpt = Annotated[
+    str | None,
+    typer.Option(
+        help="a camera's ROS 2 namespace (realsense-ros's topics, e.g. /camera, or "
+        "/camera/camera for realsense-ros 4.x) over rmw_zenoh"
+    ),
+]
+RosEndpointOpt = Annotated[
+    str, typer.Option(help="--ros-camera: the zenoh router (rmw_zenohd, cell serve)")
+]
 CalibrationOpt = Annotated[
     Path | None,
     typer.Option(
@@ -83,11 +94,18 @@ def _floats(text: str, n: int, flag: str) -> tuple[float, ...]:
     return values
 
 
-def _sources(rgbd: Path | None, realsense: bool, serial: str | None, recording: Path | None):
+def _sources(
+    rgbd: Path | None,
+    realsense: bool,
+    serial: str | None,
+    recording: Path | None,
+    ros_camera: str | None = None,
+    ros_endpoint: str = ROUTER,
+):
     """(choice, folders): the folders to read one by one for --rgbd, else [None]."""
     from .sources import SourceChoice, scene_folders
 
-    choice = SourceChoice(rgbd, realsense, serial, recording)
+    choice = SourceChoice(rgbd, realsense, serial, recording, ros_camera, ros_endpoint)
     choice.check()
     return choice, (scene_folders(rgbd) if rgbd is not None else [None])
 
@@ -166,6 +184,8 @@ def perceive(
     realsense: RealsenseOpt = False,
     serial: SerialOpt = None,
     recording: RecordingOpt = None,
+    ros_camera: RosCameraOpt = None,
+    ros_endpoint: RosEndpointOpt = ROUTER,
     calibration: CalibrationOpt = None,
     joint_state: JointStateOpt = None,
     target: TargetOpt = "colour",
@@ -186,7 +206,7 @@ def perceive(
     from .errors import TwinError
 
     try:
-        choice, folders = _sources(rgbd, realsense, serial, recording)
+        choice, folders = _sources(rgbd, realsense, serial, recording, ros_camera, ros_endpoint)
         cal, cal_path = _calibration(calibration, realsense)
         state = load_joint_state(joint_state) if joint_state else None
         cfg = _perception_config(target, workspace)
@@ -214,6 +234,8 @@ def capture(
     realsense: RealsenseOpt = False,
     serial: SerialOpt = None,
     recording: RecordingOpt = None,
+    ros_camera: RosCameraOpt = None,
+    ros_endpoint: RosEndpointOpt = ROUTER,
     out: Annotated[
         Path | None, typer.Option(help="output folder (created; files replaced)")
     ] = None,
@@ -233,20 +255,25 @@ def capture(
 ) -> None:
     """Virtualise a scene: write scene.json, twin.xml, goal.png, current.png and meta.json.
 
-    From frames (--rgbd, --realsense, --recording), perception runs first and each scene also
-    gets overlay.png (the fitted primitives over the colour image) and perception.json. When
-    the twin refuses a perceived scene, those two stay so the overlay shows why.
+    From frames (--rgbd, --realsense, --recording, --ros-camera), perception runs first and
+    each scene also gets overlay.png (the fitted primitives over the colour image) and
+    perception.json. When the twin refuses a perceived scene, those two stay so the overlay
+    shows why.
 
     Examples:
         twin capture --scene runs/cap/scene.json --out runs/example
         twin capture --rgbd fixtures/
         twin capture --recording table.db3 --calibration calibration.json --out runs/cell
         twin capture --realsense --out runs/live
+        twin capture --ros-camera /camera --ros-endpoint tcp/127.0.0.1:7447 --out runs/ros
     """
     width, height = _size(preset, size)
-    framed = rgbd is not None or realsense or recording is not None
+    framed = rgbd is not None or realsense or recording is not None or ros_camera is not None
     if scene is not None and framed:
-        _fail("give either --scene or a source of frames (--rgbd, --realsense, --recording)")
+        _fail(
+            "give either --scene or a source of frames (--rgbd, --realsense, --recording, "
+            "--ros-camera)"
+        )
     from perception import PerceptionError, load_scene
 
     from .capture import capture as run_capture
@@ -267,7 +294,7 @@ def capture(
             print(f"current image: {result.out_dir / 'current.png'}")
             print(f"twin, scene and meta: {result.out_dir}/{{twin.xml,scene.json,meta.json}}")
             return
-        choice, folders = _sources(rgbd, realsense, serial, recording)
+        choice, folders = _sources(rgbd, realsense, serial, recording, ros_camera, ros_endpoint)
         cal, cal_path = _calibration(calibration, realsense)
         cfg = _perception_config(target, workspace)
     except (PerceptionError, TwinError, TelemetryError) as err:
@@ -299,21 +326,33 @@ def record(
         Path | None,
         typer.Option(help="write this RGBD folder's frames instead (the SDK's software device)"),
     ] = None,
+    ros_camera: RosCameraOpt = None,
+    ros_endpoint: RosEndpointOpt = ROUTER,
+    frames: Annotated[int, typer.Option(help="--ros-camera: how many frames to record")] = 10,
 ) -> None:
-    """Save a RealSense recording: from a live camera, or from an RGBD folder's frames.
+    """Save a RealSense recording: from a live camera, an RGBD folder's frames, or ROS topics.
 
     Examples:
         twin record --out runs/table.db3 --seconds 3
         twin record --rgbd fixtures/rgbd/single_box --out runs/single_box.db3
+        twin record --ros-camera /camera --frames 10 --out runs/cell.db3
     """
     from perception import PerceptionError, realsense
     from perception.rgbd import load_folder
 
     if seconds <= 0:
         _fail(f"--seconds {seconds}: must be positive")
+    if frames <= 0:
+        _fail(f"--frames {frames}: must be positive")
+    if rgbd is not None and ros_camera is not None:
+        _fail("give at most one of --rgbd, --ros-camera")
     try:
         if rgbd is not None:
             path = realsense.record_frames(load_folder(rgbd), out)
+        elif ros_camera is not None:
+            from perception.ros_camera import read_frames
+
+            path = realsense.record_frames(read_frames(ros_camera, ros_endpoint, frames), out)
         else:
             path = realsense.record_live(out, seconds, serial)
     except PerceptionError as err:
@@ -342,6 +381,8 @@ def calibrate(
     realsense: RealsenseOpt = False,
     serial: SerialOpt = None,
     recording: RecordingOpt = None,
+    ros_camera: RosCameraOpt = None,
+    ros_endpoint: RosEndpointOpt = ROUTER,
 ) -> None:
     """Calibrate the cell camera from a ChArUco board lying on the table at a known pose.
 
@@ -351,6 +392,7 @@ def calibrate(
     Examples:
         twin calibrate --realsense --board-origin 0.25,0.20,0 --out calibration.json
         twin calibrate --recording board.db3 --board-origin 0.25,0.20,0 --out calibration.json
+        twin calibrate --ros-camera /camera --board-origin 0.22,0.45,0 --out calibration.json
     """
     from perception import PerceptionError
     from perception.calibration import save_calibration
@@ -367,7 +409,7 @@ def calibrate(
     nx, ny = (int(v) for v in _floats(squares, 2, "--squares"))
     try:
         spec = board_spec((nx, ny), square, marker)
-        choice, folders = _sources(rgbd, realsense, serial, recording)
+        choice, folders = _sources(rgbd, realsense, serial, recording, ros_camera, ros_endpoint)
         if len(folders) != 1:
             _fail(f"--rgbd {rgbd}: give one scene folder, not {len(folders)}")
         source = read(choice, folders[0])
