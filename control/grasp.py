@@ -249,11 +249,11 @@ def _in_hand(ph: GraspPhysics) -> np.ndarray:
 
 
 class Prediction:
-    """A grasp in the twin's physics copy, in two halves: down to the closed hand, then the lift.
+    """A grasp in the twin's physics copy, in two parts: the descent, then the close and the lift.
 
-    The pick needs the first half's word before it descends and the second's before it lifts:
-    it runs :meth:`lift_and_hold` while the arm descends and closes, and waits only for the
-    first half, which the constructor runs.
+    The pick needs the descent's word before it goes down, and the rest's before it closes
+    the hand: it runs :meth:`close_and_lift` while the arm descends, and waits only for the
+    descent, which the constructor runs.
 
     Args:
         scene: the twin's scene, or a perturbed truth.
@@ -268,17 +268,17 @@ class Prediction:
             ph.wait(PRESHAPE_SECONDS)
         for q in plan.descend[1:]:
             ph.move(q, plan.step_seconds)
-        ph.set_fingers(np.array(finger_angles(plan.close_width)), plan.effort)
-        ph.wait(CLOSE_SECONDS)
         self._ph = ph
 
     def collision(self) -> GraspVerdict | None:
-        """The verdict if the descent or the close touched anything but the target, else None."""
+        """The verdict if the descent touched anything but the target, else None."""
         return _verdict(self._ph, 0.0, 0.0) if self._ph.collisions else None
 
-    def lift_and_hold(self) -> GraspVerdict:
-        """Run the lift and the hold; the whole grasp's verdict."""
+    def close_and_lift(self) -> GraspVerdict:
+        """Run the close, the lift and the hold; the whole grasp's verdict."""
         ph, plan = self._ph, self._plan
+        ph.set_fingers(np.array(finger_angles(plan.close_width)), plan.effort)
+        ph.wait(CLOSE_SECONDS)
         z0, held = ph.object_pose()[2, 3], _in_hand(ph)
         slip = 0.0
         for q in [*plan.lift[1:], *[plan.lift[-1]] * round(HOLD_SECONDS / plan.step_seconds)]:
@@ -289,7 +289,7 @@ class Prediction:
 
 def predict(scene: Scene, plan: GraspPlan) -> GraspVerdict:
     """Run ``plan`` in a physics copy of ``scene`` (the twin's, or a perturbed truth)."""
-    return Prediction(scene, plan).lift_and_hold()
+    return Prediction(scene, plan).close_and_lift()
 
 
 def _verdict(ph: GraspPhysics, rise: float, slip: float) -> GraspVerdict:

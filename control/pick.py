@@ -2,8 +2,8 @@
 
 Every motion goes to the driver as position commands, one per servo period, through the
 driver's safety clamp; the hand through ``send_hand``. The twin's physics copy predicts the
-grasp (:class:`control.grasp.Prediction`): the descent and the close before the arm goes down,
-the lift and the hold while it goes down and closes, before it lifts. After the close the
+grasp (:class:`control.grasp.Prediction`): the descent before the arm goes down, the close,
+the lift and the hold while it goes down, before the hand closes. After the close the
 fingers say what they hold (:func:`felt`): nothing, or something that slips. At the end
 of every phase the pick checks that the arm did what it was told: the measured joints where the
 phase left them (within :data:`ARM_TOLERANCE`), the fingers at the pre-grasp width before and
@@ -330,8 +330,8 @@ def run_pick(
             return ended(PickStatus.grasp_blocked, str(err))
         if (verdict := prediction.collision()) is not None:  # never command what it sees hit
             return ended(PickStatus.grasp_blocked, verdict.reason)
-        say("twin physics: the descent and the close touch nothing but the target")
-        lifted = pool.submit(prediction.lift_and_hold)  # while the arm goes down and closes
+        say("twin physics: the descent touches nothing but the target")
+        rest = pool.submit(prediction.close_and_lift)  # while the arm goes down
         driver.send_hand(plan.open_width, 100.0)
         hand_mm = plan.open_width * 1000
         if at_width(driver, plan.open_width):  # open since the start: nothing to wait for
@@ -341,6 +341,16 @@ def run_pick(
             say(f"preshape: hand to {hand_mm:.0f} mm")
         stream("descend", plan.descend[1:], hand_mm, fingers_there=True)
         say(f"descend: {plan.depth * 1000:.1f} mm in {len(plan.descend) - 1} steps")
+        with driver.keep_alive(period):
+            verdict = rest.result()
+        say(f"twin physics predicts: {verdict.reason}")
+        if verdict.collisions:
+            driver.hold()
+            return ended(
+                PickStatus.grasp_blocked,
+                f"{verdict.reason} in the close or the lift; the arm is held at the bottom of "
+                "the descent, the hand open",
+            )
         driver.send_hand(plan.close_width, plan.effort)
         hand_mm = plan.close_width * 1000
         stream("close", [plan.descend[-1]] * _hold_steps(CLOSE_SECONDS, period), hand_mm)
@@ -355,14 +365,6 @@ def run_pick(
                 f"twin expected the target {across * 1000:.1f} mm across; the arm is held",
             )
         say(f"fingers: {sense}" + (f" at {closed * 1000:.1f} mm" if closed is not None else ""))
-        verdict = lifted.result()
-        say(f"twin physics predicts: {verdict.reason}")
-        if verdict.collisions:
-            driver.hold()
-            return ended(
-                PickStatus.grasp_blocked,
-                f"{verdict.reason} in the lift; the hand holds the target closed, the arm is held",
-            )
         stream("lift", plan.lift[1:], hand_mm)
         say(f"lift: {LIFT * 1000:.0f} mm in {len(plan.lift) - 1} steps")
         stream("hold", [plan.lift[-1]] * _hold_steps(HOLD_SECONDS, period), hand_mm)

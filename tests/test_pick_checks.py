@@ -45,16 +45,26 @@ def _pick_over_the_bus(disturb) -> tuple:
         return result, dict(server.stats)
 
 
-def test_a_normal_pick_over_the_bus_keeps_the_watchdog_quiet_while_it_computes() -> None:
+def test_a_normal_pick_over_the_bus_keeps_the_watchdog_quiet_while_it_computes(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
     """Planning and the grasp's prediction pause the commands: kept alive, no hold in them.
 
     The pauses are where the pick keeps the arm commanded (``keep_alive``): the approach's
-    plan and the grasp's check at least, each longer than the driver's 100 ms window past the
-    last command. The driver holds in none of them, nor within a window after one, and drops
-    no command. (A servo tick slowed past the window on a loaded machine is the watchdog
-    doing its job, and not what this asks.)
+    plan, the grasp's check (its planning made 0.3 s slower here, as on a slow machine, well
+    past the driver's 100 ms window) and the wait for the rest of the prediction. The driver
+    holds in none of them, nor within a window after one, and drops no command. (A servo tick
+    slowed past the window on a loaded machine is the watchdog doing its job, and not what
+    this asks.)
     """
     from contextlib import contextmanager
+
+    import control.pick
+
+    planned = control.pick.plan_grasp
+    monkeypatch.setattr(
+        control.pick, "plan_grasp", lambda *a, **k: (time.sleep(0.3), planned(*a, **k))[1]
+    )
 
     cfg = BusConfig(endpoint=free_loopback_endpoint())
     world = World(scene_from_dict(BASE))
@@ -80,7 +90,7 @@ def test_a_normal_pick_over_the_bus_keeps_the_watchdog_quiet_while_it_computes()
             loop.close()
         stats = dict(server.stats)
     assert result.status == "grasped", result.reason
-    assert len(pauses) >= 2 and sum(end - start > 0.1 for start, end in pauses) >= 1, pauses
+    assert len(pauses) >= 3 and max(end - start for start, end in pauses) > 0.3, pauses
     window = CONFIG.period + server.watchdog_s
     inside = [t for t in holds for start, end in pauses if start <= t <= end + window]
     assert inside == [], (inside, pauses)
