@@ -284,12 +284,15 @@ SECTIONS = [
         "The pick judged by the simulated cell",
         ["sim"],
         "`.venv/bin/python bench/sim.py` (= `control evaluate --task pick --world sim`)",
-        "Each session a fresh random world of `cell serve` (a white target, 0-4 other boxes, "
-        "cylinders and open mugs, some touching, a ChArUco board): the cell's camera frame, "
-        "`twin calibrate` from the board, `twin capture` with that calibration, and `control "
-        "pick --driver sim` over the bus, each its own process. The stack never reads the world; "
-        "whether the target rose with the hand, and where the camera truly was, come from the "
-        "cell's reports. `stack says` is the pick's own status.",
+        "Each session a fresh random world of `cell serve --camera` (a white box or cylinder "
+        "target; 0-4 other objects, 0-3 of them mugs, bottles, bowls or tapered cans, boxes "
+        "touching or stacked; a ChArUco board; the camera's pose, the light and the table's "
+        "colour drawn per world): `twin calibrate` and `twin capture` read the cell's camera on "
+        "its ROS 2 topics, and `control pick --driver sim` picks over the bus, each its own "
+        "process. The stack never reads the world; whether the target rose with the hand, where "
+        "the camera truly was and where the hand was at the pre-grasp against the true target "
+        "come from the cell's report. `stack says` is the pick's own status; `pre mm`/`pre deg` "
+        "the world's pre-grasp error (calibration, perception and servo together).",
     ),
     (
         "Beyond one process: Ray and DDP",

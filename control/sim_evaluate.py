@@ -56,9 +56,8 @@ def pregrasp_error(report: dict) -> tuple[float, float] | None:
     """The world's pre-grasp hand pose against the goal over the true target [mm, deg].
 
     None when the pick stopped before the pre-grasp (fewer than two hand commands) or the
-    target no longer stood upright there. The
-    target's yaw counts modulo its symmetry: a box's two grasps across its short side, any
-    yaw about a cylinder.
+    target no longer stood upright there. The target's yaw counts modulo its symmetry: a
+    box's two grasps across its short side, any yaw about a cylinder.
     """
     commands = report["hand_commands"]
     if len(commands) < 2 or commands[1]["target"] is None:
@@ -115,6 +114,8 @@ def session(seed: int, work: Path) -> dict:
     finally:
         cell.send_signal(signal.SIGTERM)
         cell.wait(30)
+    if not truth.is_file():
+        return {**row, "status": "cell-failed", "reason": f"cell serve exited {cell.returncode}"}
     report = json.loads(truth.read_text())
     true_pose = np.asarray(report["camera"]["T_world_camera"])
     mm, deg = pose_error(true_pose, load_calibration(cal).world_T_camera)
