@@ -139,3 +139,39 @@ def test_a_goal_whose_every_solution_touches_a_neighbour_is_unreachable(arm_kine
     world.set_arm(free.q)
     touched = {other for _, other, _ in world.robot_contacts()}
     assert any(name.startswith("obstacle_0") for name in touched), touched
+
+
+def test_a_cylinder_whose_open_hand_would_hang_on_a_neighbour_is_approached_turned(
+    arm_kinematics,
+) -> None:
+    """A post beside a can where the open hand hangs at the home yaw: the goal turns about it.
+
+    A 70 mm post 42 mm from the can's centre along the camera's x axis at home: there the
+    open hand touches it, so the goal turns (45 deg or more) and touches nothing, still 80 mm
+    above the can's centre, looking down (MuJoCo's camera at the IK's joints).
+    """
+    d = json.loads(json.dumps(BASE))
+    target, post = d["objects"]
+    target.pop("size", None)
+    target.update(kind="cylinder", radius=0.02, height=0.04, quaternion=[1.0, 0.0, 0.0, 0.0])
+    target["position"][2] = -0.12 + 0.02
+    world = World(scene_from_dict({**d, "objects": [target]}))
+    home = world.camera_pose()
+    home_yaw = math.atan2(home[1, 0], home[0, 0])
+    x, y = target["position"][:2]
+    post["position"] = [x + 0.042 * math.cos(home_yaw), y + 0.042 * math.sin(home_yaw), -0.085]
+    post["radius"], post["height"] = 0.012, 0.07
+    blocked = World(scene_from_dict(d))
+    straight = goal_pose(world, arm_kinematics)  # without the post: the home yaw itself
+    blocked.set_arm(straight.q)
+    assert any(n.startswith("obstacle_0") for _, n, _ in blocked.robot_contacts())
+    blocked.set_arm(world.arm_q)
+    goal = goal_pose(blocked, arm_kinematics)
+    blocked.set_arm(goal.q)
+    cam = blocked.camera_pose()
+    assert blocked.robot_contacts() == []
+    assert _angle(math.atan2(cam[1, 0], cam[0, 0]), home_yaw) >= math.radians(44)
+    np.testing.assert_allclose(
+        cam[:3, 3], np.add(target["position"], (0, 0, GOAL_STANDOFF)), atol=1e-4
+    )
+    assert np.degrees(math.acos(min(1.0, cam[2, 2]))) < 0.05

@@ -7,7 +7,8 @@ less than TOP_CLEARANCE above its top, or inside it: the goal rises to TOP_CLEAR
 the top, so the wrist camera sees the top as it sees the paper's tallest one, and the
 fingers go down from there to the grasp height. Of the two yaws across the short side (a
 half-turn apart) the one nearer the current camera yaw is taken, so the wrist never winds
-round needlessly.
+round needlessly. About a cylinder the current yaw is kept unless the open hand there touches
+a neighbour; then the goal turns (CYLINDER_TURNS).
 """
 
 from __future__ import annotations
@@ -31,6 +32,9 @@ GOAL_STANDOFF = 0.08
 #: Least height of the camera above the target's top at the goal [m]: that of the paper's
 #: tallest target (60 mm) at GOAL_STANDOFF.
 TOP_CLEARANCE = 0.05
+#: Turns tried about a cylinder, from the current yaw, in order [rad]: any closing direction
+#: fits it, and at the first an open finger may hang on a neighbour.
+CYLINDER_TURNS = (0.0, math.pi / 4, -math.pi / 4, math.pi / 2)
 
 
 def goal_height(target: SceneObject) -> float:
@@ -98,8 +102,10 @@ def goal_pose(world: World, kin: ArmKinematics, standoff: float | None = None) -
         raise UnreachableError(f"objects[{index}] ({target.id}): the hand cannot take it: {why}")
     current = world.camera_pose()
     current_yaw = math.atan2(current[1, 0], current[0, 0])
-    pose = look_down_pose(
-        np.asarray(target.position) + (0.0, 0.0, standoff), grasp_yaw(target, current_yaw)
+    yaws = (
+        [current_yaw + turn for turn in CYLINDER_TURNS]
+        if target.kind == "cylinder"
+        else [grasp_yaw(target, current_yaw)]
     )
     home_q = world.arm_q
 
@@ -109,11 +115,15 @@ def goal_pose(world: World, kin: ArmKinematics, standoff: float | None = None) -
         world.set_arm(home_q)
         return free
 
-    try:
-        res = solve_ik(kin, pose, seeds=[home_q], accept=collision_free)
-    except UnreachableError as err:
-        raise UnreachableError(
-            f"objects[{index}] ({target.id}) at position {list(target.position)}: "
-            f"the pre-grasp pose {standoff * 1000:.0f} mm above it is not reachable: {err}"
-        ) from None
-    return Goal(pose, res.q)
+    above = np.asarray(target.position) + (0.0, 0.0, standoff)
+    for yaw in yaws:
+        pose = look_down_pose(above, yaw)
+        try:
+            return Goal(pose, solve_ik(kin, pose, seeds=[home_q], accept=collision_free).q)
+        except UnreachableError as err:
+            last = err
+    turns = f" (at {len(yaws)} yaws about it)" if len(yaws) > 1 else ""
+    raise UnreachableError(
+        f"objects[{index}] ({target.id}) at position {list(target.position)}: "
+        f"the pre-grasp pose {standoff * 1000:.0f} mm above it is not reachable{turns}: {last}"
+    ) from None
