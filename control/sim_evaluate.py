@@ -39,6 +39,9 @@ BOARD_ORIGIN = "0.22,0.45,0"
 #: The cell camera's frame rate [Hz]: what the stack reads before the pick, and light enough
 #: beside the pick on a small machine.
 CAMERA_RATE = 3.0
+#: A box whose footprint's sides differ by less than this is square to the pre-grasp error:
+#: perception cannot tell its short side, and a grasp across either is the goal's [m].
+SQUARE = 0.005
 #: Grasped in the world: the target rose at least this much with the hand [mm].
 MIN_RISE_MM = 45.0
 
@@ -57,7 +60,8 @@ def pregrasp_error(report: dict) -> tuple[float, float] | None:
 
     None when the pick stopped before the pre-grasp (fewer than two hand commands) or the
     target no longer stood upright there. The target's yaw counts modulo its symmetry: a
-    box's two grasps across its short side, any yaw about a cylinder.
+    box's two grasps across its short side (four for a square one, SQUARE), any yaw about a
+    cylinder.
     """
     commands = report["hand_commands"]
     if len(commands) < 2 or commands[1]["target"] is None:
@@ -74,10 +78,16 @@ def pregrasp_error(report: dict) -> tuple[float, float] | None:
     except ValidationError:  # knocked over before the pre-grasp: no goal to hold it against
         return None
     current = float(np.arctan2(wrist[1, 0], wrist[0, 0]))
+    yaws = [grasp_yaw(truth, current)]
+    if kind == "box" and abs(x - y) < SQUARE:
+        yaws.append(grasp_yaw(truth.model_copy(update={"size": (y, x, h)}), current))
     goal = np.eye(4)
-    goal[:3, :3] = yaw_matrix(grasp_yaw(truth, current))
     goal[:3, 3] = np.add(pose[:3], (0.0, 0.0, goal_height(truth)))
-    return pose_error(goal, wrist)
+    errors = []
+    for yaw in yaws:
+        goal[:3, :3] = yaw_matrix(yaw)
+        errors.append(pose_error(goal, wrist))
+    return min(errors, key=lambda e: e[1])
 
 
 def session(seed: int, work: Path) -> dict:

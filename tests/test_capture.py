@@ -155,7 +155,7 @@ def test_bad_options_are_bad_input_and_a_bug_is_not(tmp_path: Path, monkeypatch)
     runner = CliRunner()
     for args, says in (
         (["--target", "bogus"], "--target 'bogus': use colour, largest, index:N or pixel:U,V"),
-        (["--realsense"], "give exactly one of --rgbd, --realsense, --recording"),
+        (["--realsense"], "give exactly one of --rgbd, --realsense, --recording, --ros-camera"),
     ):
         bad = runner.invoke(app, ["perceive", "--rgbd", folder, *args, "--out", str(out)])
         assert bad.exit_code == 2 and bad.output.strip() == f"error: {says}", bad.output

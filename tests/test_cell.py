@@ -349,7 +349,8 @@ def test_the_world_pregrasp_error_is_the_hand_against_the_goal_over_the_true_tar
     """A box yawed 30 deg: a wrist 80 mm over it, yawed 31 deg, 2 mm off, is 2 mm / 1 deg off.
 
     The goal's yaw is either of the two across the box's short side (its x here): 211 deg is
-    as good as 31. About a cylinder any yaw is the goal's; a 2 deg tilt is 2 deg.
+    as good as 31, 120 is 90 off; across a square box's either side is the goal's. About a
+    cylinder any yaw is the goal's; a 2 deg tilt is 2 deg.
     """
     from scipy.spatial.transform import Rotation
 
