@@ -111,12 +111,18 @@ class CameraProcess:
 
     def _feed(self) -> None:
         while not self._stop.wait(self._period):
-            self._send.send((self._state(), time.time_ns()))
+            try:
+                self._send.send((self._state(), time.time_ns()))
+            except OSError:  # the camera's process is gone: nothing more to feed
+                return
 
     def __exit__(self, *exc: object) -> None:
         self._stop.set()
         self._feeder.join()
-        self._send.send(None)
+        try:
+            self._send.send(None)
+        except OSError:
+            pass
         self._process.join(10)
         if self._process.is_alive():
             self._process.kill()
