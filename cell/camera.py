@@ -51,6 +51,11 @@ def look_at(position, target) -> np.ndarray:
     return T
 
 
+def placed(world: WorldSpec) -> np.ndarray:
+    """The world's camera pose (MuJoCo axes) in WAIST, from its placement."""
+    return look_at(world.camera.position, world.camera.look_at)
+
+
 def opencv(pose: np.ndarray) -> np.ndarray:
     """A camera pose in OpenCV axes (as camera.json and a calibration hold it)."""
     out = pose.copy()
@@ -153,8 +158,7 @@ def snapshot(
     ``camera.json`` holds the intrinsics and the depth scale, and the pose (OpenCV axes) only
     with ``tell_pose``: a stack that must calibrate is not told.
     """
-    placed = cell.spec.camera
-    pose = look_at(placed.position, placed.look_at) if pose is None else pose
+    pose = placed(cell.spec) if pose is None else pose
     noise = noise or Noise()
     rng = np.random.default_rng(seed)
     view = View(cell.spec, pose, width, height)

@@ -152,9 +152,9 @@ def serve(
 
 def _camera_pose(spec) -> list[list[float]]:
     """The world's camera pose in WAIST, OpenCV axes (as camera.json and calibration hold it)."""
-    from .camera import look_at, opencv
+    from .camera import opencv, placed
 
-    return opencv(look_at(spec.camera.position, spec.camera.look_at)).tolist()
+    return opencv(placed(spec)).tolist()
 
 
 @app.command()

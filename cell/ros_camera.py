@@ -36,7 +36,7 @@ from drivers.protocol import (
     topic_key,
 )
 
-from .camera import Noise, View, camera_json, look_at, sensor_colour, sensor_depth
+from .camera import Noise, View, camera_json, placed, sensor_colour, sensor_depth
 from .world import WorldSpec
 
 COLOR, DEPTH, INFO = "color/image_raw", "aligned_depth_to_color/image_raw", "color/camera_info"
@@ -45,8 +45,7 @@ FRAME_ID = "camera_color_optical_frame"
 
 def publish(world: WorldSpec, cfg: BusConfig, width: int, height: int, states: Connection) -> None:
     """The camera process: render and publish each state received, until ``None`` comes."""
-    placed = world.camera
-    view = View(world, look_at(placed.position, placed.look_at), width, height)
+    view = View(world, placed(world), width, height)
     cam = camera_json(width, height)
     K = np.array([[cam["fx"], 0, cam["cx"]], [0, cam["fy"], cam["cy"]], [0, 0, 1.0]])
     rng, noise = np.random.default_rng(), Noise()

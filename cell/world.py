@@ -207,23 +207,39 @@ def _add_object(spec: mujoco.MjSpec, o: ObjectSpec, z: float) -> None:
         g.mass = o.mass * _volume(g, o) / total
 
 
-def _mug(body: mujoco.MjsBody, r: float, h: float) -> list:
-    """An open mug: a base, MUG_SEGMENTS wall boxes and a handle (origin at mid-height)."""
+def _vessel(body: mujoco.MjsBody, base: float, rim: float, h: float) -> list:
+    """An open vessel: a base and MUG_SEGMENTS wall boxes (origin at mid-height).
+
+    The base's radius is ``base``; the wall leans out to ``rim`` at the top, upright when the
+    two are equal.
+    """
     geoms = [
-        body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[r, MUG_WALL / 2, 0],
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[base, MUG_WALL / 2, 0],
                       pos=[0, 0, -h / 2 + MUG_WALL / 2])
     ]  # fmt: skip
-    half_chord = r * math.tan(math.pi / MUG_SEGMENTS) + MUG_WALL / 2
+    tilt = math.atan2(rim - base, h)  # of the wall from the vertical
+    half_chord = rim * math.tan(math.pi / MUG_SEGMENTS) + MUG_WALL / 2
+    mid = (base + rim) / 2 - MUG_WALL / 2
     for k in range(MUG_SEGMENTS):
         a = 2 * math.pi * k / MUG_SEGMENTS
+        turn, lean, quat = np.zeros(4), np.zeros(4), np.zeros(4)
+        mujoco.mju_axisAngle2Quat(turn, [0, 0, 1], a)
+        mujoco.mju_axisAngle2Quat(lean, [0, 1, 0], tilt)
+        mujoco.mju_mulQuat(quat, turn, lean)
         geoms.append(
             body.add_geom(
                 type=mujoco.mjtGeom.mjGEOM_BOX,
-                size=[MUG_WALL / 2, half_chord, h / 2],
-                pos=[(r - MUG_WALL / 2) * math.cos(a), (r - MUG_WALL / 2) * math.sin(a), 0],
-                quat=[math.cos(a / 2), 0, 0, math.sin(a / 2)],
+                size=[MUG_WALL / 2, half_chord, h / 2 / math.cos(tilt)],
+                pos=[mid * math.cos(a), mid * math.sin(a), 0],
+                quat=quat,
             )
         )
+    return geoms
+
+
+def _mug(body: mujoco.MjsBody, r: float, h: float) -> list:
+    """An open mug: an upright vessel and a handle (origin at mid-height)."""
+    geoms = _vessel(body, r, r, h)
     geoms.append(
         body.add_geom(type=mujoco.mjtGeom.mjGEOM_CAPSULE, size=[0.005, 0, 0],
                       fromto=[r, 0, h * 0.3, r + 0.025, 0, 0.0])
@@ -247,30 +263,7 @@ def _bottle(body: mujoco.MjsBody, r: float, h: float) -> list:
 
 def _bowl(body: mujoco.MjsBody, r: float, h: float) -> list:
     """An open bowl: a base BOWL_BASE of the rim and a wall flaring out to the rim."""
-    base = BOWL_BASE * r
-    geoms = [
-        body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[base, MUG_WALL / 2, 0],
-                      pos=[0, 0, -h / 2 + MUG_WALL / 2])
-    ]  # fmt: skip
-    tilt = math.atan2(r - base, h)  # of the wall from the vertical
-    half_chord = r * math.tan(math.pi / MUG_SEGMENTS) + MUG_WALL / 2
-    for k in range(MUG_SEGMENTS):
-        a = 2 * math.pi * k / MUG_SEGMENTS
-        mid = (base + r) / 2 - MUG_WALL / 2
-        turn, lean = np.zeros(4), np.zeros(4)
-        mujoco.mju_axisAngle2Quat(turn, [0, 0, 1], a)
-        mujoco.mju_axisAngle2Quat(lean, [0, 1, 0], tilt)
-        quat = np.zeros(4)
-        mujoco.mju_mulQuat(quat, turn, lean)
-        geoms.append(
-            body.add_geom(
-                type=mujoco.mjtGeom.mjGEOM_BOX,
-                size=[MUG_WALL / 2, half_chord, h / 2 / math.cos(tilt)],
-                pos=[mid * math.cos(a), mid * math.sin(a), 0],
-                quat=quat,
-            )
-        )
-    return geoms
+    return _vessel(body, BOWL_BASE * r, r, h)
 
 
 def _can(spec: mujoco.MjSpec, body: mujoco.MjsBody, name: str, r: float, h: float):
