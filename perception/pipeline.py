@@ -25,7 +25,7 @@ from .consolidate import separate
 from .errors import PerceptionError
 from .geometry import within, yaw_matrix, yaw_quaternion
 from .motion import CameraMotion, fuse, register_sequence
-from .objects import MAX_HEIGHT, MIN_HEIGHT, fit_objects
+from .objects import CEILING, MAX_HEIGHT, MIN_HEIGHT, fit_objects
 from .primitives import Fit
 from .rgbd import FrameError, RGBDFrame, load_folder
 from .roles import TargetChoice, choose_target, refusal
@@ -188,24 +188,53 @@ def _distances(frame: RGBDFrame, max_range: float) -> str:
     )
 
 
-def _centred_on_objects(
-    table: TablePlane, fits: list[Fit], centre: tuple[float, float]
+def _target_at(
+    table: TablePlane, fits: list[Fit], target: int, centre: tuple[float, float]
 ) -> tuple[TablePlane, list[Fit]]:
-    """The derived frame and the fits moved in the table plane so the fits centre on ``centre``.
+    """The derived frame and the fits moved in the table plane so the target stands on ``centre``.
 
-    Without a camera pose nothing says where the table is; a table's own centre put at the
-    nominal one leaves the objects of a deep or wide table out of the arm's reach. The middle
-    of the span of the fitted objects' footprints goes there instead (fits, not points: the
-    robot's own arm, which no self-filter removes without a pose, is no fit).
+    Without a camera pose nothing says where the table is. The table's own centre put at the
+    nominal one leaves the objects of a deep or wide table out of the arm's reach, and so does
+    the middle of the objects' span on a cell table 0.6 m deep; the target at the nominal
+    centre, where the arm reaches it, keeps the pick possible and its neighbours where the
+    camera saw them around it.
     """
-    reach = np.array([max(f.size[:2]) / 2 for f in fits])[:, None]  # each fit's half-extent
-    centres = np.array([f.center[:2] for f in fits])
-    lo, hi = (centres - reach).min(axis=0), (centres + reach).max(axis=0)
-    shift = np.asarray(centre) - (lo + hi) / 2
+    shift = np.asarray(centre) - fits[target].center[:2]
     T = table.world_T_camera.copy()
     T[:2, 3] += shift
     moved = table._replace(world_T_camera=T, center=tuple(float(v) for v in table.center + shift))
     return moved, [f._replace(center=f.center + (*shift, 0.0)) for f in fits]
+
+
+def _without_the_robot(
+    fits: list[Fit], table: TablePlane, frame: RGBDFrame
+) -> tuple[list[Fit], list[str]]:
+    """The fits less what rises past the ceiling on the robot's half of the table.
+
+    Without a camera pose no robot model filters the robot's own points, and the table frame
+    puts the robot behind the table's far edge (low x): an envelope there seen rising past
+    the 35 cm ceiling, taller than any object the hand could take, is the robot or its
+    mount, not an object on the table (a real cell frame with its arm at the back otherwise
+    gives a twin with an obstacle inside HIRO's chest). Named in a note by its pixel (the
+    frame is moved after this); with a calibration it stays an obstacle. Lower envelopes
+    stay, the hanging hand merged with a can under it among them: a conservative obstacle
+    that the placement then moves clear of the arms.
+    """
+    ceiling = table.height + MAX_HEIGHT - CEILING
+
+    def robot(f: Fit) -> bool:
+        top = f.center[2] + f.size[2] / 2
+        return f.made == "envelope" and f.center[0] < table.center[0] and top >= ceiling
+
+    notes = []
+    for f in filter(robot, fits):
+        u, v = project(f.center, frame, table.world_T_camera)[0]
+        notes.append(
+            f"no T_world_camera: left out a thing rising past {MAX_HEIGHT * 100:.0f} cm on the "
+            f"robot's half of the table, taken as the robot ({f.size[0] * 1000:.0f}x"
+            f"{f.size[1] * 1000:.0f} mm at pixel {u:.0f}, {v:.0f})"
+        )
+    return [f for f in fits if not robot(f)], notes
 
 
 def _stride(frame: RGBDFrame, cfg: PerceptionConfig) -> int:
@@ -311,7 +340,7 @@ def _perceive(
     if table.derived:
         notes.append(
             "no T_world_camera: the table frame was placed from the table alone (the camera "
-            "taken to look across it at the robot), what stands on it centred on the nominal "
+            "taken to look across it at the robot), the target at the nominal "
             f"table centre {list(cfg.nominal_table_center)}, its top at height "
             f"{cfg.nominal_table_height}"
         )
@@ -332,18 +361,21 @@ def _perceive(
             stride / frames[0].camera.fx,
         )
     )
+    if table.derived:
+        fits, left = _without_the_robot(fits, table, frames[0])
+        notes += left
     t_fit = time.perf_counter()
     if not fits:
         raise PerceptionError(
             f"{origin}: no object found on the table ({MIN_HEIGHT * 1000:.0f} mm to "
             f"{MAX_HEIGHT * 100:.0f} cm above it); {_distances(frames[0], cfg.max_range)}"
         )
-    if table.derived:
-        table, fits = _centred_on_objects(table, fits, cfg.nominal_table_center)
     tops = [f.center + (0.0, 0.0, f.size[2] / 2) for f in fits]
     pixels = [project(p, frames[0], table.world_T_camera)[0] for p in tops]
     colours = [_top_colour(f, frames[0], table.world_T_camera) for f in fits]
     target = choose_target(fits, cfg.target, pixels, colours)
+    if table.derived:
+        table, fits = _target_at(table, fits, target, cfg.nominal_table_center)
     t = fits[target]
     why = refusal(t.kind, t.size, t.made, cfg.target.max_width)
     if why is not None:

@@ -9,8 +9,9 @@ import numpy as np
 from PIL import Image
 
 from perception import scene_from_dict
-from perception.pipeline import perceive_frames
+from perception.pipeline import perceive_frames, project
 from perception.rgbd import load_folder
+from twin.camera import MJ_TO_CV
 from twin.capture import capture
 from twin.cell_camera import robot_mask
 from twin.examples import TARGET_ONLY_SCENE
@@ -77,25 +78,12 @@ def _write_folder(folder: Path, scene) -> None:
 def test_a_refused_scene_names_the_object_and_keeps_the_overlay(tmp_path: Path) -> None:
     """A scene the twin refuses: exit 2 naming the object, the overlay kept.
 
-    A tall box stands where the arm hangs at home, beside the target. overlay.png and
-    perception.json are written, the twin's files are not (nor left from an earlier run).
-
-    The box stands against the target and the hand rests on the box (no camera pose, so no
-    self-filter): seen from above they are one thing, which perception makes one
-    conservative obstacle. Placed by a guess (no pose), the scene is pushed away from the
-    robot until its arms clear it; the envelope is then the only object, and the hand cannot
-    take an envelope.
+    The target is a white box 120 x 140 mm, wider than the open hand both ways. overlay.png
+    and perception.json are written, the twin's files are not (nor left from an earlier run).
     """
     truth = json.loads((FIXTURE / "truth.json").read_text())
     data = truth["scene"]
-    tall = {
-        "id": "obstacle_9",
-        "kind": "box",
-        "role": "obstacle",
-        "size": [0.06, 0.06, 0.20],
-        "position": [0.33, 0.16, -0.02],
-    }
-    data["objects"] = [data["objects"][0], tall]
+    data["objects"] = [{**data["objects"][0], "size": [0.12, 0.14, 0.03]}]
     _write_folder(tmp_path / "scene", scene_from_dict(data))
     out = tmp_path / "out"
     out.mkdir()
@@ -106,7 +94,8 @@ def test_a_refused_scene_names_the_object_and_keeps_the_overlay(tmp_path: Path) 
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1, lines
-    assert "objects[0] (target): the hand cannot take it: an envelope" in lines[0], lines[0]
+    assert "objects[0] (target): the hand cannot take it: box" in lines[0], lines[0]
+    assert "wider than the 68.0 mm" in lines[0], lines[0]
     assert str(tmp_path / "scene") in lines[0] and "overlay.png" in lines[0]
     assert (out / "overlay.png").is_file() and (out / "perception.json").is_file()
     assert not (out / "goal.png").exists() and not (out / "twin.xml").exists()
@@ -160,13 +149,19 @@ def test_a_fit_touching_the_robot_names_it_and_keeps_the_overlay(tmp_path: Path)
     assert not (out / "goal.png").exists() and not (out / "twin.xml").exists()
 
 
-def test_a_guessed_placement_is_pushed_clear_of_the_arms_by_the_least_step(tmp_path: Path) -> None:
-    """No camera pose: the objects are centred on the nominal table centre, a guess.
+def test_a_guessed_placement_is_moved_clear_of_the_arms_by_the_least_shift(tmp_path: Path) -> None:
+    """No camera pose: the target is put on the nominal table centre, a guess.
 
-    A 150 mm can 20 cm left of the target lands under HIRO's hanging left wrist; the scene is
-    pushed away from the robot, in 10 mm steps, until MuJoCo finds the arm clear of it, and
-    no further: 10 mm less and the arm touches the can.
+    A 150 mm can 10 cm left of and behind the target lands under HIRO's hanging left wrist;
+    the scene is moved in the table plane, on a 10 mm grid, until MuJoCo finds the arm clear
+    of it and the target's pre-grasp reachable: every shift of a smaller norm than the least
+    clear one leaves the arm touching the can, and a larger one is taken only when that one
+    leaves the target out of reach.
     """
+    from twin.capture_rgbd import shifts
+    from twin.errors import TwinError
+    from twin.goal import goal_pose
+    from twin.kinematics import ArmKinematics
     from twin.world import World
 
     truth = json.loads((FIXTURE / "truth.json").read_text())["scene"]
@@ -177,19 +172,88 @@ def test_a_guessed_placement_is_pushed_clear_of_the_arms_by_the_least_step(tmp_p
         "role": "obstacle",
         "radius": 0.03,
         "height": 0.15,
-        "position": [0.45, 0.20, -0.045],
+        "position": [0.35, 0.10, -0.045],
     }
     _write_folder(tmp_path / "scene", scene_from_dict({**truth, "objects": [target, can]}))
     out = tmp_path / "out"
     proc = run_twin("capture", "--rgbd", str(tmp_path / "scene"), "--out", str(out))
     assert proc.returncode == 0, proc.stderr
-    (note,) = [ln for ln in proc.stdout.splitlines() if "away from the robot" in ln]
-    pushed = int(note.split("pushed ")[1].split(" mm")[0])
-    assert 10 <= pushed <= 300
+    (note,) = [ln for ln in proc.stdout.splitlines() if "clear of HIRO's arms" in ln]
+    words = note.split("moved ")[1].split()
+    dx, dy = float(words[0]) / 1000, float(words[4]) / 1000
+    assert 0.01 <= np.hypot(dx, dy) <= 0.3
     scene = json.loads((out / "scene.json").read_text())
     assert not World(scene_from_dict(scene)).robot_contacts()
-    back = json.loads(json.dumps(scene))
-    back["table"]["center"][0] -= 0.01
-    for o in back["objects"]:
-        o["position"][0] -= 0.01
-    assert World(scene_from_dict(back)).robot_contacts()
+
+    def moved(sx: float, sy: float) -> World:
+        back = json.loads(json.dumps(scene))
+        back["table"]["center"][0] += sx - dx
+        back["table"]["center"][1] += sy - dy
+        for o in back["objects"]:
+            o["position"][0] += sx - dx
+            o["position"][1] += sy - dy
+        return World(scene_from_dict(back))
+
+    def reaches(world: World) -> bool:
+        try:
+            goal_pose(world, ArmKinematics(locked=world.data.qpos.copy()))
+        except TwinError:
+            return False
+        return True
+
+    grid = shifts()
+    least = next(i for i, g in enumerate(grid) if not moved(*g).robot_contacts())
+    assert least > 0 and np.hypot(*grid[least]) <= np.hypot(dx, dy) + 1e-6
+    if not np.allclose(grid[least], (dx, dy)):  # the least clear shift leaves it out of reach
+        assert not reaches(moved(*grid[least]))
+    assert reaches(moved(dx, dy))
+
+
+def _write_high_view(folder: Path, scene, position) -> np.ndarray:
+    """``scene`` seen from ``position`` (no pose in camera.json); the camera's OpenCV pose."""
+    mj = look_at(np.asarray(position), CAMERA_LOOK_AT)
+    rgb, depth = render_view(scene, mj)
+    folder.mkdir(parents=True)
+    Image.fromarray(rgb).save(folder / "color.png")
+    Image.fromarray(sensor_depth(depth, rgb, np.random.default_rng(1))).save(folder / "depth.png")
+    camera = {"width": 640, "height": 480, **intrinsics(), "depth_scale": 1000.0}
+    (folder / "camera.json").write_text(json.dumps(camera))
+    mj[:3, :3] = mj[:3, :3] @ MJ_TO_CV
+    return mj
+
+
+def test_without_a_pose_what_rises_past_the_ceiling_at_the_robot_is_left_out(
+    tmp_path: Path,
+) -> None:
+    """A 0.5 m post at the robot's edge of the table: the robot, when no pose says otherwise.
+
+    Without a camera pose nothing filters the robot's own points; a real cell frame's arm at
+    the back of the table otherwise became an obstacle inside HIRO's chest. Seen from a
+    camera high enough to see it past the 35 cm ceiling, the post 12 cm from the table's
+    robot edge is left out and named; the target stays, on the nominal centre. With the
+    camera's pose the same frame keeps the post, an obstacle up to the ceiling.
+    """
+    truth = json.loads((FIXTURE / "truth.json").read_text())["scene"]
+    post = {
+        "id": "obstacle_0",
+        "kind": "box",
+        "role": "obstacle",
+        "size": [0.08, 0.08, 0.5],
+        "position": [0.27, -0.10, 0.13],
+    }
+    target = {**truth["objects"][0], "position": [0.52, -0.02, -0.105]}  # clear of the hands
+    scene = scene_from_dict({**truth, "objects": [target, post]})
+    pose = _write_high_view(tmp_path / "scene", scene, (1.2, 0.12, 0.6))
+    frames = load_folder(tmp_path / "scene")
+    p = perceive_frames(frames)
+    (note,) = [n for n in p.notes if "taken as the robot" in n]
+    assert "rising past 35 cm" in note
+    assert p.scene.target.position[:2] == (0.4, 0.1)
+    assert max(o.extents[2] for o in p.scene.objects) < 0.33  # HIRO's hanging arm stays
+    u, v = (float(x) for x in note.split("at pixel ")[1].rstrip(")").split(", "))
+    post_px = project(np.array([0.27, -0.10, 0.1]), frames[0], pose)[0]
+    assert abs(u - post_px[0]) < 80  # the post's envelope holds HIRO's right hand beside it
+    posed = perceive_frames(frames, world_T_camera=pose)
+    (tall,) = [f for f in posed.fits if f.center[2] + f.size[2] / 2 > -0.12 + 0.33]
+    assert tall.made == "envelope" and np.linalg.norm(tall.center[:2] - (0.27, -0.10)) < 0.15
+    assert not any("taken as the robot" in n for n in posed.notes)

@@ -9,6 +9,7 @@ removed from the folder, so nothing in it describes a different run.
 from __future__ import annotations
 
 import datetime as dt
+import math
 from pathlib import Path
 from typing import NamedTuple
 
@@ -29,10 +30,14 @@ from .sources import Source
 from .telemetry import NullTelemetry
 
 PERCEPTION_OUTPUTS = ("overlay.png", "perception.json")
-#: Without a camera pose, how far the scene may be pushed away from HIRO (along WAIST x) so
-#: that the robot at its joint state touches none of it, and in what steps [m].
+#: Without a camera pose, how far the scene may be moved in the table plane so that the robot
+#: at its joint state touches none of it and reaches the target, and on what grid [m].
 PUSH_LIMIT = 0.30
 PUSH_STEP = 0.01
+#: How many clear shifts beyond the least one the target's pre-grasp is tried at, and how far
+#: apart they lie [m].
+GOAL_TRIES = 8
+GOAL_SPACING = 0.03
 
 
 class RGBDCapture(NamedTuple):
@@ -158,46 +163,81 @@ def perceive_source(
     return p
 
 
-def _pushed(p: Perceived, dx: float) -> Perceived:
-    """``p`` with the table, the camera and every object moved ``dx`` along WAIST x [m]."""
+def _pushed(p: Perceived, dx: float, dy: float) -> Perceived:
+    """``p`` with the table, the camera and every object moved ``dx``, ``dy`` in WAIST [m]."""
     T = p.table.world_T_camera.copy()
-    T[0, 3] += dx
-    table = p.table._replace(world_T_camera=T, center=(p.table.center[0] + dx, p.table.center[1]))
+    T[:2, 3] += (dx, dy)
+    centre = (p.table.center[0] + dx, p.table.center[1] + dy)
+    table = p.table._replace(world_T_camera=T, center=centre)
     d = p.scene.model_dump(mode="json", exclude_none=True)
-    d["table"]["center"][0] += dx
+    d["table"]["center"] = list(centre)
     for o in d["objects"]:
         o["position"][0] += dx
+        o["position"][1] += dy
     d["camera"]["T_world_camera"] = T.tolist()
-    fits = [f._replace(center=f.center + (dx, 0.0, 0.0)) for f in p.fits]
+    fits = [f._replace(center=f.center + (dx, dy, 0.0)) for f in p.fits]
     return p._replace(scene=scene_from_dict(d, p.scene.source or "scene"), table=table, fits=fits)
 
 
-def _clear_of_robot(p: Perceived, joint_state: dict[str, float] | None) -> Perceived:
-    """A scene placed without a camera pose, pushed away from HIRO until its arms touch none of it.
+def shifts(limit: float = PUSH_LIMIT, step: float = PUSH_STEP) -> list[tuple[float, float]]:
+    """The grid of table-plane shifts within ``limit``, least first (ties: away from HIRO)."""
+    k = round(limit / step)
+    grid = [(i * step, j * step) for i in range(-k, k + 1) for j in range(-k, k + 1)]
+    grid = [g for g in grid if math.hypot(*g) <= limit + 1e-9]
+    return sorted(grid, key=lambda g: (round(math.hypot(*g), 6), -g[0], abs(g[1]), g[1]))
 
-    The placement is a guess (what stands on the table centred on the nominal centre); HIRO's
-    arms at home hang over the table's near half, 10 cm above it, and a tall object guessed
-    under them would refuse the whole scene. The least push up to PUSH_LIMIT that clears them
-    is taken and noted; if none does, the scene stays and the twin names the contact.
+
+def _clear_of_robot(p: Perceived, joint_state: dict[str, float] | None) -> Perceived:
+    """A scene placed without a camera pose, moved until HIRO touches none of it and reaches it.
+
+    The placement is a guess (the target on the nominal centre); HIRO's arms at home hang
+    over the table's near half, 10 cm above it, and a tall object guessed under them would
+    refuse the whole scene, as would a target whose pre-grasp the neighbours make unreachable.
+    The least shift in the table plane up to PUSH_LIMIT (any direction: a wide toy beside
+    the target clears the hanging arm sideways, where pushing it away loses the target's
+    reach) that leaves the arms clear is found first; the pre-grasp's IK (half a second when
+    it fails) is then tried at it and at up to GOAL_TRIES clear shifts beyond, each
+    GOAL_SPACING from those tried. The first that reaches the target is taken and noted;
+    failing all, the least clear one, and the twin names why the target is out of reach; if
+    no shift clears the arms, the scene stays and the twin names the contact.
     """
+    from .goal import goal_pose
+    from .kinematics import ArmKinematics
     from .world import World
 
-    for k in range(round(PUSH_LIMIT / PUSH_STEP) + 1):
-        moved = _pushed(p, k * PUSH_STEP) if k else p
+    tried: list[tuple[float, float]] = []
+    first = None
+    for dx, dy in shifts():
+        if any(math.hypot(dx - a, dy - b) < GOAL_SPACING for a, b in tried):
+            continue
+        moved = _pushed(p, dx, dy) if (dx, dy) != (0.0, 0.0) else p
         try:
             world = World(moved.scene)
         except TwinError:
             return p
         if joint_state:
             world.set_joint_state(joint_state)
-        if not world.robot_contacts():
-            if k:
-                moved.notes.append(
-                    f"pushed {k * PUSH_STEP * 1000:.0f} mm away from the robot, clear of its "
-                    "arms (no camera pose: the placement is a guess)"
-                )
-            return moved
-    return p
+        if world.robot_contacts():
+            continue
+        first = first or (dx, dy, moved)
+        tried.append((dx, dy))
+        try:
+            goal_pose(world, ArmKinematics(locked=world.data.qpos.copy()))
+        except TwinError:
+            if len(tried) > GOAL_TRIES:
+                break
+            continue
+        first = (dx, dy, moved)
+        break
+    if first is None:
+        return p
+    dx, dy, moved = first
+    if (dx, dy) != (0.0, 0.0):
+        moved.notes.append(
+            f"moved {dx * 1000:+.0f} mm in x, {dy * 1000:+.0f} mm in y, clear of HIRO's arms "
+            "(no camera pose: the placement is a guess)"
+        )
+    return moved
 
 
 def capture_source(
