@@ -70,7 +70,7 @@ class ObjectSpec(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
     id: str = Field(min_length=1)
-    shape: Literal["box", "cylinder", "mug", "bottle", "bowl", "can"]
+    shape: Literal["box", "cylinder", "mug", "bottle", "bowl", "can", "toy"]
     size: tuple[Length, Length, Length] | None = None
     radius: Length | None = None
     height: Length | None = None
@@ -83,11 +83,11 @@ class ObjectSpec(BaseModel):
 
     def tall(self) -> float:
         """Its height [m]."""
-        return self.size[2] if self.shape == "box" and self.size else float(self.height or 0.0)
+        return self.size[2] if self.size else float(self.height or 0.0)
 
     def extents(self) -> tuple[float, float, float]:
         """Its bounding box in its own frame [m] (a mug's without the handle)."""
-        if self.shape == "box" and self.size:
+        if self.size:
             return self.size
         r = float(self.radius or 0.0)
         return (2 * r, 2 * r, self.tall())
@@ -184,10 +184,13 @@ def _add_object(spec: mujoco.MjSpec, o: ObjectSpec, z: float) -> None:
     )
     body.add_freejoint(name=f"{o.id}/free")
     geoms = []
-    if o.shape == "box":
+    if o.shape in ("box", "toy"):
         if o.size is None:
-            raise WorldError(f"objects.{o.id}: a box needs size")
-        geoms.append(body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=np.divide(o.size, 2)))
+            raise WorldError(f"objects.{o.id}: a {o.shape} needs size")
+        if o.shape == "box":
+            geoms.append(body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=np.divide(o.size, 2)))
+        else:
+            geoms += _toy(body, o.size)
     else:
         if o.radius is None or o.height is None:
             raise WorldError(f"objects.{o.id}: a {o.shape} needs radius and height")
@@ -258,6 +261,25 @@ def _bottle(body: mujoco.MjsBody, r: float, h: float) -> list:
         body.add_geom(type=mujoco.mjtGeom.mjGEOM_CYLINDER, size=[radius, part * h / 2, 0],
                       pos=[0, 0, -h / 2 + (start + part / 2) * h])
         for radius, start, part in parts
+    ]  # fmt: skip
+
+
+def _toy(body: mujoco.MjsBody, size: tuple[float, float, float]) -> list:
+    """A toy aeroplane filling ``size`` (origin at its box's centre): no box or cylinder.
+
+    A fuselage along x on the table, a wing across it on top and a tail fin rising at the
+    back: the kind of object perception must wrap in one envelope, not fit.
+    """
+    length, span, tall = size
+    parts = (  # half sizes, centre (from the box's bottom-back corner line)
+        ((length / 2, 0.11 * span, 0.225 * tall), (0.0, 0.0, 0.225 * tall)),
+        ((0.15 * length, span / 2, 0.05 * tall), (0.1 * length, 0.0, 0.5 * tall)),
+        ((0.075 * length, 0.02 * span, 0.225 * tall), (-0.425 * length, 0.0, 0.775 * tall)),
+    )
+    return [
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_BOX, size=list(half),
+                      pos=[x, y, z - tall / 2])
+        for half, (x, y, z) in parts
     ]  # fmt: skip
 
 

@@ -8,6 +8,7 @@ overlapping by its error, which :func:`separate` shrinks away (or merges, for st
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 
 import numpy as np
@@ -19,6 +20,7 @@ from .primitives import Fit
 #: Fits of one part stay apart when together they hold this share of its points.
 EXPLAINED = 0.85
 TOUCH_TOLERANCE = 0.012  # an object's lowest points lie within this of the table [m]
+STACKED = 0.004  # an object's base this far into the top it stands on is the fits' error [m]
 
 
 def _box_around(xy: np.ndarray, base: float, top: float, points: int) -> Fit:
@@ -91,6 +93,14 @@ def consolidate(
     return out
 
 
+def _extents(f: Fit) -> tuple[float, float]:
+    """A fit's footprint extents; a cylinder's square inscribed in its disc."""
+    if f.kind == "cylinder":
+        side = f.size[0] / math.sqrt(2)
+        return side, side
+    return f.size[0], f.size[1]
+
+
 def _support(f: Fit, d: np.ndarray) -> float:
     """How far the footprint of ``f`` reaches from its centre along unit direction ``d``."""
     if f.kind == "cylinder":
@@ -132,15 +142,27 @@ def _merge(a: Fit, b: Fit) -> Fit:
 
 
 def _settle(a: Fit, b: Fit, clearance: float, keep: float) -> tuple[Fit, Fit] | Fit | None:
-    """Two fits as neighbours (each shrunk by its half), as one box, or None: they do not touch."""
+    """Two fits as neighbours (each shrunk by its half), as one box, or None: they do not touch.
+
+    Footprints that overlap with one fit standing on the other (its base at the other's top,
+    within ``clearance`` plus the fitting error STACKED) are a stack: left as they are when
+    the upper one's centre lies over the lower one's footprint, one box when it overhangs the
+    edge (it would topple in the twin's physics).
+    """
     gap = b.center[:2] - a.center[:2]
     dist = float(np.linalg.norm(gap))
-    if dist <= 1e-6:  # one right over the other: stacked
-        return _merge(a, b)
-    d = gap / dist
+    d = gap / dist if dist > 1e-6 else np.array([1.0, 0.0])
     overlap = _support(a, d) + _support(b, -d) - dist
     if overlap <= -clearance:
         return None
+    a_lo, a_hi = a.center[2] - a.size[2] / 2, a.center[2] + a.size[2] / 2
+    b_lo, b_hi = b.center[2] - b.size[2] / 2, b.center[2] + b.size[2] / 2
+    if min(a_hi - b_lo, b_hi - a_lo) <= clearance + STACKED:
+        upper, lower = (a, b) if a_lo > b_lo else (b, a)
+        over = inside(upper.center[None], lower.center[:2], lower.yaw, _extents(lower), 0.0)[0]
+        return None if over else _merge(a, b)
+    if dist <= 1e-6:  # one right inside the other: no line between them to part along
+        return _merge(a, b)
     half = overlap / 2 + clearance
     shrunk = (_shrink(a, d, half), _shrink(b, -d, half))
     if any(min(np.divide(s.size, f.size)) < keep for s, f in zip(shrunk, (a, b), strict=True)):

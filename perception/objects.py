@@ -25,7 +25,7 @@ from matplotlib.path import Path
 from .clusters import Neighbours, inside, part_of, parts, share
 from .consolidate import EXPLAINED, TOUCH_TOLERANCE, consolidate, obstacle
 from .geometry import in_frame, within
-from .primitives import Fit, best, kinds, moments, open_footprints, pcd
+from .primitives import Fit, best, circle, kinds, moments, open_footprints, pcd
 
 TOP_NORMAL_Z = 0.9  # |n_z| above which a point belongs to an upward face
 MIN_HEIGHT = 0.008  # tops lower than this above the table are not objects [m]
@@ -33,6 +33,9 @@ MAX_HEIGHT = 0.35  # [m]
 CEILING = 0.01  # a cluster this close to MAX_HEIGHT is cut off by it [m]
 PART_CELL = 0.01  # grid of the footprints that join pieces into parts [m]
 PART_GAP = 0.03  # pieces whose heights are further apart stay apart [m]
+STACK_GAP = 0.004  # a stacked object's points start this far above the top it stands on [m]
+SURROUNDS = 170.0  # the angle a lower top wraps round a face it carries [deg]
+ARC, CONCENTRIC = 90.0, 0.015  # a lower ring's least seen arc [deg], its centre's offset [m]
 #: One template fitted to a whole part stands for it when it holds this share of its points
 #: (more than EXPLAINED, which several fits of touching objects share between them).
 WHOLE = 0.9
@@ -44,6 +47,7 @@ class TableArea(NamedTuple):
     center: tuple[float, float]  # x, y [m]
     size: tuple[float, float]  # extents [m]
     yaw: float  # [rad]
+    z: float  # the top's height [m]
 
     def holds(self, xy: np.ndarray, margin: float = -0.01) -> np.ndarray:
         """Which of ``xy`` (..., 2 or 3) lie inside the table grown by ``margin`` [m]."""
@@ -60,6 +64,8 @@ class TopFace(NamedTuple):
     z: float  # its height [m]
     rim: float  # the depth-edge band a sensor drops around it [m]
     member: np.ndarray  # (N,) which points of the cloud lie under it
+    base: float  # what it stands on: the table's height, or the top of the object under it [m]
+    disc: tuple[np.ndarray, float] | None = None  # a carrier's ring: its centre, radius [m]
 
 
 def _shrunk_hull(xy: np.ndarray, margin: float) -> Path:
@@ -128,7 +134,7 @@ def fit_objects(
         rim_pixels: pixels a depth sensor drops along each depth edge (its flying-pixel filter).
         min_open_points: smaller clusters of points no top face claims are noise.
     """
-    area = TableArea(table_center, table_size, table_yaw)
+    area = TableArea(table_center, table_size, table_yaw, table_z)
     h = points[:, 2] - table_z
     sel = points[area.holds(points, 0.01) & (h > 0.003) & (h < MAX_HEIGHT)]
     if len(sel) == 0:
@@ -150,7 +156,7 @@ def fit_objects(
     pieces, labels = parts(p[above], near, PART_CELL, PART_GAP)
     fitter = _Fitter(p, n, above, labels, table_z, camera, min_fitness)
     faces = _top_faces(p, n, above, near, min_top_points)
-    fitter.fit_tops(_standing(faces, p, area, table_points, camera, focal, rim_pixels))
+    fitter.fit_tops(_standing(faces, p, area, table_points, camera, focal, rim_pixels, voxel))
     fitter.fit_open(near, area, min_open_points)
     return consolidate(
         fitter.fits,
@@ -190,20 +196,78 @@ def _standing(
     camera: np.ndarray,
     focal: float,
     rim_pixels: float,
+    voxel: float,
 ) -> list[TopFace]:
-    """The faces of objects standing on the table, each with the points under it."""
-    out = []
-    for tops, top_z in faces:
-        rim = rim_pixels * float(np.linalg.norm(tops.mean(axis=0) - camera)) / focal
+    """The faces of objects standing on the table or on each other, with the points under each.
+
+    Each face's rim is what the sensor drops along its edge plus a quarter ``voxel``: an edge
+    voxel's centroid lies that far inside the edge on average.
+
+    A face that carries another as a ring round it (a tin under a can) shows only the arc in
+    front of the can: its footprint is the disc of that ring, not the arc's rectangle.
+    """
+    kept = []
+    for i, (tops, top_z) in enumerate(faces):
+        rim = rim_pixels * float(np.linalg.norm(tops.mean(axis=0) - camera)) / focal + voxel / 4
         centre, yaw, (lx, ly) = moments(tops[:, :2], "box", rim)
         if not area.holds(centre):
             continue  # not standing on the table (e.g. the robot's pedestal beyond its edge)
         others = [(t[:, :2], z) for t, z in faces if t is not tops]
         if _floats(tops[:, :2], top_z, table_points[:, :2], others):
             continue  # hovers over the table (e.g. the robot's hand), not an object on it
-        member = inside(p, centre, yaw, (lx, ly), 0.006) & (p[:, 2] < top_z + 0.006)
-        out.append(TopFace(tops, top_z, rim, member))
+        under = _support(centre, np.hypot(lx, ly) / 2 + 0.025, top_z, faces, i)
+        kept.append((i, rim, centre, yaw, (lx, ly), under))
+    rings = {under[0]: under[1] for *_, under in kept if under is not None and under[1] is not None}
+    out = []
+    for i, rim, centre, yaw, extents, under in kept:
+        tops, top_z = faces[i]
+        disc = None
+        if i in rings:
+            d = np.linalg.norm(tops[:, :2] - rings[i], axis=1)
+            r = float(np.percentile(d, 98)) + rim
+            disc, centre, yaw, extents = (rings[i], r), rings[i], 0.0, (2 * r, 2 * r)
+        member = inside(p, centre, yaw, extents, 0.006) & (p[:, 2] < top_z + 0.006)
+        base = area.z
+        if under is not None:
+            base = faces[under[0]][1]
+            member &= p[:, 2] > base + STACK_GAP  # not the object it stands on
+        out.append(TopFace(tops, top_z, rim, member, base, disc))
     return out
+
+
+def _support(
+    centre: np.ndarray,
+    reach: float,
+    top_z: float,
+    faces: list[tuple[np.ndarray, float]],
+    own: int,
+) -> tuple[int, np.ndarray | None] | None:
+    """The face this one stands on (its index, and its ring's centre), or None: the table.
+
+    A can on a tin, a small box on a larger one: the lower object's visible top wraps round
+    the upper one's footprint, seen from the upper face's centre within ``reach`` [m] of it:
+    over SURROUNDS or more (an L, a ring seen from high above), or as an arc of a ring
+    round the same centre (within CONCENTRIC) over ARC or more (a ring seen at a slant, its
+    back hidden by the upper object). A lower neighbour beside it, even a long box right in
+    front, spans less and is no arc round its centre. The highest such face carries it.
+    """
+    best: tuple[float, int, np.ndarray | None] | None = None
+    for k, (pts, z) in enumerate(faces):
+        if k == own or z >= top_z - 2 * MIN_HEIGHT or (best is not None and z <= best[0]):
+            continue
+        xy = pts[:, :2]
+        d = xy - centre
+        near = np.hypot(d[:, 0], d[:, 1]) <= reach
+        if near.sum() < 10:
+            continue
+        bins = np.unique(np.floor(np.degrees(np.arctan2(d[near, 1], d[near, 0])) / 10.0))
+        span = 10.0 * len(bins)
+        ring_centre = circle(xy[near])[0]
+        if span >= ARC and np.linalg.norm(ring_centre - centre) <= CONCENTRIC:
+            best = (z, k, ring_centre)
+        elif span >= SURROUNDS:
+            best = (z, k, None)
+    return None if best is None else (best[1], best[2])
 
 
 def _by_part(faces: list[TopFace], labels: np.ndarray) -> list[tuple[int, list[TopFace]]]:
@@ -242,9 +306,9 @@ class _Fitter:
         self.fits.append(obstacle(self.p[self.part == part], self.table_z))
         self.boxed.add(part)
 
-    def fit(self, part: int, idx: np.ndarray, footprints: dict, top_z: float) -> None:
+    def fit(self, part: int, idx: np.ndarray, footprints: dict, top_z: float, base: float) -> None:
         obj = pcd(self.p[idx], self.n[idx])
-        f = best(obj, footprints, top_z, self.table_z, self.camera, self.min_fitness)
+        f = best(obj, footprints, top_z, base, self.camera, self.min_fitness)
         self.fits.append(f)
         if part >= 0 and f.confidence < self.min_fitness:
             self.box(part)
@@ -283,7 +347,11 @@ class _Fitter:
                     break
                 xy = face.points[:, :2]
                 footprints = {k: moments(xy, k, face.rim) for k in kinds(xy)}
-                self.fit(part, face.member, footprints, face.z)
+                if face.disc is not None:  # a ring round what it carries: a cylinder's top
+                    c, r = face.disc
+                    disc = (c, 0.0, (2 * r, 2 * r))
+                    footprints = {"cylinder": disc, "box": disc}
+                self.fit(part, face.member, footprints, face.z, face.base)
 
     def fit_open(self, near: Neighbours, area: TableArea, min_points: int) -> None:
         """The second pass: what no fit claims and stands on the table (no flat top)."""
@@ -307,4 +375,4 @@ class _Fitter:
                 continue
             footprints = open_footprints(p[idx], top_z)
             if top_z - table_z >= 2 * MIN_HEIGHT and area.holds(footprints["box"][0]):
-                self.fit(part, idx, footprints, top_z)
+                self.fit(part, idx, footprints, top_z, table_z)

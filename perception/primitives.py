@@ -135,7 +135,7 @@ def moments(
     return mean, yaw, (float(lengths[0]), float(lengths[1]))
 
 
-def _circle(xy: np.ndarray, trims: int = 2, keep: float = 0.003) -> tuple[np.ndarray, float]:
+def circle(xy: np.ndarray, trims: int = 2, keep: float = 0.003) -> tuple[np.ndarray, float]:
     """Least-squares circle through ``xy`` (Kasa's fit).
 
     It is refitted without the points more than ``keep`` off it (a mug's handle, the edge of
@@ -170,7 +170,7 @@ def _side_circle(
     side = p[out & level]
     if len(side) < 50:
         return None
-    centre, r = _circle(side[:, :2])
+    centre, r = circle(side[:, :2])
     return (centre, r) if near <= r <= 1.5 * near else None
 
 
@@ -239,10 +239,16 @@ def open_footprints(points: np.ndarray, top_z: float) -> dict:
     """Initial footprints of an object without a flat top, from all its points.
 
     The cylinder's is the circle through its rim (the points within 5 mm of its top, the whole
-    ring of an open mug seen from above), the box's the minimum-area rectangle of its points.
+    ring of an open mug seen from above), or through all its points when that one is wider
+    (a bottle's neck is its top, its body the cylinder that holds it); the box's the
+    minimum-area rectangle of its points.
     """
     rim = points[points[:, 2] > top_z - 0.005, :2]
-    centre, r = _circle(rim if len(rim) >= 20 else points[:, :2])
+    centre, r = circle(points[:, :2])
+    if len(rim) >= 20:
+        rim_centre, rim_r = circle(rim)
+        if rim_r >= r:
+            centre, r = rim_centre, rim_r
     box_centre, box_size, box_yaw = rectangle(points[:, :2])
     return {
         "cylinder": (centre, 0.0, (2 * r, 2 * r)),

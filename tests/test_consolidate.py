@@ -72,14 +72,29 @@ def test_a_box_along_y_shrinks_its_y_side() -> None:
     assert b.size == pytest.approx((0.04, 0.06 - 2 * half, 0.05), abs=1e-12)
 
 
-def test_stacked_fits_merge_into_the_box_around_both() -> None:
-    """A can on a box, reaching 15 mm past its edge: one box from the table to the can's top.
+def test_fits_standing_on_each_other_stay_as_they_are() -> None:
+    """A lid on a box, a can on a box 5 mm short of its edge: stacked, not overlapping.
 
-    Its footprint is the rectangle around both outlines (the can's reaches x = 65 mm), its
-    confidence 0 (not fitted to points), its points both fits' points.
+    Each upper fit's base is the lower one's top and its centre lies over the lower one's
+    footprint: the twin stands one on the other, and nothing changes.
     """
     base = box(0.0, 0.0, (0.10, 0.08, 0.05), points=300)
-    can = cylinder(0.045, 0.0, 0.02, 0.04, z0=TABLE_Z + 0.05, points=50)
+    lid = box(0.0, 0.0, (0.04, 0.04, 0.02), z0=TABLE_Z + 0.05)
+    can = cylinder(0.045, 0.0, 0.02, 0.04, z0=TABLE_Z + 0.05)
+    for upper in (lid, can):
+        out = separate([base, upper])
+        assert len(out) == 2 and out[0] is base and out[1] is upper
+
+
+def test_stacked_fits_merge_into_the_box_around_both() -> None:
+    """A can on a box, its centre 15 mm past the box's edge: one box from the table to its top.
+
+    It would topple in the twin's physics. The footprint is the rectangle around both
+    outlines (the can's reaches x = 85 mm), its confidence 0 (not fitted to points), its
+    points both fits' points.
+    """
+    base = box(0.0, 0.0, (0.10, 0.08, 0.05), points=300)
+    can = cylinder(0.065, 0.0, 0.02, 0.04, z0=TABLE_Z + 0.05, points=50)
     far = box(0.3, 0.0, (0.05, 0.05, 0.05))
     env, other = separate([base, can, far])
     assert env.kind == "box" and env.confidence == 0.0 and math.isnan(env.residual)
@@ -87,19 +102,21 @@ def test_stacked_fits_merge_into_the_box_around_both() -> None:
     lo, hi = TABLE_Z, TABLE_Z + 0.09
     assert env.center[2] == pytest.approx((lo + hi) / 2) and env.size[2] == pytest.approx(0.09)
     extents = sorted(env.size[:2])
-    assert extents == pytest.approx([0.08, 0.115], abs=1e-4)
-    np.testing.assert_allclose(env.center[:2], (0.0075, 0.0), atol=1e-4)
+    assert extents == pytest.approx([0.08, 0.135], abs=1e-4)
+    np.testing.assert_allclose(env.center[:2], (0.0175, 0.0), atol=1e-4)
     assert other is far
 
 
 def test_a_merge_is_checked_again_against_the_fits_before_it() -> None:
-    """Merging two stacked boxes makes a wider box, which now overlaps a neighbour: it shrinks.
+    """Merging two boxes, one sunk 20 mm into the other, makes a wider box overlapping a neighbour.
+
+    The merged box shrinks.
 
     The envelope spans x -50..70 mm, the neighbour 60..160 mm: 10 mm overlap, 5.5 mm each.
     """
     a = box(0.0, 0.0, (0.1, 0.1, 0.05))
     b = box(0.11, 0.0, (0.1, 0.1, 0.05))
-    top = box(0.02, 0.0, (0.1, 0.1, 0.03), z0=TABLE_Z + 0.05)
+    top = box(0.02, 0.0, (0.1, 0.1, 0.03), z0=TABLE_Z + 0.03)
     env, nb = separate([a, b, top])
     half = 0.01 / 2 + CLEAR
     assert env.confidence == 0.0 and sorted(env.size[:2]) == pytest.approx(
@@ -114,7 +131,7 @@ def _grid(x0, x1, y0, y1, z0, z1, step=0.005) -> np.ndarray:
     return np.stack(np.meshgrid(*g, indexing="ij"), -1).reshape(-1, 3)
 
 
-AREA = TableArea((0.4, 0.1), (0.5, 0.8), 0.0)
+AREA = TableArea((0.4, 0.1), (0.5, 0.8), 0.0, -0.12)
 
 
 def _parts(*clouds: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -205,12 +222,12 @@ def test_a_can_and_a_box_meeting_on_the_diagonal_give_up_along_it() -> None:
 
 @pytest.mark.parametrize("lower_first", [True, False])
 def test_a_merge_runs_from_the_lower_base_to_the_higher_top(lower_first) -> None:
-    """A 30 mm box on a 50 mm one, given in either order: one box from the table to 80 mm."""
+    """A 30 mm box sunk 10 mm into a 50 mm one, either order: one box from the table to 70 mm."""
     lower = box(0.0, 0.0, (0.08, 0.08, 0.05))
-    upper = box(0.01, 0.0, (0.08, 0.06, 0.03), z0=TABLE_Z + 0.05)
+    upper = box(0.01, 0.0, (0.08, 0.06, 0.03), z0=TABLE_Z + 0.04)
     (env,) = separate([lower, upper] if lower_first else [upper, lower])
     assert env.center[2] - env.size[2] / 2 == pytest.approx(TABLE_Z, abs=1e-12)
-    assert env.center[2] + env.size[2] / 2 == pytest.approx(TABLE_Z + 0.08, abs=1e-12)
+    assert env.center[2] + env.size[2] / 2 == pytest.approx(TABLE_Z + 0.07, abs=1e-12)
 
 
 def test_a_merge_with_a_can_follows_its_round_outline() -> None:
@@ -266,11 +283,11 @@ def test_a_fit_lower_than_its_part_does_not_explain_what_stands_above_it() -> No
 
 
 def test_a_fit_centred_right_over_another_merges_with_it() -> None:
-    """A lid fitted over a box's centre: no line between them to part along, one box around both."""
+    """A lid fitted over a box's centre, sunk 10 mm into it: no line to part along, one box."""
     base = box(0.1, 0.05, (0.08, 0.06, 0.04), points=200)
-    lid = box(0.1, 0.05, (0.04, 0.04, 0.02), z0=TABLE_Z + 0.04, points=30)
+    lid = box(0.1, 0.05, (0.04, 0.04, 0.02), z0=TABLE_Z + 0.03, points=30)
     (env,) = separate([base, lid])
     assert env.confidence == 0.0 and env.points == 230
-    np.testing.assert_allclose(env.center, (0.1, 0.05, TABLE_Z + 0.03), atol=1e-6)
+    np.testing.assert_allclose(env.center, (0.1, 0.05, TABLE_Z + 0.025), atol=1e-6)
     assert sorted(env.size[:2]) == pytest.approx([0.06, 0.08], abs=1e-6)
-    assert env.size[2] == pytest.approx(0.06)
+    assert env.size[2] == pytest.approx(0.05)

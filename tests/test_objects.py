@@ -103,7 +103,7 @@ def test_the_table_area_holds_what_lies_within_its_edges_less_the_margin() -> No
     """A 0.4 x 0.2 m table turned 90 deg at (0.5, 0.1): by default 1 cm inside its edges count."""
     from perception.objects import TableArea
 
-    area = TableArea((0.5, 0.1), (0.4, 0.2), np.pi / 2)
+    area = TableArea((0.5, 0.1), (0.4, 0.2), np.pi / 2, 0.0)
     xy = np.array([[0.5, 0.1 + 0.185], [0.5, 0.1 + 0.195], [0.5 + 0.085, 0.1], [0.5 + 0.095, 0.1]])
     assert list(area.holds(xy)) == [True, False, True, False]
     assert list(area.holds(xy, 0.0)) == [True, True, True, True]

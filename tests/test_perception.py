@@ -196,7 +196,7 @@ def test_open_cylinder_is_found_by_the_second_pass() -> None:
 
 
 def test_deeply_overlapping_fits_merge_into_one_envelope() -> None:
-    """Touching fits are shrunk apart; a fit on top of another (stacked) becomes one box."""
+    """Touching fits are shrunk apart; a fit sunk 20 mm into another becomes one box."""
     from perception.consolidate import separate
     from perception.primitives import Fit
 
@@ -209,12 +209,12 @@ def test_deeply_overlapping_fits_merge_into_one_envelope() -> None:
     assert touching[0].size[0] / 2 + touching[1].size[0] / 2 <= gap
     assert touching[0].size[0] > 0.05 and touching[1].size[0] > 0.06
 
-    base, top = box(0.0, 0.0, (0.10, 0.08, 0.05)), box(0.01, 0.0, (0.06, 0.06, 0.04), z0=0.05)
+    base, top = box(0.0, 0.0, (0.10, 0.08, 0.05)), box(0.01, 0.0, (0.06, 0.06, 0.04), z0=0.03)
     merged = separate([base, top, box(0.3, 0.0, (0.05, 0.05, 0.05))])
     assert len(merged) == 2
     env = merged[0]
     assert env.kind == "box" and env.confidence == 0.0
-    assert env.size[2] == pytest.approx(0.09) and env.center[2] == pytest.approx(0.045)
+    assert env.size[2] == pytest.approx(0.07) and env.center[2] == pytest.approx(0.035)
     assert sorted(env.size[:2]) == pytest.approx([0.08, 0.10], abs=1e-6)
     assert merged[1].size == (0.05, 0.05, 0.05)  # the far one is untouched
 

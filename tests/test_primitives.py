@@ -9,7 +9,7 @@ import pytest
 
 from perception.primitives import (
     MAX_TEMPLATE_POINTS,
-    _circle,
+    circle,
     _side_circle,
     best,
     kinds,
@@ -35,9 +35,9 @@ def test_the_circle_fit_finds_a_ring_despite_a_handle() -> None:
     rng = np.random.default_rng(0)
     xy, _ = _ring((0.1, 0.2), 0.03, 300, rng=rng, noise=0.0003)
     handle = np.column_stack([np.full(40, 0.145), np.linspace(0.19, 0.21, 40)])
-    centre, r = _circle(np.vstack([xy, handle]))
+    centre, r = circle(np.vstack([xy, handle]))
     assert np.linalg.norm(centre - (0.1, 0.2)) < 3e-4 and r == pytest.approx(0.03, abs=3e-4)
-    plain, _ = _circle(np.vstack([xy, handle]), trims=0)
+    plain, _ = circle(np.vstack([xy, handle]), trims=0)
     assert np.linalg.norm(plain - (0.1, 0.2)) > 1e-3  # the trimming is what removes the handle
 
 
@@ -251,7 +251,7 @@ def test_a_circle_through_scattered_points_is_still_a_circle() -> None:
     """Points 10 mm off a 40 mm ring, fewer than 3 within 3 mm of any fit: the first fit stays."""
     rng = np.random.default_rng(8)
     xy, _ = _ring((0.2, 0.1), 0.04, 30, rng=rng, noise=0.01)
-    centre, r = _circle(xy)
+    centre, r = circle(xy)
     assert np.linalg.norm(centre - (0.2, 0.1)) < 0.01 and r == pytest.approx(0.04, abs=0.01)
 
 
@@ -320,5 +320,5 @@ def test_a_tapered_mug_takes_its_footprint_from_the_rim_not_the_body() -> None:
     assert np.linalg.norm(centre - (0.3, 0.05)) < 1e-6 and d == pytest.approx(0.08, abs=1e-6)
     sparse = np.vstack([rim[::5], body[:60]])  # 12 rim points over a 30 mm ring
     _, _, (d, _) = open_footprints(sparse, TABLE_Z + 0.09)["cylinder"]
-    all_d = 2 * _circle(sparse[:, :2])[1]
+    all_d = 2 * circle(sparse[:, :2])[1]
     assert d == pytest.approx(all_d, abs=1e-9) and d < 0.075
