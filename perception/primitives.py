@@ -8,6 +8,7 @@ fits better decides box or cylinder (:func:`best`). The pose is kept upright (ya
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import cv2
@@ -25,6 +26,8 @@ RECT_FILL = 0.9
 ICP_ITERATIONS = 10
 #: Largest ICP template: a larger primitive is sampled more coarsely (see :func:`template`), as
 #: ICP's cost grows with the points and its accuracy on a large object does not need them.
+#: Faces seen closer to edge-on than this are left out of a template [deg].
+GRAZING = 80.0
 MAX_TEMPLATE_POINTS = 1000
 
 
@@ -111,7 +114,15 @@ def template(
 
 
 def _visible(points: np.ndarray, normals: np.ndarray, camera: np.ndarray) -> np.ndarray:
-    return np.sum(normals * (camera - points), axis=1) > 0
+    """Template points the camera sees well: facing it, not at a grazing angle.
+
+    A face seen within GRAZING of edge-on holds few, scattered points (a standing box's
+    side seen from its front): template points there find no partner, and the ICP's fitness
+    would reject a box that fits every face the camera does see.
+    """
+    view = camera - points
+    cos = np.sum(normals * view, axis=1) / np.linalg.norm(view, axis=1)
+    return cos > math.cos(math.radians(GRAZING))
 
 
 def moments(

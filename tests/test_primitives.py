@@ -9,9 +9,9 @@ import pytest
 
 from perception.primitives import (
     MAX_TEMPLATE_POINTS,
-    circle,
     _side_circle,
     best,
+    circle,
     kinds,
     moments,
     open_footprints,

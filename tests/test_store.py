@@ -138,7 +138,7 @@ def test_urls_say_what_is_wrong(s3, tmp_path):
         assert line.startswith("error: ") and says in line, r.stderr
 
 
-@pytest.mark.parametrize("nproc", [1, 2])
+@pytest.mark.parametrize("nproc", [1, pytest.param(2, marks=pytest.mark.slow)])  # 2: 40 s
 def test_control_train_from_a_bucket_trains_as_from_the_folder(s3, local_b, tmp_path, nproc):
     """`control train --data s3://...`: the same epochs, to the last digit, as the local folder.
 

@@ -297,6 +297,7 @@ def test_two_ranks_train_as_one_process_does(data, tmp_path):
     assert 0 < ranks < 1.5 * cores
 
 
+@pytest.mark.slow  # 45 s; one process resuming runs by default (test_resume_continues_exactly)
 def test_two_ranks_interrupted_and_resumed_end_as_one_run(data, tmp_path):
     """Two ranks stopped after epoch 2 and started again end as two ranks in one go."""
     from functools import partial
