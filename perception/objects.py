@@ -156,7 +156,7 @@ def fit_objects(
     pieces, labels = parts(p[above], near, PART_CELL, PART_GAP)
     fitter = _Fitter(p, n, above, labels, table_z, camera, min_fitness)
     faces = _top_faces(p, n, above, near, min_top_points)
-    fitter.fit_tops(_standing(faces, p, area, table_points, camera, focal, rim_pixels, voxel))
+    fitter.fit_tops(_standing(faces, p, area, table_points, camera, focal, rim_pixels), voxel)
     fitter.fit_open(near, area, min_open_points)
     return consolidate(
         fitter.fits,
@@ -196,19 +196,15 @@ def _standing(
     camera: np.ndarray,
     focal: float,
     rim_pixels: float,
-    voxel: float,
 ) -> list[TopFace]:
     """The faces of objects standing on the table or on each other, with the points under each.
-
-    Each face's rim is what the sensor drops along its edge plus a quarter ``voxel``: an edge
-    voxel's centroid lies that far inside the edge on average.
 
     A face that carries another as a ring round it (a tin under a can) shows only the arc in
     front of the can: its footprint is the disc of that ring, not the arc's rectangle.
     """
     kept = []
     for i, (tops, top_z) in enumerate(faces):
-        rim = rim_pixels * float(np.linalg.norm(tops.mean(axis=0) - camera)) / focal + voxel / 4
+        rim = rim_pixels * float(np.linalg.norm(tops.mean(axis=0) - camera)) / focal
         centre, yaw, (lx, ly) = moments(tops[:, :2], "box", rim)
         if not area.holds(centre):
             continue  # not standing on the table (e.g. the robot's pedestal beyond its edge)
@@ -337,8 +333,15 @@ class _Fitter:
         held = inside(pts, f.center[:2], f.yaw, f.size[:2], TOUCH_TOLERANCE / 2).mean()
         return f if held >= WHOLE else None
 
-    def fit_tops(self, faces: list[TopFace]) -> None:
-        """The first pass: every object found by its top face."""
+    def fit_tops(self, faces: list[TopFace], voxel: float) -> None:
+        """The first pass: every object found by its top face.
+
+        A box's extents grow by a quarter ``voxel`` per edge besides the sensor's rim: its
+        edge voxels' centroids lie that far inside its edges on average (two touching boxes
+        in the simulated cell came out 5 mm short without it). A disc's radius does not: on
+        the real GraspNet tables the cylinders' fits are already 4-8 mm wider than their
+        measured extents.
+        """
         for part, group in _by_part(faces, self.part):
             if part >= 0 and share(self.part == part, [f.member for f in group]) < EXPLAINED / 2:
                 self.box(part)  # no ICP can explain it
@@ -346,7 +349,8 @@ class _Fitter:
                 if part in self.boxed:
                     break
                 xy = face.points[:, :2]
-                footprints = {k: moments(xy, k, face.rim) for k in kinds(xy)}
+                edge = {"box": voxel / 4, "cylinder": 0.0}
+                footprints = {k: moments(xy, k, face.rim + edge[k]) for k in kinds(xy)}
                 if face.disc is not None:  # a ring round what it carries: a cylinder's top
                     c, r = face.disc
                     disc = (c, 0.0, (2 * r, 2 * r))
