@@ -35,11 +35,11 @@ from drivers.protocol import (
     encode_image,
     topic_key,
 )
+from perception.ros_camera import COLOR, DEPTH, INFO  # the topics the stack reads
 
 from .camera import Noise, View, camera_json, placed, sensor_colour, sensor_depth
 from .world import WorldSpec
 
-COLOR, DEPTH, INFO = "color/image_raw", "aligned_depth_to_color/image_raw", "color/camera_info"
 FRAME_ID = "camera_color_optical_frame"
 
 

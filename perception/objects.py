@@ -258,8 +258,10 @@ def _support(
             continue
         bins = np.unique(np.floor(np.degrees(np.arctan2(d[near, 1], d[near, 0])) / 10.0))
         span = 10.0 * len(bins)
+        if span < ARC:
+            continue
         ring_centre = circle(xy[near])[0]
-        if span >= ARC and np.linalg.norm(ring_centre - centre) <= CONCENTRIC:
+        if np.linalg.norm(ring_centre - centre) <= CONCENTRIC:
             best = (z, k, ring_centre)
         elif span >= SURROUNDS:
             best = (z, k, None)

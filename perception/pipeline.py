@@ -199,7 +199,12 @@ def _target_at(
     centre, where the arm reaches it, keeps the pick possible and its neighbours where the
     camera saw them around it.
     """
-    shift = np.asarray(centre) - fits[target].center[:2]
+    return shifted(table, fits, np.asarray(centre) - fits[target].center[:2])
+
+
+def shifted(table: TablePlane, fits: list[Fit], shift: np.ndarray) -> tuple[TablePlane, list[Fit]]:
+    """The table (its frame, the camera's pose in it) and the fits moved ``shift`` (x, y) [m]."""
+    shift = np.asarray(shift, dtype=float)
     T = table.world_T_camera.copy()
     T[:2, 3] += shift
     moved = table._replace(world_T_camera=T, center=tuple(float(v) for v in table.center + shift))

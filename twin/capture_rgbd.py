@@ -20,7 +20,7 @@ from perception import Scene, scene_from_dict
 from perception.calibration import Calibration
 from perception.files import replacing, write_json, write_text
 from perception.overlay import draw_overlay
-from perception.pipeline import Perceived, PerceptionConfig, perceive_frames
+from perception.pipeline import Perceived, PerceptionConfig, perceive_frames, shifted
 from perception.roles import TargetChoice
 
 from .capture import OUTPUTS, capture
@@ -165,17 +165,13 @@ def perceive_source(
 
 def _pushed(p: Perceived, dx: float, dy: float) -> Perceived:
     """``p`` with the table, the camera and every object moved ``dx``, ``dy`` in WAIST [m]."""
-    T = p.table.world_T_camera.copy()
-    T[:2, 3] += (dx, dy)
-    centre = (p.table.center[0] + dx, p.table.center[1] + dy)
-    table = p.table._replace(world_T_camera=T, center=centre)
+    table, fits = shifted(p.table, p.fits, np.array([dx, dy]))
     d = p.scene.model_dump(mode="json", exclude_none=True)
-    d["table"]["center"] = list(centre)
+    d["table"]["center"] = list(table.center)
     for o in d["objects"]:
         o["position"][0] += dx
         o["position"][1] += dy
-    d["camera"]["T_world_camera"] = T.tolist()
-    fits = [f._replace(center=f.center + (dx, dy, 0.0)) for f in p.fits]
+    d["camera"]["T_world_camera"] = table.world_T_camera.tolist()
     return p._replace(scene=scene_from_dict(d, p.scene.source or "scene"), table=table, fits=fits)
 
 

@@ -26,7 +26,7 @@ import numpy as np
 from perception import Scene
 
 from .robot import ARM_JOINTS, CAMERA_NAME, FINGER_JOINTS, HOME_KEY
-from .world import build_spec, robot_mask
+from .world import build_spec, robot_mask, robot_touches
 
 FINGER_GEOMS = tuple(f"lhand{i}_collision" for i in range(4))
 #: Finger joint torque at 100 % effort [N m] (not published for HIRO; about 20 N at the pads).
@@ -204,19 +204,11 @@ class GraspPhysics:
         return len(touching)
 
     def _record_collisions(self) -> None:
-        """Note the robot's contacts but the pinch, deeper than TOUCH_TOLERANCE.
-
-        Sifted in NumPy first: from the close on, the pinch's contacts are there every step,
-        and a per-contact Python loop over them took a third of a grasp's prediction.
-        """
-        d = self.data
-        if d.ncon == 0:
-            return
-        geom, dist = d.contact.geom[: d.ncon], d.contact.dist[: d.ncon]
-        mine = self._is_robot[geom]
-        pinch = self._is_finger[geom].any(axis=1) & (geom == self._target_geom).any(axis=1)
-        for k in np.flatnonzero((mine[:, 0] != mine[:, 1]) & (-dist >= TOUCH_TOLERANCE) & ~pinch):
-            robot, other = geom[k] if mine[k, 0] else geom[k, ::-1]
+        """Note the robot's contacts but the pinch, deeper than TOUCH_TOLERANCE."""
+        spared = (self._is_finger, self._target_geom)
+        for robot, other, depth in robot_touches(
+            self.data, self._is_robot, TOUCH_TOLERANCE, spared
+        ):
             self.collisions.append(
-                Contact(self.model.geom(robot).name, self.model.geom(other).name, -float(dist[k]))
+                Contact(self.model.geom(robot).name, self.model.geom(other).name, depth)
             )

@@ -114,19 +114,30 @@ def robot_mask(model: mujoco.MjModel) -> np.ndarray:
     return model.body_rootid[model.geom_bodyid] == model.body("WAIST").id
 
 
-def robot_touches(data: mujoco.MjData, is_robot: np.ndarray) -> list[tuple[int, int, float]]:
+def robot_touches(
+    data: mujoco.MjData,
+    is_robot: np.ndarray,
+    min_depth: float = -math.inf,
+    spared: tuple[np.ndarray, int] | None = None,
+) -> list[tuple[int, int, float]]:
     """(robot geom, other geom, depth [m]) of each contact between the robot and the rest.
 
-    Read from MuJoCo's contact arrays at once: the servo asks every step, and a clear step
-    costs no per-contact Python.
+    Only those at least ``min_depth`` deep; ``spared`` (a mask of robot geoms, and one other
+    geom) leaves out the contacts between them: a grasp's fingers on its target. Read from
+    MuJoCo's contact arrays at once: the servo asks every step, and neither a clear step nor
+    a pinch held step after step costs per-contact Python.
     """
     n = data.ncon
     if n == 0:
         return []
     geom = data.contact.geom[:n]
     mine = is_robot[geom]
+    keep = (mine[:, 0] != mine[:, 1]) & (-data.contact.dist[:n] >= min_depth)
+    if spared is not None:
+        mask, other = spared
+        keep &= ~(mask[geom].any(axis=1) & (geom == other).any(axis=1))
     out = []
-    for k in np.flatnonzero(mine[:, 0] != mine[:, 1]):
+    for k in np.flatnonzero(keep):
         robot, other = geom[k] if mine[k, 0] else geom[k, ::-1]
         out.append((int(robot), int(other), -float(data.contact.dist[k])))
     return out
