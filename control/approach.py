@@ -108,7 +108,12 @@ def _touching(world: World, q: np.ndarray) -> list[tuple[str, str, float]]:
 
 
 def plan_approach(
-    world: World, kin: ArmKinematics, q_from: np.ndarray, q_to: np.ndarray, seed: int = 0
+    world: World,
+    kin: ArmKinematics,
+    q_from: np.ndarray,
+    q_to: np.ndarray,
+    seed: int = 0,
+    to: str = "the servo's start",
 ) -> list[np.ndarray]:
     """Joint waypoints from ``q_from`` to ``q_to``, every segment collision-free in the twin.
 
@@ -122,7 +127,7 @@ def plan_approach(
     home = world.arm_q
     try:
         a, b = np.asarray(q_from, float), np.asarray(q_to, float)
-        for name, q in (("the arm's pose", a), ("the servo's start", b)):
+        for name, q in (("the arm's pose", a), (to, b)):
             if hit := _touching(world, q):
                 robot, other, d = hit[0]
                 raise ApproachContact(f"{name} touches: {robot} on {other} ({d * 1000:.1f} mm)")
@@ -131,9 +136,7 @@ def plan_approach(
             path = _path(world, kin, a, b, seed) if ends_clear else []
         path = path or _path(world, kin, a, b, seed)
         if not path or not all(_segment_free(world, p, q) for p, q in itertools.pairwise(path)):
-            raise ApproachError(
-                f"no collision-free approach to the servo's start found in {PLAN_SECONDS:.0f} s"
-            )
+            raise ApproachError(f"no collision-free path to {to} found in {PLAN_SECONDS:.0f} s")
         return path
     finally:
         world.set_arm(home)

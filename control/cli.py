@@ -199,8 +199,15 @@ def pick(
     rerun: Annotated[
         str, typer.Option(help="telemetry: save (OUT/pick.rrd), FILE.rrd, serve, spawn or off")
     ] = "save",
+    place: Annotated[
+        str | None,
+        typer.Option(help="then put it down at X,Y[,YAW] (m, m, deg): one pick-and-place cycle"),
+    ] = None,
 ) -> None:
     """Pick the target: approach from the arm's pose, servo, descend, close, lift 50 mm, hold.
+
+    With --place X,Y[,YAW] the grasped target is then carried there, set down, let go and the
+    hand lifted clear (as `control place`); OUT/scene.json is the twin's scene with it there.
 
     Without --connect a mock driver runs embedded on a free loopback port, its arm at HIRO's
     home pose (goInitial); with --connect, the pick starts from the connected arm's joint
@@ -227,9 +234,10 @@ def pick(
     from .pick import PickStatus
 
     _check_driver_option(driver, connect)
+    at = None if place is None else _place_at(place, "--place")
     bus = _bus(connect, user, distro)
     config, make_policy = _policy(policy, model, device)
-    extra = {"policy": policy, "connect": connect, "effort": effort}
+    extra = {"policy": policy, "connect": connect, "effort": effort, "place": place}
     run = _run(scene, out, driver, connect, bus, config, make_policy, rerun, extra)
 
     def progress(t) -> None:
@@ -241,7 +249,7 @@ def pick(
 
     _interruptible()
     try:
-        result = pick_run(run, effort, print, progress, open_hand)
+        result, placed = pick_run(run, effort, print, progress, open_hand, at)
     except (PerceptionError, TwinError, TelemetryError, DriverError) as err:
         _fail(str(err))
     except KeyboardInterrupt:
@@ -250,9 +258,120 @@ def pick(
         f"{result.status}: {result.reason}; robot time {result.robot_seconds:.1f} s "
         f"(wall {result.wall_seconds:.1f} s)"
     )
+    if placed is not None:
+        print(
+            f"{placed.status}: {placed.reason}; robot time {placed.robot_seconds:.1f} s "
+            f"(wall {placed.wall_seconds:.1f} s)"
+        )
     print(f"run folder: {out}")
     if result.status != PickStatus.grasped:
         _stop(result.reason, 130 if result.status == PickStatus.interrupted else 1)
+    if placed is not None and placed.status != "placed":
+        _stop(placed.reason, 2 if placed.status == "place-blocked" else 1)
+
+
+@app.command()
+def place(
+    at: Annotated[str, typer.Option(help="X,Y[,YAW]: where the object goes (m, m, deg)")],
+    connect: Annotated[str, typer.Option(help="endpoint of the running driver (its hand holds)")],
+    driver: DriverOpt = DriverKind.mock,
+    scene: SceneOpt = TARGET_ONLY_SCENE,
+    out: Annotated[Path, typer.Option(help="run folder")] = Path("runs/place"),
+    user: UserOpt = None,
+    distro: DistroOpt = "jazzy",
+) -> None:
+    """Put what the hand holds down at X,Y[,YAW] on the table, open, lift clear.
+
+    The hand holds the target of --scene (the scene its pick was made in) as the pick's lift
+    left it. Before anything moves the twin checks the pose (on the table, 10 mm clear of every
+    other object), the way there with the object in the hand, the line down and the lift
+    clear, and its physics lets go of the object there: it must stand. Without YAW the object
+    keeps the yaw it has. OUT/scene.json is the scene with the object where it was put. Exits
+    0 when placed, 2 on bad input or a refused pose (nothing moved), 1 when a place stopped.
+
+    Examples:
+        control place --connect tcp/127.0.0.1:7447 --scene runs/cap/scene.json --at 0.40,-0.05
+        control place --connect tcp/127.0.0.1:7447 --at 0.40,-0.05,90 --out runs/place
+    """
+    from drivers.errors import DriverError
+    from perception import PerceptionError
+    from twin.errors import TwinError
+
+    from .config import ServoConfig
+    from .launch import place_run
+
+    _check_driver_option(driver, connect)
+    where = _place_at(at, "--at")
+    bus = _bus(connect, user, distro)
+    config = ServoConfig.for_policy("learned")
+    run = _run(scene, out, driver, connect, bus, config, None, "off", {"at": at})
+    _interruptible()
+    try:
+        result = place_run(run, where, print)
+    except (PerceptionError, TwinError, DriverError) as err:
+        _fail(str(err))
+    except KeyboardInterrupt:
+        _stop("interrupted", 130)
+    print(
+        f"{result.status}: {result.reason}; robot time {result.robot_seconds:.1f} s "
+        f"(wall {result.wall_seconds:.1f} s)"
+    )
+    print(f"run folder: {out}")
+    if result.status != "placed":
+        _stop(result.reason, 2 if result.status == "place-blocked" else 1)
+
+
+@app.command()
+def home(
+    connect: Annotated[str, typer.Option(help="endpoint of the running driver")],
+    driver: DriverOpt = DriverKind.mock,
+    scene: SceneOpt = TARGET_ONLY_SCENE,
+    out: Annotated[Path, typer.Option(help="run folder (home.json)")] = Path("runs/home"),
+    user: UserOpt = None,
+    distro: DistroOpt = "jazzy",
+) -> None:
+    """Bring the arm back to goInitial by a path the twin of --scene finds collision-free.
+
+    Exits 0 at home, 1 when no path was found or the arm stopped, 2 on bad input.
+
+    Examples:
+        control home --connect tcp/127.0.0.1:7447 --scene runs/place/scene.json
+    """
+    from drivers.errors import DriverError
+    from perception import PerceptionError
+    from twin.errors import TwinError
+
+    from .config import ServoConfig
+    from .launch import home_run
+
+    _check_driver_option(driver, connect)
+    bus = _bus(connect, user, distro)
+    config = ServoConfig.for_policy("learned")
+    run = _run(scene, out, driver, connect, bus, config, None, "off", {})
+    _interruptible()
+    try:
+        result = home_run(run)
+    except (PerceptionError, TwinError, DriverError) as err:
+        _fail(str(err))
+    except KeyboardInterrupt:
+        _stop("interrupted", 130)
+    print(f"{result.status}: {result.reason}; robot time {result.robot_seconds:.1f} s")
+    if result.status != "home":
+        _stop(result.reason, 1)
+
+
+def _place_at(text: str, option: str) -> tuple[float, float, float | None]:
+    """X,Y[,YAW] (m, m, deg) as metres and radians; bad input exits 2 naming ``option``."""
+    import math
+
+    parts = text.split(",")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        _fail(f"{option} {text}: give X,Y[,YAW] as numbers (m, m, deg)")
+    if len(values) not in (2, 3) or not all(math.isfinite(v) for v in values):
+        _fail(f"{option} {text}: give X,Y[,YAW] as finite numbers (m, m, deg)")
+    return values[0], values[1], math.radians(values[2]) if len(values) == 3 else None
 
 
 @app.command(name="calibrate-hand")

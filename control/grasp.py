@@ -84,7 +84,7 @@ def _clearance(world: World, geoms: list[int], other: int) -> float:
     return min(mujoco.mj_geomDistance(m, d, g, other, 1.0, None) for g in geoms)
 
 
-def _line(kin: ArmKinematics, q: np.ndarray, dz: float, check) -> list[np.ndarray]:
+def vertical_line(kin: ArmKinematics, q: np.ndarray, dz: float, check) -> list[np.ndarray]:
     """Waypoints every WAYPOINT_STEP along the camera moving ``dz`` [m] vertically from ``q``.
 
     ``check`` is called with each waypoint and raises GraspError where it is not safe.
@@ -104,7 +104,7 @@ def _line(kin: ArmKinematics, q: np.ndarray, dz: float, check) -> list[np.ndarra
 def _turn(kin: ArmKinematics, q: np.ndarray, angle: float, check) -> list[np.ndarray]:
     """Waypoints turning the hand ``angle`` [rad] about the camera's (vertical) optical axis.
 
-    ``check`` as :func:`_line`'s.
+    ``check`` as :func:`vertical_line`'s.
     """
     start = kin.pose(q)
     n = int(np.ceil(abs(angle) / TURN_STEP))
@@ -215,9 +215,9 @@ def _lines(
                 _clearance(world, palm, target) - PALM_CLEARANCE,
             ),
         )
-        descend = turned[:-1] + _line(kin, turned[-1], -depth, free)
+        descend = turned[:-1] + vertical_line(kin, turned[-1], -depth, free)
         _sweep(world, descend[-1], min(t.extents[:2]), near)
-        lift = _line(kin, descend[-1], LIFT, clear_of_others)
+        lift = vertical_line(kin, descend[-1], LIFT, clear_of_others)
     except UnreachableError as err:
         raise GraspError(f"the grasp's straight line is out of reach: {err}") from None
     return descend, lift, depth

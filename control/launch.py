@@ -31,7 +31,9 @@ from twin.world import World
 
 from .config import ServoConfig
 from .embedded import embedded_mock
-from .pick import PickResult, run_pick
+from .home import HomeResult, run_home
+from .pick import PickResult, PickStatus, run_pick
+from .place import PlaceResult, run_place
 from .policies.base import Policy
 from .run_folder import command_account, write_run
 from .servo import Interrupted, ServoLoop, ServoResult
@@ -164,18 +166,26 @@ def _from_the_robot(run: Run, world: World, arm: BusDriver, telemetry: NullTelem
     return loop
 
 
+#: A place pose: the object's centre [m] and its yaw [rad] (None: the yaw it has).
+PlaceAt = tuple[float, float, float | None]
+
+
 def pick_run(
     run: Run,
     effort: float,
     say: Callable[[str], None],
     on_tick: Callable[[Tick], None],
     open_hand: bool = False,
-) -> PickResult:
-    """The whole pick; writes the run folder (ticks of every phase) and ``pick.json``.
+    place: PlaceAt | None = None,
+) -> tuple[PickResult, PlaceResult | None]:
+    """The whole pick, and the place at ``place`` once grasped; writes the run folder.
 
-    The embedded mock starts at HIRO's home pose; a connected arm where it is. As in
-    :func:`servo_run`, Ctrl-C ends it "interrupted" with its folder written, as does any other
-    stop after the pick began. ``open_hand`` as :func:`control.pick.run_pick`'s.
+    The folder has the ticks of every phase, ``pick.json`` (with the place's outcome under
+    ``place``) and, once placed, ``scene.json``: the twin's scene with the object where it was
+    put, for the next pick. The embedded mock starts at HIRO's home pose; a connected arm
+    where it is. As in :func:`servo_run`, Ctrl-C ends it "interrupted" with its folder
+    written, as does any other stop after the pick began. ``open_hand`` as
+    :func:`control.pick.run_pick`'s.
 
     Raises:
         as :func:`servo_run`.
@@ -203,6 +213,9 @@ def pick_run(
                         open_hand=open_hand,
                     )
                 )
+                placed = None
+                if place is not None and result.status == PickStatus.grasped:
+                    placed = run_place(world, kin, arm, run.config, *place, say=say)
                 commands = arm.commands_sent, arm.reports(REPORT_WAIT_S)
         finally:
             if loop is not None:
@@ -213,7 +226,7 @@ def pick_run(
             run.summary(),
             result.servo,
             loop.goal_image,
-            result.phases,
+            result.phases + (placed.phases if placed else []),
             commands,
         )
         verdict = result.verdict._asdict() if result.verdict else None
@@ -226,6 +239,69 @@ def pick_run(
                 "wall_seconds": round(result.wall_seconds, 3),
                 "verdict": verdict,
                 "commands": command_account(*commands),
+                "place": _place_summary(place, placed),
             },
         )
+        _write_scene(run.out, placed)
+    return result, placed
+
+
+def _place_summary(at: PlaceAt | None, placed: PlaceResult | None) -> dict | None:
+    """pick.json's or place.json's account of a place (None when none was asked)."""
+    if at is None:
+        return None
+    about: dict = {"at": [at[0], at[1], None if at[2] is None else float(np.degrees(at[2]))]}
+    if placed is None:
+        return about | {"status": None, "reason": "not tried: the pick did not grasp"}
+    return about | {
+        "status": placed.status,
+        "reason": placed.reason,
+        "robot_seconds": placed.robot_seconds,
+        "wall_seconds": round(placed.wall_seconds, 3),
+    }
+
+
+def _write_scene(out: Path, placed: PlaceResult | None) -> None:
+    """OUT/scene.json: the twin's scene after a place, the object where it was put."""
+    if placed is not None and placed.scene is not None:
+        write_json(out / "scene.json", placed.scene.model_dump(mode="json"))
+
+
+def place_run(run: Run, at: PlaceAt, say: Callable[[str], None]) -> PlaceResult:
+    """Place what the connected arm's hand holds (the scene's target) at ``at``.
+
+    Writes the run folder: ticks.csv, place.json and, once placed, scene.json.
+
+    Raises:
+        as :func:`servo_run`.
+    """
+    world = World(load_scene(run.scene))
+    with _connected(run, None, None) as arm:
+        kin = match_robot(world, arm)
+        result = run_place(world, kin, arm, run.config, *at, say=say)
+        commands = arm.commands_sent, arm.reports(REPORT_WAIT_S)
+    write_run(run.out, run.config, run.summary(), None, None, result.phases, commands)
+    summary = _place_summary(at, result) or {}
+    write_json(run.out / "place.json", summary | {"commands": command_account(*commands)})
+    _write_scene(run.out, result)
+    return result
+
+
+def home_run(run: Run) -> HomeResult:
+    """Bring the connected arm to goInitial, clear of the scene; writes OUT/home.json.
+
+    Raises:
+        as :func:`servo_run`.
+    """
+    world = World(load_scene(run.scene))
+    with _connected(run, None, None) as arm:
+        kin = match_robot(world, arm)
+        result = run_home(world, kin, arm, run.config)
+        commands = arm.commands_sent, arm.reports(REPORT_WAIT_S)
+    write_json(
+        run.out / "home.json",
+        result._asdict()
+        | {"wall_seconds": round(result.wall_seconds, 3)}
+        | {"commands": command_account(*commands)},
+    )
     return result

@@ -133,7 +133,7 @@ def write_run(
     config: ServoConfig,
     extra: dict,
     result: ServoResult | None,
-    goal_image: np.ndarray,
+    goal_image: np.ndarray | None,
     phases: list[tuple[str, Tick | PhaseRow]] | None = None,
     commands: tuple[int, list[CommandReport]] | None = None,
 ) -> None:
@@ -145,7 +145,7 @@ def write_run(
         extra: more of config.json (scene, policy, driver, ...).
         result: the servo's result (its images, iterations and status); None for a pick
             that stopped before the servo (its phases are still written).
-        goal_image: the goal image the servo matched.
+        goal_image: the goal image the servo matched (None for a place).
         phases: a pick's steps in order, each with its phase name (servo rows are its Ticks);
             None for a servo run.
         commands: the number of arm commands sent and the driver's reports of them

@@ -1,6 +1,8 @@
 """The MuJoCo world built from a scene: HIRO, the table, the target and the obstacles.
 
 Objects and table are static bodies (the twin mirrors the real scene; nothing is pushed).
+A target the hand holds is a part of the hand: fixed to the wrist where the grasp left it, so
+a transfer's collision checks see what it carries, and its pinch is the robot's own.
 The target is white with a red cross on its top face and obstacles are grey (paper Fig. 5):
 the networks learn from exactly these colours.
 """
@@ -49,8 +51,19 @@ def _add_cross(body: mujoco.MjsBody, obj: SceneObject, top: float) -> None:
         )
 
 
-def _add_object(spec: mujoco.MjSpec, obj: SceneObject) -> None:
-    body = spec.worldbody.add_body(name=obj.id, pos=list(obj.position), quat=list(obj.quaternion))
+#: The body a held object is fixed to: the wrist, which carries the camera and the fingers.
+WRIST_BODY = "LARM_JOINT5_Link"
+
+
+def _add_object(spec: mujoco.MjSpec, obj: SceneObject, held: np.ndarray | None = None) -> None:
+    if held is None:
+        parent, pos, quat = spec.worldbody, list(obj.position), list(obj.quaternion)
+    else:
+        parent, pose = spec.body(WRIST_BODY), _wrist_T_camera(spec) @ held
+        quat = np.empty(4)
+        mujoco.mju_mat2Quat(quat, pose[:3, :3].flatten())
+        pos, quat = pose[:3, 3].tolist(), quat.tolist()
+    body = parent.add_body(name=obj.id, pos=pos, quat=quat)
     rgba = TARGET_RGBA if obj.role == "target" else OBSTACLE_RGBA
     if obj.kind == "box":
         assert obj.size is not None
@@ -63,8 +76,22 @@ def _add_object(spec: mujoco.MjSpec, obj: SceneObject) -> None:
         _add_cross(body, obj, obj.extents[2] / 2)
 
 
-def build_spec(scene: Scene) -> mujoco.MjSpec:
-    """The MjSpec of the robot scene plus the table and every object."""
+def _wrist_T_camera(spec: mujoco.MjSpec) -> np.ndarray:
+    """The wrist camera site's pose in WRIST_BODY's frame, 4x4."""
+    site = spec.site(CAMERA_NAME)
+    T = np.eye(4)
+    mat = np.empty(9)
+    mujoco.mju_quat2Mat(mat, np.asarray(site.quat, dtype=float))
+    T[:3, :3], T[:3, 3] = mat.reshape(3, 3), site.pos
+    return T
+
+
+def build_spec(scene: Scene, held: np.ndarray | None = None) -> mujoco.MjSpec:
+    """The MjSpec of the robot scene plus the table and every object.
+
+    With ``held`` (the target's 4x4 pose in the wrist camera's frame) the target is fixed
+    to the wrist there, not stood on the table.
+    """
     spec = mujoco.MjSpec.from_file(str(SCENE_XML))
     t = scene.table
     table = spec.worldbody.add_body(
@@ -79,15 +106,17 @@ def build_spec(scene: Scene) -> mujoco.MjSpec:
         rgba=list(TABLE_RGBA),
     )
     for obj in scene.objects:
-        _add_object(spec, obj)
+        _add_object(spec, obj, held if obj.role == "target" else None)
     return spec
 
 
-def _check_resting(scene: Scene) -> None:
-    """Every object stands on the table top, inside its rectangle."""
+def _check_resting(scene: Scene, held: bool) -> None:
+    """Every object stands on the table top, inside its rectangle (a held target aside)."""
     t = scene.table
     R = yaw_matrix(t.yaw)[:2, :2]
     for i, obj in enumerate(scene.objects):
+        if held and obj.role == "target":
+            continue
         field = f"objects[{i}] ({obj.id})"
         bottom = obj.position[2] - obj.extents[2] / 2
         gap = bottom - t.height
@@ -148,12 +177,15 @@ class World:
 
     Args:
         scene: a validated scene; rejected with :class:`SceneRejected` when impossible.
+        held: the target's 4x4 pose in the wrist camera's frame when the hand holds it (its
+            scene pose is then where it was picked from); None: it stands on the table.
     """
 
-    def __init__(self, scene: Scene) -> None:
-        _check_resting(scene)
+    def __init__(self, scene: Scene, held: np.ndarray | None = None) -> None:
+        _check_resting(scene, held is not None)
         self.scene = scene
-        self.spec = build_spec(scene)
+        self.held = held
+        self.spec = build_spec(scene, held)
         self.model = self.spec.compile()
         self.data = mujoco.MjData(self.model)
         table = joint_table()
@@ -174,7 +206,7 @@ class World:
         mujoco.mj_forward(self.model, self.data)
 
     def _check_interpenetration(self) -> None:
-        objs = self.scene.objects
+        objs = [o for o in self.scene.objects if self.held is None or o.role != "target"]
         for (i, a), (j, b) in itertools.combinations(enumerate(objs), 2):
             dist = mujoco.mj_geomDistance(
                 self.model, self.data, self.object_geoms[a.id], self.object_geoms[b.id], 0.01, None

@@ -1,0 +1,76 @@
+"""Home: the arm back to HIRO's goInitial pose by the approach planner, clear of the twin.
+
+After a place the hand stands open above what it set down; after a stopped pick it may be
+anywhere over the table. Either way the way home is planned as the approach is (the straight
+line where the twin finds it free, else RRTConnect around the objects) and streamed through
+the same QP filter and safety clamp. A hand that holds the scene's target carries it home:
+the twin checks the path with the object in the hand.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import numpy as np
+
+from drivers.base import Driver
+from drivers.errors import DriverError, DriverLost
+from drivers.limits import LARM_HOME
+from twin.errors import TwinError
+from twin.kinematics import ArmKinematics
+from twin.world import World
+
+from .approach import ApproachContact, plan_approach, stream_approach
+from .config import ServoConfig
+from .pick import _ArmFault, check_arm, held_width
+from .place import PlaceError, held_in_hand
+
+
+class HomeResult(NamedTuple):
+    """How the way home ended: ``home``, ``home-blocked``, ``contact`` or a driver's status."""
+
+    status: str
+    reason: str
+    steps: int
+    robot_seconds: float
+    wall_seconds: float
+
+
+def run_home(world: World, kin: ArmKinematics, driver: Driver, config: ServoConfig) -> HomeResult:
+    """Bring the arm to goInitial from where it is, collision-free in ``world``."""
+    started, steps = time.monotonic(), 0
+
+    def ended(status: str, reason: str) -> HomeResult:
+        return HomeResult(status, reason, steps, steps * config.period, time.monotonic() - started)
+
+    q = driver.read_state()
+    twin = world
+    if held_width(driver) is not None:
+        try:
+            twin = World(world.scene, held=held_in_hand(world, q))
+        except PlaceError:
+            pass  # not the scene's target: what it holds is unknown to the twin
+    if (fingers := driver.read_hand()) is not None:
+        twin.set_fingers(fingers)
+    home = np.array(LARM_HOME)
+    faults = driver.command_faults()
+    try:
+        with driver.keep_alive(config.period):
+            path = plan_approach(twin, kin, q, home, to="goInitial")
+        ticks = stream_approach(driver, twin, kin, path, config)
+        steps = len(ticks)
+        if ticks:
+            last = np.asarray(ticks[-1].q), np.asarray(ticks[-1].command)
+            check_arm(driver, "home", last, faults)
+    except ApproachContact as err:
+        return ended("contact", str(err))
+    except TwinError as err:
+        return ended("home-blocked", str(err))
+    except _ArmFault as err:
+        return ended("arm-fault", str(err))
+    except DriverLost as err:
+        return ended("driver-lost", str(err))
+    except DriverError as err:
+        return ended("driver-error", str(err))
+    return ended("home", f"at goInitial in {steps} steps ({len(path) - 1} segment(s))")
