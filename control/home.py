@@ -48,7 +48,7 @@ def run_home(world: World, kin: ArmKinematics, driver: Driver, config: ServoConf
     twin = world
     if held_width(driver) is not None:
         try:
-            twin = World(world.scene, held=held_in_hand(world, q))
+            twin = World(world.scene, held=held_in_hand(world.scene, kin, q))
         except PlaceError:
             pass  # not the scene's target: what it holds is unknown to the twin
     if (fingers := driver.read_hand()) is not None:

@@ -8,9 +8,11 @@ Either way the loop talks zenoh. The command line only parses options and prints
 from __future__ import annotations
 
 import contextlib
+import copy
 import sys
 import time
 from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +25,7 @@ from drivers.client import BusDriver
 from drivers.errors import DriverError
 from drivers.limits import LARM_HOME
 from drivers.recording import Recorder
-from perception import load_scene
+from perception import Scene, load_scene
 from perception.files import write_json
 from twin.kinematics import ArmKinematics
 from twin.telemetry import NullTelemetry, telemetry_session
@@ -33,7 +35,7 @@ from .config import ServoConfig
 from .embedded import embedded_mock
 from .home import HomeResult, run_home
 from .pick import PickResult, PickStatus, run_pick
-from .place import PlaceResult, run_place
+from .place import PlaceResult, held_in_hand, plan_place, run_place
 from .policies.base import Policy
 from .run_folder import command_account, write_run
 from .servo import Interrupted, ServoLoop, ServoResult
@@ -192,7 +194,7 @@ def pick_run(
     """
     with telemetry_session(run.rerun, run.out, "pick", servo_blueprint) as telemetry:
         world = World(load_scene(run.scene))
-        loop = None
+        loop, ahead = None, _PlaceAhead(world.scene, place)
         try:
             with _connected(run, np.array(LARM_HOME), None) as arm:
                 kin = match_robot(world, arm)
@@ -211,13 +213,17 @@ def pick_run(
                         say=say,
                         on_tick=on_tick,
                         open_hand=open_hand,
+                        on_lift=lambda q: ahead.start(kin, q),
                     )
                 )
                 placed = None
                 if place is not None and result.status == PickStatus.grasped:
-                    placed = run_place(world, kin, arm, run.config, *place, say=say)
+                    placed = run_place(
+                        world, kin, arm, run.config, *place, planned=ahead.future, say=say
+                    )
                 commands = arm.commands_sent, arm.reports(REPORT_WAIT_S)
         finally:
+            ahead.close()
             if loop is not None:
                 loop.close()
         write_run(
@@ -244,6 +250,26 @@ def pick_run(
         )
         _write_scene(run.out, placed)
     return result, placed
+
+
+class _PlaceAhead:
+    """The place planned in a thread of its own while the pick's lift and hold run."""
+
+    def __init__(self, scene: Scene, at: PlaceAt | None) -> None:
+        self.scene, self.at, self.future = scene, at, None
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="place-plan")
+
+    def start(self, kin: ArmKinematics, q: np.ndarray) -> None:
+        """Plan the place from ``q`` (where the lift ends), with a copy of the kinematics."""
+        if self.at is None:
+            return
+        kin = copy.deepcopy(kin)  # the pick's own is not shared across threads
+        self.future = self._pool.submit(
+            lambda: plan_place(self.scene, kin, q, held_in_hand(self.scene, kin, q), *self.at)
+        )
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=True, cancel_futures=True)
 
 
 def _place_summary(at: PlaceAt | None, placed: PlaceResult | None) -> dict | None:

@@ -226,6 +226,7 @@ def run_pick(
     say: Callable[[str], None] = lambda _: None,
     on_tick: Callable[[Tick], None] | None = None,
     open_hand: bool = False,
+    on_lift: Callable[[np.ndarray], None] | None = None,
 ) -> PickResult:
     """Pick the scene's target with ``driver``, from wherever the arm is now.
 
@@ -248,6 +249,8 @@ def run_pick(
         say: receives one line per phase.
         on_tick: receives each servo iteration.
         open_hand: open the hand even when it may hold something.
+        on_lift: called with the joints the lift ends at [rad] as the lift starts (the next
+            phase plans from there while the arm lifts and holds).
 
     Raises:
         Interrupted: Ctrl-C, with the pick so far (status "interrupted"); the arm was told to
@@ -365,6 +368,8 @@ def run_pick(
                 f"twin expected the target {across * 1000:.1f} mm across; the arm is held",
             )
         say(f"fingers: {sense}" + (f" at {closed * 1000:.1f} mm" if closed is not None else ""))
+        if on_lift is not None:
+            on_lift(plan.lift[-1])
         stream("lift", plan.lift[1:], hand_mm)
         say(f"lift: {LIFT * 1000:.0f} mm in {len(plan.lift) - 1} steps")
         stream("hold", [plan.lift[-1]] * _hold_steps(HOLD_SECONDS, period), hand_mm)

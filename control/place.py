@@ -18,6 +18,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from concurrent.futures import Future
 from enum import StrEnum
 from typing import NamedTuple
 
@@ -37,7 +38,7 @@ from twin.kinematics import ArmKinematics
 from twin.robot import ARM_JOINTS
 from twin.world import World
 
-from .approach import ApproachContact, ApproachError, plan_approach, stream_approach
+from .approach import ApproachContact, ApproachError, ApproachTick, plan_approach, stream_approach
 from .config import ServoConfig
 from .grasp import LIFT, SIDE_CLEARANCE, SPEED, WAYPOINT_STEP, vertical_line
 from .pick import _ArmFault, at_width, check_arm, held_width
@@ -94,23 +95,24 @@ class PlacePlan(NamedTuple):
     up: list[np.ndarray]  # straight up by LIFT, the fingers open
     release_width: float  # [m]
     scene: Scene  # the scene with the target standing at the place
+    carrying: World  # the twin with the object in the hand
+    standing: World  # the twin with the object standing at the place
 
 
-def held_in_hand(world: World, q: np.ndarray, lifted: float = LIFT) -> np.ndarray:
+def held_in_hand(
+    scene: Scene, kin: ArmKinematics, q: np.ndarray, lifted: float = LIFT
+) -> np.ndarray:
     """The target's 4x4 pose in the wrist camera's frame, lifted ``lifted`` from its scene pose.
 
     Raises:
         PlaceError: the hand at ``q`` is not over the target (this scene's target is not
             what the hand holds).
     """
-    target = world.scene.target
+    target = scene.target
     pose = np.eye(4)
     pose[:3, :3] = yaw_matrix(yaw_of(target.quaternion))
     pose[:3, 3] = np.add(target.position, (0.0, 0.0, lifted))
-    home = world.arm_q
-    world.set_arm(q)
-    camera = world.camera_pose()
-    world.set_arm(home)
+    camera = kin.pose(q)
     off = float(np.linalg.norm(pose[:2, 3] - camera[:2, 3]))
     if off > IN_HAND:
         raise PlaceError(
@@ -185,7 +187,7 @@ def _yaws(scene: Scene, yaw: float | None) -> list[float]:
 
 
 def plan_place(
-    world: World,
+    scene: Scene,
     kin: ArmKinematics,
     q: np.ndarray,
     held: np.ndarray,
@@ -196,9 +198,9 @@ def plan_place(
     """The place of the held object at ``x, y[, yaw]`` from the arm at ``q``, in the twin.
 
     Args:
-        world: the twin of the scene the pick was made in (its target is what the hand holds).
+        scene: the scene the pick was made in (its target is what the hand holds).
         kin: the camera's kinematics.
-        q: the arm's joints now [rad].
+        q: the arm's joints where the place starts [rad].
         held: the target's pose in the camera's frame (:func:`held_in_hand`).
         x: where the object's centre goes [m].
         y: where the object's centre goes [m].
@@ -208,12 +210,17 @@ def plan_place(
         PlaceError: the pose is refused; the message says why at each yaw tried.
     """
     failures = []
-    for a in _yaws(world.scene, yaw):
-        scene = placed_scene(world.scene, x, y, a)
+    for a in _yaws(scene, yaw):
+        into = placed_scene(scene, x, y, a)
         try:
-            return _plan_at(scene, kin, q, held)
+            plan = _plan_at(into, kin, q, held)
         except (UnreachableError, ApproachError, PlaceError) as err:
             failures.append(f"at yaw {math.degrees(a):.0f} deg: {err}")
+            continue
+        if why := predict_release(plan):
+            failures.append(f"at yaw {math.degrees(a):.0f} deg: {why}")
+            continue
+        return plan
     raise PlaceError(f"place {x:.3f},{y:.3f}: " + "; ".join(failures))
 
 
@@ -259,7 +266,7 @@ def _plan_at(scene: Scene, kin: ArmKinematics, q: np.ndarray, held: np.ndarray) 
         except PlaceError as err:
             failures.append(str(err))
             continue
-        return PlacePlan(path, down, up, width, scene)
+        return PlacePlan(path, down, up, width, scene, carrying, standing)
     raise PlaceError("; ".join(failures))
 
 
@@ -295,6 +302,7 @@ def run_place(
     y: float,
     yaw: float | None = None,
     held: np.ndarray | None = None,
+    planned: Future[PlacePlan] | None = None,
     say: Callable[[str], None] = lambda _: None,
 ) -> PlaceResult:
     """Put what the hand holds (``world``'s target) down at ``x, y[, yaw]``, open, lift clear.
@@ -308,6 +316,8 @@ def run_place(
         y: where the object's centre goes [m].
         yaw: its yaw [rad]; None keeps the one it has.
         held: the target's pose in the camera's frame; None: where the pick's lift left it.
+        planned: :func:`plan_place` already under way (started while the pick's lift and
+            hold ran, from where they leave the arm), else it is planned here.
         say: receives one line per phase.
 
     The fingers must hold something: resting between their stops (a mock's hand, which feels
@@ -344,18 +354,23 @@ def run_place(
         faults = driver.command_faults()
         try:
             with driver.keep_alive(period):
-                held = held_in_hand(world, q) if held is None else held
-                plan = plan_place(world, kin, q, held, x, y, yaw)
-                if why := predict_release(plan):
-                    raise PlaceError(f"place {x:.3f},{y:.3f}: {why}")
+                held = held_in_hand(world.scene, kin, q) if held is None else held
+                if planned is not None:
+                    plan = planned.result()
+                else:
+                    plan = plan_place(world.scene, kin, q, held, x, y, yaw)
         except PlaceError as err:
             return ended(PlaceStatus.place_blocked, str(err))
-        carrying = World(world.scene, held=held)
+        carrying, standing = plan.carrying, plan.standing
         _fingers(carrying, driver)
         held_mm = (width or 0.0) * 1000
         say(f"twin: the place at {x:.3f}, {y:.3f} is clear, reachable and stable")
+
+        def carried(t: ApproachTick) -> None:
+            phases.append(("carry", PhaseRow(len(phases), t.q, t.command, t.sequence, held_mm)))
+
         try:
-            stream_approach(driver, carrying, kin, plan.path, config)
+            stream_approach(driver, carrying, kin, plan.path, config, on_step=carried)
         except ApproachContact as err:
             return ended(PlaceStatus.contact, str(err))
         except ApproachError as err:
@@ -364,7 +379,6 @@ def run_place(
         say(f"carry: {len(plan.path) - 1} segment(s) to above the place")
         stream("set down", plan.down[1:], carrying, held_mm)
         say(f"set down: {LIFT * 1000:.0f} mm")
-        standing = World(plan.scene)
         driver.send_hand(plan.release_width, 100.0)
         steps = max(1, math.ceil(RELEASE_SECONDS / period - 1e-9))
         stream("release", [plan.down[-1]] * steps, carrying, plan.release_width * 1000)

@@ -49,7 +49,7 @@ def test_the_held_object_rides_with_the_hand_and_touches_what_it_meets() -> None
     scene = scene_from_dict(_scene())
     world, kin = World(scene), ArmKinematics()
     q = goal_pose(world, kin).q
-    held = held_in_hand(world, q, lifted=0.0)
+    held = held_in_hand(scene, kin, q, lifted=0.0)
     carrying = World(scene, held=held)
     for dq in (np.zeros(6), np.array([0.2, -0.1, 0.1, 0.3, -0.2, 0.4])):
         carrying.set_arm(q + dq)
