@@ -83,10 +83,14 @@ def serve(
         "1280x720"
     ),
     report: Annotated[
-        Path | None, typer.Option(help="write the world's truth here when stopped (JSON)")
+        Path | None,
+        typer.Option(help="write the world's truth here when stopped, and on SIGUSR1 (JSON)"),
     ] = None,
 ) -> None:
     """Serve the simulated cell until Ctrl-C or SIGTERM; physics at 1 kHz.
+
+    SIGUSR1 writes the --report of the world as it is now, for a judge between tasks (the
+    stack never reads it).
 
     With --camera its RGB-D camera publishes /camera/color/image_raw,
     /camera/aligned_depth_to_color/image_raw and /camera/color/camera_info on the same
@@ -118,10 +122,15 @@ def serve(
         raise typer.Exit(2)
     spec = _world(world, seed)
     arm = CellDriver(spec)
+
+    def write_report() -> None:
+        write_json(report, arm.truth() | {"camera": {"T_world_camera": _camera_pose(spec)}})
+
     cfg = bus_config(endpoint=endpoint, namespace=namespace)
-    stop = threading.Event()
+    stop, ask = threading.Event(), threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
+    signal.signal(signal.SIGUSR1, lambda *_: ask.set())
     with arm:
         server = DriverServer(arm, cfg, rate_hz=rate)
         ready = threading.Event()
@@ -141,12 +150,14 @@ def serve(
             if ready.is_set():
                 seen = f", camera on /{camera_namespace.strip('/')}" if camera else ""
                 print(f"cell {world or f'seed {seed}'} listening on {endpoint}{seen}", flush=True)
-            while serving.is_alive() and not stop.wait(0.2):
-                pass
+            while serving.is_alive() and not stop.wait(0.05):
+                if ask.is_set() and report is not None:  # a judge's look at the world now
+                    ask.clear()
+                    write_report()
         stop.set()
         serving.join()
     if report is not None:
-        write_json(report, arm.truth() | {"camera": {"T_world_camera": _camera_pose(spec)}})
+        write_report()
     print(f"stopped: {dict(server.stats)}", flush=True)
 
 

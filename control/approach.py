@@ -96,9 +96,17 @@ def _rrt(world: World, kin: ArmKinematics, a: np.ndarray, b: np.ndarray, seed: i
     return [np.array([s[i] for i in range(len(a))]) for s in setup.getSolutionPath().getStates()]
 
 
-def _path(world: World, kin: ArmKinematics, a: np.ndarray, b: np.ndarray, seed: int) -> list:
-    """The straight line where it is free, else RRTConnect's path (empty: none found)."""
-    return [a, b] if _segment_free(world, a, b) else _rrt(world, kin, a, b, seed)
+def _path(
+    world: World, kin: ArmKinematics, a: np.ndarray, b: np.ndarray, seed: int
+) -> tuple[list, bool]:
+    """The straight line where it is free, else RRTConnect's path (empty: none found).
+
+    The flag says whether every segment was checked already (the line is; RRTConnect's
+    states are, at its own resolution, but not its segments at CHECK_STEP).
+    """
+    if _segment_free(world, a, b):
+        return [a, b], True
+    return _rrt(world, kin, a, b, seed), False
 
 
 def _touching(world: World, q: np.ndarray) -> list[tuple[str, str, float]]:
@@ -133,9 +141,11 @@ def plan_approach(
                 raise ApproachContact(f"{name} touches: {robot} on {other} ({d * 1000:.1f} mm)")
         with world.padded(CLEARANCE):  # a start or end within it: planned without
             ends_clear = not any(_touching(world, q) for q in (a, b))
-            path = _path(world, kin, a, b, seed) if ends_clear else []
-        path = path or _path(world, kin, a, b, seed)
-        if not path or not all(_segment_free(world, p, q) for p, q in itertools.pairwise(path)):
+            path, checked = _path(world, kin, a, b, seed) if ends_clear else ([], False)
+        if not path:
+            path, checked = _path(world, kin, a, b, seed)
+        segments = itertools.pairwise(path)  # free in the padded twin: free in the twin
+        if not path or not (checked or all(_segment_free(world, p, q) for p, q in segments)):
             raise ApproachError(f"no collision-free path to {to} found in {PLAN_SECONDS:.0f} s")
         return path
     finally:

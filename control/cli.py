@@ -272,7 +272,10 @@ def pick(
 
 @app.command()
 def place(
-    at: Annotated[str, typer.Option(help="X,Y[,YAW]: where the object goes (m, m, deg)")],
+    at: Annotated[
+        str,
+        typer.Option(help="X,Y[,YAW]: where the object goes, YAW its longer side (m, m, deg)"),
+    ],
     connect: Annotated[str, typer.Option(help="endpoint of the running driver (its hand holds)")],
     driver: DriverOpt = DriverKind.mock,
     scene: SceneOpt = TARGET_ONLY_SCENE,
@@ -285,9 +288,10 @@ def place(
     The hand holds the target of --scene (the scene its pick was made in) as the pick's lift
     left it. Before anything moves the twin checks the pose (on the table, 10 mm clear of every
     other object), the way there with the object in the hand, the line down and the lift
-    clear, and its physics lets go of the object there: it must stand. Without YAW the object
-    keeps the yaw it has. OUT/scene.json is the scene with the object where it was put. Exits
-    0 when placed, 2 on bad input or a refused pose (nothing moved), 1 when a place stopped.
+    clear, and its physics lets go of the object there: it must stand. YAW is where a box's
+    longer side points, from the x axis; without it the object keeps the yaw it has.
+    OUT/scene.json is the scene with the object where it was put. Exits 0 when placed, 2 on
+    bad input or a refused pose (nothing moved), 1 when a place stopped.
 
     Examples:
         control place --connect tcp/127.0.0.1:7447 --scene runs/cap/scene.json --at 0.40,-0.05

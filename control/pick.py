@@ -16,6 +16,7 @@ never trips the driver's watchdog. Ctrl-C in any phase tells the arm to hold and
 
 from __future__ import annotations
 
+import copy
 import math
 import time
 from collections.abc import Callable
@@ -31,6 +32,7 @@ from drivers.hand import HAND_OPEN, STROKE, width_of
 from perception import Scene
 from twin.errors import TwinError
 from twin.grasp_physics import FINGER_GEOMS
+from twin.ik import solve_ik
 from twin.kinematics import ArmKinematics
 from twin.robot import ARM_JOINTS
 from twin.world import World
@@ -43,6 +45,7 @@ from .grasp import (
     HOLD_SECONDS,
     LIFT,
     PRESHAPE_SECONDS,
+    GraspPlan,
     GraspVerdict,
     Prediction,
     plan_grasp,
@@ -210,6 +213,46 @@ def felt(driver: Driver) -> tuple[str, float | None]:
     return ("missed" if gap <= STROKE[0] + AT_STOP else "sensed"), gap
 
 
+#: The grasp planned at the goal is the one the pick goes down when the servo ends this near
+#: the goal [m, rad] (it converges within a millimetre): the first step of the descent joins
+#: the planned line, which is the line the prediction ran. Farther off, it plans anew there.
+AGREE = (0.002, math.radians(1.0))
+
+
+def plan_at_goal(
+    scene: Scene,
+    qpos: np.ndarray,
+    kin: ArmKinematics,
+    goal: np.ndarray,
+    q_start: np.ndarray,
+    effort: float,
+    truth: Scene | None,
+) -> tuple[GraspPlan, Prediction] | None:
+    """The grasp planned and its descent predicted from the goal pose, in twins of its own.
+
+    Run while the servo runs (a thread of its own, a copy of the kinematics, a twin of its own),
+    so that where the servo converges the arm need not wait for it. None when the goal is out
+    of reach or the grasp blocked there: the pick then plans from where the servo ended and
+    says why. ``qpos`` is the twin's whole robot (its other joints as the robot has them).
+    """
+    kin = copy.deepcopy(kin)
+    try:
+        q_goal = solve_ik(kin, goal, seeds=[q_start]).q
+        twin = World(scene)
+        twin.set_joint_state(dict(zip(twin.joint_names, qpos, strict=True)))
+        plan = plan_grasp(twin, kin, q_goal, effort)
+        return plan, Prediction(truth or scene, plan)
+    except TwinError:
+        return None
+
+
+def agrees(kin: ArmKinematics, q_planned: np.ndarray, q_end: np.ndarray) -> bool:
+    """Whether the camera at ``q_end`` is within AGREE of where the plan starts."""
+    a, b = kin.pose(q_planned), kin.pose(q_end)
+    turn = np.arccos(np.clip((np.trace(a[:3, :3].T @ b[:3, :3]) - 1) / 2, -1.0, 1.0))
+    return bool(np.linalg.norm(a[:3, 3] - b[:3, 3]) <= AGREE[0] and turn <= AGREE[1])
+
+
 def _hold_steps(seconds: float, period: float) -> int:
     return max(1, math.ceil(seconds / period - 1e-9))
 
@@ -294,6 +337,10 @@ def run_pick(
         return (np.asarray(rows[-1].q), np.asarray(rows[-1].command)) if rows else None
 
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="grasp-physics")
+    qpos = world.data.qpos.copy()
+    ahead = pool.submit(
+        plan_at_goal, world.scene, qpos, kin, loop.goal_pose, q_start, effort, truth
+    )
     try:
         if not open_hand and (held := held_width(driver)) is not None:
             return ended(
@@ -327,8 +374,13 @@ def run_pick(
         phase, q_end = "grasp check in the twin", driver.read_state()
         try:
             with driver.keep_alive(period):
-                plan = plan_grasp(world, kin, q_end, effort)
-                prediction = Prediction(truth or world.scene, plan)
+                planned = ahead.result()  # planned at the goal while the servo ran
+                if planned is not None and agrees(kin, planned[0].descend[0], q_end):
+                    plan, prediction = planned
+                    plan = plan._replace(descend=[q_end, *plan.descend[1:]])
+                else:  # the servo ended elsewhere: planned from where it is
+                    plan = plan_grasp(world, kin, q_end, effort)
+                    prediction = Prediction(truth or world.scene, plan)
         except TwinError as err:
             return ended(PickStatus.grasp_blocked, str(err))
         if (verdict := prediction.collision()) is not None:  # never command what it sees hit

@@ -2,7 +2,8 @@
 
 The hand holds the scene's target where the pick left it: lifted LIFT straight up from its
 scene pose, fixed in the hand as the grasp closed on it (:func:`held_in_hand`). A place pose
-``x, y[, yaw]`` is where the object's centre and its yaw go on the table. Before anything
+``x, y[, yaw]`` is where the object's centre goes on the table and where a box's longer side
+points (a cylinder's cross). Before anything
 moves, the pose is checked in the twin: the object's footprint on the table and PLACE_GAP
 clear of every other object, the hand's pose above it reachable, a collision-free path there
 with the object in the hand (the twin carries it, :class:`twin.world.World`'s ``held``), the
@@ -48,6 +49,8 @@ from .run_folder import PhaseRow
 PLACE_DROP = 0.002
 #: A placed object keeps this clear of every other object and inside the table's edge [m].
 PLACE_GAP = 0.01
+#: The level carry's waypoints: every 10 mm along the line, every 3 deg of the hand's turn.
+CARRY_STEP, CARRY_TURN = 0.01, math.radians(3.0)
 #: How long the fingers are given to open [s].
 RELEASE_SECONDS = 0.6
 #: The twin's physics must leave the released object this near its pose [mm, deg].
@@ -175,14 +178,16 @@ def placed_scene(scene: Scene, x: float, y: float, yaw: float) -> Scene:
 def _yaws(scene: Scene, yaw: float | None) -> list[float]:
     """The object's yaws that put it as asked, the least turn of the hand first.
 
-    A box looks the same turned half a turn, a cylinder (its cross) a quarter; with no yaw
-    asked the object keeps the one it has.
+    ``yaw`` is where a box's longer side points (perception's size axes are its own
+    choice; the longer side is the box's), a cylinder's cross. A box looks the same turned
+    half a turn, a cylinder's cross a quarter; with no yaw the object keeps the one it has.
     """
     t = scene.target
-    base = yaw_of(t.quaternion) if yaw is None else yaw
+    now = yaw_of(t.quaternion)
+    longer = math.pi / 2 if t.kind == "box" and t.extents[0] < t.extents[1] else 0.0
+    base = now if yaw is None else yaw - longer
     step = math.pi if t.kind == "box" else math.pi / 2
     options = [base + k * step for k in range(round(2 * math.pi / step))]
-    now = yaw_of(t.quaternion)
     return sorted(options, key=lambda a: abs(math.remainder(a - now, 2 * math.pi)))
 
 
@@ -204,7 +209,7 @@ def plan_place(
         held: the target's pose in the camera's frame (:func:`held_in_hand`).
         x: where the object's centre goes [m].
         y: where the object's centre goes [m].
-        yaw: its yaw [rad]; None keeps the one it has.
+        yaw: where a box's longer side points [rad]; None keeps the yaw it has.
 
     Raises:
         PlaceError: the pose is refused; the message says why at each yaw tried.
@@ -253,8 +258,12 @@ def _plan_at(scene: Scene, kin: ArmKinematics, q: np.ndarray, held: np.ndarray) 
         except PlaceError:
             return False
 
-    q_above = solve_ik(kin, above, seeds=[q], accept=clear).q
-    path = plan_approach(carrying, kin, q, q_above, to="the pose above the place")
+    try:
+        path = level_path(kin, q, above, free(carrying, "the level carry"))
+        q_above = path[-1]
+    except (UnreachableError, PlaceError):
+        q_above = solve_ik(kin, above, seeds=[q], accept=clear).q
+        path = plan_approach(carrying, kin, q, q_above, to="the pose above the place")
     down = vertical_line(kin, q_above, -LIFT, free(carrying, "the way down"))
     across = min(t.extents[:2])
     failures = []
@@ -268,6 +277,35 @@ def _plan_at(scene: Scene, kin: ArmKinematics, q: np.ndarray, held: np.ndarray) 
             continue
         return PlacePlan(path, down, up, width, scene, carrying, standing)
     raise PlaceError("; ".join(failures))
+
+
+def level_path(
+    kin: ArmKinematics, q: np.ndarray, goal: np.ndarray, check: Callable[[np.ndarray], None]
+) -> list[np.ndarray]:
+    """Joint waypoints carrying the hand in a straight line to ``goal``, looking down all the way.
+
+    A joint-space line tilts the hand on the way: the held object then swings about the pinch
+    (torsional friction is all that holds it there) and lands turned. Here the camera moves
+    along the line with its yaw turning evenly, every CARRY_STEP (or CARRY_TURN) an IK
+    solution from the last; ``check`` raises where a waypoint is not safe.
+
+    Raises:
+        UnreachableError: a waypoint is out of reach.
+    """
+    start = kin.pose(q)
+    yaw0 = math.atan2(start[1, 0], start[0, 0])
+    turn = math.remainder(math.atan2(goal[1, 0], goal[0, 0]) - yaw0, 2 * math.pi)
+    distance = float(np.linalg.norm(goal[:3, 3] - start[:3, 3]))
+    n = max(1, math.ceil(max(distance / CARRY_STEP, abs(turn) / CARRY_TURN)))
+    out, seed = [np.asarray(q, dtype=float)], np.asarray(q, dtype=float)
+    for k in range(1, n + 1):
+        pose = goal.copy()
+        pose[:3, :3] = yaw_matrix(turn * k / n) @ start[:3, :3]
+        pose[:3, 3] = start[:3, 3] + (goal[:3, 3] - start[:3, 3]) * k / n
+        seed = solve_ik(kin, pose, seeds=[seed], random_restarts=0).q
+        check(seed)
+        out.append(seed)
+    return out
 
 
 def predict_release(plan: PlacePlan) -> str | None:
@@ -314,7 +352,7 @@ def run_place(
         config: the servo's configuration (its period paces every phase).
         x: where the object's centre goes [m].
         y: where the object's centre goes [m].
-        yaw: its yaw [rad]; None keeps the one it has.
+        yaw: where a box's longer side points [rad]; None keeps the yaw it has.
         held: the target's pose in the camera's frame; None: where the pick's lift left it.
         planned: :func:`plan_place` already under way (started while the pick's lift and
             hold ran, from where they leave the arm), else it is planned here.

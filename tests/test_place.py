@@ -74,9 +74,10 @@ def _yaw_deg(pose: list[float]) -> float:
 def test_pick_place_and_home_in_the_cell_put_the_box_where_asked(tmp_path: Path) -> None:
     """`control pick --place` then `control home` against `cell serve`, judged by its world.
 
-    The 40x80x50 mm box picked at (0.40, 0.10) and put at (0.40, -0.05) turned 30 deg ends
-    within 5 mm and 3 deg of that in the world's physics, upright, the robot touching nothing
-    on the way, and home is reached; OUT/scene.json has the box where it was put.
+    The 40x80x50 mm box picked at (0.40, 0.10) and put at (0.40, -0.05), its longer side at
+    120 deg (the box turned 30 deg), ends within 5 mm and 3 deg of that in the world's
+    physics, upright, the robot touching nothing on the way, and home is reached;
+    OUT/scene.json has the box where it was put.
     """
     scene = tmp_path / "scene.json"
     scene.write_text(json.dumps(_scene()))
@@ -84,7 +85,7 @@ def test_pick_place_and_home_in_the_cell_put_the_box_where_asked(tmp_path: Path)
     with _cell({"objects": [BOX]}, tmp_path) as (endpoint, report):
         pick = run_control(
             "pick", "--driver", "sim", "--connect", endpoint, "--scene", str(scene),
-            "--out", str(out), "--rerun", "off", "--place", "0.40,-0.05,30", timeout=300,
+            "--out", str(out), "--rerun", "off", "--place", "0.40,-0.05,120", timeout=300,
         )  # fmt: skip
         assert pick.returncode == 0, pick.stdout + pick.stderr
         home = run_control(
@@ -100,7 +101,7 @@ def test_pick_place_and_home_in_the_cell_put_the_box_where_asked(tmp_path: Path)
     assert abs(now[4]) < 0.01 and abs(now[5]) < 0.01, now  # upright: no tilt about x or y
     assert now[2] == pytest.approx(-0.12 + 0.025, abs=0.002)  # on the table top
     placed = json.loads((out / "pick.json").read_text())["place"]
-    assert placed["status"] == "placed" and placed["at"] == [0.40, -0.05, pytest.approx(30.0)]
+    assert placed["status"] == "placed" and placed["at"] == [0.40, -0.05, pytest.approx(120.0)]
     written = json.loads((out / "scene.json").read_text())["objects"][0]
     assert written["position"][:2] == pytest.approx([0.40, -0.05])
     assert json.loads((back / "home.json").read_text())["status"] == "home"
