@@ -8,12 +8,13 @@ grey box and a ChArUco board) is the driver and the camera. This process is the 
 it calibrates the camera once from the board (``twin calibrate --ros-camera``), then each
 cycle captures the table (``twin capture --ros-camera``), picks the target, puts it down at
 the other of two spots (``control pick --place``) and takes the arm home out of the camera's
-view (``control home``).
-What each place put where becomes the next cycle's world. The cell's world judges every
-cycle (its report, asked for with SIGUSR1): placed means the box stands within 5 mm / 3 deg
-of the asked pose, upright; a collision is any step the robot touched something but the
-target. ``--world mock``: ``drivers serve --driver mock`` and the example scene, the twin's
-scene after each place the next cycle's (nothing sees the world: placed is the stack's word).
+view (``control home``). What each place put where becomes the next cycle's world. The
+cell's world judges every cycle (its report, asked for with SIGUSR1): placed means the box
+stands on the table within 5 mm of the asked point, upright (tilted 3 deg at most); its yaw
+against the asked one is reported beside it (within 3 deg: ``turned_within``). A collision
+is any step the robot touched something but the target. ``--world mock``: ``drivers serve --driver mock`` and the
+example scene, the twin's scene after each place the next cycle's (nothing sees the world:
+placed is the stack's word).
 
 Per 10 cycles: placed, collisions, the median robot time of a cycle (pick, place and home),
 the compute the arm waited for (wall minus robot time of the three), the capture's
@@ -74,7 +75,8 @@ SPOTS = {
     "sim": ((0.36, 0.0, 90.0), (0.40, 0.10, 90.0)),
     "mock": ((0.40, 0.26, 90.0), (0.33, 0.18, 90.0)),
 }
-#: Placed: within this of the asked pose [mm, deg], tilted no more than the angle.
+#: Placed: within this of the asked point [mm], tilted no more than the angle [deg]; its yaw
+#: within the angle of the asked one is counted apart.
 PLACED = (5.0, 3.0)
 CAMERA_RATE = 3.0  # [Hz]
 BOARD_ORIGIN = "0.22,0.45,0"
@@ -154,9 +156,11 @@ def judge(report: Path, spot: tuple[float, float, float], steps_before: int, han
     tilt = math.degrees(2 * math.asin(min(1.0, math.hypot(x, y))))
     steps = truth["collisions"]["steps"]
     return {
-        "placed": on_table and off <= PLACED[0] and turn <= PLACED[1] and tilt <= PLACED[1],
+        "placed": on_table and off <= PLACED[0] and tilt <= PLACED[1],
+        "turned_within": turn <= PLACED[1],
         "place_error_mm": off,
         "place_error_deg": turn,
+        "tilt_deg": tilt,
         "collision": steps > steps_before,
         "collision_steps": steps,
         "pairs": truth["collisions"]["pairs"],
@@ -256,6 +260,7 @@ def block_row(rows: list[dict], diff: dict, rtt: float, rss: dict) -> dict:
     return {
         "cycles": rows[-1]["cycle"],
         "placed": sum(bool(r.get("placed")) for r in rows),
+        "placed_within_3deg": sum(bool(r.get("placed") and r.get("turned_within")) for r in rows),
         "collisions": sum(bool(r.get("collision")) for r in rows),
         "robot_seconds_median": float(np.median([r["robot_seconds"] for r in timed]))
         if timed
@@ -295,7 +300,9 @@ def table(result: dict) -> str:
     s = result["summary"]
     growth = ", ".join(f"{n} {g:+.1f} %" for n, g in s["rss_growth_pct"].items())
     lines.append(
-        f"total: {s['placed']}/{s['cycles']} placed, {s['collisions']} collisions, "
+        f"total: {s['placed']}/{s['cycles']} placed ({s['placed_within_3deg']} within 3 deg), "
+        f"yaw error median {s['place_error_deg_median'] or 0:.1f} deg, "
+        f"{s['collisions']} collisions, "
         f"{s['watchdog_holds']} watchdog holds, {s['lost_commands']} lost commands, "
         f"robot {s['robot_seconds_median']:.2f} s, wait {s['compute_wait_median']:.2f} s "
         f"(pick {s['pick_wait_median']:.2f} s) median; RSS growth from cycle 10: {growth}"
@@ -316,7 +323,12 @@ def summary(cycles: list[dict], rows: list[dict], rss: dict[str, list[float]]) -
     return {
         "cycles": len(cycles),
         "placed": sum(bool(c.get("placed")) for c in cycles),
+        "placed_within_3deg": sum(bool(c.get("placed") and c.get("turned_within")) for c in cycles),
         "collisions": sum(bool(c.get("collision")) for c in cycles),
+        "place_error_deg_median": median("place_error_deg"),
+        "place_error_deg_max": max(
+            (c["place_error_deg"] for c in cycles if c.get("placed")), default=None
+        ),
         "watchdog_holds": sum(r["watchdog_holds"] for r in rows),
         "lost_commands": sum(r["lost_commands"] for r in rows),
         "rss_growth_pct": {name: growth(series) for name, series in rss.items()},
