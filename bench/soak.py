@@ -12,9 +12,9 @@ view (``control home``). What each place put where becomes the next cycle's worl
 cell's world judges every cycle (its report, asked for with SIGUSR1): placed means the box
 stands on the table within 5 mm of the asked point, upright (tilted 3 deg at most); its yaw
 against the asked one is reported beside it (within 3 deg: ``turned_within``). A collision
-is any step the robot touched something but the target. ``--world mock``: ``drivers serve --driver mock`` and the
-example scene, the twin's scene after each place the next cycle's (nothing sees the world:
-placed is the stack's word).
+is any step the robot touched something but the target. ``--world mock``: ``drivers serve
+--driver mock`` and the example scene, the twin's scene after each place the next cycle's
+(nothing sees the world: placed is the stack's word).
 
 Per 10 cycles: placed, collisions, the median robot time of a cycle (pick, place and home),
 the compute the arm waited for (wall minus robot time of the three), the capture's
