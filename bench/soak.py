@@ -244,6 +244,9 @@ def cycle(k: int, world: str, endpoint: str, work: Path, scene: Path, out: Path)
         "home": home.get("status"),
         "stack_placed": ok,
         "robot_seconds": robot,
+        "pick_seconds": result["robot_seconds"],
+        "place_seconds": place.get("robot_seconds"),
+        "home_seconds": home.get("robot_seconds"),
         "compute_wait_seconds": wait,
         "pick_wait_seconds": result["wall_seconds"] - result["robot_seconds"],
     }
@@ -333,6 +336,11 @@ def summary(cycles: list[dict], rows: list[dict], rss: dict[str, list[float]]) -
         "lost_commands": sum(r["lost_commands"] for r in rows),
         "rss_growth_pct": {name: growth(series) for name, series in rss.items()},
         "robot_seconds_median": median("robot_seconds"),
+        "pick_place_seconds_median": float(
+            np.median([c["pick_seconds"] + c["place_seconds"] for c in cycles if c.get("placed")])
+        )
+        if any(c.get("placed") for c in cycles)
+        else None,
         "compute_wait_median": median("compute_wait_seconds"),
         "pick_wait_median": median("pick_wait_seconds"),
         "capture_seconds_median": median("capture_seconds"),
