@@ -234,7 +234,7 @@ def pick(
     from .pick import PickStatus
 
     _check_driver_option(driver, connect)
-    at = None if place is None else _place_at(place, "--place")
+    at = None if place is None else [_place_at(place, "--place")]
     bus = _bus(connect, user, distro)
     config, make_policy = _policy(policy, model, device)
     extra = {"policy": policy, "connect": connect, "effort": effort, "place": place}
@@ -362,6 +362,80 @@ def home(
     print(f"{result.status}: {result.reason}; robot time {result.robot_seconds:.1f} s")
     if result.status != "home":
         _stop(result.reason, 1)
+
+
+@app.command()
+def clear(
+    connect: Annotated[str, typer.Option(help="endpoint of the running driver")],
+    driver: DriverOpt = DriverKind.mock,
+    drop: Annotated[
+        str, typer.Option(help="X,Y: the drop zone's centre (a 3 x 2 grid of slots 110 mm apart)")
+    ] = "0.40,0.30",
+    scene: SceneOpt = TARGET_ONLY_SCENE,
+    ros_camera: Annotated[
+        str | None, typer.Option(help="look again between picks: realsense-ros's namespace")
+    ] = None,
+    ros_endpoint: Annotated[
+        str, typer.Option(help="--ros-camera: the zenoh router (rmw_zenohd, cell serve)")
+    ] = "tcp/127.0.0.1:7447",
+    realsense: Annotated[
+        bool, typer.Option("--realsense", help="look again between picks: a RealSense")
+    ] = False,
+    calibration: Annotated[
+        Path | None, typer.Option(help="the camera's calibration (twin calibrate)")
+    ] = None,
+    out: Annotated[Path, typer.Option(help="run folder (clear.json, a folder per round)")] = (
+        Path("runs/clear")
+    ),
+    user: UserOpt = None,
+    distro: DistroOpt = "jazzy",
+) -> None:
+    """Pick every object the hand can take, in turn, and put it in the drop zone.
+
+    With a camera (--ros-camera or --realsense, and --calibration) the table is perceived again
+    before every pick, the arm at home: what moved and what is left is what the camera sees.
+    Without one the twin of --scene is cleared blind, each place carrying its object over.
+    Each round the objects outside the drop zone are tried in the twin (the hand can take it,
+    its pre-grasp reachable, its grasp clear of its neighbours) and the least obstructed goes
+    first. It ends with what it placed and what it left and why (OUT/clear.json). Exits 0
+    when nothing is left, 1 when something is, 2 on bad input.
+
+    Examples:
+        control clear --driver sim --connect tcp/127.0.0.1:7447 --ros-camera /camera
+            --ros-endpoint tcp/127.0.0.1:7447 --calibration calibration.json --drop 0.40,0.30
+        control clear --connect tcp/127.0.0.1:7447 --scene runs/cap/scene.json
+    """
+    from drivers.errors import DriverError
+    from perception import PerceptionError
+    from twin.errors import TwinError
+
+    from .config import ServoConfig
+    from .launch import camera_look, clear_run
+
+    _check_driver_option(driver, connect)
+    x, y, _ = _place_at(drop, "--drop")
+    if ros_camera is not None and realsense:
+        _fail("give at most one of --ros-camera, --realsense")
+    bus = _bus(connect, user, distro)
+    config = ServoConfig.for_policy("learned")
+    _, make_policy = _policy(PolicyName.learned, None, Device.cpu)
+    run = _run(scene, out, driver, connect, bus, config, make_policy, "off", {"drop": drop})
+    _interruptible()
+    try:
+        look = None
+        if ros_camera is not None or realsense:
+            look = camera_look(ros_camera, ros_endpoint, realsense, calibration)
+        result = clear_run(run, (x, y), look, print)
+    except (PerceptionError, TwinError, DriverError) as err:
+        _fail(str(err))
+    except KeyboardInterrupt:
+        _stop("interrupted", 130)
+    print(f"placed {len(result.placed)}: {', '.join(result.placed) or 'nothing'}")
+    for left in result.left:
+        print(f"left {left.id} at {left.position[0]:.3f}, {left.position[1]:.3f}: {left.reason}")
+    print(f"run folder: {out}")
+    if result.left:
+        raise typer.Exit(1)
 
 
 def _place_at(text: str, option: str) -> tuple[float, float, float | None]:

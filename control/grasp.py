@@ -101,6 +101,20 @@ def vertical_line(kin: ArmKinematics, q: np.ndarray, dz: float, check) -> list[n
     return out
 
 
+def paced(start: np.ndarray, targets: list[np.ndarray], max_step: np.ndarray) -> list[np.ndarray]:
+    """``targets`` from ``start`` with steps split so that no joint moves more than ``max_step``.
+
+    A straight line's waypoints are 4 mm apart at the hand; near the edge of the reach one
+    of them can ask a joint for more than it moves in a period, and the arm falls behind.
+    """
+    out, last = [], np.asarray(start, dtype=float)
+    for target in targets:
+        n = max(1, int(np.ceil(np.max(np.abs(target - last) / max_step) - 1e-9)))
+        out += [last + (target - last) * k / n for k in range(1, n + 1)]
+        last = np.asarray(target, dtype=float)
+    return out
+
+
 def _turn(kin: ArmKinematics, q: np.ndarray, angle: float, check) -> list[np.ndarray]:
     """Waypoints turning the hand ``angle`` [rad] about the camera's (vertical) optical axis.
 

@@ -4,7 +4,8 @@ After a place the hand stands open above what it set down; after a stopped pick 
 anywhere over the table. Either way the way home is planned as the approach is (the straight
 line where the twin finds it free, else RRTConnect around the objects) and streamed through
 the same QP filter and safety clamp. A hand that holds the scene's target carries it home:
-the twin checks the path with the object in the hand.
+the twin checks the path with the object in the hand. A hand left low where the twin still
+has the target, holding nothing (a miss, a let-go), first rises RETREAT straight up.
 """
 
 from __future__ import annotations
@@ -23,8 +24,25 @@ from twin.world import World
 
 from .approach import ApproachContact, plan_approach, stream_approach
 from .config import ServoConfig
+from .grasp import vertical_line
 from .pick import _ArmFault, check_arm, held_width
 from .place import PlaceError, held_in_hand
+
+#: A hand left low where the twin has the target, holding nothing, first rises this much [m].
+RETREAT = 0.08
+
+
+def _among_the_target(twin: World, q: np.ndarray) -> bool:
+    """Whether the arm at ``q`` touches the scene's target and nothing else in ``twin``.
+
+    After a miss or a let-go the fingers stand where the twin still has the target: a belief
+    the way home must not refuse to leave.
+    """
+    home = twin.arm_q
+    twin.set_arm(q)
+    touches = twin.robot_contacts()
+    twin.set_arm(home)
+    return bool(touches) and all(other == twin.scene.target.id for _, other, _ in touches)
 
 
 class HomeResult(NamedTuple):
@@ -56,10 +74,16 @@ def run_home(world: World, kin: ArmKinematics, driver: Driver, config: ServoConf
     home = np.array(LARM_HOME)
     faults = driver.command_faults()
     try:
+        if twin.held is None and _among_the_target(twin, q):
+            with twin.untouchable(twin.scene.target.id):
+                up = vertical_line(kin, q, RETREAT, lambda q_k: None)
+                ticks = stream_approach(driver, twin, kin, up, config)
+            steps += len(ticks)
+            q = driver.read_state()
         with driver.keep_alive(config.period):
             path = plan_approach(twin, kin, q, home, to="goInitial")
         ticks = stream_approach(driver, twin, kin, path, config)
-        steps = len(ticks)
+        steps += len(ticks)
         if ticks:
             last = np.asarray(ticks[-1].q), np.asarray(ticks[-1].command)
             check_arm(driver, "home", last, faults)

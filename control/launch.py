@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import dataclasses
+import math
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -26,16 +28,20 @@ from drivers.errors import DriverError
 from drivers.limits import LARM_HOME
 from drivers.recording import Recorder
 from perception import Scene, load_scene
+from perception.errors import NothingOnTable
 from perception.files import write_json
 from twin.kinematics import ArmKinematics
+from twin.robot import ARM_JOINTS, FINGER_JOINTS
 from twin.telemetry import NullTelemetry, telemetry_session
 from twin.world import World
 
+from .clear import ClearResult, run_clear
 from .config import ServoConfig
 from .embedded import embedded_mock
+from .grasp import GRASP_EFFORT
 from .home import HomeResult, run_home
 from .pick import PickResult, PickStatus, run_pick
-from .place import PlaceResult, held_in_hand, plan_place, run_place
+from .place import PlaceResult, held_in_hand, plan_first, run_place
 from .policies.base import Policy
 from .run_folder import command_account, write_run
 from .servo import Interrupted, ServoLoop, ServoResult
@@ -178,9 +184,9 @@ def pick_run(
     say: Callable[[str], None],
     on_tick: Callable[[Tick], None],
     open_hand: bool = False,
-    place: PlaceAt | None = None,
+    place: list[PlaceAt] | None = None,
 ) -> tuple[PickResult, PlaceResult | None]:
-    """The whole pick, and the place at ``place`` once grasped; writes the run folder.
+    """The whole pick, and the place at the first of ``place`` the twin accepts; the run folder.
 
     The folder has the ticks of every phase, ``pick.json`` (with the place's outcome under
     ``place``) and, once placed, ``scene.json``: the twin's scene with the object where it was
@@ -219,7 +225,7 @@ def pick_run(
                 placed = None
                 if place is not None and result.status == PickStatus.grasped:
                     placed = run_place(
-                        world, kin, arm, run.config, *place, planned=ahead.future, say=say
+                        world, kin, arm, run.config, *place[0], planned=ahead.future, say=say
                     )
                 commands = arm.commands_sent, arm.reports(REPORT_WAIT_S)
         finally:
@@ -255,7 +261,7 @@ def pick_run(
 class _PlaceAhead:
     """The place planned in a thread of its own while the pick's lift and hold run."""
 
-    def __init__(self, scene: Scene, at: PlaceAt | None) -> None:
+    def __init__(self, scene: Scene, at: list[PlaceAt] | None) -> None:
         self.scene, self.at, self.future = scene, at, None
         self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="place-plan")
 
@@ -265,20 +271,26 @@ class _PlaceAhead:
             return
         kin = copy.deepcopy(kin)  # the pick's own is not shared across threads
         self.future = self._pool.submit(
-            lambda: plan_place(self.scene, kin, q, held_in_hand(self.scene, kin, q), *self.at)
+            lambda: plan_first(self.scene, kin, q, held_in_hand(self.scene, kin, q), self.at)
         )
 
     def close(self) -> None:
         self._pool.shutdown(wait=True, cancel_futures=True)
 
 
-def _place_summary(at: PlaceAt | None, placed: PlaceResult | None) -> dict | None:
-    """pick.json's or place.json's account of a place (None when none was asked)."""
-    if at is None:
+def _place_summary(asked: list[PlaceAt] | None, placed: PlaceResult | None) -> dict | None:
+    """pick.json's or place.json's account of a place (None when none was asked).
+
+    ``at`` is the pose asked (the first of several), ``put`` where the object went.
+    """
+    if not asked:
         return None
-    about: dict = {"at": [at[0], at[1], None if at[2] is None else float(np.degrees(at[2]))]}
+    x, y, yaw = asked[0]
+    about: dict = {"at": [x, y, None if yaw is None else float(np.degrees(yaw))]}
     if placed is None:
         return about | {"status": None, "reason": "not tried: the pick did not grasp"}
+    if placed.scene is not None:
+        about["put"] = list(placed.scene.target.position[:2])
     return about | {
         "status": placed.status,
         "reason": placed.reason,
@@ -307,10 +319,95 @@ def place_run(run: Run, at: PlaceAt, say: Callable[[str], None]) -> PlaceResult:
         result = run_place(world, kin, arm, run.config, *at, say=say)
         commands = arm.commands_sent, arm.reports(REPORT_WAIT_S)
     write_run(run.out, run.config, run.summary(), None, None, result.phases, commands)
-    summary = _place_summary(at, result) or {}
+    summary = _place_summary([at], result) or {}
     write_json(run.out / "place.json", summary | {"commands": command_account(*commands)})
     _write_scene(run.out, result)
     return result
+
+
+def clear_run(
+    run: Run,
+    drop: tuple[float, float],
+    look: Callable[[Path, dict[str, float]], Scene] | None,
+    say: Callable[[str], None],
+) -> ClearResult:
+    """Clear the table into the drop zone; each round's folders and clear.json under OUT.
+
+    ``look`` perceives the table into a folder, the robot masked out at its measured joint
+    state (the arm at home); None clears the twin's scene (``run.scene``) blind, each place
+    carrying its object over to the next round.
+
+    Raises:
+        as :func:`servo_run`.
+    """
+    with _connected(run, None, None) as arm:
+        kin = match_robot(World(load_scene(run.scene)), arm)
+    carried = [load_scene(run.scene)]
+
+    def see(k: int) -> Scene:
+        if look is None:
+            return carried[-1]
+        with _connected(run, None, None) as arm:  # the robot as it stands, for the self-filter
+            state = dict(zip(ARM_JOINTS, arm.read_state().tolist(), strict=True))
+            if (fingers := arm.read_hand()) is not None:
+                state |= dict(zip(FINGER_JOINTS, fingers.tolist(), strict=True))
+            state |= arm.read_body()
+        try:
+            return look(run.out / f"{k:02d}" / "look", state)
+        except NothingOnTable:
+            return carried[0].model_copy(update={"objects": []})
+
+    def pick_place(k: int, scene: Scene, free: list[tuple[float, float]]) -> tuple[bool, str]:
+        folder = run.out / f"{k:02d}"
+        write_json(folder / "scene.json", scene.model_dump(mode="json"))
+        picking = dataclasses.replace(run, scene=folder / "scene.json", out=folder / "pick")
+        back = tuple(scene.target.position[:2])  # where it stood: the place of last resort
+        poses = [(x, y, None) for x, y in [*free, back]]
+        result, placed = pick_run(picking, GRASP_EFFORT, say, lambda _: None, False, poses)
+        ok = placed is not None and placed.status == "placed"
+        if ok:
+            carried.append(placed.scene)
+        after = folder / "pick" / "scene.json" if ok else folder / "scene.json"
+        home = home_run(dataclasses.replace(run, scene=after, out=folder / "home"))
+        if not ok:  # the arm home all the same: the camera looks next
+            return False, f"{(placed or result).reason}; {home.reason}"
+        if math.dist(placed.scene.target.position[:2], back) < 1e-6:
+            return False, f"no drop slot took it ({', '.join(map(str, free))}): put back"
+        return home.status == "home", f"{placed.reason}; {home.reason}"
+
+    result = run_clear(see, pick_place, drop, kin, say)
+    write_json(
+        run.out / "clear.json",
+        {
+            "drop": list(drop),
+            "placed": result.placed,
+            "left": [r._asdict() for r in result.left],
+            "rounds": result.rounds,
+        },
+    )
+    return result
+
+
+def camera_look(
+    ros_camera: str | None, ros_endpoint: str, realsense: bool, calibration: Path | None
+) -> Callable[[Path, dict[str, float]], Scene]:
+    """Perception of the camera's next frames into a folder, as ``twin perceive`` does it.
+
+    Raises:
+        perception.PerceptionError: the calibration cannot be read.
+    """
+    from perception.calibration import load_calibration
+    from perception.pipeline import PerceptionConfig
+    from twin.capture_rgbd import perceive_source
+    from twin.sources import SourceChoice, read
+
+    choice = SourceChoice(realsense=realsense, ros_camera=ros_camera, ros_endpoint=ros_endpoint)
+    cal = load_calibration(calibration) if calibration is not None else None
+
+    def look(out: Path, joints: dict[str, float]) -> Scene:
+        return perceive_source(read(choice), out, PerceptionConfig(), cal, joints).scene
+
+    return look
 
 
 def home_run(run: Run) -> HomeResult:

@@ -48,6 +48,7 @@ from .grasp import (
     GraspPlan,
     GraspVerdict,
     Prediction,
+    paced,
     plan_grasp,
 )
 from .run_folder import PhaseRow
@@ -67,6 +68,7 @@ class PickStatus(StrEnum):
     contact = "contact"
     slipped = "slipped"
     missed = "missed"  # the fingers closed to their stop: nothing between them
+    mismatch = "grasp-mismatch"  # the fingers stopped far from the twin's width: let go
     arm_fault = "arm-fault"
     driver_lost = "driver-lost"
     driver_error = "driver-error"  # the driver refused a command: it is there, and said why
@@ -192,6 +194,13 @@ def at_width(driver: Driver, width: float) -> bool:
     gap = _pad_gap(driver)
     return gap is not None and abs(gap - min(width, STROKE[1])) <= AT_STOP
 
+
+#: The fingers of a pinch stop within this of the twin's width across the target [m]: in the
+#: simulated cell they stop 0-3.5 mm from perception's width (the pads sink in, sizes are a
+#: few mm off). Farther off they stopped on something else: on a box's top edge (56.6 mm on
+#: a 40 mm box 60 mm tall squeezed upwards), on a chord of a can off its centre (36.3 mm on
+#: a 44 mm one, which then fell on the way), or on a neighbour.
+WIDTH_MISMATCH = 0.006
 
 #: A held object's gap may narrow this much from the close to the end of the hold [m]: in the
 #: simulated cell a 40 mm, 0.5 kg box lifted 50 mm narrows by 3.5 mm as the pads sink into
@@ -319,6 +328,7 @@ def run_pick(
     ) -> None:
         nonlocal phase
         phase = name
+        targets = paced(driver.read_state(), targets, max_step)
         for k, target in enumerate(targets):
             q = driver.read_state()
             _follow(world, driver, q)
@@ -336,6 +346,7 @@ def run_pick(
         rows = [row for n, row in phases if n == name]
         return (np.asarray(rows[-1].q), np.asarray(rows[-1].command)) if rows else None
 
+    max_step = kin.velocity * config.velocity_scale * period  # what a joint moves in a period
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="grasp-physics")
     qpos = world.data.qpos.copy()
     ahead = pool.submit(
@@ -418,6 +429,16 @@ def run_pick(
                 PickStatus.missed,
                 f"the fingers closed to {closed * 1000:.1f} mm, their stop, where the "
                 f"twin expected the target {across * 1000:.1f} mm across; the arm is held",
+            )
+        if sense == "sensed" and abs(closed - across) > WIDTH_MISMATCH:
+            driver.send_hand(plan.open_width, 100.0)
+            stream("let go", [plan.descend[-1]] * _hold_steps(PRESHAPE_SECONDS, period), hand_mm)
+            driver.hold()
+            return ended(
+                PickStatus.mismatch,
+                f"the fingers stopped at {closed * 1000:.1f} mm where the twin has the target "
+                f"{across * 1000:.1f} mm across: they hold something else (an edge, another "
+                "object); the hand opened again at the bottom of the descent, the arm is held",
             )
         say(f"fingers: {sense}" + (f" at {closed * 1000:.1f} mm" if closed is not None else ""))
         if on_lift is not None:

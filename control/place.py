@@ -41,7 +41,7 @@ from twin.world import World
 
 from .approach import ApproachContact, ApproachError, ApproachTick, plan_approach, stream_approach
 from .config import ServoConfig
-from .grasp import LIFT, SIDE_CLEARANCE, SPEED, WAYPOINT_STEP, vertical_line
+from .grasp import LIFT, SIDE_CLEARANCE, SPEED, WAYPOINT_STEP, paced, vertical_line
 from .pick import _ArmFault, at_width, check_arm, held_width
 from .run_folder import PhaseRow
 
@@ -51,6 +51,9 @@ PLACE_DROP = 0.002
 PLACE_GAP = 0.01
 #: The level carry's waypoints: every 10 mm along the line, every 3 deg of the hand's turn.
 CARRY_STEP, CARRY_TURN = 0.01, math.radians(3.0)
+#: A placed object keeps this clear of the arm at goInitial [m]: the way home stays free, and
+#: perception's self-filter (3 cm about the robot) would hide it from the next look.
+HOME_GAP = 0.03
 #: How long the fingers are given to open [s].
 RELEASE_SECONDS = 0.6
 #: The twin's physics must leave the released object this near its pose [mm, deg].
@@ -129,8 +132,9 @@ def placed_scene(scene: Scene, x: float, y: float, yaw: float) -> Scene:
     """The scene with its target standing at ``x, y`` turned ``yaw`` [rad].
 
     Raises:
-        PlaceError: the footprint leaves the table (PLACE_GAP inside its edge) or comes within
-            PLACE_GAP of another object; the message names the pose and what is in the way.
+        PlaceError: the footprint leaves the table (PLACE_GAP inside its edge), comes within
+            PLACE_GAP of another object, or HOME_GAP of the arm at goInitial; the message
+            names the pose and what is in the way.
     """
     t, table = scene.target, scene.table
     where = f"place {x:.3f},{y:.3f},{math.degrees(yaw):.0f}"
@@ -162,6 +166,13 @@ def placed_scene(scene: Scene, x: float, y: float, yaw: float) -> Scene:
         world = World(out)
     except SceneRejected as err:
         raise PlaceError(f"{where}: the {t.id} would stand inside another object: {err}") from None
+    with world.padded(HOME_GAP):  # the twin is at goInitial
+        hit = [c for c in world.robot_contacts() if c[1] == t.id]
+    if hit:
+        raise PlaceError(
+            f"{where}: the {t.id} would stand within {HOME_GAP * 1000:.0f} mm of the arm at "
+            f"goInitial ({hit[0][0]}): in its way home, and hidden from the camera with it"
+        )
     g = world.object_geoms[t.id]
     for oid, other in world.object_geoms.items():
         if oid == t.id:
@@ -227,6 +238,27 @@ def plan_place(
             continue
         return plan
     raise PlaceError(f"place {x:.3f},{y:.3f}: " + "; ".join(failures))
+
+
+def plan_first(
+    scene: Scene,
+    kin: ArmKinematics,
+    q: np.ndarray,
+    held: np.ndarray,
+    poses: list[tuple[float, float, float | None]],
+) -> PlacePlan:
+    """The place at the first of ``poses`` (x, y [m], yaw [rad] or None) the twin accepts.
+
+    Raises:
+        PlaceError: none is accepted; the message says why for each.
+    """
+    failures = []
+    for x, y, yaw in poses:
+        try:
+            return plan_place(scene, kin, q, held, x, y, yaw)
+        except PlaceError as err:
+            failures.append(str(err))
+    raise PlaceError("; ".join(failures))
 
 
 def _plan_at(scene: Scene, kin: ArmKinematics, q: np.ndarray, held: np.ndarray) -> PlacePlan:
@@ -369,8 +401,10 @@ def run_place(
         )
 
     def stream(name: str, targets: list[np.ndarray], twin: World, hand_mm: float) -> None:
-        for k, target in enumerate(targets):
+        max_step = kin.velocity * config.velocity_scale * period
+        for k, target in enumerate(paced(driver.read_state(), targets, max_step)):
             q = driver.read_state()
+            _fingers(twin, driver)
             twin.set_arm(q)
             if hit := twin.robot_contacts():
                 robot, other, d = hit[0]
@@ -425,6 +459,9 @@ def run_place(
         _fingers(standing, driver)
         stream("lift clear", plan.up[1:], standing, plan.release_width * 1000)
         say(f"release and lift clear: {LIFT * 1000:.0f} mm")
+        if plan.release_width < HAND_OPEN:  # an empty hand rests at its open stop
+            driver.send_hand(HAND_OPEN, 100.0)
+            stream("open", [plan.up[-1]] * steps, standing, HAND_OPEN * 1000)
     except _Contact as err:
         return ended(PlaceStatus.contact, str(err))
     except _ArmFault as err:

@@ -7,3 +7,7 @@ class PerceptionError(Exception):
 
 class SceneError(PerceptionError):
     """A scene description is malformed or names an impossible value."""
+
+
+class NothingOnTable(PerceptionError):
+    """The table was found and nothing stands on it (a cleared table is not a fault)."""

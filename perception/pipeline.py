@@ -22,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from .cloud import back_project, transform
 from .consolidate import separate
-from .errors import PerceptionError
+from .errors import NothingOnTable, PerceptionError
 from .geometry import within, yaw_matrix, yaw_quaternion
 from .motion import CameraMotion, fuse, register_sequence
 from .objects import CEILING, MAX_HEIGHT, MIN_HEIGHT, fit_objects
@@ -371,7 +371,7 @@ def _perceive(
         notes += left
     t_fit = time.perf_counter()
     if not fits:
-        raise PerceptionError(
+        raise NothingOnTable(
             f"{origin}: no object found on the table ({MIN_HEIGHT * 1000:.0f} mm to "
             f"{MAX_HEIGHT * 100:.0f} cm above it); {_distances(frames[0], cfg.max_range)}"
         )

@@ -244,6 +244,19 @@ class World:
             self.model.geom_margin[geoms] = saved
             mujoco.mj_forward(self.model, self.data)
 
+    @contextlib.contextmanager
+    def untouchable(self, oid: str) -> Iterator[None]:
+        """Within the block, object ``oid`` touches nothing (a stale belief the hand leaves)."""
+        g = self.object_geoms[oid]
+        saved = self.model.geom_contype[g], self.model.geom_conaffinity[g]
+        self.model.geom_contype[g] = self.model.geom_conaffinity[g] = 0
+        try:
+            mujoco.mj_forward(self.model, self.data)
+            yield
+        finally:
+            self.model.geom_contype[g], self.model.geom_conaffinity[g] = saved
+            mujoco.mj_forward(self.model, self.data)
+
     @property
     def fingers(self) -> np.ndarray:
         """Finger joint angles [rad], FINGER_JOINTS order."""
