@@ -243,14 +243,19 @@ SECTIONS = [
         "100 Hz loop.",
     ),
     (
-        "Picks back to back over the bus",
+        "Pick-and-place cycles back to back in the simulated cell",
         ["soak"],
-        "`.venv/bin/python bench/soak.py --picks 50`",
-        "`control pick --connect` (the shipped networks, the example scene) again and again "
-        "against `drivers serve --driver mock` as its own process, each pick from where the last "
-        "left the arm; per 10 picks the driver's own counters: its watchdog's \"no command\" "
-        'holds (a normal pick has none), the "controller gone" holds (one per pick, as the '
-        "controller leaves), the commands it dropped, and both processes' resident memory.",
+        "`.venv/bin/python bench/soak.py --cycles 200`",
+        "`cell serve --camera` of a scripted table (a white 40x80x50 mm box, a can, a grey box "
+        "and a ChArUco board) is the driver and the camera, its own process; the controller "
+        "calibrates once from the board, then each cycle captures the table from the camera, "
+        "picks the box, puts it at the other of two spots (`control pick --place`) and goes home "
+        "(`control home`). The cell's world judges every cycle: placed is the box on the table "
+        "within 5 mm of the asked point, upright; its yaw against the asked one is counted apart "
+        "(within 3 deg). Per 10 cycles: the driver's watchdog holds and dropped commands, the "
+        "median robot time of a cycle (pick, place and home), the compute the arm waited for, "
+        "the capture's time, the bus round trip's p99 (status queries) and each process's RSS. "
+        "![soak curve](soak.png)",
     ),
     (
         "The real cell: recordings, calibration, labelled real frames",

@@ -1,7 +1,7 @@
 """Pick-and-place cycles back to back, the driver and the controller separate processes.
 
 Usage: .venv/bin/python bench/soak.py [--cycles 200] [--world sim|mock]
-           [--json bench/results/soak.json]
+           [--json bench/results/soak.json] [--plot docs/soak.png]
 
 ``--world sim``: ``cell serve --camera`` of a scripted table (the white target box, a can, a
 grey box and a ChArUco board) is the driver and the camera. This process is the controller:
@@ -313,6 +313,35 @@ def table(result: dict) -> str:
     return "\n".join(lines)
 
 
+def plot(result: dict, path: Path) -> None:
+    """The per-10-cycle curve: placed, the arm's compute wait, each process's RSS."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = result["rows"]
+    x = [r["cycles"] for r in rows]
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.2), constrained_layout=True)
+    axes[0].plot(x, [r["placed"] for r in rows], "o-", label="placed (5 mm, upright)")
+    axes[0].plot(x, [r["placed_within_3deg"] for r in rows], "s--", label="... and within 3 deg")
+    axes[0].plot(x, [r["collisions"] for r in rows], "x:", label="collisions")
+    axes[0].set(title="per 10 cycles", xlabel="cycle", ylim=(-0.5, 10.5))
+    axes[0].legend(fontsize=7)
+    axes[1].plot(x, [r["compute_wait_median"] for r in rows], "o-", label="compute wait")
+    axes[1].plot(x, [r["pick_wait_median"] for r in rows], "s--", label="of the pick")
+    axes[1].set(title="median wait per cycle [s]", xlabel="cycle")
+    axes[1].legend(fontsize=7)
+    for name in [k.removesuffix("_rss_mb") for k in rows[0] if k.endswith("_rss_mb")]:
+        axes[2].plot(x, [r[f"{name}_rss_mb"] for r in rows], "o-", label=name)
+    axes[2].set(title="RSS [MB]", xlabel="cycle")
+    axes[2].legend(fontsize=7)
+    tmp = path.with_suffix(".tmp.png")
+    fig.savefig(tmp, dpi=80)
+    plt.close(fig)
+    os.replace(tmp, path)
+
+
 def summary(cycles: list[dict], rows: list[dict], rss: dict[str, list[float]]) -> dict:
     """What the soak says as a whole."""
 
@@ -356,6 +385,7 @@ def main() -> None:
     ap.add_argument("--cycles", type=int, default=200)
     ap.add_argument("--world", choices=("sim", "mock"), default="sim")
     ap.add_argument("--json", type=Path, default=ROOT / "bench/results/soak.json")
+    ap.add_argument("--plot", type=Path, default=ROOT / "docs/soak.png")
     args = ap.parse_args()
     endpoint = free_loopback_endpoint()
     cfg = BusConfig(endpoint=endpoint)
@@ -414,6 +444,7 @@ def main() -> None:
         {"summary": summary(cycles, rows, rss), "rows": rows, "world": args.world,
          "cycles": cycles},
     )  # fmt: skip
+    plot(result, args.plot)
     print(table(result))
 
 

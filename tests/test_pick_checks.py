@@ -51,9 +51,11 @@ def test_a_normal_pick_over_the_bus_keeps_the_watchdog_quiet_while_it_computes(
     """Planning and the grasp's prediction pause the commands: kept alive, no hold in them.
 
     The pauses are where the pick keeps the arm commanded (``keep_alive``): the approach's
-    plan, the grasp's check (its planning made 0.3 s slower here, as on a slow machine, well
-    past the driver's 100 ms window) and the wait for the rest of the prediction. The driver
-    holds in none of them, nor within a window after one, and drops no command. (A servo tick
+    plan, the grasp's check (its planning made 3 s slower here, as on a slow machine: the plan
+    begun at the goal while the servo ran is still going when it converges, and the arm waits
+    for it well past the driver's 100 ms window) and the wait for the rest of the prediction.
+    The driver holds in none of them, nor within a window after one, and drops no command. (A
+    servo tick
     slowed past the window on a loaded machine is the watchdog doing its job, and not what
     this asks.)
     """
@@ -63,7 +65,7 @@ def test_a_normal_pick_over_the_bus_keeps_the_watchdog_quiet_while_it_computes(
 
     planned = control.pick.plan_grasp
     monkeypatch.setattr(
-        control.pick, "plan_grasp", lambda *a, **k: (time.sleep(0.3), planned(*a, **k))[1]
+        control.pick, "plan_grasp", lambda *a, **k: (time.sleep(3.0), planned(*a, **k))[1]
     )
 
     cfg = BusConfig(endpoint=free_loopback_endpoint())
