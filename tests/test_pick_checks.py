@@ -55,9 +55,8 @@ def test_a_normal_pick_over_the_bus_keeps_the_watchdog_quiet_while_it_computes(
     begun at the goal while the servo ran is still going when it converges, and the arm waits
     for it well past the driver's 100 ms window) and the wait for the rest of the prediction.
     The driver holds in none of them, nor within a window after one, and drops no command. (A
-    servo tick
-    slowed past the window on a loaded machine is the watchdog doing its job, and not what
-    this asks.)
+    servo tick slowed past the window on a loaded machine is the watchdog doing its job, and
+    not what this asks.)
     """
     from contextlib import contextmanager
 
