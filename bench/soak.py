@@ -284,7 +284,7 @@ def block_row(rows: list[dict], diff: dict, rtt: float, rss: dict) -> dict:
 
 def table(result: dict) -> str:
     """The printed table of a result."""
-    head = (f"{'cycles':>7}{'placed':>8}{'collis.':>8}{'robot s':>9}{'wait s':>8}"
+    head = (f"{'cycles':>7}{'placed':>8}{'<=3deg':>8}{'collis.':>8}{'robot s':>9}{'wait s':>8}"
             f"{'capture s':>10}{'wd holds':>9}{'lost':>6}{'rtt p99':>9}")  # fmt: skip
     names = [k.removesuffix("_rss_mb") for k in result["rows"][0] if k.endswith("_rss_mb")]
     lines = [head + "".join(f"{n + ' MB':>14}" for n in names)]
@@ -294,7 +294,7 @@ def table(result: dict) -> str:
 
     for r in result["rows"]:
         lines.append(
-            f"{r['cycles']:>7}{r['placed']:>8}{r['collisions']:>8}"
+            f"{r['cycles']:>7}{r['placed']:>8}{r['placed_within_3deg']:>8}{r['collisions']:>8}"
             f"{num(r['robot_seconds_median'], 9)}{num(r['compute_wait_median'], 8)}"
             f"{num(r['capture_seconds_median'], 10)}{r['watchdog_holds']:>9}"
             f"{r['lost_commands']:>6}{num(r['bus_rtt_p99_ms'], 9)}"

@@ -131,3 +131,41 @@ def test_a_refused_place_moves_nothing_and_exits_2(tmp_path: Path, at: str, name
     phases = {row.split(",")[0] for row in (out / "ticks.csv").read_text().splitlines()[1:]}
     assert phases == {"approach", "servo", "descend", "close", "lift", "hold"}
     assert not (out / "scene.json").exists()
+
+
+def test_fingers_stopping_far_from_the_twins_width_let_go_and_lift_nothing() -> None:
+    """A 40x60x60 mm box at (0.30, -0.02) in the cell: the close squeezes it up and aside.
+
+    The twin is the world's own box, yet the cell's fingers stop 15 mm narrower than its
+    40 mm (they pinch it askew as it rises); the pick ends grasp-mismatch, opens the hand
+    again and never lifts: the world's box stands back on the table, the fingers open.
+    """
+    from cell.driver import CellDriver
+    from cell.world import WorldSpec
+    from control.config import ServoConfig
+    from control.pick import WIDTH_MISMATCH, _pad_gap, run_pick
+    from control.policies import OraclePolicy
+    from control.session import match_robot, prepare_session
+
+    config = ServoConfig.for_policy("oracle")
+    d = _scene()
+    d["objects"][0].update(size=[0.04, 0.06, 0.06], position=[0.30, -0.02, -0.09])
+    box = {**BOX, "size": [0.04, 0.06, 0.06], "position": [0.30, -0.02]}
+    with CellDriver(WorldSpec.model_validate({"objects": [box]})) as arm:
+        world = World(scene_from_dict(d))
+        kin = match_robot(world, arm)
+        q0, loop = prepare_session(world, kin, OraclePolicy, config, None)
+        try:
+            result = run_pick(world, kin, loop, q0, arm, config)
+        finally:
+            loop.close()
+        arm.advance(0.5)
+        gap = _pad_gap(arm)
+        now = arm.cell.pose("target")
+    assert result.status == "grasp-mismatch", result.reason
+    stopped = float(result.reason.split("stopped at ")[1].split(" mm")[0])
+    assert abs(stopped - 40.0) > WIDTH_MISMATCH * 1000
+    phases = [name for name, _ in result.phases]
+    assert "lift" not in phases and phases[-1] == "let go"
+    assert now[2] == pytest.approx(-0.09, abs=0.002)  # back on the table, not lifted
+    assert gap is not None and gap > 0.09  # the hand open again
