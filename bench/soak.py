@@ -359,7 +359,7 @@ def summary(cycles: list[dict], rows: list[dict], rss: dict[str, list[float]]) -
         "collisions": sum(bool(c.get("collision")) for c in cycles),
         "place_error_deg_median": median("place_error_deg"),
         "place_error_deg_max": max(
-            (c["place_error_deg"] for c in cycles if c.get("placed")), default=None
+            (c["place_error_deg"] for c in cycles if "place_error_deg" in c), default=None
         ),
         "watchdog_holds": sum(r["watchdog_holds"] for r in rows),
         "lost_commands": sum(r["lost_commands"] for r in rows),
