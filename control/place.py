@@ -316,8 +316,8 @@ def level_path(
 ) -> list[np.ndarray]:
     """Joint waypoints carrying the hand in a straight line to ``goal``, looking down all the way.
 
-    A joint-space line tilts the hand on the way: the held object then swings about the pinch
-    (torsional friction is all that holds it there) and lands turned. Here the camera moves
+    A joint-space line tilts the hand on the way, and what it carries with it (a cup spills, a
+    box swings about the pinch, held there by torsional friction alone). Here the camera moves
     along the line with its yaw turning evenly, every CARRY_STEP (or CARRY_TURN) an IK
     solution from the last; ``check`` raises where a waypoint is not safe.
 
