@@ -19,8 +19,6 @@ import math
 from collections.abc import Callable
 from typing import NamedTuple
 
-import mujoco
-
 from perception import Scene
 from perception.roles import GRASP_WIDTH, refusal
 from twin.errors import TwinError
@@ -94,14 +92,7 @@ def assess(scene: Scene, oid: str, kin: ArmKinematics) -> Candidate | str:
         plan_grasp(world, kin, goal.q)
     except TwinError as err:
         return str(err)
-    m, d = world.model, world.data
-    mine = world.object_geoms[oid]
-    gaps = [
-        mujoco.mj_geomDistance(m, d, mine, g, 1.0, None)
-        for other, g in world.object_geoms.items()
-        if other != oid
-    ]
-    return Candidate(oid, min(gaps, default=1.0))
+    return Candidate(oid, min(world.gaps(oid).values(), default=1.0))
 
 
 def choose(

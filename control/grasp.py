@@ -16,6 +16,7 @@ at least 45 mm and not slip in the fingers.
 from __future__ import annotations
 
 import itertools
+import math
 from enum import StrEnum
 from typing import NamedTuple
 
@@ -84,21 +85,45 @@ def _clearance(world: World, geoms: list[int], other: int) -> float:
     return min(mujoco.mj_geomDistance(m, d, g, other, 1.0, None) for g in geoms)
 
 
+def straight_line(
+    kin: ArmKinematics,
+    q: np.ndarray,
+    goal: np.ndarray,
+    n: int,
+    check,
+    random_restarts: int = 48,
+) -> list[np.ndarray]:
+    """``n`` waypoints (and ``q``) moving the camera in a straight line from ``q`` to ``goal``.
+
+    Its position moves evenly and its yaw turns evenly about the vertical, each waypoint an IK
+    solution from the last; ``check`` is called with each and raises where it is not safe.
+
+    Raises:
+        twin.errors.UnreachableError: a waypoint is out of reach.
+    """
+    start = kin.pose(q)
+    turn = math.remainder(
+        math.atan2(goal[1, 0], goal[0, 0]) - math.atan2(start[1, 0], start[0, 0]), 2 * math.pi
+    )
+    out, seed = [np.asarray(q, dtype=float)], np.asarray(q, dtype=float)
+    for k in range(1, n + 1):
+        pose = start.copy()
+        pose[:3, :3] = yaw_matrix(turn * k / n) @ start[:3, :3]
+        pose[:3, 3] = start[:3, 3] + (goal[:3, 3] - start[:3, 3]) * k / n
+        seed = solve_ik(kin, pose, seeds=[seed], random_restarts=random_restarts).q
+        check(seed)
+        out.append(seed)
+    return out
+
+
 def vertical_line(kin: ArmKinematics, q: np.ndarray, dz: float, check) -> list[np.ndarray]:
     """Waypoints every WAYPOINT_STEP along the camera moving ``dz`` [m] vertically from ``q``.
 
     ``check`` is called with each waypoint and raises GraspError where it is not safe.
     """
-    start = kin.pose(q)
-    n = max(1, int(np.ceil(abs(dz) / WAYPOINT_STEP)))
-    out, seed = [np.asarray(q, dtype=float)], np.asarray(q, dtype=float)
-    for k in range(1, n + 1):
-        pose = start.copy()
-        pose[2, 3] += dz * k / n
-        seed = solve_ik(kin, pose, seeds=[seed]).q
-        check(seed)
-        out.append(seed)
-    return out
+    goal = kin.pose(q)
+    goal[2, 3] += dz
+    return straight_line(kin, q, goal, max(1, int(np.ceil(abs(dz) / WAYPOINT_STEP))), check)
 
 
 def paced(start: np.ndarray, targets: list[np.ndarray], max_step: np.ndarray) -> list[np.ndarray]:

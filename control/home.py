@@ -25,7 +25,7 @@ from twin.world import World
 from .approach import ApproachContact, plan_approach, stream_approach
 from .config import ServoConfig
 from .grasp import vertical_line
-from .pick import _ArmFault, check_arm, held_width
+from .pick import _ArmFault, _follow, check_arm, held_width
 from .place import PlaceError, held_in_hand
 
 #: A hand left low where the twin has the target, holding nothing, first rises this much [m].
@@ -69,8 +69,7 @@ def run_home(world: World, kin: ArmKinematics, driver: Driver, config: ServoConf
             twin = World(world.scene, held=held_in_hand(world.scene, kin, q))
         except PlaceError:
             pass  # not the scene's target: what it holds is unknown to the twin
-    if (fingers := driver.read_hand()) is not None:
-        twin.set_fingers(fingers)
+    _follow(twin, driver, q)
     home = np.array(LARM_HOME)
     faults = driver.command_faults()
     try:

@@ -30,6 +30,7 @@ from drivers.base import Driver
 from drivers.errors import DriverError, DriverLost
 from drivers.hand import HAND_OPEN, STROKE, width_of
 from perception import Scene
+from perception.charuco import pose_error
 from twin.errors import TwinError
 from twin.grasp_physics import FINGER_GEOMS
 from twin.ik import solve_ik
@@ -223,9 +224,9 @@ def felt(driver: Driver) -> tuple[str, float | None]:
 
 
 #: The grasp planned at the goal is the one the pick goes down when the servo ends this near
-#: the goal [m, rad] (it converges within a millimetre): the first step of the descent joins
+#: the goal (it converges within a millimetre): the first step of the descent joins
 #: the planned line, which is the line the prediction ran. Farther off, it plans anew there.
-AGREE = (0.002, math.radians(1.0))
+AGREE = (2.0, 1.0)  # [mm, deg]
 
 
 def plan_at_goal(
@@ -257,9 +258,8 @@ def plan_at_goal(
 
 def agrees(kin: ArmKinematics, q_planned: np.ndarray, q_end: np.ndarray) -> bool:
     """Whether the camera at ``q_end`` is within AGREE of where the plan starts."""
-    a, b = kin.pose(q_planned), kin.pose(q_end)
-    turn = np.arccos(np.clip((np.trace(a[:3, :3].T @ b[:3, :3]) - 1) / 2, -1.0, 1.0))
-    return bool(np.linalg.norm(a[:3, 3] - b[:3, 3]) <= AGREE[0] and turn <= AGREE[1])
+    mm, deg = pose_error(kin.pose(q_planned), kin.pose(q_end))
+    return mm <= AGREE[0] and deg <= AGREE[1]
 
 
 def _hold_steps(seconds: float, period: float) -> int:
@@ -348,10 +348,6 @@ def run_pick(
 
     max_step = kin.velocity * config.velocity_scale * period  # what a joint moves in a period
     pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="grasp-physics")
-    qpos = world.data.qpos.copy()
-    ahead = pool.submit(
-        plan_at_goal, world.scene, qpos, kin, loop.goal_pose, q_start, effort, truth
-    )
     try:
         if not open_hand and (held := held_width(driver)) is not None:
             return ended(
@@ -360,6 +356,10 @@ def run_pick(
                 "hold something, which opening it would drop; take it out of the hand, or "
                 "pass --open-hand",
             )
+        qpos = world.data.qpos.copy()
+        ahead = pool.submit(
+            plan_at_goal, world.scene, qpos, kin, loop.goal_pose, q_start, effort, truth
+        )
         faults = driver.command_faults()
         q_now = driver.read_state()
         driver.send_hand(HAND_OPEN, 100.0)

@@ -23,7 +23,6 @@ from concurrent.futures import Future
 from enum import StrEnum
 from typing import NamedTuple
 
-import mujoco
 import numpy as np
 
 from drivers.base import Driver
@@ -41,8 +40,8 @@ from twin.world import World
 
 from .approach import ApproachContact, ApproachError, ApproachTick, plan_approach, stream_approach
 from .config import ServoConfig
-from .grasp import LIFT, SIDE_CLEARANCE, SPEED, WAYPOINT_STEP, paced, vertical_line
-from .pick import _ArmFault, at_width, check_arm, held_width
+from .grasp import LIFT, SIDE_CLEARANCE, SPEED, WAYPOINT_STEP, paced, straight_line, vertical_line
+from .pick import _ArmFault, _follow, _hold_steps, at_width, check_arm, held_width
 from .run_folder import PhaseRow
 
 #: The held object's bottom above the table when the hand opens [m].
@@ -173,11 +172,7 @@ def placed_scene(scene: Scene, x: float, y: float, yaw: float) -> Scene:
             f"{where}: the {t.id} would stand within {HOME_GAP * 1000:.0f} mm of the arm at "
             f"goInitial ({hit[0][0]}): in its way home, and hidden from the camera with it"
         )
-    g = world.object_geoms[t.id]
-    for oid, other in world.object_geoms.items():
-        if oid == t.id:
-            continue
-        gap = mujoco.mj_geomDistance(world.model, world.data, g, other, 1.0, None)
+    for oid, gap in world.gaps(t.id).items():
         if gap < PLACE_GAP:
             raise PlaceError(
                 f"{where}: the {t.id} would stand {max(gap, 0.0) * 1000:.1f} mm from {oid} "
@@ -329,15 +324,7 @@ def level_path(
     turn = math.remainder(math.atan2(goal[1, 0], goal[0, 0]) - yaw0, 2 * math.pi)
     distance = float(np.linalg.norm(goal[:3, 3] - start[:3, 3]))
     n = max(1, math.ceil(max(distance / CARRY_STEP, abs(turn) / CARRY_TURN)))
-    out, seed = [np.asarray(q, dtype=float)], np.asarray(q, dtype=float)
-    for k in range(1, n + 1):
-        pose = goal.copy()
-        pose[:3, :3] = yaw_matrix(turn * k / n) @ start[:3, :3]
-        pose[:3, 3] = start[:3, 3] + (goal[:3, 3] - start[:3, 3]) * k / n
-        seed = solve_ik(kin, pose, seeds=[seed], random_restarts=0).q
-        check(seed)
-        out.append(seed)
-    return out
+    return straight_line(kin, q, goal, n, check, random_restarts=0)
 
 
 def predict_release(plan: PlacePlan) -> str | None:
@@ -404,8 +391,7 @@ def run_place(
         max_step = kin.velocity * config.velocity_scale * period
         for k, target in enumerate(paced(driver.read_state(), targets, max_step)):
             q = driver.read_state()
-            _fingers(twin, driver)
-            twin.set_arm(q)
+            _follow(twin, driver, q)
             if hit := twin.robot_contacts():
                 robot, other, d = hit[0]
                 raise _Contact(f"{name}: {robot} touches {other} ({d * 1000:.1f} mm deep)")
@@ -434,7 +420,7 @@ def run_place(
         except PlaceError as err:
             return ended(PlaceStatus.place_blocked, str(err))
         carrying, standing = plan.carrying, plan.standing
-        _fingers(carrying, driver)
+        _follow(carrying, driver, q)
         held_mm = (width or 0.0) * 1000
         say(f"twin: the place at {x:.3f}, {y:.3f} is clear, reachable and stable")
 
@@ -452,11 +438,11 @@ def run_place(
         stream("set down", plan.down[1:], carrying, held_mm)
         say(f"set down: {LIFT * 1000:.0f} mm")
         driver.send_hand(plan.release_width, 100.0)
-        steps = max(1, math.ceil(RELEASE_SECONDS / period - 1e-9))
+        steps = _hold_steps(RELEASE_SECONDS, period)
         stream("release", [plan.down[-1]] * steps, carrying, plan.release_width * 1000)
         if driver.read_hand() is not None and not at_width(driver, plan.release_width):
             raise _ArmFault("release: the fingers did not open")
-        _fingers(standing, driver)
+        _follow(standing, driver, driver.read_state())
         stream("lift clear", plan.up[1:], standing, plan.release_width * 1000)
         say(f"release and lift clear: {LIFT * 1000:.0f} mm")
         if plan.release_width < HAND_OPEN:  # an empty hand rests at its open stop
@@ -477,12 +463,6 @@ def run_place(
         f"{math.degrees(yaw_of(t.quaternion)):.0f} deg",
         plan.scene,
     )
-
-
-def _fingers(twin: World, driver: Driver) -> None:
-    """The twin's fingers where the driver measures them (left as they are when it cannot)."""
-    if (fingers := driver.read_hand()) is not None:
-        twin.set_fingers(fingers)
 
 
 class _Contact(Exception):

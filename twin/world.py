@@ -244,6 +244,15 @@ class World:
             self.model.geom_margin[geoms] = saved
             mujoco.mj_forward(self.model, self.data)
 
+    def gaps(self, oid: str) -> dict[str, float]:
+        """Distance [m] from object ``oid`` to each other object (at most 1 m; < 0: overlap)."""
+        g = self.object_geoms[oid]
+        return {
+            other: mujoco.mj_geomDistance(self.model, self.data, g, h, 1.0, None)
+            for other, h in self.object_geoms.items()
+            if other != oid
+        }
+
     @contextlib.contextmanager
     def untouchable(self, oid: str) -> Iterator[None]:
         """Within the block, object ``oid`` touches nothing (a stale belief the hand leaves)."""
